@@ -1,0 +1,107 @@
+"""graphblocks: graph network blocks for PyTorch, in the style of DeepMind's graph_nets.
+
+Containers (:class:`GraphsTuple`, :class:`HeteroGraphsTuple`), segment aggregation, composable
+edge/node/global blocks, ``GraphNetwork``, ``GraphIndependent``, ``Stack`` and their
+heterogeneous versions. The testing kit lives in :mod:`graphblocks.testing`.
+"""
+
+from .aggregation import (
+    AGGREGATION_BACKENDS,
+    REDUCERS,
+    AggregationError,
+    Reducer,
+    aggregate,
+    aggregation_backend,
+    get_aggregation_backend,
+    scatter_available,
+    segment_counts,
+    set_aggregation_backend,
+)
+from .blocks import (
+    EdgeBlock,
+    GlobalBlock,
+    Model,
+    NodeBlock,
+    broadcast_globals_to_edges,
+    broadcast_globals_to_nodes,
+    broadcast_receiver_nodes_to_edges,
+    broadcast_sender_nodes_to_edges,
+    edges_to_globals,
+    nodes_to_globals,
+    received_edges_to_nodes,
+    sent_edges_to_nodes,
+)
+from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .hetero import (
+    TYPE_COMBINES,
+    HeteroEdgeBlock,
+    HeteroGlobalBlock,
+    HeteroGraphIndependent,
+    HeteroGraphNetwork,
+    HeteroNodeBlock,
+    add_reversed_edges,
+    from_homogeneous,
+)
+from .mlp import MLP, ConcatLinear, Part, concat_parts
+from .modules import GraphIndependent, GraphNetwork, Stack, residual_add
+from .utils import batch, from_data_dicts, get_graph, pad, to_data_dicts, unbatch, unpad
+
+__version__ = "0.1.0"
+
+__all__ = [
+    # containers
+    "EdgeType",
+    "GraphValidationError",
+    "GraphsTuple",
+    "HeteroGraphsTuple",
+    # batching and padding
+    "batch",
+    "from_data_dicts",
+    "get_graph",
+    "pad",
+    "to_data_dicts",
+    "unbatch",
+    "unpad",
+    # aggregation
+    "AGGREGATION_BACKENDS",
+    "AggregationError",
+    "REDUCERS",
+    "Reducer",
+    "aggregate",
+    "aggregation_backend",
+    "get_aggregation_backend",
+    "scatter_available",
+    "segment_counts",
+    "set_aggregation_backend",
+    # broadcasts and aggregations on graphs
+    "broadcast_globals_to_edges",
+    "broadcast_globals_to_nodes",
+    "broadcast_receiver_nodes_to_edges",
+    "broadcast_sender_nodes_to_edges",
+    "edges_to_globals",
+    "nodes_to_globals",
+    "received_edges_to_nodes",
+    "sent_edges_to_nodes",
+    # blocks and modules
+    "ConcatLinear",
+    "EdgeBlock",
+    "GlobalBlock",
+    "GraphIndependent",
+    "GraphNetwork",
+    "MLP",
+    "Model",
+    "NodeBlock",
+    "Part",
+    "Stack",
+    "concat_parts",
+    "residual_add",
+    # heterogeneous
+    "TYPE_COMBINES",
+    "HeteroEdgeBlock",
+    "HeteroGlobalBlock",
+    "HeteroGraphIndependent",
+    "HeteroGraphNetwork",
+    "HeteroNodeBlock",
+    "add_reversed_edges",
+    "from_homogeneous",
+]

@@ -1,0 +1,235 @@
+"""Graph network blocks for :class:`~graphblocks.GraphsTuple` (after Battaglia et al. 2018).
+
+One message-passing hop is an edge update, then a node update, then a global update:
+
+- ``EdgeBlock``:   ``e'_k = phi_e([e_k, v_{r_k}, v_{s_k}, u_{g(k)}])``            -> ``edges [E, Fe']``
+- ``NodeBlock``:   ``v'_i = phi_v([v_i, (+)_{k: r_k=i} e'_k, (+)_{k: s_k=i} e'_k, u_{g(i)}])`` -> ``nodes [N, Fn']``
+- ``GlobalBlock``: ``u'_g = phi_u([(+)_{i in g} v'_i, (+)_{k in g} e'_k, u_g])``  -> ``globals [G, Fg']``
+
+``(+)`` is the block's ``reducer`` (``sum | mean | max | min``, empty sets give 0). The bracket
+order above is the concatenation order of the model input; parts whose ``use_*`` flag is off are
+left out. A model is any callable ``[rows, width] -> [rows, out]``; models with a
+``forward_parts`` method (:class:`~graphblocks.MLP`) get the parts unconcatenated and avoid
+building the ``[E, width]`` edge input (see :mod:`graphblocks.mlp`).
+
+Each block returns ``graph.replace(<field>=...)``: the other fields pass through.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+from torch import Tensor, nn
+
+from .aggregation import REDUCERS, aggregate, segment_counts
+from .graphs import GraphsTuple, GraphValidationError
+from .mlp import Part, call_model
+
+__all__ = [
+    "EdgeBlock",
+    "GlobalBlock",
+    "Model",
+    "NodeBlock",
+    "broadcast_globals_to_edges",
+    "broadcast_globals_to_nodes",
+    "broadcast_receiver_nodes_to_edges",
+    "broadcast_sender_nodes_to_edges",
+    "edges_to_globals",
+    "nodes_to_globals",
+    "received_edges_to_nodes",
+    "sent_edges_to_nodes",
+]
+
+#: A block model: maps the concatenated block input ``[rows, width]`` to ``[rows, out]``.
+Model = Callable[[Tensor], Tensor]
+
+
+def _require(graph_field: Optional[Tensor], block: str, flag: str, field: str) -> Tensor:
+    if graph_field is None:
+        raise GraphValidationError(
+            f"{field}: {block}({flag}=True) needs graph.{field}, got None; pass {flag}=False or set the field"
+        )
+    return graph_field
+
+
+def check_reducer(reducer: str) -> str:
+    if reducer not in REDUCERS:
+        raise ValueError(f"reducer: expected one of {list(REDUCERS)}, got {reducer!r}")
+    return reducer
+
+
+# ----------------------------------------------------------------------------- broadcasts
+
+
+def broadcast_receiver_nodes_to_edges(graph: GraphsTuple) -> Tensor:
+    """``[E, Fn]``: the features of each edge's receiver node."""
+    return _require(graph.nodes, "broadcast", "use_receiver_nodes", "nodes").index_select(0, graph.receivers)
+
+
+def broadcast_sender_nodes_to_edges(graph: GraphsTuple) -> Tensor:
+    """``[E, Fn]``: the features of each edge's sender node."""
+    return _require(graph.nodes, "broadcast", "use_sender_nodes", "nodes").index_select(0, graph.senders)
+
+
+def broadcast_globals_to_edges(graph: GraphsTuple) -> Tensor:
+    """``[E, Fg]``: the globals of each edge's graph."""
+    return _require(graph.globals, "broadcast", "use_globals", "globals").index_select(0, graph.edge_graph_index())
+
+
+def broadcast_globals_to_nodes(graph: GraphsTuple) -> Tensor:
+    """``[N, Fg]``: the globals of each node's graph."""
+    return _require(graph.globals, "broadcast", "use_globals", "globals").index_select(0, graph.node_graph_index())
+
+
+# ----------------------------------------------------------------------------- aggregations
+
+
+def _counts(graph: GraphsTuple, name: str, index: Tensor, segments: int, like: Tensor) -> Tensor:
+    """Rows per segment, cached on the graph structure (used by ``mean``)."""
+    return graph.cached((name, like.dtype, like.device), lambda: segment_counts(index, segments, like.dtype))
+
+
+def received_edges_to_nodes(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
+    """``[N, Fe]``: the ``reducer`` of each node's in-edge features (0 for no in-edges)."""
+    edges = _require(graph.edges, "NodeBlock", "use_received_edges", "edges")
+    counts = _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges) if reducer == "mean" else None
+    return aggregate(edges, graph.receivers, graph.num_nodes, reducer, counts=counts)
+
+
+def sent_edges_to_nodes(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
+    """``[N, Fe]``: the ``reducer`` of each node's out-edge features (0 for no out-edges)."""
+    edges = _require(graph.edges, "NodeBlock", "use_sent_edges", "edges")
+    counts = _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges) if reducer == "mean" else None
+    return aggregate(edges, graph.senders, graph.num_nodes, reducer, counts=counts)
+
+
+def nodes_to_globals(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
+    """``[G, Fn]``: the ``reducer`` of each graph's node features (0 for a graph without nodes)."""
+    nodes = _require(graph.nodes, "GlobalBlock", "use_nodes", "nodes")
+    index = graph.node_graph_index()
+    counts = graph.n_node.to(nodes.dtype) if reducer == "mean" else None
+    return aggregate(nodes, index, graph.num_graphs, reducer, counts=counts)
+
+
+def edges_to_globals(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
+    """``[G, Fe]``: the ``reducer`` of each graph's edge features (0 for a graph without edges)."""
+    edges = _require(graph.edges, "GlobalBlock", "use_edges", "edges")
+    index = graph.edge_graph_index()
+    counts = graph.n_edge.to(edges.dtype) if reducer == "mean" else None
+    return aggregate(edges, index, graph.num_graphs, reducer, counts=counts)
+
+
+# ----------------------------------------------------------------------------- blocks
+
+
+def _no_input(block: str) -> ValueError:
+    return ValueError(f"{block}: every use_* flag is False; the model would get no input")
+
+
+class EdgeBlock(nn.Module):
+    """Edge update ``edges [E, Fe] -> [E, Fe']`` from edges, receiver/sender nodes and globals.
+
+    Model input order: ``[edges, receiver nodes, sender nodes, globals]`` (flags off: left out).
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        use_edges: bool = True,
+        use_receiver_nodes: bool = True,
+        use_sender_nodes: bool = True,
+        use_globals: bool = True,
+    ) -> None:
+        super().__init__()
+        if not (use_edges or use_receiver_nodes or use_sender_nodes or use_globals):
+            raise _no_input("EdgeBlock")
+        self.model = model
+        self.use_edges = use_edges
+        self.use_receiver_nodes = use_receiver_nodes
+        self.use_sender_nodes = use_sender_nodes
+        self.use_globals = use_globals
+
+    def forward(self, graph: GraphsTuple) -> GraphsTuple:
+        parts: list[Part] = []
+        if self.use_edges:
+            parts.append((_require(graph.edges, "EdgeBlock", "use_edges", "edges"), None))
+        if self.use_receiver_nodes:
+            parts.append((_require(graph.nodes, "EdgeBlock", "use_receiver_nodes", "nodes"), graph.receivers))
+        if self.use_sender_nodes:
+            parts.append((_require(graph.nodes, "EdgeBlock", "use_sender_nodes", "nodes"), graph.senders))
+        if self.use_globals:
+            parts.append((_require(graph.globals, "EdgeBlock", "use_globals", "globals"), graph.edge_graph_index()))
+        return graph.replace(edges=call_model(self.model, parts))
+
+
+class NodeBlock(nn.Module):
+    """Node update ``nodes [N, Fn] -> [N, Fn']`` from nodes, aggregated in/out edges and globals.
+
+    Model input order: ``[nodes, received edges, sent edges, globals]`` (flags off: left out).
+    Edges are aggregated per node with ``reducer``; a node without such edges gets 0.
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        use_nodes: bool = True,
+        use_received_edges: bool = True,
+        use_sent_edges: bool = False,
+        use_globals: bool = True,
+        reducer: str = "sum",
+    ) -> None:
+        super().__init__()
+        if not (use_nodes or use_received_edges or use_sent_edges or use_globals):
+            raise _no_input("NodeBlock")
+        self.model = model
+        self.use_nodes = use_nodes
+        self.use_received_edges = use_received_edges
+        self.use_sent_edges = use_sent_edges
+        self.use_globals = use_globals
+        self.reducer = check_reducer(reducer)
+
+    def forward(self, graph: GraphsTuple) -> GraphsTuple:
+        parts: list[Part] = []
+        if self.use_nodes:
+            parts.append((_require(graph.nodes, "NodeBlock", "use_nodes", "nodes"), None))
+        if self.use_received_edges:
+            parts.append((received_edges_to_nodes(graph, self.reducer), None))
+        if self.use_sent_edges:
+            parts.append((sent_edges_to_nodes(graph, self.reducer), None))
+        if self.use_globals:
+            parts.append((_require(graph.globals, "NodeBlock", "use_globals", "globals"), graph.node_graph_index()))
+        return graph.replace(nodes=call_model(self.model, parts))
+
+
+class GlobalBlock(nn.Module):
+    """Global update ``globals [G, Fg] -> [G, Fg']`` from aggregated nodes, edges and globals.
+
+    Model input order: ``[aggregated nodes, aggregated edges, globals]`` (flags off: left out).
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        use_nodes: bool = True,
+        use_edges: bool = True,
+        use_globals: bool = True,
+        reducer: str = "sum",
+    ) -> None:
+        super().__init__()
+        if not (use_nodes or use_edges or use_globals):
+            raise _no_input("GlobalBlock")
+        self.model = model
+        self.use_nodes = use_nodes
+        self.use_edges = use_edges
+        self.use_globals = use_globals
+        self.reducer = check_reducer(reducer)
+
+    def forward(self, graph: GraphsTuple) -> GraphsTuple:
+        parts: list[Part] = []
+        if self.use_nodes:
+            parts.append((nodes_to_globals(graph, self.reducer), None))
+        if self.use_edges:
+            parts.append((edges_to_globals(graph, self.reducer), None))
+        if self.use_globals:
+            parts.append((_require(graph.globals, "GlobalBlock", "use_globals", "globals"), None))
+        return graph.replace(globals=call_model(self.model, parts))

@@ -1,0 +1,187 @@
+"""``MLP`` and ``ConcatLinear``: models that take block inputs without materializing the concat.
+
+A block (edge, node or global update) feeds its model the concatenation of several parts, for
+example ``[edges, receiver nodes, sender nodes, globals]`` for an edge update. A linear layer on
+a concatenation equals the sum of one linear map per part, so a part that lives on fewer rows
+(nodes: ``N`` rows, gathered to ``E`` edge rows) can be projected on its own rows first and only
+then gathered. Blocks call ``model.forward_parts(parts)`` when the model has it (``MLP`` and
+``ConcatLinear`` do), else ``model(torch.cat(gathered_parts, -1))``: any ``nn.Module`` works.
+
+A *part* is a pair ``(values [R_k, F_k], index [rows] or None)``: the model input rows are
+``values[index]`` (or ``values`` itself when ``index`` is ``None``), concatenated along features
+in the order of ``parts``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional, Sequence, Union
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.nn.modules.lazy import LazyModuleMixin
+from torch.nn.parameter import UninitializedParameter
+
+__all__ = ["ConcatLinear", "MLP", "Part", "concat_parts", "gather_part"]
+
+Part = tuple[Tensor, Optional[Tensor]]
+
+_ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+    "elu": nn.ELU,
+    "gelu": nn.GELU,
+    "silu": nn.SiLU,
+    "identity": nn.Identity,
+}
+
+
+class ModelInputError(ValueError):
+    """A model received inputs of the wrong total width."""
+
+
+def gather_part(part: Part) -> Tensor:
+    """The rows of one part: ``values[index]``, or ``values`` when ``index`` is ``None``."""
+    values, index = part
+    return values if index is None else values.index_select(0, index)
+
+
+def concat_parts(parts: Sequence[Part]) -> Tensor:
+    """``[rows, sum F_k]``: the gathered parts concatenated in order (the plain model input)."""
+    gathered = [gather_part(p) for p in parts]
+    return gathered[0] if len(gathered) == 1 else torch.cat(gathered, dim=-1)
+
+
+def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
+    """Run ``model`` on ``parts``: ``forward_parts`` where the model has it, else on the concat."""
+    forward_parts = getattr(model, "forward_parts", None)
+    if forward_parts is not None:
+        return forward_parts(parts)
+    return model(concat_parts(parts))
+
+
+class ConcatLinear(nn.Linear):
+    """``nn.Linear`` that can also take its input as parts (see the module docstring).
+
+    ``forward(x [rows, in_features]) -> [rows, out_features]``;
+    ``forward_parts(parts) -> [rows, out_features]`` equals ``forward(concat_parts(parts))`` up to
+    float rounding, projecting each part on whichever is fewer, its own rows or the output rows.
+    """
+
+    def forward_parts(self, parts: Sequence[Part]) -> Tensor:
+        width = sum(values.shape[-1] for values, _ in parts)
+        if width != self.in_features:
+            raise ModelInputError(
+                f"inputs: expected a total width of {self.in_features} features, got {width} "
+                f"(parts of widths {[v.shape[-1] for v, _ in parts]})"
+            )
+        out: Optional[Tensor] = None
+        offset = 0
+        for values, index in parts:
+            w = values.shape[-1]
+            weight = self.weight[:, offset:offset + w]
+            offset += w
+            if index is None:
+                projected = F.linear(values, weight)
+            elif index.shape[0] < values.shape[0]:
+                projected = F.linear(values.index_select(0, index), weight)
+            else:
+                projected = F.linear(values, weight).index_select(0, index)
+            out = projected if out is None else out + projected
+        assert out is not None, "parts must not be empty"
+        return out if self.bias is None else out + self.bias
+
+
+class LazyConcatLinear(LazyModuleMixin, ConcatLinear):
+    """A :class:`ConcatLinear` whose ``in_features`` is inferred at the first call."""
+
+    cls_to_become = ConcatLinear
+    weight: UninitializedParameter
+    bias: UninitializedParameter  # type: ignore[assignment]
+
+    def __init__(self, out_features: int, bias: bool = True, device=None, dtype=None) -> None:
+        factory = {"device": device, "dtype": dtype}
+        super().__init__(0, 0, False)
+        self.weight = UninitializedParameter(**factory)
+        self.out_features = out_features
+        if bias:
+            self.bias = UninitializedParameter(**factory)
+
+    def reset_parameters(self) -> None:
+        if not self.has_uninitialized_params() and self.in_features != 0:
+            super().reset_parameters()
+
+    def initialize_parameters(self, input: Tensor) -> None:  # noqa: A002 (torch's name)
+        if self.has_uninitialized_params():
+            with torch.no_grad():
+                self.in_features = input.shape[-1]
+                self.weight.materialize((self.out_features, self.in_features))
+                if self.bias is not None:
+                    self.bias.materialize((self.out_features,))
+                self.reset_parameters()
+
+    def forward_parts(self, parts: Sequence[Part]) -> Tensor:
+        # The first call goes through __call__ so the lazy hook infers in_features.
+        return self(concat_parts(parts))
+
+
+def _activation(activation: Union[str, Callable[[], nn.Module]]) -> nn.Module:
+    if isinstance(activation, str):
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"activation: expected one of {sorted(_ACTIVATIONS)}, got {activation!r}")
+        return _ACTIVATIONS[activation]()
+    return activation()
+
+
+class MLP(nn.Module):
+    """Multi-layer perceptron ``[rows, in_size] -> [rows, out_size]``.
+
+    Args:
+        hidden_sizes: widths of the hidden layers (empty: a single linear layer).
+        out_size: output width.
+        in_size: input width; ``None`` infers it at the first call (a lazy module: run one
+            forward pass on example data before building the optimizer).
+        activation: ``"relu" | "tanh" | "elu" | "gelu" | "silu" | "identity"`` or a module class.
+        activate_final: apply the activation after the last layer too.
+        layer_norm: apply ``LayerNorm`` to the output.
+
+    ``forward_parts(parts)`` takes block inputs as parts (see the module docstring), so blocks
+    never build the concatenated edge input.
+    """
+
+    def __init__(
+        self,
+        hidden_sizes: Sequence[int],
+        out_size: int,
+        in_size: Optional[int] = None,
+        activation: Union[str, Callable[[], nn.Module]] = "relu",
+        activate_final: bool = False,
+        layer_norm: bool = False,
+    ) -> None:
+        super().__init__()
+        sizes = list(hidden_sizes) + [out_size]
+        for s in sizes:
+            if not isinstance(s, int) or s <= 0:
+                raise ValueError(f"hidden_sizes/out_size: expected positive ints, got {sizes}")
+        self.in_size = in_size
+        self.out_size = out_size
+        self.first = LazyConcatLinear(sizes[0]) if in_size is None else ConcatLinear(in_size, sizes[0])
+        rest: list[nn.Module] = []
+        for a, b in zip(sizes[:-1], sizes[1:]):
+            rest += [_activation(activation), nn.Linear(a, b)]
+        if activate_final:
+            rest.append(_activation(activation))
+        if layer_norm:
+            rest.append(nn.LayerNorm(out_size))
+        self.rest = nn.Sequential(*rest)
+
+    @property
+    def linear_layers(self) -> list[nn.Linear]:
+        """The linear layers in order (for custom initialization such as orthogonal init)."""
+        return [self.first] + [m for m in self.rest if isinstance(m, nn.Linear)]
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.rest(self.first(x))
+
+    def forward_parts(self, parts: Sequence[Part]) -> Tensor:
+        return self.rest(self.first.forward_parts(parts))

@@ -1,0 +1,164 @@
+"""Composite modules: ``GraphNetwork``, ``GraphIndependent`` and ``Stack``.
+
+- ``GraphNetwork``: one full message-passing hop (edge, then node, then global block).
+- ``GraphIndependent``: each field through its own model, no message passing (encoders, decoders).
+- ``Stack``: blocks run hop after hop, with optional residual connections and shared weights.
+
+``Stack`` and the residual helper work on :class:`~graphblocks.GraphsTuple` and
+:class:`~graphblocks.HeteroGraphsTuple` alike.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping, Optional, Sequence, Union
+
+from torch import Tensor, nn
+
+from .blocks import EdgeBlock, GlobalBlock, Model, NodeBlock
+from .graphs import GraphsTuple, HeteroGraphsTuple
+
+__all__ = ["GraphIndependent", "GraphNetwork", "Stack", "residual_add"]
+
+AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
+
+
+class GraphNetwork(nn.Module):
+    """A full graph network hop: ``EdgeBlock``, then ``NodeBlock``, then ``GlobalBlock``.
+
+    Args:
+        edge_model: model of the edge update (input ``[edges, receiver nodes, sender nodes, globals]``).
+        node_model: model of the node update (input ``[nodes, received edges, globals]``).
+        global_model: model of the global update, or ``None`` to leave globals unchanged.
+        reducer: aggregation ``sum | mean | max | min`` used by the node and global blocks.
+        use_globals: whether the edge and node updates read the globals (needs ``graph.globals``).
+        edge_block_opt, node_block_opt, global_block_opt: extra keyword arguments of each block
+            (the ``use_*`` flags), overriding the defaults above.
+
+    ``forward(graph) -> graph`` with new ``edges``, ``nodes`` (and ``globals``).
+    """
+
+    def __init__(
+        self,
+        edge_model: Model,
+        node_model: Model,
+        global_model: Optional[Model] = None,
+        reducer: str = "mean",
+        use_globals: bool = False,
+        edge_block_opt: Optional[Mapping[str, Any]] = None,
+        node_block_opt: Optional[Mapping[str, Any]] = None,
+        global_block_opt: Optional[Mapping[str, Any]] = None,
+    ) -> None:
+        super().__init__()
+        self.edge_block = EdgeBlock(edge_model, **{"use_globals": use_globals, **(edge_block_opt or {})})
+        self.node_block = NodeBlock(
+            node_model, **{"use_globals": use_globals, "reducer": reducer, **(node_block_opt or {})}
+        )
+        self.global_block = (
+            None
+            if global_model is None
+            else GlobalBlock(global_model, **{"use_globals": use_globals, "reducer": reducer, **(global_block_opt or {})})
+        )
+
+    def forward(self, graph: GraphsTuple) -> GraphsTuple:
+        graph = self.node_block(self.edge_block(graph))
+        return graph if self.global_block is None else self.global_block(graph)
+
+
+class GraphIndependent(nn.Module):
+    """Apply a model to each field independently: ``edges -> edge_model(edges)`` and so on.
+
+    A ``None`` model leaves its field unchanged. Shapes: ``[E, Fe] -> [E, Fe']``,
+    ``[N, Fn] -> [N, Fn']``, ``[G, Fg] -> [G, Fg']``; a field that is ``None`` stays ``None``.
+    """
+
+    def __init__(
+        self,
+        edge_model: Optional[Model] = None,
+        node_model: Optional[Model] = None,
+        global_model: Optional[Model] = None,
+    ) -> None:
+        super().__init__()
+        self.edge_model = edge_model
+        self.node_model = node_model
+        self.global_model = global_model
+
+    def forward(self, graph: GraphsTuple) -> GraphsTuple:
+        fields = {}
+        for name, model in (("edges", self.edge_model), ("nodes", self.node_model), ("globals", self.global_model)):
+            value = getattr(graph, name)
+            if model is not None and value is not None:
+                fields[name] = model(value)
+        return graph.replace(**fields)
+
+
+def _add_if_same_shape(new: Optional[Tensor], old: Optional[Tensor]) -> Optional[Tensor]:
+    if new is not None and old is not None and new.shape == old.shape:
+        return new + old
+    return new
+
+
+def residual_add(out: AnyGraph, inp: AnyGraph) -> AnyGraph:
+    """``out`` with ``inp`` added to every feature tensor whose shape matches (per type if hetero)."""
+    if isinstance(out, HeteroGraphsTuple):
+        assert isinstance(inp, HeteroGraphsTuple)
+        return out.replace(
+            nodes={t: _add_if_same_shape(v, inp.nodes.get(t)) for t, v in out.nodes.items()},
+            edges={et: _add_if_same_shape(v, inp.edges.get(et)) for et, v in out.edges.items()},
+            globals=_add_if_same_shape(out.globals, inp.globals),
+        )
+    return out.replace(
+        nodes=_add_if_same_shape(out.nodes, inp.nodes),
+        edges=_add_if_same_shape(out.edges, inp.edges),
+        globals=_add_if_same_shape(out.globals, inp.globals),
+    )
+
+
+class Stack(nn.Module):
+    """Run blocks hop after hop: ``graph -> block_1 -> block_2 -> ... -> graph``.
+
+    Build it from a list of blocks (each its own weights), or from a factory:
+    ``Stack.from_factory(make_block, num_hops, shared=False)`` calls ``make_block()`` once per
+    hop (``shared=False``) or once for all hops (``shared=True``: the same weights every hop).
+
+    Args:
+        blocks: the modules of the hops, each ``graph -> graph``.
+        num_hops: with a single block, how many times to apply it (shared weights).
+        residual: add each hop's input to its output for every feature whose shape matches.
+    """
+
+    def __init__(self, blocks: Sequence[nn.Module], num_hops: Optional[int] = None, residual: bool = True) -> None:
+        super().__init__()
+        blocks = list(blocks)
+        if num_hops is None:
+            num_hops = len(blocks)
+        elif len(blocks) == 1:
+            pass  # one block applied num_hops times
+        elif len(blocks) != num_hops:
+            raise ValueError(f"num_hops: expected {len(blocks)} (the number of blocks) or a single block, got {num_hops}")
+        if num_hops < 0:
+            raise ValueError(f"num_hops: expected >= 0, got {num_hops}")
+        self.blocks = nn.ModuleList(blocks)
+        self.num_hops = num_hops
+        self.residual = residual
+
+    @classmethod
+    def from_factory(
+        cls, make_block: Callable[[], nn.Module], num_hops: int, shared: bool = False, residual: bool = True
+    ) -> "Stack":
+        """A stack of ``num_hops`` hops from ``make_block()``: new weights per hop unless ``shared``."""
+        if num_hops < 0:
+            raise ValueError(f"num_hops: expected >= 0, got {num_hops}")
+        if shared:
+            return cls([make_block()] if num_hops else [], num_hops=num_hops, residual=residual)
+        return cls([make_block() for _ in range(num_hops)], residual=residual)
+
+    @property
+    def shared(self) -> bool:
+        return len(self.blocks) == 1 and self.num_hops > 1
+
+    def forward(self, graph: AnyGraph) -> AnyGraph:
+        for hop in range(self.num_hops):
+            block = self.blocks[0] if len(self.blocks) == 1 else self.blocks[hop]
+            out = block(graph)
+            graph = residual_add(out, graph) if self.residual else out
+        return graph

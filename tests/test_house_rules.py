@@ -1,0 +1,121 @@
+"""House rules: package boundaries and the CI/README contract.
+
+- ``swarm`` and ``ppo`` use only names that ``graphblocks/__init__.py`` exports;
+  ``ppo`` uses only names that ``swarm/__init__.py`` exports; ``graphblocks`` imports neither.
+- ``.ci/run`` calls exactly the README's test command.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def python_files(package: str) -> list[Path]:
+    return sorted((ROOT / package).rglob("*.py"))
+
+
+def public_names(package: str) -> set[str]:
+    return set(importlib.import_module(package).__all__)
+
+
+def require_package(package: str) -> None:
+    if not (ROOT / package / "__init__.py").is_file():
+        pytest.skip(f"{package}/ does not exist yet")
+
+
+def violations(path: Path, package: str, allowed: set[str]) -> list[str]:
+    """Every use of ``package`` in ``path`` that reaches past its ``__all__``."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    aliases: set[str] = set()
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name == package:
+                    aliases.add(a.asname or a.name)
+                elif a.name.startswith(package + "."):
+                    found.append(f"{path.relative_to(ROOT)}:{node.lineno}: import {a.name}")
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            if node.module.startswith(package + "."):
+                found.append(f"{path.relative_to(ROOT)}:{node.lineno}: from {node.module} import ...")
+            elif node.module == package:
+                for a in node.names:
+                    if a.name not in allowed:
+                        found.append(f"{path.relative_to(ROOT)}:{node.lineno}: {a.name} is not in {package}.__all__")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+            if node.attr not in allowed:
+                found.append(f"{path.relative_to(ROOT)}:{node.lineno}: {node.value.id}.{node.attr} is not in {package}.__all__")
+    return found
+
+
+@pytest.mark.parametrize("user", ["swarm", "ppo"])
+def test_users_of_graphblocks_stay_on_its_public_api(user: str) -> None:
+    require_package(user)
+    allowed = public_names("graphblocks")
+    bad = [v for f in python_files(user) for v in violations(f, "graphblocks", allowed)]
+    assert not bad, "\n".join(bad)
+
+
+def test_ppo_uses_only_the_public_api_of_swarm() -> None:
+    require_package("ppo")
+    require_package("swarm")
+    allowed = public_names("swarm")
+    bad = [v for f in python_files("ppo") for v in violations(f, "swarm", allowed)]
+    assert not bad, "\n".join(bad)
+
+
+def imported_modules(path: Path) -> list[tuple[int, str]]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.append((node.lineno, node.module))
+    return out
+
+
+@pytest.mark.parametrize("other", ["swarm", "ppo"])
+def test_graphblocks_imports_neither_swarm_nor_ppo(other: str) -> None:
+    bad = [
+        f"{f.relative_to(ROOT)}:{line}: imports {name}"
+        for f in python_files("graphblocks")
+        for line, name in imported_modules(f)
+        if name == other or name.startswith(other + ".")
+    ]
+    assert not bad, "\n".join(bad)
+
+
+def test_checker_catches_a_private_import(tmp_path: Path) -> None:
+    # The checker itself must be able to fail.
+    f = ROOT / "tests" / "_tmp_rule_probe.py"
+    f.write_text("import graphblocks as gb\nfrom graphblocks.graphs import GraphsTuple\nfrom graphblocks import _private\ngb.secret\n")
+    try:
+        bad = violations(f, "graphblocks", public_names("graphblocks"))
+    finally:
+        f.unlink()
+    assert len(bad) == 3, bad
+
+
+def test_every_exported_name_exists() -> None:
+    for package in ("graphblocks", "swarm", "ppo"):
+        if not (ROOT / package / "__init__.py").is_file():
+            continue
+        module = importlib.import_module(package)
+        for name in getattr(module, "__all__", []):
+            assert hasattr(module, name), f"{package}.__all__ names {name!r}, which the package does not define"
+
+
+def test_ci_runs_the_readme_test_command() -> None:
+    ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()
+    command = ci[-1].strip()
+    assert "pytest" in command, f"the last line of .ci/run should be the test command, got {command!r}"
+    readme = (ROOT / "README.md").read_text()
+    assert command in readme, f"README.md does not show the test command that CI runs: {command!r}"
