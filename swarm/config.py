@@ -1,0 +1,283 @@
+"""Configuration classes (attrs, frozen, keyword-only), one per task.
+
+``swarm.make(name, num_envs, num_agents, **options)`` builds the config class of ``name`` from the
+options; every option is a field below. Unknown options and invalid values raise
+:class:`swarm.ConfigError` naming the option and listing the valid ones / the allowed values.
+
+Defaults
+========
+========================  ==============================  ====================================
+option                    rendezvous / dispersion         pursuit
+========================  ==============================  ====================================
+``world_size`` W          12.0 (thesis proof of concept)  100.0 (ma_envs)
+``max_steps``             24                              1024
+``torus``                 True                            True
+``max_speed``             W / 50 per step                 W / 100 per step (ma_envs: 1 unit)
+``velocity_coef``         0.1                             0.1 (single evader), 0.01 (multi)
+``culling``               None (everyone sees everyone)   None
+========================  ==============================  ====================================
+
+Why ``max_speed = W / 50`` for rendezvous: on the circle start (diameter W/2) an agent is W/4 from
+the centre, 12.5 steps at full speed, so the swarm can meet well within the 24 steps of the thesis'
+proof of concept (random starts on a torus need at most about 18 steps: the farthest pair is
+``W / sqrt(2)`` apart). Pursuit keeps ma_envs' ratio of agent step to catch radius (1 : 1).
+
+Why ``velocity_coef = 0.1`` rather than the thesis' implicit 1: the velocity penalty uses the
+normalized action (``|a|^2 <= 2``); with coefficient 1, moving to the centre at full speed costs
+12.5 while the distance penalty it saves over 24 steps is only about 5.6, so standing (nearly) still
+would be optimal and the proof of concept could not "meet". At 0.1 meeting at full speed is optimal.
+Pass ``velocity_coef=1.0`` for the literal thesis formula.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Optional
+
+import attrs
+import torch
+
+from .culling import RADIUS_METHODS
+from .errors import ConfigError
+
+__all__ = [
+    "DISPERSION_FUNCTIONS",
+    "DispersionConfig",
+    "EVADER_POLICIES",
+    "PURSUIT_DISTANCES",
+    "PursuitConfig",
+    "RendezvousConfig",
+    "START_MODES",
+    "SwarmConfig",
+]
+
+START_MODES = ("random", "circle")
+CULLINGS = (None, "radius", "knn")
+DISPERSION_FUNCTIONS = ("x", "x^2", "sqrt", "min", "max")
+_DISPERSION_ALIASES = {"mean": "x", "linear": "x", "x2": "x^2", "square": "x^2", "sq": "x^2"}
+EVADER_POLICIES = ("linear", "voronoi")
+PURSUIT_DISTANCES = ("min", "mean")
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+@attrs.frozen(kw_only=True)
+class SwarmConfig:
+    """Options shared by all tasks (see the module docstring for the defaults).
+
+    - ``num_envs`` B (worlds stepped together), ``num_agents`` N.
+    - ``world_size`` W (side of the square world), ``torus`` (wrap + minimum image) or bordered (clip).
+    - ``max_steps``: episode length limit (``truncated``).
+    - ``max_speed``: world units per step at ``|a_x| = 1``; ``None``: the task's fraction of W.
+    - ``spawn_margin``: random starts are uniform in ``[m W, (1 - m) W]^2`` (ma_envs: 0.05).
+    - ``culling``: ``None`` | ``"radius"`` (needs ``radius`` in world units) | ``"knn"`` (needs ``k``).
+    - ``radius_method``: ``"auto"`` | ``"dense"`` | ``"cells"``; ``cell_min_agents``: N from which
+      ``"auto"`` uses the cell list.
+    - ``obs_positions``: add the own position / W (2 columns) to node features (off: it trivializes tasks).
+    - ``obs_velocity``: add the own last velocity / max_speed (2 columns; evaders: / the agents' max_speed).
+    - ``velocity_coef``, ``distance_coef``: weights of the penalty terms (``None``: task default).
+    - ``device``, ``dtype`` (``"float32"`` | ``"float64"``), ``seed`` (seeds the env's generator; ``None``: random).
+    """
+
+    num_envs: int = 1
+    num_agents: int = 10
+    world_size: float = 12.0
+    torus: bool = True
+    max_steps: int = 24
+    max_speed: Optional[float] = None
+    spawn_margin: float = 0.05
+    culling: Optional[str] = None
+    radius: Optional[float] = None
+    k: Optional[int] = None
+    radius_method: str = "auto"
+    cell_min_agents: int = 256
+    obs_positions: bool = False
+    obs_velocity: bool = False
+    velocity_coef: Optional[float] = None
+    distance_coef: float = 1.0
+    device: str = "cpu"
+    dtype: str = "float32"
+    seed: Optional[int] = None
+
+    # fraction of W per step used when max_speed is None
+    default_speed_fraction = 1.0 / 50.0
+    min_agents = 2
+
+    def __attrs_post_init__(self) -> None:
+        self._check()
+
+    # ---- validation
+    def _check(self) -> None:
+        def need(cond: bool, field: str, expected: str) -> None:
+            if not cond:
+                raise ConfigError(f"{field}: expected {expected}, got {getattr(self, field)!r}")
+
+        need(_is_int(self.num_envs) and self.num_envs >= 1, "num_envs", "an int >= 1")
+        need(_is_int(self.num_agents) and self.num_agents >= self.min_agents, "num_agents",
+             f"an int >= {self.min_agents}")
+        need(_is_num(self.world_size) and self.world_size > 0, "world_size", "a finite number > 0")
+        need(isinstance(self.torus, bool), "torus", "a bool")
+        need(_is_int(self.max_steps) and self.max_steps >= 1, "max_steps", "an int >= 1")
+        need(self.max_speed is None or (_is_num(self.max_speed) and self.max_speed > 0), "max_speed",
+             "None or a finite number > 0 (world units per step)")
+        need(_is_num(self.spawn_margin) and 0 <= self.spawn_margin < 0.5, "spawn_margin", "a number in [0, 0.5)")
+        need(self.culling in CULLINGS, "culling", f"one of {CULLINGS}")
+        if self.culling == "radius":
+            need(_is_num(self.radius) and self.radius > 0, "radius",
+                 "a finite number > 0 (world units) when culling='radius'")
+        elif self.radius is not None:
+            raise ConfigError(f"radius: only used with culling='radius' (culling is {self.culling!r})")
+        if self.culling == "knn":
+            need(_is_int(self.k) and self.k >= 1, "k", "an int >= 1 when culling='knn'")
+        elif self.k is not None:
+            raise ConfigError(f"k: only used with culling='knn' (culling is {self.culling!r})")
+        need(self.radius_method in RADIUS_METHODS, "radius_method", f"one of {RADIUS_METHODS}")
+        need(_is_int(self.cell_min_agents) and self.cell_min_agents >= 1, "cell_min_agents", "an int >= 1")
+        need(isinstance(self.obs_positions, bool), "obs_positions", "a bool")
+        need(isinstance(self.obs_velocity, bool), "obs_velocity", "a bool")
+        need(self.velocity_coef is None or (_is_num(self.velocity_coef) and self.velocity_coef >= 0),
+             "velocity_coef", "None or a finite number >= 0")
+        need(_is_num(self.distance_coef) and self.distance_coef >= 0, "distance_coef", "a finite number >= 0")
+        need(self.dtype in DTYPES, "dtype", f"one of {tuple(DTYPES)}")
+        need(self.seed is None or _is_int(self.seed), "seed", "None or an int")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError):
+            raise ConfigError(f"device: expected a torch device string, got {self.device!r}") from None
+
+    # ---- resolved values
+    @property
+    def speed(self) -> float:
+        """Agent max speed in world units per step (``max_speed`` or the task default fraction of W)."""
+        return float(self.max_speed) if self.max_speed is not None else self.default_speed_fraction * self.world_size
+
+    @property
+    def velocity_weight(self) -> float:
+        """The velocity penalty coefficient in use."""
+        return 0.1 if self.velocity_coef is None else float(self.velocity_coef)
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return DTYPES[self.dtype]
+
+    @classmethod
+    def option_names(cls) -> list[str]:
+        """All option names accepted by this config (for error messages and docs)."""
+        return [a.name for a in attrs.fields(cls)]
+
+
+@attrs.frozen(kw_only=True)
+class RendezvousConfig(SwarmConfig):
+    """Rendezvous: the swarm should gather at one point (thesis 5.2.1).
+
+    ``success_distance``: ``None`` (default: episodes only end at ``max_steps``) or a distance in
+    units of W; the episode terminates when every pairwise distance is below it.
+    """
+
+    success_distance: Optional[float] = None
+
+    def _check(self) -> None:
+        super()._check()
+        if self.success_distance is not None and not (_is_num(self.success_distance) and self.success_distance > 0):
+            raise ConfigError(f"success_distance: expected None or a number > 0 (units of W), "
+                              f"got {self.success_distance!r}")
+
+
+def _canonical_dispersion(value: Any) -> Any:
+    return _DISPERSION_ALIASES.get(value, value) if isinstance(value, str) else value
+
+
+@attrs.frozen(kw_only=True)
+class DispersionConfig(SwarmConfig):
+    """Dispersion: the swarm should spread out (thesis 5.2.2).
+
+    ``dispersion_fn``: ``"x"`` | ``"x^2"`` | ``"sqrt"`` (mean over pairs of ``f(d_ij / W)``), ``"min"``
+    (mean over agents of the nearest-neighbour distance / W, the default) or ``"max"`` (mean over
+    agents of the farthest-agent distance / W). Aliases: ``"mean"``/``"linear"`` -> ``"x"``,
+    ``"x2"``/``"square"`` -> ``"x^2"``. See :mod:`swarm.rewards`.
+    """
+
+    dispersion_fn: str = attrs.field(default="min", converter=_canonical_dispersion)
+
+    def _check(self) -> None:
+        super()._check()
+        if self.dispersion_fn not in DISPERSION_FUNCTIONS:
+            raise ConfigError(f"dispersion_fn: expected one of {DISPERSION_FUNCTIONS} "
+                              f"(aliases {sorted(_DISPERSION_ALIASES)}), got {self.dispersion_fn!r}")
+
+
+@attrs.frozen(kw_only=True)
+class PursuitConfig(SwarmConfig):
+    """Pursuit of ``num_evaders`` evaders (thesis 5.2.3 single, 5.2.4 multi).
+
+    - ``num_evaders`` M: 1 = single-evader pursuit (a catch terminates the episode);
+      > 1 = multi-evader pursuit (reward counts catches, episodes end at ``max_steps``).
+    - ``evader_policy``: ``"voronoi"`` (default) or ``"linear"``; ``evader_speed_ratio``: evader
+      speed / agent max speed (default 2, as ma_envs; 0 makes a static evader).
+    - ``catch_radius`` (world units): ``None`` -> 0.01 W single, 0.02 W multi. A catch needs ``d < catch_radius``.
+    - ``distance_penalty``: single-evader ``d_p`` uses the ``"min"`` (default, thesis text and ma_envs)
+      or ``"mean"`` (thesis formula) agent-evader distance / W.
+    - ``respawn`` (multi): caught evaders respawn uniformly (default); if False they are removed from
+      play (no edges, no moves) and the episode terminates once all are caught.
+    - ``voronoi_grid`` G: the voronoi evader samples its cell on a G x G grid.
+    """
+
+    world_size: float = 100.0
+    max_steps: int = 1024
+    min_agents = 1
+    default_speed_fraction = 1.0 / 100.0
+
+    num_evaders: int = 1
+    evader_policy: str = "voronoi"
+    evader_speed_ratio: float = 2.0
+    catch_radius: Optional[float] = None
+    distance_penalty: str = "min"
+    respawn: bool = True
+    voronoi_grid: int = 32
+
+    def _check(self) -> None:
+        super()._check()
+
+        def need(cond: bool, field: str, expected: str) -> None:
+            if not cond:
+                raise ConfigError(f"{field}: expected {expected}, got {getattr(self, field)!r}")
+
+        need(_is_int(self.num_evaders) and self.num_evaders >= 1, "num_evaders", "an int >= 1")
+        need(self.evader_policy in EVADER_POLICIES, "evader_policy", f"one of {EVADER_POLICIES}")
+        need(_is_num(self.evader_speed_ratio) and self.evader_speed_ratio >= 0, "evader_speed_ratio",
+             "a finite number >= 0")
+        need(self.catch_radius is None or (_is_num(self.catch_radius) and self.catch_radius > 0), "catch_radius",
+             "None or a finite number > 0 (world units)")
+        need(self.distance_penalty in PURSUIT_DISTANCES, "distance_penalty", f"one of {PURSUIT_DISTANCES}")
+        need(isinstance(self.respawn, bool), "respawn", "a bool")
+        need(_is_int(self.voronoi_grid) and self.voronoi_grid >= 2, "voronoi_grid", "an int >= 2")
+
+    @property
+    def multi(self) -> bool:
+        """True for multi-evader pursuit (``num_evaders > 1``)."""
+        return self.num_evaders > 1
+
+    @property
+    def catch_distance(self) -> float:
+        """Catch radius in use, world units."""
+        if self.catch_radius is not None:
+            return float(self.catch_radius)
+        return (0.02 if self.multi else 0.01) * self.world_size
+
+    @property
+    def evader_speed(self) -> float:
+        """Evader speed in world units per step."""
+        return float(self.evader_speed_ratio) * self.speed
+
+    @property
+    def velocity_weight(self) -> float:
+        if self.velocity_coef is not None:
+            return float(self.velocity_coef)
+        return 0.01 if self.multi else 0.1

@@ -1,0 +1,295 @@
+"""The batched environment base class :class:`SwarmEnv`.
+
+One env object steps ``B = num_envs`` independent worlds of ``N = num_agents`` agents with tensor
+ops only (no Python loop over worlds or agents). State tensors:
+
+- ``positions [B, N, 2]`` agent positions (world units), ``velocities [B, N, 2]`` last clipped actions
+  (velocity / max speed), ``elapsed [B]`` int64 steps taken in the current episode.
+
+Dynamics ("direct"): ``p <- wrap(p + max_speed * clip(a, -1, 1))``; ``wrap`` is modulo W on a torus
+and a clip to ``[0, W]`` in a bordered world. Agents are collisionless points.
+
+Step and autoreset rule (gymnasium vector envs, "same-step" autoreset)
+=====================================================================
+``obs, reward, terminated, truncated, info = env.step(actions)``:
+
+1. actions ``[B, N, 2]`` are checked (shape, floating dtype, finite: else :class:`ActionError`) and clipped;
+2. the task moves its non-learning parts (pursuit: evaders move first, from the agents' last positions);
+3. agents move; the task computes ``reward [B]``, ``terminated [B]`` (task success) and its metrics;
+4. ``elapsed += 1``; ``truncated = (elapsed >= max_steps) & ~terminated`` (never both true);
+5. ``info["episode_return"]``, ``info["episode_length"]`` ``[B]``: return and length of the
+   episode so far, including this step (the final values for worlds that ended now);
+6. if some world ended (``done = terminated | truncated``): ``info["final_obs"]`` is the observation
+   of all B worlds *before* resetting, ``info["final_mask"] = done``; then every ended world is reset
+   (fresh start of the same ``start`` mode as the last :meth:`reset`, drawn from the env's generator);
+7. the returned ``obs`` is observed after the resets: rows of ended worlds already show the new episode.
+
+Rewards, ``terminated``, ``truncated`` and the metrics in ``info`` always describe the transition
+that just happened (the old episode for worlds that were reset).
+
+Seeding: the env owns a ``torch.Generator``; ``reset(seed=s)`` reseeds it, so the same seed and the
+same actions give the same trajectories (autoresets and evader randomness included).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional, Union
+
+import torch
+from torch import Tensor
+
+from graphblocks import GraphsTuple
+
+from .config import START_MODES, SwarmConfig
+from .culling import bipartite_edges, edge_features, full_edges, knn_edges, radius_edges
+from .errors import ActionError, ConfigError
+from .geometry import circle_positions, uniform_positions, wrap
+
+__all__ = ["EDGE_FEATURE_SIZE", "SwarmEnv"]
+
+EDGE_FEATURE_SIZE = 3  # (dx, dy, d) / W
+
+
+class SwarmEnv:
+    """Base class of the batched swarm environments (``B`` worlds x ``N`` agents).
+
+    Subclasses implement ``_task_reset(mask)``, ``_task_pre_move()``, ``_task_evaluate(actions)``
+    and ``_observe()``. Public attributes: ``config``, ``num_envs``, ``num_agents``,
+    ``action_size`` (2), ``max_steps``, ``world_size``, ``torus``, ``max_speed``, ``is_hetero``,
+    ``agent_type``, ``device``, ``dtype``, ``positions [B, N, 2]``, ``velocities [B, N, 2]``,
+    ``elapsed [B]``.
+    """
+
+    name: str = "swarm"
+    config_class: type = SwarmConfig
+    is_hetero: bool = False
+    agent_type: Optional[str] = None
+    action_size: int = 2
+
+    def __init__(self, config: Optional[SwarmConfig] = None, **options: Any) -> None:
+        if config is None:
+            from .registry import build_config
+
+            config = build_config(self.config_class, self.name, options)
+        elif options:
+            raise ConfigError(f"{type(self).__name__}: pass either a config or options, not both")
+        if not isinstance(config, self.config_class):
+            raise ConfigError(f"config: expected a {self.config_class.__name__}, got {type(config).__name__}")
+        self.config = config
+        self.num_envs: int = config.num_envs
+        self.num_agents: int = config.num_agents
+        self.world_size: float = float(config.world_size)
+        self.torus: bool = config.torus
+        self.max_steps: int = config.max_steps
+        self.max_speed: float = config.speed
+        self.device = torch.device(config.device)
+        self.dtype: torch.dtype = config.torch_dtype
+        self._generator = torch.Generator(device=self.device)
+        if config.seed is not None:
+            self._generator.manual_seed(config.seed)
+        else:
+            self._generator.seed()
+        B, N = self.num_envs, self.num_agents
+        self.positions: Tensor = torch.zeros(B, N, 2, device=self.device, dtype=self.dtype)
+        self.velocities: Tensor = torch.zeros_like(self.positions)
+        self.elapsed: Tensor = torch.zeros(B, dtype=torch.int64, device=self.device)
+        self._return = torch.zeros(B, device=self.device, dtype=self.dtype)
+        self._start = "random"
+        self._ready = False
+        self._full_edges_cache: Optional[tuple[Tensor, Tensor, Tensor]] = None
+        self._n_agent_nodes = torch.full((B,), N, dtype=torch.int64, device=self.device)
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def node_feature_size(self) -> int:
+        """Columns of the agent node features: 1 (+2 with ``obs_positions``) (+2 with ``obs_velocity``)."""
+        return 1 + 2 * int(self.config.obs_positions) + 2 * int(self.config.obs_velocity)
+
+    @property
+    def edge_feature_size(self) -> int:
+        """Columns of every edge type's features: 3, ``(dx, dy, d) / W``."""
+        return EDGE_FEATURE_SIZE
+
+    @property
+    def generator(self) -> torch.Generator:
+        """The env's random generator (reseeded by ``reset(seed=...)``)."""
+        return self._generator
+
+    def reset(self, seed: Optional[int] = None, start: str = "random") -> Union[GraphsTuple, Any]:
+        """Reset all B worlds and return the observation graph of B graphs.
+
+        ``seed``: reseed the env's generator (``None``: continue its stream). ``start``:
+        ``"random"`` (uniform in ``[m W, (1-m) W]^2``, ``m = spawn_margin``) or ``"circle"`` (agents
+        evenly spaced on a circle of diameter W/2 centred in the world, agent ``i`` at angle
+        ``2 pi i / N``; deterministic). Later autoresets use the same ``start`` mode.
+        """
+        if start not in START_MODES:
+            raise ConfigError(f"start: expected one of {START_MODES}, got {start!r}")
+        if seed is not None:
+            if not (isinstance(seed, int) and not isinstance(seed, bool)):
+                raise ConfigError(f"seed: expected None or an int, got {seed!r}")
+            self._generator.manual_seed(seed)
+        self._start = start
+        self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        self._ready = True
+        return self._observe()
+
+    def step(self, actions: Tensor) -> tuple[Any, Tensor, Tensor, Tensor, dict[str, Any]]:
+        """Advance all worlds one step (see the module docstring for the order and the autoreset rule).
+
+        ``actions [B, N, 2]`` float in ``[-1, 1]`` (clipped). Returns ``obs`` (B graphs),
+        ``reward [B]``, ``terminated [B]`` bool, ``truncated [B]`` bool and ``info`` (``[B]`` tensors,
+        plus ``final_obs``/``final_mask`` when a world ended).
+        """
+        if not self._ready:
+            raise RuntimeError(f"{type(self).__name__}.step called before reset()")
+        a = self._check_actions(actions)
+        self._task_pre_move()
+        self.positions = wrap(self.positions + self.max_speed * a, self.world_size, self.torus)
+        self.velocities = a
+        reward, terminated, info = self._task_evaluate(a)
+        self.elapsed = self.elapsed + 1
+        truncated = (self.elapsed >= self.max_steps) & ~terminated
+        self._return = self._return + reward
+        info["episode_return"] = self._return.clone()
+        info["episode_length"] = self.elapsed.clone()
+        done = terminated | truncated
+        if bool(done.any()):
+            info["final_obs"] = self._observe()
+            info["final_mask"] = done
+            self._reset_worlds(done)
+        return self._observe(), reward, terminated, truncated, info
+
+    def observe(self) -> Any:
+        """The observation graph of the current state (B graphs), without stepping."""
+        return self._observe()
+
+    def set_state(self, positions: Optional[Tensor] = None, velocities: Optional[Tensor] = None,
+                  elapsed: Optional[Tensor] = None, **task_state: Tensor) -> None:
+        """Overwrite the state (hand-built states for tests and scripted evaluation).
+
+        ``positions [B, N, 2]`` (wrapped/clipped into the world), ``velocities [B, N, 2]``,
+        ``elapsed [B]``; tasks accept more (pursuit: ``evader_positions [B, M, 2]``, ...).
+        Marks the env ready to step.
+        """
+        B, N = self.num_envs, self.num_agents
+        if positions is not None:
+            self.positions = wrap(self._state_tensor("positions", positions, (B, N, 2)), self.world_size, self.torus)
+        if velocities is not None:
+            self.velocities = self._state_tensor("velocities", velocities, (B, N, 2))
+        if elapsed is not None:
+            e = torch.as_tensor(elapsed, device=self.device)
+            if e.shape != (B,):
+                raise ConfigError(f"elapsed: expected shape {(B,)}, got {tuple(e.shape)}")
+            self.elapsed = e.to(torch.int64)
+        self._set_task_state(**task_state)
+        self._ready = True
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(num_envs={self.num_envs}, num_agents={self.num_agents}, "
+                f"world_size={self.world_size}, torus={self.torus}, max_steps={self.max_steps})")
+
+    # ------------------------------------------------------------------ helpers for subclasses
+    def _state_tensor(self, field: str, value: Any, shape: tuple[int, ...]) -> Tensor:
+        t = torch.as_tensor(value, device=self.device, dtype=self.dtype)
+        if tuple(t.shape) != shape:
+            raise ConfigError(f"{field}: expected shape {shape}, got {tuple(t.shape)}")
+        if not bool(torch.isfinite(t).all()):
+            raise ConfigError(f"{field}: expected finite values")
+        return t.clone()
+
+    def _check_actions(self, actions: Any) -> Tensor:
+        B, N = self.num_envs, self.num_agents
+        if not isinstance(actions, Tensor):
+            try:
+                actions = torch.as_tensor(actions)
+            except (TypeError, ValueError, RuntimeError):
+                raise ActionError(f"actions: expected a float tensor of shape [B, N, 2] = {[B, N, 2]}, "
+                                  f"got {type(actions).__name__}") from None
+        if tuple(actions.shape) != (B, N, 2):
+            raise ActionError(f"actions: expected shape [num_envs, num_agents, 2] = {[B, N, 2]}, "
+                              f"got {list(actions.shape)}")
+        if not actions.is_floating_point():
+            raise ActionError(f"actions: expected a floating point dtype, got {actions.dtype}")
+        actions = actions.to(device=self.device, dtype=self.dtype)
+        finite = torch.isfinite(actions)
+        if not bool(finite.all()):
+            where = (~finite).nonzero()[0].tolist()
+            raise ActionError(f"actions: expected finite values, got {actions[tuple(where)].item()} "
+                              f"(NaN or inf) at [world, agent, axis] = {where}")
+        return actions.clamp(-1.0, 1.0)
+
+    def _start_positions(self, num: int, shape_b: int) -> Tensor:
+        """``[B, num, 2]`` start positions for the current start mode."""
+        if self._start == "circle":
+            pts = circle_positions(num, self.world_size, 0.5 * self.world_size, self.device, self.dtype)
+            return pts.expand(shape_b, num, 2).clone()
+        return uniform_positions((shape_b, num), self.world_size, self.config.spawn_margin,
+                                 self._generator, self.device, self.dtype)
+
+    def _reset_worlds(self, mask: Tensor) -> None:
+        """Reset the worlds where ``mask [B]`` is True (fresh draws for all B, kept where masked)."""
+        m = mask[:, None, None]
+        new = self._start_positions(self.num_agents, self.num_envs)
+        self.positions = torch.where(m, new, self.positions)
+        self.velocities = torch.where(m, torch.zeros_like(self.velocities), self.velocities)
+        self.elapsed = torch.where(mask, torch.zeros_like(self.elapsed), self.elapsed)
+        self._return = torch.where(mask, torch.zeros_like(self._return), self._return)
+        self._task_reset(mask)
+
+    def _agent_nodes(self) -> Tensor:
+        """``[B N, F]`` agent node features: 1, [position / W], [velocity / max speed]."""
+        B, N = self.num_envs, self.num_agents
+        cols = [torch.ones(B * N, 1, device=self.device, dtype=self.dtype)]
+        if self.config.obs_positions:
+            cols.append(self.positions.reshape(B * N, 2) / self.world_size)
+        if self.config.obs_velocity:
+            cols.append(self.velocities.reshape(B * N, 2))
+        return torch.cat(cols, dim=1)
+
+    def _agent_edges(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Agent -> agent edges by the configured culling: ``senders, receivers [E]``, ``n_edge [B]``, features ``[E, 3]``."""
+        cfg = self.config
+        if cfg.culling is None:
+            if self._full_edges_cache is None:
+                self._full_edges_cache = full_edges(self.num_envs, self.num_agents, self.device)
+            s, r, n = self._full_edges_cache
+        elif cfg.culling == "radius":
+            s, r, n = radius_edges(self.positions, cfg.radius, self.world_size, self.torus,
+                                   cfg.radius_method, cfg.cell_min_agents)
+        else:
+            s, r, n = knn_edges(self.positions, cfg.k, self.world_size, self.torus)
+        flat = self.positions.reshape(-1, 2)
+        return s, r, n, edge_features(flat, flat, s, r, self.world_size, self.torus)
+
+    def _bipartite(self, src_positions: Tensor, src_active: Optional[Tensor] = None):
+        """Source -> agent edges by the configured culling, with features ``[E, 3]``."""
+        cfg = self.config
+        s, r, n = bipartite_edges(src_positions, self.positions, cfg.culling, self.world_size, self.torus,
+                                  radius=cfg.radius, k=cfg.k, src_active=src_active)
+        f = edge_features(src_positions.reshape(-1, 2), self.positions.reshape(-1, 2), s, r,
+                          self.world_size, self.torus)
+        return s, r, n, f
+
+    def _homogeneous_observation(self) -> GraphsTuple:
+        s, r, n, f = self._agent_edges()
+        return GraphsTuple(nodes=self._agent_nodes(), edges=f, senders=s, receivers=r, globals=None,
+                           n_node=self._n_agent_nodes, n_edge=n)
+
+    # ------------------------------------------------------------------ task hooks
+    def _task_reset(self, mask: Tensor) -> None:
+        """Reset task state of the worlds in ``mask [B]`` (positions are already reset)."""
+
+    def _task_pre_move(self) -> None:
+        """Move non-learning parts before the agents move (pursuit: evaders)."""
+
+    def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
+        """``reward [B]``, ``terminated [B]`` and the info metrics after the agents moved."""
+        raise NotImplementedError
+
+    def _set_task_state(self, **task_state: Tensor) -> None:
+        if task_state:
+            raise ConfigError(f"set_state: unknown state field(s) {sorted(task_state)} for {self.name}")
+
+    def _observe(self) -> Any:
+        return self._homogeneous_observation()

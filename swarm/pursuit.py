@@ -1,0 +1,235 @@
+"""Pursuit (thesis 5.2.3 single evader, 5.2.4 multi evader): heterogeneous observation graphs.
+
+State: agents as in :class:`swarm.env.SwarmEnv`, plus ``evader_positions [B, M, 2]``,
+``evader_headings [B, M, 2]`` (linear policy), ``evader_velocities [B, M, 2]`` (last displacement /
+the agents' max speed) and ``evader_active [B, M]`` bool.
+
+Step order (as ma_envs): evaders move first, from the agents' positions of the last step, at
+``evader_speed_ratio * max_speed`` (default 2x, always full speed, see :mod:`swarm.evaders`); then the
+agents move; then catches are checked on the new positions: evader ``m`` is caught when an agent is at
+``d < catch_radius`` (default 1 % of W single, 2 % multi).
+
+- Single evader (``num_evaders = 1``): a catch ``terminated`` the episode.
+  ``reward = -(c_v v_p + c_d d_p)``, ``d_p = min_i d_i / W`` (``distance_penalty="min"``, default: the
+  thesis text and ma_envs) or ``mean_i d_i / W`` (``"mean"``: the thesis formula).
+- Multi evader (``num_evaders > 1``): ``reward = catches - c_v v_p`` (catches: evaders caught this
+  step). Caught evaders respawn uniformly in ``[m W, (1-m) W]^2`` with a new heading (``respawn=True``,
+  default) and the episode ends only at ``max_steps``; with ``respawn=False`` a caught evader leaves
+  play (it stops, loses its edges, cannot be caught again) and the episode terminates once all are caught.
+
+Observation: one :class:`graphblocks.HeteroGraphsTuple` of B graphs with node types ``"agent"``
+(``[B N, F]``: 1, [position / W], [velocity / max speed]) and ``"evader"`` (``[B M, F]``, the same
+columns; velocity / the agents' max speed, so a 2x evader at full speed has norm 2), and edge types
+``EdgeType("agent", "agent")`` (culled as in rendezvous) and ``EdgeType("evader", "agent")`` (an agent
+receives from the evaders it observes: all; within ``radius`` (``d < r``); or its ``min(k, M)``
+nearest evaders for kNN, chosen among the evaders only). Edge features ``(p_sender - p_receiver) / W``
+(minimum image) and distance / W. Inactive evaders (``respawn=False``) have no edges.
+
+Start: ``"random"``: evaders uniform like the agents, random headings; ``"circle"``: a single evader at
+the centre, several evenly on a circle of diameter W/4 (evader ``m`` at angle ``pi / M + 2 pi m / M``),
+heading at angle ``pi / 4 + 2 pi m / M``: all fixed.
+
+Info metrics ``[B]``: ``min_evader_distance`` (min over agents and active evaders, units of W; NaN
+when no evader is active), ``mean_evader_distance`` (mean over agents and active evaders, units of W),
+``caught`` (int64, evaders caught this step), ``episode_catches`` (int64, this episode so far, this
+step included), ``velocity_penalty``, ``distance_penalty`` (single evader).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from graphblocks import EdgeType, HeteroGraphsTuple
+
+from .config import PursuitConfig
+from .env import SwarmEnv
+from .evaders import linear_step, voronoi_directions, voronoi_grid
+from .errors import ConfigError
+from .geometry import circle_positions, minimum_image, uniform_positions, wrap
+from .rewards import evader_distances, velocity_penalty
+
+__all__ = ["AGENT", "AGENT_TO_AGENT", "EVADER", "EVADER_TO_AGENT", "PursuitEnv"]
+
+AGENT = "agent"
+EVADER = "evader"
+AGENT_TO_AGENT = EdgeType(AGENT, AGENT)
+EVADER_TO_AGENT = EdgeType(EVADER, AGENT)
+
+
+class PursuitEnv(SwarmEnv):
+    """Pursuit of ``M = num_evaders`` scripted evaders by N agents; observation ``HeteroGraphsTuple``.
+
+    Extra attributes: ``num_evaders``, ``evader_speed``, ``catch_radius`` (world units), ``multi``,
+    ``evader_positions [B, M, 2]``, ``evader_headings [B, M, 2]``, ``evader_velocities [B, M, 2]``,
+    ``evader_active [B, M]``.
+    """
+
+    name = "pursuit"
+    config_class = PursuitConfig
+    is_hetero = True
+    agent_type = AGENT
+
+    def __init__(self, config: PursuitConfig | None = None, **options: Any) -> None:
+        super().__init__(config, **options)
+        cfg = self.config
+        B, M = self.num_envs, cfg.num_evaders
+        self.num_evaders: int = M
+        self.multi: bool = cfg.multi
+        self.evader_speed: float = cfg.evader_speed
+        self.catch_radius: float = cfg.catch_distance
+        self.evader_positions = torch.zeros(B, M, 2, device=self.device, dtype=self.dtype)
+        self.evader_headings = torch.zeros_like(self.evader_positions)
+        self.evader_headings[..., 0] = 1.0
+        self.evader_velocities = torch.zeros_like(self.evader_positions)
+        self.evader_active = torch.ones(B, M, dtype=torch.bool, device=self.device)
+        self._catches = torch.zeros(B, dtype=torch.int64, device=self.device)
+        self._grid_axis = voronoi_grid(cfg.voronoi_grid, self.world_size, self.device, self.dtype)
+        self._n_evader_nodes = torch.full((B,), M, dtype=torch.int64, device=self.device)
+
+    @property
+    def node_feature_sizes(self) -> dict[str, int]:
+        """Columns of the node features per node type (the same for agents and evaders)."""
+        return {AGENT: self.node_feature_size, EVADER: self.node_feature_size}
+
+    @property
+    def edge_feature_sizes(self) -> dict[EdgeType, int]:
+        """Columns of the edge features per edge type (3 each)."""
+        return {AGENT_TO_AGENT: self.edge_feature_size, EVADER_TO_AGENT: self.edge_feature_size}
+
+    # ------------------------------------------------------------------ evaders
+    def _random_headings(self, shape: tuple[int, int]) -> Tensor:
+        angle = 2.0 * math.pi * torch.rand(*shape, generator=self._generator, device=self.device, dtype=self.dtype)
+        return torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1)
+
+    def _spawn(self) -> tuple[Tensor, Tensor]:
+        """Fresh evader positions and headings ``[B, M, 2]`` (random draws for all worlds)."""
+        B, M = self.num_envs, self.num_evaders
+        pos = uniform_positions((B, M), self.world_size, self.config.spawn_margin, self._generator,
+                                self.device, self.dtype)
+        return pos, self._random_headings((B, M))
+
+    def _task_reset(self, mask: Tensor) -> None:
+        B, M = self.num_envs, self.num_evaders
+        if self._start == "circle":
+            if M == 1:
+                pos = torch.full((1, 2), 0.5 * self.world_size, device=self.device, dtype=self.dtype)
+            else:
+                pos = circle_positions(M, self.world_size, 0.25 * self.world_size, self.device, self.dtype,
+                                       angle_offset=math.pi / M)
+            angle = math.pi / 4 + 2.0 * math.pi * torch.arange(M, device=self.device, dtype=self.dtype) / M
+            head = torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1)
+            pos, head = pos.expand(B, M, 2), head.expand(B, M, 2)
+        else:
+            pos, head = self._spawn()
+        m = mask[:, None, None]
+        self.evader_positions = torch.where(m, pos, self.evader_positions)
+        self.evader_headings = torch.where(m, head, self.evader_headings)
+        self.evader_velocities = torch.where(m, torch.zeros_like(self.evader_velocities), self.evader_velocities)
+        self.evader_active = torch.where(mask[:, None], torch.ones_like(self.evader_active), self.evader_active)
+        self._catches = torch.where(mask, torch.zeros_like(self._catches), self._catches)
+
+    def _task_pre_move(self) -> None:
+        cfg = self.config
+        old = self.evader_positions
+        if self.evader_speed == 0:
+            self.evader_velocities = torch.zeros_like(old)
+            return
+        if cfg.evader_policy == "linear":
+            new, head = linear_step(old, self.evader_headings, self.evader_speed, self.world_size, self.torus)
+        else:
+            offset = voronoi_directions(old, self.positions, self.world_size, self.torus, axis=self._grid_axis)
+            length = offset.norm(dim=-1, keepdim=True)
+            step = offset * (torch.clamp(length, max=self.evader_speed) / length.clamp(min=1e-12))
+            new = wrap(old + step, self.world_size, self.torus)
+            head = torch.where(length > 0, offset / length.clamp(min=1e-12), self.evader_headings)
+        active = self.evader_active[..., None]
+        new = torch.where(active, new, old)
+        self.evader_headings = torch.where(active, head, self.evader_headings)
+        disp = torch.where(active, new - old, torch.zeros_like(old))
+        disp = minimum_image(disp, self.world_size, self.torus)
+        self.evader_velocities = disp / self.max_speed
+        self.evader_positions = new
+
+    def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
+        cfg = self.config
+        d = evader_distances(self.positions, self.evader_positions, self.world_size, self.torus)  # [B, N, M]
+        active = self.evader_active  # [B, M]
+        d_active = d.masked_fill(~active[:, None, :], float("inf"))
+        closest = d_active.amin(dim=1)  # [B, M] nearest agent per evader
+        caught = active & (closest < self.catch_radius)  # [B, M]
+        n_caught = caught.sum(-1)
+        vp = velocity_penalty(actions)
+        any_active = active.any(-1)
+        min_d = torch.where(any_active, closest.amin(-1) / self.world_size,
+                            torch.full_like(vp, float("nan")))
+        n_active = (active.sum(-1) * self.num_agents).clamp(min=1)
+        mean_d = torch.where(any_active, (d * active[:, None, :]).sum(dim=(1, 2)) / n_active / self.world_size,
+                             torch.full_like(vp, float("nan")))
+        info: dict[str, Any] = {"min_evader_distance": min_d, "mean_evader_distance": mean_d,
+                                "caught": n_caught, "velocity_penalty": vp}
+        if not self.multi:
+            dp = min_d if cfg.distance_penalty == "min" else mean_d
+            reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
+            terminated = n_caught > 0
+            info["distance_penalty"] = dp
+        else:
+            reward = n_caught.to(self.dtype) - cfg.velocity_weight * vp
+            if cfg.respawn:
+                pos, head = self._spawn()
+                c = caught[..., None]
+                self.evader_positions = torch.where(c, pos, self.evader_positions)
+                self.evader_headings = torch.where(c, head, self.evader_headings)
+                self.evader_velocities = torch.where(c, torch.zeros_like(self.evader_velocities),
+                                                     self.evader_velocities)
+                terminated = torch.zeros_like(any_active)
+            else:
+                self.evader_active = active & ~caught
+                terminated = ~self.evader_active.any(-1)
+        self._catches = self._catches + n_caught
+        info["episode_catches"] = self._catches.clone()
+        return reward, terminated, info
+
+    def _set_task_state(self, evader_positions: Tensor | None = None, evader_headings: Tensor | None = None,
+                        evader_active: Tensor | None = None, **rest: Tensor) -> None:
+        """Pursuit state: ``evader_positions [B, M, 2]``, ``evader_headings [B, M, 2]``, ``evader_active [B, M]``."""
+        super()._set_task_state(**rest)
+        B, M = self.num_envs, self.num_evaders
+        if evader_positions is not None:
+            self.evader_positions = wrap(self._state_tensor("evader_positions", evader_positions, (B, M, 2)),
+                                         self.world_size, self.torus)
+        if evader_headings is not None:
+            h = self._state_tensor("evader_headings", evader_headings, (B, M, 2))
+            self.evader_headings = h / h.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        if evader_active is not None:
+            a = torch.as_tensor(evader_active, device=self.device)
+            if a.shape != (B, M) or a.dtype != torch.bool:
+                raise ConfigError(f"evader_active: expected a bool tensor of shape {(B, M)}, "
+                                  f"got {a.dtype} {tuple(a.shape)}")
+            self.evader_active = a.clone()
+
+    # ------------------------------------------------------------------ observation
+    def _evader_nodes(self) -> Tensor:
+        B, M = self.num_envs, self.num_evaders
+        cols = [torch.ones(B * M, 1, device=self.device, dtype=self.dtype)]
+        if self.config.obs_positions:
+            cols.append(self.evader_positions.reshape(B * M, 2) / self.world_size)
+        if self.config.obs_velocity:
+            cols.append(self.evader_velocities.reshape(B * M, 2))
+        return torch.cat(cols, dim=1)
+
+    def _observe(self) -> HeteroGraphsTuple:
+        s, r, n, f = self._agent_edges()
+        es, er, en, ef = self._bipartite(self.evader_positions, self.evader_active)
+        return HeteroGraphsTuple(
+            nodes={AGENT: self._agent_nodes(), EVADER: self._evader_nodes()},
+            n_node={AGENT: self._n_agent_nodes, EVADER: self._n_evader_nodes},
+            edges={AGENT_TO_AGENT: f, EVADER_TO_AGENT: ef},
+            senders={AGENT_TO_AGENT: s, EVADER_TO_AGENT: es},
+            receivers={AGENT_TO_AGENT: r, EVADER_TO_AGENT: er},
+            n_edge={AGENT_TO_AGENT: n, EVADER_TO_AGENT: en},
+            globals=None,
+        )

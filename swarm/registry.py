@@ -1,0 +1,67 @@
+"""Building environments by name: :func:`make`, :data:`ENVS`, :func:`build_config`.
+
+``make(name, num_envs, num_agents, **options)`` looks ``name`` up in :data:`ENVS`, builds that task's
+attrs config class from the options (:mod:`swarm.config`) and returns the env. Unknown names and
+unknown options raise :class:`swarm.ConfigError` listing the valid ones; invalid values raise it
+naming the option and the allowed values.
+"""
+
+from __future__ import annotations
+
+import difflib
+from typing import Any
+
+import attrs
+
+from .config import SwarmConfig
+from .env import SwarmEnv
+from .errors import ConfigError
+from .pursuit import PursuitEnv
+from .tasks import DispersionEnv, RendezvousEnv
+
+__all__ = ["ENVS", "build_config", "make"]
+
+#: Registered environments: name -> env class (its ``config_class`` holds the options).
+ENVS: dict[str, type[SwarmEnv]] = {
+    "rendezvous": RendezvousEnv,
+    "dispersion": DispersionEnv,
+    "pursuit": PursuitEnv,
+}
+
+
+def build_config(config_class: type[SwarmConfig], name: str, options: dict[str, Any]) -> SwarmConfig:
+    """Instantiate ``config_class(**options)``; unknown options raise :class:`ConfigError` listing the valid ones."""
+    valid = config_class.option_names()
+    unknown = [k for k in options if k not in valid]
+    if unknown:
+        hints = []
+        for k in unknown:
+            close = difflib.get_close_matches(k, valid, n=1)
+            hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise ConfigError(f"unknown option(s) for {name!r}: {', '.join(hints)}; valid options: {', '.join(sorted(valid))}")
+    return config_class(**options)
+
+
+def make(name: str, num_envs: int = 1, num_agents: int = 10, **options: Any) -> SwarmEnv:
+    """Build the batched env ``name`` ("rendezvous", "dispersion", "pursuit") with B = ``num_envs`` worlds of N = ``num_agents`` agents.
+
+    ``options`` are the fields of the task's config class (:class:`swarm.RendezvousConfig`,
+    :class:`swarm.DispersionConfig`, :class:`swarm.PursuitConfig`), e.g. ``world_size``, ``torus``,
+    ``max_steps``, ``culling``, ``radius``, ``k``. Observations of the returned env are graphs of B
+    graphs; actions are ``[B, N, 2]``.
+    """
+    if not isinstance(name, str) or name not in ENVS:
+        raise ConfigError(f"unknown env {name!r}; valid names: {', '.join(sorted(ENVS))}")
+    env_class = ENVS[name]
+    config = build_config(env_class.config_class, name, {"num_envs": num_envs, "num_agents": num_agents, **options})
+    return env_class(config)
+
+
+def config_options(name: str) -> dict[str, Any]:
+    """Option name -> default value for env ``name`` (for docs and help texts)."""
+    if name not in ENVS:
+        raise ConfigError(f"unknown env {name!r}; valid names: {', '.join(sorted(ENVS))}")
+    return {a.name: a.default for a in attrs.fields(ENVS[name].config_class)}
+
+
+__all__.append("config_options")
