@@ -364,7 +364,7 @@ def add_reversed_edges(
         if et not in graph.n_edge:
             raise GraphValidationError(f"edge_types: {et} is not an edge type of the graph ({list(map(str, graph.edge_types))})")
         rev = et.reversed(rel)
-        if rev in graph.n_edge:
+        if rev in n_edge:  # n_edge, not graph.n_edge: two chosen types may reverse to the same one
             raise GraphValidationError(f"edge_types: the reversed type {rev} of {et} already exists")
         edges[rev] = graph.edges.get(et)
         senders[rev], receivers[rev] = graph.receivers[et], graph.senders[et]
