@@ -1,0 +1,58 @@
+"""ppo: PPO with a multi-hop GNN actor-critic for the ``swarm`` tasks (thesis chapters 4 and 6).
+
+Read top to bottom like CleanRL:
+
+- :mod:`ppo.config`: every option, its default and its check (TOML in and out, ``--set`` overrides);
+- :mod:`ppo.policy`: the GNN actor-critic built from ``graphblocks`` blocks;
+- :mod:`ppo.normalization`: running mean/std of observation features, reward scaling;
+- :mod:`ppo.algorithm`: rollout graph storage, GAE, the clipped PPO loss;
+- :mod:`ppo.train`: the training loop, checkpoints and resume;
+- :mod:`ppo.evaluate`: evaluation episodes; :mod:`ppo.plots`: PNGs; :mod:`ppo.cli`: ``python -m ppo``.
+"""
+
+from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
+from .config import (
+    Config,
+    ConfigError,
+    EnvConfig,
+    EvalConfig,
+    PolicyConfig,
+    PPOConfig,
+    TrainConfig,
+    apply_overrides,
+    config_to_toml,
+    load_config,
+    make_config,
+    save_config,
+)
+from .evaluate import evaluate_policy
+from .normalization import GraphNormalizer, RewardScaler, RunningMeanStd
+from .policy import GNNActorCritic
+from .train import NonFiniteError, Trainer, load_run  # the function ppo.train.train stays in its module
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "EnvConfig",
+    "EvalConfig",
+    "GNNActorCritic",
+    "GraphNormalizer",
+    "GraphStore",
+    "NonFiniteError",
+    "PPOConfig",
+    "PolicyConfig",
+    "RewardScaler",
+    "RunningMeanStd",
+    "TrainConfig",
+    "Trainer",
+    "apply_overrides",
+    "compute_gae",
+    "config_to_toml",
+    "evaluate_policy",
+    "load_config",
+    "load_run",
+    "make_config",
+    "normalize_advantages",
+    "ppo_loss",
+    "save_config",
+]

@@ -1,0 +1,7 @@
+"""``python -m ppo``: see :mod:`ppo.cli`."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,440 @@
+"""Configuration: attrs classes, TOML load/save, ``--set key=value`` overrides, validation.
+
+A :class:`Config` has five sections, each an attrs class; every field carries its documentation
+(``metadata["doc"]``) and is validated on construction. Errors raise :class:`ConfigError`
+(a ``ValueError``) naming the dotted key, e.g. ``ppo.clip_coef: expected a number > 0, got -1``.
+
+- ``Config.from_dict(d)`` / ``load_config(path)``: unknown keys, wrong types and out-of-range
+  values are errors; ints are accepted where a float is expected (never bools for numbers).
+- ``save_config(config, path)`` / ``config_to_toml(config)``: a small TOML writer for the
+  nested scalar tables used here (no third-party writer needed), with each option's doc as a comment.
+- ``apply_overrides(d, ["ppo.learning_rate=1e-3", "env.task=pursuit"])``: values are parsed as
+  TOML values (``1e-3``, ``true``, ``[16, 16]``, ``"text"``); a bare word is taken as a string.
+
+``python -m ppo defaults`` prints every option with its default and documentation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from typing import Any, Iterable, Mapping, Optional, Sequence
+
+import attrs
+
+from .checkpoint import atomic_write_text
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "EnvConfig",
+    "EvalConfig",
+    "PPOConfig",
+    "PolicyConfig",
+    "TrainConfig",
+    "apply_overrides",
+    "config_diff",
+    "config_to_toml",
+    "describe_config",
+    "load_config",
+    "make_config",
+    "save_config",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type or out of range (the key is named)."""
+
+
+# ----------------------------------------------------------------------------- field helper
+
+_TYPE_NAMES = {bool: "a bool", int: "an int", float: "a number", str: "a string",
+               list: "a list of ints", dict: "a table"}
+
+
+def _check_value(key: str, kind: type, value: Any, meta: Mapping[str, Any]) -> Any:
+    """Type- and range-check one value; returns it normalized (int -> float for floats, list -> tuple)."""
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected a bool (true/false), got {value!r}")
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an int, got {value!r}")
+    elif kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        value = float(value)
+        if math.isnan(value):
+            raise ConfigError(f"{key}: expected a number, got nan")
+    elif kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+    elif kind is list:
+        if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+            raise ConfigError(f"{key}: expected a list of ints, got {value!r}")
+        if any(v <= 0 for v in value):
+            raise ConfigError(f"{key}: expected positive ints, got {list(value)!r}")
+        value = tuple(value)
+    elif kind is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{key}: expected a table of options, got {value!r}")
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise ConfigError(f"{key}: expected string keys, got {k!r}")
+            if not isinstance(v, (bool, int, float, str)) and not (
+                isinstance(v, (list, tuple)) and all(isinstance(x, (bool, int, float, str)) for x in v)
+            ):
+                raise ConfigError(f"{key}.{k}: expected a scalar or a list of scalars, got {v!r}")
+        value = dict(value)
+    choices = meta.get("choices")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"{key}: expected one of {list(choices)}, got {value!r}")
+    for bound, op, text in (("ge", lambda a, b: a >= b, ">="), ("gt", lambda a, b: a > b, ">"),
+                            ("le", lambda a, b: a <= b, "<="), ("lt", lambda a, b: a < b, "<")):
+        if bound in meta and not op(value, meta[bound]):
+            raise ConfigError(f"{key}: expected a value {text} {meta[bound]}, got {value!r}")
+    return value
+
+
+def opt(default: Any, doc: str, *, kind: Optional[type] = None, **checks: Any) -> Any:
+    """An attrs field with documentation and checks (``choices``, ``ge``, ``gt``, ``le``, ``lt``)."""
+    kind = kind or type(default)
+    meta = {"doc": doc, "kind": kind, **checks}
+
+    def validator(inst: Any, attribute: attrs.Attribute, value: Any) -> None:
+        _check_value(f"{inst.SECTION}.{attribute.name}", kind, value, meta)
+
+    def converter(value: Any) -> Any:
+        # Normalize what is safe to normalize; the validator reports everything else.
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            return float(value)
+        if kind is list and isinstance(value, list):
+            return tuple(value)
+        if kind is dict and isinstance(value, Mapping):
+            return dict(value)
+        return value
+
+    if kind is dict:
+        return attrs.field(factory=lambda: dict(default), validator=validator, converter=converter, metadata=meta)
+    return attrs.field(default=default, validator=validator, converter=converter, metadata=meta)
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+@attrs.define
+class EnvConfig:
+    """The swarm environment used for training (``swarm.make(task, num_envs, num_agents, **options)``)."""
+
+    SECTION = "env"
+    task: str = opt("rendezvous", "swarm task name", choices=("rendezvous", "dispersion", "pursuit"))
+    num_envs: int = opt(64, "parallel worlds (B) per rollout", ge=1)
+    num_agents: int = opt(10, "agents (N) per world during training", ge=1)
+    options: dict = opt({}, "extra keyword arguments of swarm.make (world size, episode length, ...)", kind=dict)
+
+
+@attrs.define
+class PolicyConfig:
+    """The GNN actor-critic (see :mod:`ppo.policy`)."""
+
+    SECTION = "policy"
+    latent_size: int = opt(16, "width of the latent node/edge/global features", ge=1)
+    num_hops: int = opt(2, "message-passing hops (GraphNetwork blocks); 0 = encoded node features only", ge=0)
+    residual: bool = opt(True, "add each hop's input to its output")
+    reducer: str = opt("mean", "aggregation of messages inside the GNN", choices=("sum", "mean", "max", "min"))
+    type_combine: str = opt("concat", "hetero graphs: how per-type aggregates are combined",
+                            choices=("concat", "sum", "mean", "max", "min"))
+    share_gnn: bool = opt(False, "actor and critic share the encoder + GNN (False: each has its own)")
+    actor_hidden_sizes: list = opt((16,), "hidden layers of the actor head MLP (tanh)", kind=list)
+    critic_hidden_sizes: list = opt((16,), "hidden layers of the critic head MLP (tanh)", kind=list)
+    value_mode: str = opt("mean", "'node': one value per agent; mean|min|max: one value per world "
+                          "aggregated over agent nodes", choices=("node", "mean", "min", "max"))
+    log_std_init: float = opt(0.0, "initial log std of the state-independent Gaussian", ge=-10.0, le=5.0)
+
+
+@attrs.define
+class PPOConfig:
+    """PPO hyperparameters and code-level details (CleanRL / Engstrom et al. defaults where sensible)."""
+
+    SECTION = "ppo"
+    num_steps: int = opt(24, "environment steps per world per iteration (rollout length T)", ge=1)
+    gamma: float = opt(0.99, "discount factor", ge=0.0, le=1.0)
+    gae_lambda: float = opt(0.95, "GAE lambda", ge=0.0, le=1.0)
+    learning_rate: float = opt(3e-4, "Adam learning rate at the start", gt=0.0)
+    anneal_lr: bool = opt(True, "anneal the learning rate linearly to 0 over num_iterations")
+    adam_eps: float = opt(1e-5, "Adam epsilon", gt=0.0)
+    update_epochs: int = opt(10, "passes over the rollout per iteration", ge=1)
+    num_minibatches: int = opt(32, "minibatches per epoch (of whole graphs: world x time step)", ge=1)
+    clip_coef: float = opt(0.2, "surrogate clipping coefficient epsilon", gt=0.0)
+    clip_vloss: bool = opt(True, "clip the value loss around the old values (by clip_coef)")
+    vf_coef: float = opt(0.5, "value loss coefficient", ge=0.0)
+    ent_coef: float = opt(0.0, "entropy bonus coefficient", ge=0.0)
+    max_grad_norm: float = opt(0.5, "global gradient-norm clip (<= 0: off)")
+    norm_adv: bool = opt(True, "normalize advantages per minibatch")
+    target_kl: float = opt(0.0, "stop the epoch loop early when the approx. KL exceeds this (0: off)", ge=0.0)
+    normalize_obs: bool = opt(True, "running mean/std normalization of node/edge/global features")
+    obs_clip: float = opt(10.0, "clip normalized features to +-obs_clip", gt=0.0)
+    normalize_reward: bool = opt(True, "divide rewards by the running std of the discounted return")
+    reward_clip: float = opt(10.0, "clip scaled rewards to +-reward_clip", gt=0.0)
+    norm_epsilon: float = opt(1e-8, "epsilon under the square root of the normalizers", gt=0.0)
+
+
+@attrs.define
+class TrainConfig:
+    """Run control: length, seeding, checkpoints, threads."""
+
+    SECTION = "train"
+    seed: int = opt(1, "seed of torch and of the environment resets", ge=0)
+    num_iterations: int = opt(300, "PPO iterations (rollout + update)", ge=1)
+    checkpoint_every: int = opt(10, "write a checkpoint every K iterations (and at the end)", ge=1)
+    eval_every: int = opt(10, "evaluate (deterministic, eval.start) every K iterations; 0 = only at the end", ge=0)
+    num_threads: int = opt(0, "torch.set_num_threads (0: leave torch's default)", ge=0)
+    reset_each_iteration: bool = opt(True, "reset all worlds (seeded by seed and iteration) at the start of "
+                                     "each rollout; needs num_steps to be a multiple of the episode length. "
+                                     "False: episodes run across iterations and the env state is checkpointed")
+    stop_metric: str = opt("", "evaluation metric that stops training early ('' = never), "
+                           "e.g. final_mean_pairwise_distance")
+    stop_threshold: float = opt(0.02, "stop when stop_metric is <= (stop_below) or >= this value")
+    stop_below: bool = opt(True, "stop when the metric falls to the threshold (False: rises to it)")
+    tensorboard: bool = opt(True, "write TensorBoard event files when tensorboard is installed")
+    progress: bool = opt(True, "show a tqdm progress bar")
+    plots: bool = opt(True, "write learning-curve and evaluation-episode PNGs at the end")
+
+
+@attrs.define
+class EvalConfig:
+    """Evaluation episodes (periodic during training and ``python -m ppo evaluate``)."""
+
+    SECTION = "eval"
+    episodes: int = opt(4, "evaluation episodes (run as parallel worlds)", ge=1)
+    start: str = opt("circle", "start formation of evaluation episodes", choices=("circle", "random"))
+    deterministic: bool = opt(True, "act with the Gaussian mean (False: sample)")
+    seed: int = opt(12345, "seed of the evaluation env", ge=0)
+
+
+_SECTIONS = {"env": EnvConfig, "policy": PolicyConfig, "ppo": PPOConfig, "train": TrainConfig, "eval": EvalConfig}
+
+
+@attrs.define
+class Config:
+    """The whole configuration; sections ``env``, ``policy``, ``ppo``, ``train``, ``eval``."""
+
+    env: EnvConfig = attrs.field(factory=EnvConfig)
+    policy: PolicyConfig = attrs.field(factory=PolicyConfig)
+    ppo: PPOConfig = attrs.field(factory=PPOConfig)
+    train: TrainConfig = attrs.field(factory=TrainConfig)
+    eval: EvalConfig = attrs.field(factory=EvalConfig)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "Config":
+        """Build from nested dicts (a parsed TOML file); missing keys take their defaults."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"config: expected a table, got {data!r}")
+        unknown = sorted(set(data) - set(_SECTIONS))
+        if unknown:
+            raise ConfigError(f"{unknown[0]}: unknown section (sections are {list(_SECTIONS)})")
+        sections = {}
+        for name, section_cls in _SECTIONS.items():
+            values = data.get(name, {})
+            if not isinstance(values, Mapping):
+                raise ConfigError(f"{name}: expected a table, got {values!r}")
+            fields = {f.name: f for f in attrs.fields(section_cls)}
+            for key in values:
+                if key not in fields:
+                    raise ConfigError(f"{name}.{key}: unknown key (keys of [{name}] are {list(fields)})")
+            sections[name] = section_cls(**dict(values))
+        return cls(**sections)
+
+    def to_dict(self) -> dict:
+        """Nested plain dicts (tuples as lists), the inverse of :meth:`from_dict`."""
+        def plain(v: Any) -> Any:
+            if isinstance(v, tuple):
+                return list(v)
+            if isinstance(v, dict):
+                return {k: plain(x) for k, x in v.items()}
+            return v
+
+        return {name: {f.name: plain(getattr(getattr(self, name), f.name)) for f in attrs.fields(type(getattr(self, name)))}
+                for name in _SECTIONS}
+
+
+# ----------------------------------------------------------------------------- presets
+
+#: Per-task defaults on top of the class defaults (which follow CleanRL / Engstrom et al.).
+#: The rendezvous preset is the thesis' proof of concept (section 6.1): 10 agents, 24 steps, torus
+#: world of size 12, no culling, 2 hops, latent 16; its PPO settings are tuned for speed on a CPU:
+#: 4 epochs of 4 minibatches (384 graphs each) at lr 1e-3 annealed over 120 iterations, and no
+#: value clipping (it held the critic back: a clipped value moves at most clip_coef per iteration).
+TASK_PRESETS: dict[str, dict] = {
+    "rendezvous": {
+        "env": {"num_agents": 10, "options": {"world_size": 12.0, "max_steps": 24, "torus": True}},
+        "ppo": {"num_steps": 24, "update_epochs": 4, "num_minibatches": 4, "learning_rate": 1e-3,
+                "clip_vloss": False},
+        "train": {"num_iterations": 120},
+    },
+    "dispersion": {
+        "env": {"num_agents": 10, "options": {"world_size": 12.0, "max_steps": 24, "torus": True}},
+        "ppo": {"num_steps": 24, "update_epochs": 4, "num_minibatches": 4, "learning_rate": 1e-3,
+                "clip_vloss": False},
+    },
+    "pursuit": {
+        # 1024-step episodes (ma_envs): rollouts of 128 steps, episodes run across iterations and
+        # the env state is checkpointed.
+        "env": {"num_agents": 10, "num_envs": 16, "options": {}},
+        "ppo": {"num_steps": 128, "update_epochs": 4, "num_minibatches": 8, "learning_rate": 1e-3,
+                "clip_vloss": False},
+        "train": {"reset_each_iteration": False},
+    },
+}
+
+
+def _deep_update(base: dict, update: Mapping) -> dict:
+    out = dict(base)
+    for k, v in update.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) and k != "options":
+            out[k] = _deep_update(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def make_config(task: Optional[str] = None, path: Optional[str] = None, overrides: Sequence[str] = ()) -> Config:
+    """Defaults, then the task preset, then a TOML file, then ``--set`` overrides (later wins).
+
+    ``env.options`` is replaced whole by a file or preset that sets it, but ``--set
+    env.options.world_size=20`` changes one option.
+    """
+    data: dict = {}
+    if task is not None:
+        if task not in TASK_PRESETS:
+            raise ConfigError(f"env.task: expected one of {list(TASK_PRESETS)}, got {task!r}")
+        data = _deep_update(data, TASK_PRESETS[task])
+        data = _deep_update(data, {"env": {"task": task}})
+    if path is not None:
+        file_data = _read_toml(path)
+        if task is not None and file_data.get("env", {}).get("task", task) != task:
+            raise ConfigError(f"env.task: the command line says {task!r} but {path} says {file_data['env']['task']!r}")
+        data = _deep_update(data, file_data)
+    data = apply_overrides(data, overrides)
+    return Config.from_dict(data)
+
+
+# ----------------------------------------------------------------------------- TOML
+
+
+def _read_toml(path: str) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+
+
+def load_config(path: str) -> Config:
+    """Read a TOML file written by :func:`save_config` (or by hand)."""
+    return Config.from_dict(_read_toml(path))
+
+
+def _toml_key(key: str) -> str:
+    return key if key.replace("_", "").replace("-", "").isalnum() and key.isascii() else json.dumps(key)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # JSON string escapes are valid TOML basic strings
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise ConfigError(f"TOML writer: cannot write {value!r} of type {type(value).__name__}")
+
+
+def config_to_toml(config: Config, comments: bool = True) -> str:
+    """The config as TOML text, one table per section, each option's doc as a comment above it."""
+    lines: list[str] = []
+    for name, section_cls in _SECTIONS.items():
+        section = getattr(config, name)
+        nested: list[tuple[str, dict]] = []
+        lines.append(f"[{name}]")
+        for f in attrs.fields(section_cls):
+            value = getattr(section, f.name)
+            if isinstance(value, dict):
+                nested.append((f.name, value))
+                continue
+            if comments:
+                lines.append(f"# {f.metadata['doc']} (default: {_toml_value(f.default)})")
+            lines.append(f"{_toml_key(f.name)} = {_toml_value(value)}")
+        for key, table in nested:
+            doc = attrs.fields_dict(section_cls)[key].metadata["doc"]
+            lines.append("")
+            if comments:
+                lines.append(f"# {doc}")
+            lines.append(f"[{name}.{_toml_key(key)}]")
+            for k, v in table.items():
+                lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def save_config(config: Config, path: str) -> None:
+    """Write the config as TOML (atomically)."""
+    atomic_write_text(path, config_to_toml(config))
+
+
+# ----------------------------------------------------------------------------- overrides
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word: a string
+
+
+def apply_overrides(data: Mapping[str, Any], overrides: Iterable[str]) -> dict:
+    """Apply ``key=value`` overrides (dotted keys) to nested dicts; returns a new dict."""
+    out = _deep_update({}, data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value, e.g. ppo.learning_rate=1e-3")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if len(parts) < 2 or not all(parts):
+            raise ConfigError(f"{key}: expected a dotted key section.name, e.g. ppo.learning_rate")
+        if parts[0] not in _SECTIONS:
+            raise ConfigError(f"{key}: unknown section {parts[0]!r} (sections are {list(_SECTIONS)})")
+        if len(parts) > 2 and parts[1] != "options":
+            raise ConfigError(f"{key}: only env.options takes deeper keys")
+        node = out
+        for p in parts[:-1]:
+            child = node.get(p)
+            node[p] = dict(child) if isinstance(child, Mapping) else {}
+            node = node[p]
+        node[parts[-1]] = _parse_value(text.strip())
+    return out
+
+
+def config_diff(a: Config, b: Config) -> list[str]:
+    """Dotted keys whose values differ between two configs."""
+    da, db = a.to_dict(), b.to_dict()
+    keys = []
+    for section in _SECTIONS:
+        for k in sorted(set(da[section]) | set(db[section])):
+            if da[section].get(k) != db[section].get(k):
+                keys.append(f"{section}.{k}")
+    return keys
+
+
+def describe_config(config: Optional[Config] = None) -> str:
+    """Every option with its default and documentation, as commented TOML."""
+    return config_to_toml(config or Config(), comments=True)

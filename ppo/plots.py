@@ -1,0 +1,88 @@
+"""PNG plots of a run (matplotlib, Agg backend): learning curve and one evaluation episode."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["plot_episode", "plot_learning_curve"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
+    """Episode return and final-step reward (training), and every ``eval_final_*`` metric."""
+    plt = _pyplot()
+    eval_keys = sorted({k for r in rows for k in r if k.startswith("eval_final_") and k != "eval_final_reward"})
+    panels = 2 + len(eval_keys)
+    fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 3.4), squeeze=False)
+    axes = axes[0]
+
+    def curve(ax: Any, key: str, label: str) -> None:
+        xs = [r["agent_steps"] for r in rows if key in r]
+        ys = [r[key] for r in rows if key in r]
+        if xs:
+            ax.plot(xs, ys, label=label, marker="." if len(xs) < 30 else None)
+
+    curve(axes[0], "episode_return", "training (sampled)")
+    curve(axes[0], "eval_mean_return", "evaluation")
+    axes[0].set_title("episode return")
+    curve(axes[1], "episode_final_reward", "training (sampled)")
+    curve(axes[1], "eval_final_reward", "evaluation")
+    axes[1].set_title("final-step reward")
+    for ax, key in zip(axes[2:], eval_keys):
+        curve(ax, key, "evaluation")
+        curve(ax, "episode_" + key[len("eval_final_"):], "training (sampled)")
+        ax.set_title(key[len("eval_"):].replace("_", " "))
+    for ax in axes:
+        ax.set_xlabel("agent steps")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_episode(result: dict[str, Any], path: str, title: str = "") -> None:
+    """Agent trajectories of the first evaluation world (start: circle marker, end: dot)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    trajectory = result.get("trajectory")
+    W = float(result.get("world_size", 1.0))
+    if trajectory is None:
+        ax.text(0.5, 0.5, "the env exposes no positions", ha="center", va="center", transform=ax.transAxes)
+    else:
+        traj = np.asarray(trajectory)[:, 0]  # [steps + 1, N, 2] of world 0
+        for i in range(traj.shape[1]):
+            xy = traj[:, i]
+            # break the line where it wraps around the torus
+            jumps = np.where(np.abs(np.diff(xy, axis=0)).max(-1) > W / 2)[0]
+            for seg in np.split(np.arange(len(xy)), jumps + 1):
+                ax.plot(xy[seg, 0], xy[seg, 1], lw=1, color=f"C{i % 10}")
+            ax.plot(*xy[0], "o", mfc="none", color=f"C{i % 10}")
+            ax.plot(*xy[-1], ".", ms=8, color=f"C{i % 10}")
+        ax.set_xlim(0, W)
+        ax.set_ylim(0, W)
+        ax.set_aspect("equal")
+    metrics = [f"{k[len('final_'):]}: {v:.4g}" for k, v in result.items()
+               if k.startswith("final_") and isinstance(v, float)]
+    ax.set_title((title + "\n" if title else "") + ", ".join(metrics[:3]), fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)

@@ -1,0 +1,242 @@
+"""Sweep figures in the style of the thesis' chapter 6 (figures 6.1-6.8).
+
+- :func:`plot_sweep`: one panel per ``group_by`` key; in each, the mean learning curve of every group
+  (runs sharing that key's value, over seeds and the other grid values) with a shaded band of one
+  standard error of the mean (``std(ddof=1) / sqrt(n)``);
+- :func:`plot_episodes`: one evaluation episode of each chosen run, side by side (thesis figure 6.7),
+  drawn with :func:`ppo.plots.plot_episode`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import tomllib
+import warnings
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from .summary import RunInfo, find_runs, read_metrics
+
+__all__ = ["aggregate_curves", "parse_filters", "plot_episodes", "plot_sweep", "select_runs"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def _error(message: str) -> Exception:
+    from .sweep import SpecError
+
+    return SpecError(message)
+
+
+def parse_filters(items: Sequence[str]) -> dict[str, list]:
+    """``["policy.num_hops=2", "latent=8"]`` -> ``{key: [values]}`` (values parsed as TOML, else strings)."""
+    out: dict[str, list] = {}
+    for item in items:
+        if "=" not in item:
+            raise _error(f"--filter {item!r}: expected KEY=VALUE, e.g. policy.latent_size=8")
+        key, text = (s.strip() for s in item.split("=", 1))
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text
+        out.setdefault(key, []).append(value)
+    return out
+
+
+def _resolve_key(key: str, runs: Sequence[RunInfo]) -> str:
+    """A full grid key from a full key, a label or ``seed``."""
+    keys: dict[str, str] = {"seed": "seed"}
+    for run in runs:
+        for k in run.params:
+            keys.setdefault(k, k)
+        for k, label in run.labels.items():
+            keys.setdefault(label, k)
+    if key not in keys:
+        raise _error(f"{key}: not a grid key of this sweep (keys: {sorted(set(keys.values()))}; "
+                     f"labels: {sorted(k for k in keys if k not in keys.values())})")
+    return keys[key]
+
+
+def _equal(a: Any, b: Any) -> bool:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and not isinstance(b, bool):
+        return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    return a == b or str(a) == str(b)
+
+
+def select_runs(runs: Sequence[RunInfo], filters: dict[str, list], include_partial: bool = False) -> list[RunInfo]:
+    """Runs whose grid values pass every filter (values of one key: any of them)."""
+    resolved = {_resolve_key(k, runs): v for k, v in filters.items()}
+    out = []
+    for run in runs:
+        if run.status != "done" and not (include_partial and run.status in ("partial", "running", "failed")):
+            continue
+        if all(any(_equal(run.params.get(k), v) for v in values) for k, values in resolved.items()):
+            out.append(run)
+    return out
+
+
+def aggregate_curves(curves: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and standard error over curves ``(x, y)``: x values shared by the runs are aligned exactly;
+    otherwise every curve is interpolated onto 100 points of the common x range. Returns x, mean, se, n.
+    """
+    curves = [(x, y) for x, y in curves if len(x)]
+    if not curves:
+        return np.array([]), np.array([]), np.array([]), np.array([])
+    xs = np.unique(np.concatenate([x for x, _ in curves]))
+    shared = sum(len(x) for x, _ in curves) / (len(curves) * len(xs))
+    if shared < 0.5 and len(curves) > 1:  # different x grids (e.g. wall time): interpolate
+        lo, hi = max(x.min() for x, _ in curves), min(x.max() for x, _ in curves)
+        if hi <= lo:
+            lo, hi = min(x.min() for x, _ in curves), max(x.max() for x, _ in curves)
+        xs = np.linspace(lo, hi, 100)
+        table = np.full((len(curves), len(xs)), np.nan)
+        for i, (x, y) in enumerate(curves):
+            order = np.argsort(x)
+            inside = (xs >= x.min()) & (xs <= x.max())
+            table[i, inside] = np.interp(xs[inside], x[order], y[order])
+    else:
+        table = np.full((len(curves), len(xs)), np.nan)
+        for i, (x, y) in enumerate(curves):
+            table[i, np.searchsorted(xs, x)] = y
+    n = np.sum(~np.isnan(table), axis=0)
+    keep = n > 0
+    xs, table, n = xs[keep], table[:, keep], n[keep]
+    mean = np.nanmean(table, axis=0)
+    with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)  # columns with one value: no spread
+        sd = np.nanstd(table, axis=0, ddof=1)
+    se = np.where(n > 1, np.nan_to_num(sd) / np.sqrt(np.maximum(n, 1)), 0.0)
+    return xs, mean, se, n
+
+
+def _curve(run: RunInfo, x: str, y: str, columns: set) -> tuple[np.ndarray, np.ndarray]:
+    rows = read_metrics(os.path.join(run.run_dir, "metrics.csv"))
+    for r in rows:
+        columns.update(r)
+    pts = [(r[x], r[y]) for r in rows if isinstance(r.get(x), float) and isinstance(r.get(y), float)
+           and math.isfinite(r[x]) and math.isfinite(r[y])]
+    if not pts:
+        return np.array([]), np.array([])
+    arr = np.array(pts, dtype=float)
+    # a resumed run can repeat x values (never after ppo's truncation, but be safe): keep the last
+    _, last = np.unique(arr[::-1, 0], return_index=True)
+    arr = arr[::-1][last]
+    return arr[:, 0], arr[:, 1]
+
+
+def _sort_key(v: Any) -> tuple:
+    return (0, float(v), "") if isinstance(v, (int, float)) and not isinstance(v, bool) else (1, 0.0, str(v))
+
+
+def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[str] = (),
+               filters: Optional[dict[str, list]] = None, out: Optional[str] = None,
+               include_partial: bool = False, title: Optional[str] = None) -> str:
+    """Mean learning curves with standard-error bands per group, one panel per ``group_by`` key."""
+    runs = find_runs(sweep_dir)
+    if not runs:
+        raise _error(f"{sweep_dir}: no runs (run the sweep first)")
+    if not group_by:
+        raise _error("--group-by: give at least one grid key")
+    keys = [_resolve_key(k, runs) for k in group_by]
+    chosen = select_runs(runs, filters or {}, include_partial)
+    if not chosen:
+        raise _error(f"{sweep_dir}: no {'' if include_partial else 'finished '}runs match the filters {filters or {}}")
+    columns: set = set()
+    curves = {run.name: _curve(run, x, y, columns) for run in chosen}
+    if y not in columns or x not in columns:
+        missing = y if y not in columns else x
+        raise _error(f"{missing}: not a column of metrics.csv (columns: {sorted(columns)})")
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.2 * len(keys), 3.8), squeeze=False, sharey=True)
+    for ax, key, shown in zip(axes[0], keys, group_by):
+        groups: dict[str, tuple[Any, list]] = {}
+        for run in chosen:
+            value = run.params.get(key)
+            groups.setdefault(str(value), (value, []))[1].append(curves[run.name])
+        for i, (_, (value, members)) in enumerate(sorted(groups.items(), key=lambda kv: _sort_key(kv[1][0]))):
+            xs, mean, se, n = aggregate_curves(members)
+            if not len(xs):
+                continue
+            color = f"C{i % 10}"
+            ax.plot(xs, mean, color=color, lw=1.6, label=f"{shown} = {value} (n={len(members)})")
+            ax.fill_between(xs, mean - se, mean + se, color=color, alpha=0.25, lw=0)
+        if x in ("iteration", "global_step", "agent_steps"):
+            from matplotlib.ticker import MaxNLocator
+
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel(x.replace("_", " "))
+        ax.set_title(f"by {shown}", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel(y.replace("_", " "))
+    if filters:
+        fig.suptitle(title or ", ".join(f"{k} = {'|'.join(map(str, v))}" for k, v in filters.items()), fontsize=10)
+    elif title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    if out is None:
+        suffix = "".join(f"_{k}={'+'.join(map(str, v))}" for k, v in (filters or {}).items())
+        out = os.path.join(sweep_dir, f"plot-{y}-by-{'-'.join(group_by)}{suffix}.png".replace("/", "_"))
+    _save(fig, out)
+    plt.close(fig)
+    return out
+
+
+def _find_run(runs: Sequence[RunInfo], sweep_dir: str, name: str) -> RunInfo:
+    path = os.path.abspath(name)
+    for run in runs:
+        if os.path.abspath(run.run_dir) == path or run.name == name:
+            return run
+    matches = [r for r in runs if r.name.startswith(name) or r.meta.get("hash") == name]
+    if len(matches) == 1:
+        return matches[0]
+    if not matches:
+        raise _error(f"{name}: no run of {sweep_dir} has this name, prefix or hash")
+    raise _error(f"{name}: ambiguous, matches {[r.name for r in matches][:5]}")
+
+
+def plot_episodes(sweep_dir: str, names: Sequence[str], out: Optional[str] = None,
+                  num_agents: Optional[int] = None, start: Optional[str] = None) -> str:
+    """One evaluation episode of each named run (name, prefix, hash or path), side by side in one PNG."""
+    from .plots import plot_episode
+    from .train import load_run
+
+    runs = find_runs(sweep_dir)
+    chosen = [_find_run(runs, sweep_dir, n) for n in names]
+    plt = _pyplot()
+    images = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, run in enumerate(chosen):
+            trainer = load_run(run.run_dir)
+            trainer.log = lambda text: None
+            result = trainer.evaluate(num_agents=num_agents, episodes=1, start=start, record=True)
+            path = os.path.join(tmp, f"{i}.png")
+            plot_episode(result, path, title=f"{run.name}\n{result['num_agents']} agents, {result['start']} start")
+            images.append(plt.imread(path))
+    fig, axes = plt.subplots(1, len(images), figsize=(4.6 * len(images), 4.8), squeeze=False)
+    for ax, image in zip(axes[0], images):
+        ax.imshow(image)
+        ax.axis("off")
+    fig.tight_layout()
+    out = out or os.path.join(sweep_dir, "episodes.png")
+    _save(fig, out)
+    plt.close(fig)
+    return out

@@ -1,0 +1,554 @@
+"""PPO training loop (CleanRL ``ppo_continuous_action`` structure, on swarm observation graphs).
+
+One iteration::
+
+    1. anneal the learning rate:           lr = (1 - (iteration - 1) / num_iterations) * learning_rate
+    2. reset the worlds (reset_each_iteration, seeded by (seed, iteration)) and the return accumulators
+    3. rollout of T = num_steps steps in B worlds:
+         normalize the observation graph (update the running statistics, clip +-obs_clip)
+         sample actions from the Gaussian policy, step the env (autoreset)
+         scale the reward by the running std of the discounted return (one accumulator per world)
+         where an episode ended: value of info["final_obs"] for the truncation bootstrap
+    4. GAE(gamma, lambda) on the scaled rewards; returns = advantages + values
+    5. update_epochs passes over the T*B graphs in num_minibatches minibatches of whole graphs:
+         per-minibatch advantage normalization, clipped surrogate, (clipped) value loss,
+         entropy bonus, global grad-norm clip, Adam step; optional early stop on approx. KL
+    6. log, evaluate every eval_every iterations, checkpoint every checkpoint_every iterations
+
+Reliability: checkpoints are written atomically at iteration boundaries and hold everything the
+next iteration depends on (model, optimizer, normalizers, return accumulators, counters, RNG
+states, the env state when episodes run across iterations, the config). Rerunning on the same
+run directory resumes; a resumed run ends bit-identical to an uninterrupted one on the CPU.
+A non-finite observation, action, loss or gradient raises :class:`NonFiniteError`; nothing is saved
+after it, so the last good checkpoint stays.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import random
+import time
+import warnings
+from typing import Any, Callable, Optional, Union
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from graphblocks import GraphsTuple, HeteroGraphsTuple
+
+from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
+from .checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
+from .config import Config, ConfigError, config_diff, save_config
+from .evaluate import evaluate_policy, info_metrics
+from .normalization import GraphNormalizer, RewardScaler
+from .policy import GNNActorCritic
+
+__all__ = ["NonFiniteError", "Trainer", "make_env", "reset_seed", "train"]
+
+AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
+EnvFactory = Callable[..., Any]
+
+CHECKPOINT = "checkpoint.pt"
+CONFIG = "config.toml"
+METRICS = "metrics.csv"
+
+#: Config keys that may change when a run is resumed (they do not affect the learning state).
+RESUMABLE_CHANGES = {"train.num_iterations", "train.progress", "train.tensorboard", "train.plots",
+                     "train.eval_every", "train.checkpoint_every", "train.stop_metric",
+                     "train.stop_threshold", "train.stop_below", "eval.episodes"}
+
+
+class NonFiniteError(RuntimeError):
+    """A NaN or infinity in an observation, the loss or the gradients stopped training."""
+
+
+def _swarm_make(*args: Any, **kwargs: Any) -> Any:
+    import swarm  # imported here so that ppo imports without the swarm package
+
+    return swarm.make(*args, **kwargs)
+
+
+def make_env(config: Config, num_envs: Optional[int] = None, num_agents: Optional[int] = None,
+             factory: Optional[EnvFactory] = None) -> Any:
+    """``swarm.make(task, num_envs=..., num_agents=..., **env.options)`` (or ``factory``)."""
+    factory = factory or _swarm_make
+    return factory(config.env.task, num_envs=num_envs or config.env.num_envs,
+                   num_agents=num_agents or config.env.num_agents, **config.env.options)
+
+
+def reset_seed(seed: int, iteration: int) -> int:
+    """The env reset seed of an iteration: independent streams per (seed, iteration)."""
+    return int(np.random.SeedSequence([seed, iteration]).generate_state(1)[0])
+
+
+def check_finite_graph(graph: AnyGraph, what: str) -> None:
+    """Raise :class:`NonFiniteError` naming the field of ``graph`` that holds NaN/inf."""
+    if isinstance(graph, HeteroGraphsTuple):
+        fields = {f"nodes[{t!r}]": x for t, x in graph.nodes.items()}
+        fields.update({f"edges[{et}]": e for et, e in graph.edges.items()})
+    else:
+        fields = {"nodes": graph.nodes, "edges": graph.edges}
+    fields["globals"] = graph.globals
+    for name, x in fields.items():
+        if x is not None and x.numel() and not bool(torch.isfinite(x).all()):
+            raise NonFiniteError(f"non-finite value in the {what} ({name})")
+
+
+def capture_env_state(env: Any) -> dict[str, Any]:
+    """The env state needed to continue its episodes exactly.
+
+    Uses ``env.get_state()`` when the env has it; otherwise the public state tensors of
+    ``swarm`` envs (``positions``, ``velocities``, ``elapsed``) and the state of ``env.generator``,
+    which is the whole state of rendezvous and dispersion (task state such as pursuit's evaders
+    is then not captured, and a warning says so once).
+    """
+    get_state = getattr(env, "get_state", None)
+    if callable(get_state):
+        return {"kind": "get_state", "state": get_state()}
+    state: dict[str, Any] = {"kind": "fields", "fields": {}}
+    for name in ("positions", "velocities", "elapsed"):
+        value = getattr(env, name, None)
+        if isinstance(value, Tensor):
+            state["fields"][name] = value.clone()
+    generator = getattr(env, "generator", None)
+    if isinstance(generator, torch.Generator):
+        state["generator"] = generator.get_state()
+    if getattr(env, "is_hetero", False):
+        warnings.warn("the env has no get_state(): its task state (e.g. evaders) is not checkpointed, "
+                      "so a resumed run is not bit-identical to an uninterrupted one", stacklevel=3)
+    return state
+
+
+def restore_env_state(env: Any, state: dict[str, Any]) -> None:
+    """Inverse of :func:`capture_env_state`."""
+    if state["kind"] == "get_state":
+        env.set_state(state["state"])
+        return
+    env.set_state(**state["fields"])
+    if "generator" in state:
+        env.generator.set_state(state["generator"])
+
+
+class Trainer:
+    """State and loop of one training run in ``run_dir`` (see the module docstring).
+
+    ``env_factory`` replaces ``swarm.make`` (tests use small fake envs).
+    """
+
+    def __init__(self, config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None,
+                 log: Callable[[str], None] = print) -> None:
+        self.config = config
+        self.run_dir = run_dir
+        self.env_factory = env_factory
+        self.log = log
+        os.makedirs(run_dir, exist_ok=True)
+        c = config
+        if c.train.num_threads:
+            torch.set_num_threads(c.train.num_threads)
+
+        # ---- seeding: torch for the initialization, a dedicated generator for actions/minibatches
+        random.seed(c.train.seed)
+        np.random.seed(c.train.seed)
+        torch.manual_seed(c.train.seed)
+        self.generator = torch.Generator().manual_seed(c.train.seed)
+
+        # ---- env
+        self.env = make_env(c, factory=env_factory)
+        self.num_envs, self.num_agents, self.action_size = self.env.num_envs, self.env.num_agents, self.env.action_size
+        max_steps = int(self.env.max_steps)
+        if c.train.reset_each_iteration and c.ppo.num_steps % max_steps != 0:
+            raise ConfigError(
+                f"ppo.num_steps: with train.reset_each_iteration = true it must be a multiple of the episode "
+                f"length ({max_steps}), got {c.ppo.num_steps}; set train.reset_each_iteration = false to run "
+                "episodes across iterations")
+        self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, 0))
+
+        # ---- model, optimizer, normalizers
+        self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy, agent_type=self.env.agent_type)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.ppo.learning_rate, eps=c.ppo.adam_eps)
+        self.obs_normalizer = GraphNormalizer(self.next_obs, clip=c.ppo.obs_clip, epsilon=c.ppo.norm_epsilon,
+                                              enabled=c.ppo.normalize_obs)
+        self.reward_scaler = RewardScaler(self.num_envs, c.ppo.gamma, clip=c.ppo.reward_clip,
+                                          epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_reward)
+
+        # ---- counters and logs
+        self.iteration = 0  # completed iterations
+        self.global_step = 0  # env steps summed over worlds
+        self.elapsed = 0.0  # training wall time over all sessions (s)
+        self.rows: list[dict[str, Any]] = []
+        self.episode_returns = torch.zeros(self.num_envs, dtype=torch.float64)  # raw, for logging
+        self.resumed = False
+
+    # ------------------------------------------------------------------ paths
+    def path(self, name: str) -> str:
+        return os.path.join(self.run_dir, name)
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        state = {
+            "format": 1,
+            "config": self.config.to_dict(),
+            "iteration": self.iteration,
+            "global_step": self.global_step,
+            "elapsed": self.elapsed,
+            "model": self.policy.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "obs_normalizer": self.obs_normalizer.state_dict(),
+            "reward_scaler": self.reward_scaler.state_dict(),
+            "episode_returns": self.episode_returns.clone(),
+            "rng": {"generator": self.generator.get_state(), "torch": torch.get_rng_state(),
+                    "numpy": np.random.get_state(), "python": random.getstate()},
+            "policy_meta": {"action_size": self.action_size, "agent_type": self.env.agent_type,
+                            "num_agents": self.num_agents},
+        }
+        if not self.config.train.reset_each_iteration:
+            # Episodes run across iterations: the env state is part of the learning state.
+            state["next_obs"] = self.next_obs
+            state["env_state"] = capture_env_state(self.env)
+        return state
+
+    def save(self) -> None:
+        save_checkpoint(self.path(CHECKPOINT), self.state_dict())
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+        self.global_step = int(state["global_step"])
+        self.elapsed = float(state["elapsed"])
+        self.policy.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.obs_normalizer.load_state_dict(state["obs_normalizer"])
+        self.reward_scaler.load_state_dict(state["reward_scaler"])
+        self.episode_returns = state["episode_returns"].clone()
+        rng = state["rng"]
+        self.generator.set_state(rng["generator"])
+        torch.set_rng_state(rng["torch"])
+        np.random.set_state(rng["numpy"])
+        random.setstate(rng["python"])
+        if not self.config.train.reset_each_iteration:
+            restore_env_state(self.env, state["env_state"])
+            self.next_obs = state["next_obs"]
+
+    def try_resume(self) -> bool:
+        """Resume from ``run_dir/checkpoint.pt`` if there is one; returns whether it did."""
+        if not os.path.exists(self.path(CHECKPOINT)):
+            return False
+        state = load_checkpoint(self.path(CHECKPOINT))
+        saved = Config.from_dict(state["config"])
+        changed = [k for k in config_diff(saved, self.config) if k not in RESUMABLE_CHANGES]
+        if changed:
+            raise ConfigError(
+                f"{changed[0]}: the run in {self.run_dir} was trained with a different value "
+                f"({len(changed)} key(s) differ: {changed}); use a new --out directory")
+        self.load_state_dict(state)
+        self.rows = [r for r in _read_csv(self.path(METRICS)) if int(r["iteration"]) <= self.iteration]
+        self.resumed = True
+        return True
+
+    # ------------------------------------------------------------------ rollout
+    def learning_rate(self, iteration: int) -> float:
+        """Learning rate of iteration ``iteration`` (1-based): linear annealing to 0 (CleanRL)."""
+        c = self.config
+        if not c.ppo.anneal_lr:
+            return c.ppo.learning_rate
+        return (1.0 - (iteration - 1.0) / c.train.num_iterations) * c.ppo.learning_rate
+
+    def rollout(self, iteration: int) -> dict[str, Any]:
+        """Collect ``num_steps`` steps in every world; returns the rollout tensors and episode stats."""
+        c = self.config
+        T, B, N, D = c.ppo.num_steps, self.num_envs, self.num_agents, self.action_size
+        node_values = self.policy.value_mode == "node"
+        value_shape = (T, B, N) if node_values else (T, B)
+        if c.train.reset_each_iteration:
+            self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, iteration))
+            self.reward_scaler.reset()
+            self.episode_returns.zero_()
+
+        graphs: list[AnyGraph] = []
+        actions = torch.zeros(T, B, N, D)
+        log_probs = torch.zeros(T, B, N)
+        values = torch.zeros(value_shape)
+        final_values = torch.zeros(value_shape)  # V(final_obs) where an episode ended at t
+        raw_rewards = torch.zeros(T, B, dtype=torch.float64)
+        rewards = torch.zeros(T, B)
+        terminated = torch.zeros(T, B, dtype=torch.bool)
+        dones = torch.zeros(T, B, dtype=torch.bool)
+        ep_returns, ep_final_rewards = [], []
+        ep_metrics: dict[str, list[Tensor]] = {}
+
+        obs_raw = self.next_obs
+        for t in range(T):
+            check_finite_graph(obs_raw, "observation")
+            obs = self.obs_normalizer.normalize(obs_raw, update=True)
+            graphs.append(obs)
+            action, log_prob, value = self.policy.act(obs, generator=self.generator)
+            if not bool(torch.isfinite(action).all()):
+                raise NonFiniteError("non-finite action from the policy (its parameters hold NaN/inf?)")
+            actions[t] = action.view(B, N, D)
+            log_probs[t] = log_prob.view(B, N)
+            values[t] = value.view(value_shape[1:])
+
+            obs_raw, reward, term, trunc, info = self.env.step(action.view(B, N, D))
+            done = term | trunc
+            raw_rewards[t] = reward.to(torch.float64)
+            rewards[t] = self.reward_scaler(reward, done).to(rewards.dtype)
+            terminated[t], dones[t] = term, done
+            if "final_obs" in info:
+                final_obs = info["final_obs"]
+                check_finite_graph(final_obs, "final observation")
+                with torch.no_grad():
+                    v_final = self.policy.value(self.obs_normalizer.normalize(final_obs, update=False))
+                final_values[t] = v_final.view(value_shape[1:])
+
+            # episode statistics (unscaled rewards) for logging
+            self.episode_returns += reward.to(torch.float64)
+            if bool(done.any()):
+                ep_returns.append(self.episode_returns[done].clone())
+                ep_final_rewards.append(reward[done].to(torch.float64))
+                for key, v in info_metrics(info, B).items():
+                    ep_metrics.setdefault(key, []).append(v[done])
+                self.episode_returns = torch.where(done, torch.zeros_like(self.episode_returns), self.episode_returns)
+        self.next_obs = obs_raw
+
+        # V of the successor of each step: V(o_{t+1}); V(final_obs) where an episode ended at t.
+        with torch.no_grad():
+            last_value = self.policy.value(self.obs_normalizer.normalize(obs_raw, update=False))
+        next_values = torch.cat([values[1:], last_value.view((1,) + value_shape[1:])], 0)
+        done_mask = dones.view((T, B) + (1,) * (len(value_shape) - 2))
+        next_values = torch.where(done_mask, final_values, next_values)
+
+        stats: dict[str, float] = {"mean_reward": float(raw_rewards.mean())}
+        if ep_returns:
+            stats["episode_return"] = float(torch.cat(ep_returns).mean())
+            stats["episode_final_reward"] = float(torch.cat(ep_final_rewards).mean())
+            stats["episodes"] = float(torch.cat(ep_returns).numel())
+            for key, parts in ep_metrics.items():
+                stats[f"episode_{key}"] = float(torch.cat(parts).mean())
+        return {"graphs": graphs, "actions": actions, "log_probs": log_probs, "values": values,
+                "next_values": next_values, "rewards": rewards, "terminated": terminated, "dones": dones,
+                "stats": stats}
+
+    # ------------------------------------------------------------------ update
+    def update(self, data: dict[str, Any]) -> dict[str, float]:
+        c = self.config.ppo
+        T, B, N, D = c.num_steps, self.num_envs, self.num_agents, self.action_size
+        node_values = self.policy.value_mode == "node"
+        rewards, terminated, dones = data["rewards"], data["terminated"], data["dones"]
+        if node_values:  # MAPPO-style: every agent gets the shared world reward
+            rewards = rewards.unsqueeze(-1).expand(T, B, N)
+            terminated = terminated.unsqueeze(-1).expand(T, B, N)
+            dones = dones.unsqueeze(-1).expand(T, B, N)
+        advantages, returns = compute_gae(rewards, data["values"], data["next_values"], terminated, dones,
+                                          c.gamma, c.gae_lambda)
+
+        # Flatten to graphs: graph id g = t * B + b (the GraphStore order).
+        G = T * B
+        store = GraphStore(data["graphs"])
+        b_actions = data["actions"].reshape(G, N, D)
+        b_log_probs = data["log_probs"].reshape(G, N)
+        b_values = data["values"].reshape(G, -1)  # [G, N] or [G, 1]
+        b_advantages = advantages.reshape(G, -1)
+        b_returns = returns.reshape(G, -1)
+
+        minibatch_size = max(1, G // c.num_minibatches)
+        params = [p for p in self.policy.parameters()]
+        sums: dict[str, float] = {}
+        count = 0
+        grad_norm_sum = 0.0
+        for epoch in range(c.update_epochs):
+            order = torch.randperm(G, generator=self.generator)
+            approx_kls = []
+            for start in range(0, G, minibatch_size):
+                ids = order[start:start + minibatch_size]
+                graph = store.select(ids)
+                new_log_prob, entropy, new_value = self.policy.evaluate_actions(graph, b_actions[ids].reshape(-1, D))
+                mb_adv = b_advantages[ids]
+                if c.norm_adv:
+                    mb_adv = normalize_advantages(mb_adv)
+                # one advantage per agent: per-agent [m, N], or the world's advantage for each of its agents
+                agent_adv = mb_adv.expand(ids.shape[0], N).reshape(-1)
+                loss, stats = ppo_loss(
+                    new_log_prob, b_log_probs[ids].reshape(-1), agent_adv, entropy,
+                    new_value.reshape(-1), b_values[ids].reshape(-1), b_returns[ids].reshape(-1),
+                    c.clip_coef, c.clip_vloss, c.vf_coef, c.ent_coef,
+                )
+                if not bool(torch.isfinite(loss)):
+                    raise NonFiniteError(f"non-finite loss ({float(loss.detach())}) in epoch {epoch + 1}: "
+                                         + ", ".join(f"{k}={float(v):.4g}" for k, v in stats.items()))
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                max_norm = c.max_grad_norm if c.max_grad_norm > 0 else math.inf
+                grad_norm = torch.nn.utils.clip_grad_norm_(params, max_norm)
+                if not bool(torch.isfinite(grad_norm)):
+                    raise NonFiniteError(f"non-finite gradient norm ({float(grad_norm)}) in epoch {epoch + 1}")
+                self.optimizer.step()
+                for k, v in stats.items():
+                    sums[k] = sums.get(k, 0.0) + float(v)
+                grad_norm_sum += float(grad_norm)
+                count += 1
+                approx_kls.append(float(stats["approx_kl"]))
+            if c.target_kl > 0 and np.mean(approx_kls) > c.target_kl:
+                break
+        out = {k: v / max(count, 1) for k, v in sums.items()}
+        out["grad_norm"] = grad_norm_sum / max(count, 1)
+        y_pred, y_true = data["values"].reshape(-1), returns.reshape(-1)
+        var_y = float(y_true.var())
+        out["explained_variance"] = float("nan") if var_y == 0 else 1.0 - float((y_true - y_pred).var()) / var_y
+        out["epochs"] = float(epoch + 1)
+        return out
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, num_agents: Optional[int] = None, episodes: Optional[int] = None,
+                 start: Optional[str] = None, record: bool = False) -> dict[str, Any]:
+        e = self.config.eval
+        env = make_env(self.config, num_envs=episodes or e.episodes, num_agents=num_agents,
+                       factory=self.env_factory)
+        return evaluate_policy(self.policy, self.obs_normalizer, env, start=start or e.start,
+                               deterministic=e.deterministic, seed=e.seed, record=record)
+
+    # ------------------------------------------------------------------ loop
+    def run(self) -> dict[str, Any]:
+        """Train until ``num_iterations`` (resuming from a checkpoint if present); returns the last row."""
+        c = self.config
+        self.try_resume()
+        save_config(c, self.path(CONFIG))
+        if self.iteration >= c.train.num_iterations:
+            self.log(f"run {self.run_dir} is already complete ({self.iteration} iterations)")
+            return self.rows[-1] if self.rows else {}
+        writer = self._tensorboard()
+        progress = None
+        if c.train.progress:
+            from tqdm import tqdm
+
+            progress = tqdm(total=c.train.num_iterations, initial=self.iteration, desc="train", unit="it",
+                            dynamic_ncols=True)
+        agent_steps_per_iteration = c.ppo.num_steps * self.num_envs * self.num_agents
+        last_row: dict[str, Any] = self.rows[-1] if self.rows else {}
+        try:
+            while self.iteration < c.train.num_iterations:
+                iteration = self.iteration + 1
+                t0 = time.perf_counter()
+                lr = self.learning_rate(iteration)
+                for group in self.optimizer.param_groups:
+                    group["lr"] = lr
+                data = self.rollout(iteration)
+                t_rollout = time.perf_counter() - t0
+                losses = self.update(data)
+                dt = time.perf_counter() - t0
+                self.iteration = iteration
+                self.global_step += c.ppo.num_steps * self.num_envs
+                self.elapsed += dt
+                row: dict[str, Any] = {"iteration": iteration, "global_step": self.global_step,
+                                       "agent_steps": self.global_step * self.num_agents,
+                                       "time": round(self.elapsed, 3), "learning_rate": lr,
+                                       "agent_steps_per_s": agent_steps_per_iteration / dt,
+                                       "rollout_s": t_rollout, "update_s": dt - t_rollout}
+                row.update(data["stats"])
+                row.update(losses)
+                stop = False
+                if (c.train.eval_every and iteration % c.train.eval_every == 0) or iteration == c.train.num_iterations:
+                    metrics = self.evaluate()
+                    row.update({f"eval_{k}": v for k, v in metrics.items() if isinstance(v, float)})
+                    stop = self._should_stop(metrics)
+                self.rows.append(row)
+                last_row = row
+                self._write_metrics()
+                if writer is not None:
+                    for k, v in row.items():
+                        if k != "iteration" and isinstance(v, (int, float)) and math.isfinite(v):
+                            writer.add_scalar(k, v, iteration)
+                if stop or iteration % c.train.checkpoint_every == 0 or iteration == c.train.num_iterations:
+                    self.save()
+                if progress is not None:
+                    progress.update(1)
+                    progress.set_postfix(reward=f"{row['mean_reward']:.4f}",
+                                         agent_steps_s=f"{row['agent_steps_per_s']:.0f}")
+                if stop:
+                    self.log(f"stopping: {c.train.stop_metric} reached {c.train.stop_threshold} "
+                             f"at iteration {iteration}")
+                    break
+        finally:
+            if progress is not None:
+                progress.close()
+            if writer is not None:
+                writer.close()
+        if c.train.plots:
+            self.write_plots()
+        return last_row
+
+    def _should_stop(self, metrics: dict[str, Any]) -> bool:
+        t = self.config.train
+        if not t.stop_metric:
+            return False
+        if t.stop_metric not in metrics:
+            raise ConfigError(f"train.stop_metric: {t.stop_metric!r} is not an evaluation metric; "
+                              f"metrics are {sorted(k for k, v in metrics.items() if isinstance(v, float))}")
+        value = metrics[t.stop_metric]
+        return value <= t.stop_threshold if t.stop_below else value >= t.stop_threshold
+
+    def _tensorboard(self) -> Any:
+        if not self.config.train.tensorboard:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # tensorboard is optional
+            return None
+        return SummaryWriter(log_dir=self.path("tensorboard"), purge_step=self.iteration + 1 if self.resumed else None)
+
+    def _write_metrics(self) -> None:
+        keys: list[str] = []
+        for row in self.rows:
+            keys += [k for k in row if k not in keys]
+        buffer = io.StringIO()
+        w = csv.DictWriter(buffer, fieldnames=keys)
+        w.writeheader()
+        for row in self.rows:
+            w.writerow(row)
+        atomic_write_text(self.path(METRICS), buffer.getvalue())
+
+    def write_plots(self) -> None:
+        """``learning_curve.png`` from the metrics, ``eval_episode.png`` of one evaluation episode."""
+        from .plots import plot_episode, plot_learning_curve
+
+        plot_learning_curve(self.rows, self.path("learning_curve.png"))
+        result = self.evaluate(episodes=1, record=True)
+        plot_episode(result, self.path("eval_episode.png"), title=f"{self.config.env.task}, {result['start']} start")
+
+
+def _read_csv(path: str) -> list[dict[str, Any]]:
+    if not os.path.exists(path):
+        return []
+    with open(path, newline="") as f:
+        rows = []
+        for raw in csv.DictReader(f):
+            row: dict[str, Any] = {}
+            for k, v in raw.items():
+                if v is None or v == "":
+                    continue
+                try:
+                    number = float(v)
+                    row[k] = int(number) if k in ("iteration", "global_step", "agent_steps") else number
+                except ValueError:
+                    row[k] = v
+            rows.append(row)
+        return rows
+
+
+def train(config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None) -> dict[str, Any]:
+    """Train (or resume) a run in ``run_dir``; returns the metrics of the last iteration."""
+    return Trainer(config, run_dir, env_factory=env_factory).run()
+
+
+def load_run(run_dir: str, env_factory: Optional[EnvFactory] = None) -> Trainer:
+    """A :class:`Trainer` with the latest checkpoint of ``run_dir`` loaded (for evaluation)."""
+    path = os.path.join(run_dir, CHECKPOINT)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no checkpoint (train first: python -m ppo train TASK --out {run_dir})")
+    state = load_checkpoint(path)
+    config = Config.from_dict(state["config"])
+    trainer = Trainer(config, run_dir, env_factory=env_factory)
+    trainer.load_state_dict(state)
+    return trainer

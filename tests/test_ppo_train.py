@@ -1,0 +1,186 @@
+"""End to end: a short training run improves, kill -9 + resume is bit-identical, NaN stops cleanly,
+evaluation uses the saved normalizer statistics, the CLI writes its files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+import ppo.train as ppo_train
+from ppo.checkpoint import load_checkpoint
+from ppo.cli import main as cli_main
+from ppo.config import make_config
+from ppo.train import NonFiniteError, Trainer, load_run
+from test_ppo_fake_env import FakeRendezvous
+from test_ppo_fake_env import make as fake_make
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: A tiny run of the real rendezvous env: 4 worlds x 3 agents, 4-step episodes.
+TINY = [
+    "env.num_envs=4", "env.num_agents=3", "env.options.max_steps=4", "ppo.num_steps=4",
+    "policy.latent_size=4", "policy.actor_hidden_sizes=[4]", "policy.critic_hidden_sizes=[4]",
+    "ppo.update_epochs=2", "ppo.num_minibatches=2", "train.num_iterations=6", "train.checkpoint_every=2",
+    "train.eval_every=0", "train.num_threads=1", "train.progress=false", "train.plots=false",
+    "train.tensorboard=false", "eval.episodes=2",
+]
+
+
+def _cli(args: list[str], **kwargs) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, **kwargs)
+
+
+def _train_args(out: Path) -> list[str]:
+    return ["-m", "ppo", "train", "rendezvous", "--out", str(out)] + [a for s in TINY for a in ("--set", s)]
+
+
+# A wrapper that slows training down after the first checkpoint and signals it, so that the
+# SIGKILL lands in the middle of a later iteration.
+SLOW_WRAPPER = """
+import sys, time, pathlib
+import ppo.train as t
+flag = pathlib.Path(sys.argv[1])
+save, rollout = t.Trainer.save, t.Trainer.rollout
+def slow_save(self):
+    save(self)
+    flag.write_text(str(self.iteration))
+def slow_rollout(self, iteration):
+    if flag.exists():
+        time.sleep(0.3)
+    return rollout(self, iteration)
+t.Trainer.save, t.Trainer.rollout = slow_save, slow_rollout
+from ppo.cli import main
+sys.argv = ["ppo"] + sys.argv[2:]
+sys.exit(main())
+"""
+
+
+def test_kill_and_resume_is_bit_identical(tmp_path, capsys) -> None:
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    flag = tmp_path / "checkpointed"
+    wrapper = tmp_path / "slow.py"
+    wrapper.write_text(SLOW_WRAPPER)
+    p_killed = _cli([str(wrapper), str(flag)] + _train_args(killed)[2:])
+    deadline = time.time() + 60
+    while not flag.exists() and p_killed.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    assert flag.exists(), p_killed.communicate()[0]
+    time.sleep(0.4)  # inside a later iteration
+    os.kill(p_killed.pid, signal.SIGKILL)
+    p_killed.wait()
+    interrupted_at = load_checkpoint(str(killed / "checkpoint.pt"))["iteration"]
+    assert 2 <= interrupted_at < 6
+    # the uninterrupted run, in this process (same code path as the CLI)
+    torch.set_num_threads(1)
+    assert cli_main(_train_args(straight)[2:]) == 0
+    p_resume = _cli(_train_args(killed))
+    out, _ = p_resume.communicate(timeout=120)
+    assert p_resume.returncode == 0, out
+
+    a, b = load_checkpoint(str(straight / "checkpoint.pt")), load_checkpoint(str(killed / "checkpoint.pt"))
+    assert a["iteration"] == b["iteration"] == 6
+    for name, tensor in a["model"].items():
+        assert torch.equal(tensor, b["model"][name]), name
+    for (i, s1), s2 in zip(a["optimizer"]["state"].items(), b["optimizer"]["state"].values()):
+        assert all(torch.equal(s1[k], s2[k]) for k in s1), i
+    for field, stats in a["obs_normalizer"].items():
+        assert torch.equal(stats["mean"], b["obs_normalizer"][field]["mean"]) and stats["count"] == b["obs_normalizer"][field]["count"]
+    assert torch.equal(a["reward_scaler"]["rms"]["var"], b["reward_scaler"]["rms"]["var"])
+    rows = list(csv.DictReader(open(killed / "metrics.csv")))
+    assert [int(r["iteration"]) for r in rows] == list(range(1, 7))  # no duplicated iterations after the resume
+
+    # rerunning a finished run does nothing; a different configuration is refused
+    assert cli_main(_train_args(killed)[2:]) == 0
+    assert load_checkpoint(str(killed / "checkpoint.pt"))["iteration"] == 6
+    assert cli_main(_train_args(killed)[2:] + ["--set", "ppo.gamma=0.5"]) == 1
+    assert "ppo.gamma" in capsys.readouterr().err
+
+
+def test_short_training_improves_the_reward(tmp_path) -> None:
+    torch.set_num_threads(1)
+    config = make_config("rendezvous", overrides=[
+        "env.num_envs=16", "env.num_agents=4", "ppo.learning_rate=3e-3", "policy.latent_size=8",
+        "policy.actor_hidden_sizes=[8]", "policy.critic_hidden_sizes=[8]", "train.num_iterations=12",
+        "train.eval_every=0", "train.checkpoint_every=100", "train.progress=false", "train.plots=false",
+        "train.tensorboard=false",
+    ])
+    trainer = Trainer(config, str(tmp_path / "run"))
+    trainer.run()
+    first, last = trainer.rows[:2], trainer.rows[-2:]
+
+    def mean(rows, key):
+        return sum(r[key] for r in rows) / len(rows)
+
+    # sampled training episodes: higher return, and the swarm ends closer together
+    assert mean(last, "episode_return") > mean(first, "episode_return") + 0.5
+    assert mean(last, "episode_mean_pairwise_distance") < 0.95 * mean(first, "episode_mean_pairwise_distance")
+
+
+class NaNAfter(FakeRendezvous):
+    """Observations turn NaN from the given env step on."""
+
+    nan_from_step = 10
+
+    def _observe(self):
+        obs = super()._observe()
+        self._steps = getattr(self, "_steps", -1) + 1
+        return obs.replace(edges=obs.edges * float("nan")) if self._steps > self.nan_from_step else obs
+
+
+def test_non_finite_observation_stops_and_keeps_the_last_checkpoint(tmp_path, monkeypatch, capsys) -> None:
+    monkeypatch.setattr(ppo_train, "_swarm_make", lambda name, **kw: NaNAfter(**kw))
+    out = tmp_path / "nan"
+    # 2 steps per iteration, reset + 2 observations per step: NaN from the 4th iteration on
+    args = ["train", "rendezvous", "--out", str(out), "--set", "env.options.max_steps=2", "--set", "ppo.num_steps=2",
+            "--set", "train.checkpoint_every=1", "--set", "train.progress=false", "--set", "train.plots=false",
+            "--set", "train.tensorboard=false", "--set", "env.num_envs=2", "--set", "env.num_agents=3",
+            "--set", "train.num_iterations=10", "--set", "ppo.num_minibatches=2", "--set", "ppo.update_epochs=1"]
+    assert cli_main(args) == 3
+    assert "non-finite value in the" in capsys.readouterr().err
+    state = load_checkpoint(str(out / "checkpoint.pt"))
+    assert 1 <= state["iteration"] < 10
+    assert all(torch.isfinite(t).all() for t in state["model"].values())
+
+
+@pytest.mark.parametrize("break_it,message", [
+    (lambda p: p.log_std.fill_(float("inf")), "non-finite action"),
+    (lambda p: p.critic_head.linear_layers[-1].bias.fill_(float("nan")), "non-finite loss"),
+])
+def test_non_finite_action_or_loss_raises(tmp_path, break_it, message) -> None:
+    config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=1"])
+    trainer = Trainer(config, str(tmp_path / "run"), env_factory=fake_make)
+    with torch.no_grad():
+        break_it(trainer.policy)
+    with pytest.raises(NonFiniteError, match=message):
+        trainer.run()
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def test_evaluate_cli_uses_saved_statistics(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(ppo_train, "_swarm_make", fake_make)
+    run = tmp_path / "run"
+    config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=3", "train.plots=true"])
+    trainer = Trainer(config, str(run), env_factory=fake_make)
+    trainer.run()
+    assert (run / "learning_curve.png").stat().st_size > 0 and (run / "eval_episode.png").stat().st_size > 0
+    expected = trainer.evaluate(num_agents=5, episodes=2, start="random")
+    loaded = load_run(str(run), env_factory=fake_make)
+    for field, rms in trainer.obs_normalizer.stats.items():
+        assert torch.equal(loaded.obs_normalizer.stats[field].mean, rms.mean)
+        assert torch.equal(loaded.obs_normalizer.stats[field].var, rms.var)
+    assert cli_main(["evaluate", str(run), "--agents", "5", "--episodes", "2", "--start", "random"]) == 0
+    result = json.loads((run / "eval-random-5agents.json").read_text())
+    assert result["num_agents"] == 5 and result["episodes"] == 2 and result["checkpoint_iteration"] == 3
+    assert result["mean_return"] == pytest.approx(expected["mean_return"])
+    assert "final_mean_pairwise_distance" in result

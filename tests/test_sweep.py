@@ -1,0 +1,250 @@
+"""ppo.sweep: spec checks, run names, locks, an in-process sweep with resume/retry, summary, plots, CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from ppo.sweep import (
+    DONE,
+    ERROR,
+    LOCK,
+    SpecError,
+    acquire_lock,
+    expand_spec,
+    load_spec,
+    lock_holder_alive,
+    main,
+    register_commands,
+    release_lock,
+    run_sweep,
+)
+from ppo.summary import evaluate_sweep, find_runs, summary_rows, write_summary
+
+TINY_BASE = """
+task = "rendezvous"
+[base]
+"env.num_envs" = 2
+"env.num_agents" = 3
+"env.options.max_steps" = 4
+"ppo.num_steps" = 4
+"ppo.update_epochs" = 1
+"ppo.num_minibatches" = 1
+"policy.latent_size" = 4
+"policy.actor_hidden_sizes" = [4]
+"policy.critic_hidden_sizes" = [4]
+"train.num_iterations" = 2
+"train.eval_every" = 1
+"train.tensorboard" = false
+"train.plots" = false
+"eval.episodes" = 1
+"""
+
+
+def write_spec(tmp_path, body: str, name: str = "tiny") -> str:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(body)
+    return str(path)
+
+
+def tiny_spec(tmp_path, extra: str = "", seeds: str = "[0, 1]", name: str = "tiny") -> str:
+    return write_spec(tmp_path, f"seeds = {seeds}\n" + TINY_BASE + extra, name)
+
+
+# ----------------------------------------------------------------------------- specs
+
+
+@pytest.mark.parametrize("body, key", [
+    ("bogus = 1\n", "bogus"),
+    ("[grid]\n\"policy.num_hop\" = [1, 2]\n", "policy.num_hop"),
+    ("[grid]\n\"policy.num_hops\" = []\n", "grid.policy.num_hops"),
+    ("[grid]\n\"policy.num_hops\" = 2\n", "grid.policy.num_hops"),
+    ("[grid]\n\"policy.num_hops\" = [1, 1]\n", "grid.policy.num_hops"),
+    ("[grid]\n\"train.seed\" = [1, 2]\n", "train.seed"),
+    ("[grid]\n\"nope.x\" = [1, 2]\n", "nope.x"),
+    ("[grid]\nobs = [{label = \"a\", \"env.options.k\" = 1}, 3]\n", "grid.obs"),
+    ("[base]\n\"ppo.not_a_key\" = 1\n", "ppo.not_a_key"),
+    ("[labels]\n\"policy.num_hops\" = \"hops\"\n", "labels.policy.num_hops"),
+    ("[evaluate]\nagents = []\n", "evaluate.agents"),
+])
+def test_bad_specs_name_the_key(tmp_path, body, key):
+    with pytest.raises(SpecError, match=key.replace(".", r"\.")) as info:
+        load_spec(write_spec(tmp_path, "seeds = [0]\n" + body))
+    assert isinstance(info.value, ValueError)
+
+
+@pytest.mark.parametrize("grid, key", [
+    ("\"policy.num_hops\" = [1, -1]", "policy.num_hops"),  # ppo's own range check
+    ("\"env.options.bogus_option\" = [1, 2]", "env.options.bogus_option"),  # not a swarm option
+    ("\"env.options.culling\" = [\"knn\"]", "env.options"),  # knn needs k (swarm's check)
+])
+def test_invalid_values_are_reported_when_resolving(tmp_path, grid, key):
+    spec = load_spec(tiny_spec(tmp_path, f"[grid]\n{grid}\n"))
+    with pytest.raises(SpecError, match=key.replace(".", r"\.")):
+        expand_spec(spec)
+
+
+def test_names_hashes_and_variant_axes(tmp_path):
+    extra = """
+[grid]
+"policy.num_hops" = [1, 2]
+obs = [{label = "knn1", "env.options.culling" = "knn", "env.options.k" = 1}, {label = "full"}]
+[labels]
+"policy.num_hops" = "hops"
+"""
+    spec = load_spec(tiny_spec(tmp_path, extra))
+    plans = expand_spec(spec)
+    assert len(plans) == 2 * 2 * 2
+    first = plans[0]
+    assert first.name.startswith("hops=1_obs=knn1_seed=0-") and len(first.name.split("-")[-1]) == 8
+    assert first.config.env.options["k"] == 1 and first.config.train.seed == 0
+    assert first.config.train.progress is False  # the sweep default
+    assert first.run_dir == os.path.join(str(tmp_path), "runs", "tiny", first.name)
+    assert [p.params["seed"] for p in plans] == [0] * 4 + [1] * 4  # seeds outermost
+    assert "culling" not in plans[1].config.env.options
+    # stable: the same spec gives the same names; another base value gives other hashes
+    assert [p.name for p in expand_spec(load_spec(spec.path))] == [p.name for p in plans]
+    other = load_spec(write_spec(tmp_path, open(spec.path).read().replace('"ppo.num_steps" = 4', '"ppo.num_steps" = 8'),
+                                 "other"))
+    assert {p.hash for p in expand_spec(other)}.isdisjoint({p.hash for p in plans})
+
+
+# ----------------------------------------------------------------------------- locks
+
+
+def test_lock_exclusive_stale_and_reused_pid(tmp_path):
+    lock = str(tmp_path / LOCK)
+    assert acquire_lock(lock)
+    assert lock_holder_alive(lock)
+    assert not acquire_lock(lock)  # held by a live process (this one)
+    release_lock(lock)
+    assert not os.path.exists(lock)
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)
+    import socket
+
+    with open(lock, "w") as f:
+        json.dump({"pid": pid, "host": socket.gethostname()}, f)
+    assert not lock_holder_alive(lock)  # dead pid: stale
+    assert acquire_lock(lock)
+    assert json.load(open(lock))["pid"] == os.getpid()
+    release_lock(lock)
+
+    with open(lock, "w") as f:  # our pid, but another process start time: a reused pid
+        json.dump({"pid": os.getpid(), "host": socket.gethostname(), "start_time": "1"}, f)
+    assert not lock_holder_alive(lock)
+    with open(lock, "w") as f:  # a lock of an earlier incarnation of the same (requeued) SLURM job
+        json.dump({"pid": os.getpid(), "host": "other-node", "owner": "slurm-7_1"}, f)
+    assert lock_holder_alive(lock)  # fresh heartbeat from another host
+    assert acquire_lock(lock, owner="slurm-7_1")
+    release_lock(lock)
+
+
+# ----------------------------------------------------------------------------- a whole sweep in-process
+
+
+def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
+    extra = '[grid]\n"policy.num_hops" = [1, 2]\n[labels]\n"policy.num_hops" = "hops"\n[evaluate]\nagents = [2]\n'
+    path = tiny_spec(tmp_path, extra, seeds="[0, 1]")
+    out = str(tmp_path / "sweep")
+    result = run_sweep(path, out=out, workers=0, progress=False)
+    assert [r["status"] for r in result["runs"]] == ["done"] * 4
+    runs = find_runs(out)
+    assert [r.status for r in runs] == ["done"] * 4
+    first = runs[0].run_dir
+    for name in ("config.toml", "checkpoint.pt", "metrics.csv", DONE, "sweep_run.json", "sweep-eval-n2-circle-1ep.json"):
+        assert os.path.exists(os.path.join(first, name)), name
+    assert not os.path.exists(os.path.join(first, LOCK))
+    done = json.load(open(os.path.join(first, DONE)))
+    assert done["iteration"] == 2 and "eval_final_reward" in done["final"] and "n2" in done["evaluations"]
+
+    # rerun: nothing is retrained
+    stamp = os.stat(os.path.join(first, DONE)).st_mtime_ns
+    again = run_sweep(path, out=out, workers=0, progress=False)
+    assert all(r["status"] == "done" and r["skipped"] for r in again["runs"])
+    assert os.stat(os.path.join(first, DONE)).st_mtime_ns == stamp
+
+    # a failing run is reported with its traceback and retried on the next invocation
+    broken = runs[1].run_dir
+    os.remove(os.path.join(broken, DONE))
+    with open(os.path.join(broken, "checkpoint.pt"), "wb") as f:
+        f.write(b"not a checkpoint")
+    failed = run_sweep(path, out=out, workers=0, progress=False)
+    status = {r["name"]: r for r in failed["runs"]}[runs[1].name]
+    assert status["status"] == "failed" and status["error"]
+    assert "Traceback" in open(os.path.join(broken, ERROR)).read()
+    assert "failed" in capsys.readouterr().out
+    assert [r.status for r in find_runs(out)][1] == "failed"
+    os.remove(os.path.join(broken, "checkpoint.pt"))
+    fixed = run_sweep(path, out=out, workers=0, progress=False)
+    assert all(r["status"] == "done" for r in fixed["runs"])
+    assert not os.path.exists(os.path.join(broken, ERROR))
+
+    # evaluation on several agent counts: cached, then in the summary
+    counts = evaluate_sweep(out, [2, 4], progress=False)
+    assert counts == {"computed": 4, "cached": 4, "unfinished": 0}  # n2 came from the sweep's [evaluate]
+    assert evaluate_sweep(out, [2, 4], progress=False)["computed"] == 0
+    csv_path = write_summary(out)
+    rows, columns = summary_rows(out)
+    assert len(rows) == 4
+    for col in ("run", "seed", "policy.num_hops", "run_dir", "eval_final_reward",
+                "eval_n4_final_mean_pairwise_distance", "eval_n2_mean_return"):
+        assert col in columns, col
+    header = open(csv_path).readline().strip().split(",")
+    assert header == columns
+
+    # plots: mean +- standard error per group, and example episodes
+    from ppo.sweep_plots import aggregate_curves, plot_episodes, plot_sweep
+    import numpy as np
+
+    png = plot_sweep(out, y="eval_final_reward", group_by=["hops", "seed"], filters={"policy.num_hops": [1, 2]})
+    assert os.path.getsize(png) > 1000 and png.endswith(".png")
+    with pytest.raises(SpecError, match="no_such_metric"):
+        plot_sweep(out, y="no_such_metric", group_by=["hops"])
+    with pytest.raises(SpecError, match="nokey"):
+        plot_sweep(out, y="eval_final_reward", group_by=["nokey"])
+    episodes = plot_episodes(out, [runs[0].name, runs[3].name[:20]], out=str(tmp_path / "ep.png"))
+    assert os.path.getsize(episodes) > 1000
+    xs, mean, se, n = aggregate_curves([(np.array([1.0, 2.0]), np.array([1.0, 3.0])),
+                                        (np.array([1.0, 2.0]), np.array([3.0, 5.0]))])
+    assert xs.tolist() == [1.0, 2.0] and mean.tolist() == [2.0, 4.0] and n.tolist() == [2, 2]
+    assert np.allclose(se, np.sqrt(2.0) / np.sqrt(2.0))
+
+
+def test_a_run_locked_by_a_live_process_is_left_alone(tmp_path):
+    path = tiny_spec(tmp_path, seeds="[0]")
+    plan = expand_spec(load_spec(path))[0]
+    os.makedirs(plan.run_dir)
+    lock = os.path.join(plan.run_dir, LOCK)
+    assert acquire_lock(lock)  # "another sweep" (this process) trains it
+    result = run_sweep(path, workers=0, progress=False)
+    assert result["runs"][0]["status"] == "busy"
+    assert not os.path.exists(os.path.join(plan.run_dir, DONE))
+    release_lock(lock)
+    assert run_sweep(path, workers=0, progress=False)["runs"][0]["status"] == "done"
+
+
+def test_cli_commands(tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    register_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["plot", "x", "--y", "m", "--group-by", "hops", "--filter", "hops=2"])
+    assert callable(args.func)
+    bad = write_spec(tmp_path, "seeds = [0]\n[grid]\n\"policy.num_hop\" = [1]\n", "bad")
+    assert main(["sweep", bad, "--workers", "0"]) == 1
+    assert "policy.num_hop" in capsys.readouterr().err
+    path = tiny_spec(tmp_path, seeds="[0]")
+    out = str(tmp_path / "s")
+    assert main(["sweep", path, "--out", out, "--workers", "0", "--no-progress"]) == 0
+    assert main(["summarize", out, "--agents", "3"]) == 0
+    assert "eval_n3_final_reward" in open(os.path.join(out, "summary.csv")).readline()
+    assert main(["evaluate-sweep", out, "--agents", "3"]) == 0
+    assert "evaluated 0 (cached 1" in capsys.readouterr().out
+    assert main(["plot", out, "--y", "eval_final_reward", "--group-by", "seed", "--out", str(tmp_path / "p.png")]) == 0
+    assert os.path.exists(tmp_path / "p.png")
+    assert main(["plot", out, "--y", "eval_final_reward"]) == 1  # no --group-by

@@ -1,0 +1,120 @@
+"""ppo.sweep in other processes: SIGKILL of a running sweep loses nothing; the submitit backend.
+
+Both tests start real Python processes (a few seconds each).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ppo.checkpoint import load_checkpoint
+from ppo.summary import read_metrics
+from ppo.sweep import DONE, LOCK, lock_holder_alive, run_sweep
+
+from test_sweep import TINY_BASE
+
+pytestmark = pytest.mark.slow  # real processes: about 10-20 s each on 2 busy cores
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    env["OMP_NUM_THREADS"] = "1"
+    return env
+
+
+def test_sigkill_then_rerun_loses_nothing(tmp_path):
+    iterations = 10
+    body = "seeds = [0, 1]\n" + TINY_BASE.replace('"train.num_iterations" = 2', f'"train.num_iterations" = {iterations}')
+    body = body.replace('"train.eval_every" = 1', '"train.eval_every" = 0') + '"train.checkpoint_every" = 1\n'
+    spec = tmp_path / "kill.toml"
+    spec.write_text(body)
+    out = tmp_path / "sweep"
+    code = f"from ppo.sweep import main; import sys; sys.exit(main(['sweep', {str(spec)!r}, '--out', {str(out)!r}, " \
+           "'--workers', '1', '--no-progress']))"
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    finished = partial = None
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            dirs = [os.path.join(out, d) for d in os.listdir(out)] if out.exists() else []
+            done = [d for d in dirs if os.path.exists(os.path.join(d, DONE))]
+            started = [d for d in dirs if d not in done and os.path.exists(os.path.join(d, "checkpoint.pt"))]
+            if done and started:
+                finished, partial = done[0], started[0]
+                break
+            time.sleep(0.01)
+        holder = json.load(open(os.path.join(partial, LOCK)))["pid"] if partial else None
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert finished and partial, f"no moment with one run done and one in progress: {proc.stderr.read().decode()[-2000:]}"
+
+    # the orphaned worker notices that the sweep died and stops; its lock is then stale
+    deadline = time.time() + 20
+    while time.time() < deadline and lock_holder_alive(os.path.join(partial, LOCK)):
+        time.sleep(0.05)
+    assert not lock_holder_alive(os.path.join(partial, LOCK)), f"worker {holder} still alive"
+    done_before = open(os.path.join(finished, DONE)).read()
+    stamps = {n: os.stat(os.path.join(finished, n)).st_mtime_ns for n in (DONE, "checkpoint.pt", "metrics.csv")}
+    at_kill = load_checkpoint(os.path.join(partial, "checkpoint.pt"))["iteration"]
+    assert 1 <= at_kill < iterations
+
+    result = run_sweep(str(spec), out=str(out), workers=0, progress=False)
+    status = {r["name"]: r for r in result["runs"]}
+    assert status[os.path.basename(finished)]["skipped"] is True
+    assert status[os.path.basename(partial)]["status"] == "done"
+    assert status[os.path.basename(partial)]["resumed_from"] >= at_kill  # resumed, not restarted
+    # the finished run was not retrained
+    assert open(os.path.join(finished, DONE)).read() == done_before
+    assert {n: os.stat(os.path.join(finished, n)).st_mtime_ns for n in stamps} == stamps
+    # every run done exactly once, with each iteration logged once
+    for d in (finished, partial):
+        assert json.load(open(os.path.join(d, DONE)))["iteration"] == iterations
+        assert [int(r["iteration"]) for r in read_metrics(os.path.join(d, "metrics.csv"))] == list(range(1, iterations + 1))
+        assert not os.path.exists(os.path.join(d, LOCK))
+    assert sorted(os.listdir(out)) == sorted([os.path.basename(finished), os.path.basename(partial),
+                                             "spec.toml", "summary.csv", "sweep.json"])
+
+
+def test_submitit_backend_local_cluster(tmp_path, monkeypatch):
+    pytest.importorskip("submitit")
+    from submitit.helpers import DelayedSubmission
+
+    from ppo.sweep import acquire_lock
+    from ppo.sweep_slurm import SweepJob
+
+    monkeypatch.setenv("PYTHONPATH", ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    spec = tmp_path / "slurm.toml"
+    spec.write_text("seeds = [0]\n" + TINY_BASE.replace('"train.num_iterations" = 2', '"train.num_iterations" = 1'))
+    out = tmp_path / "sweep"
+    options = {"cluster": "local", "time_min": 5, "cpus_per_task": 1, "mem_gb": 1, "partition": "debug",
+               "array_parallelism": 2}
+    result = run_sweep(str(spec), out=str(out), backend="slurm", slurm=options, progress=False)
+    assert [r["status"] for r in result["runs"]] == ["done"]
+    assert all(r["skipped"] is False for r in result["runs"])
+    assert os.path.exists(out / "submitit" / "jobs.json")
+    again = run_sweep(str(spec), out=str(out), backend="slurm", slurm=options, progress=False)
+    assert all(r["skipped"] for r in again["runs"])  # nothing submitted the second time
+
+    # requeue on timeout: checkpoint() frees the run and resubmits the same call
+    task = {"run_dir": str(tmp_path / "r"), "name": "r"}
+    os.makedirs(task["run_dir"])
+    job = SweepJob()
+    assert acquire_lock(os.path.join(task["run_dir"], LOCK))
+    delayed = job.checkpoint(task)
+    assert isinstance(delayed, DelayedSubmission) and delayed.function is job and delayed.args == (task,)
+    assert not os.path.exists(os.path.join(task["run_dir"], LOCK))
