@@ -19,7 +19,10 @@ Module map: :mod:`swarm.env` (base class, dynamics, autoreset rule), :mod:`swarm
 dispersion), :mod:`swarm.pursuit`, :mod:`swarm.evaders` (linear and voronoi evaders),
 :mod:`swarm.culling` (neighbour graphs: full, radius with a cell list, kNN), :mod:`swarm.rewards`
 (reward terms as pure functions), :mod:`swarm.geometry` (torus, minimum image), :mod:`swarm.config`
-(options and defaults), :mod:`swarm.registry` (:func:`make`).
+(options and defaults), :mod:`swarm.registry` (:func:`make`), :mod:`swarm.render` (episode pictures,
+GIFs), :mod:`swarm.gym_env` (gymnasium ids ``swarm/Rendezvous-v0``, ``swarm/Dispersion-v0``,
+``swarm/Pursuit-v0``, ``swarm/MultiPursuit-v0``, registered on import), :mod:`swarm.pettingzoo_env`
+(``ParallelEnv``; needs the optional pettingzoo). User guide: ``docs/swarm.md``.
 """
 
 from .config import (
@@ -36,10 +39,14 @@ from .culling import (
     CULLING_METHODS,
     RADIUS_METHODS,
     bipartite_edges,
+    bipartite_edges_from_distances,
     edge_features,
     full_edges,
     knn_edges,
+    knn_edges_from_distances,
     radius_edges,
+    radius_edges_from_distances,
+    uses_cell_list,
 )
 from .env import EDGE_FEATURE_SIZE, SwarmEnv
 from .errors import ActionError, ConfigError
@@ -47,15 +54,19 @@ from .evaders import linear_step, voronoi_directions
 from .geometry import (
     circle_positions,
     minimum_image,
+    off_diagonal,
+    off_diagonal_view,
     pairwise_distances,
+    pairwise_planes,
     pairwise_vectors,
     relative_vectors,
+    stack_columns,
     uniform_positions,
     vector_norm,
     wrap,
 )
 from .pursuit import AGENT, AGENT_TO_AGENT, EVADER, EVADER_TO_AGENT, PursuitEnv
-from .registry import ENVS, build_config, config_options, make
+from .registry import ENVS, GYM_IDS, build_config, config_options, make, register_gym_envs
 from .rewards import (
     dispersion_score,
     dispersion_score_from_distances,
@@ -65,10 +76,35 @@ from .rewards import (
     velocity_penalty,
 )
 from .tasks import DispersionEnv, RendezvousEnv
+from . import render
+from .render import Trajectory, render_animation, render_episode, rollout
+
+register_gym_envs()  # gymnasium ids (entry point strings: swarm.gym_env is imported by gymnasium.make)
+
+# Adapters, imported on first use (pettingzoo is optional; neither is needed by the batched envs).
+_LAZY = {
+    "SwarmGymEnv": "gym_env",
+    "graph_instance": "gym_env",
+    "graph_space": "gym_env",
+    "SwarmParallelEnv": "pettingzoo_env",
+    "parallel_env": "pettingzoo_env",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = [
     # building envs
     "ENVS",
+    "GYM_IDS",
+    "register_gym_envs",
     "build_config",
     "config_options",
     "make",
@@ -121,4 +157,25 @@ __all__ = [
     "nearest_neighbor_distance",
     "velocity_penalty",
     "voronoi_directions",
+    # pairwise geometry building blocks (the envs' per-step fast paths)
+    "bipartite_edges_from_distances",
+    "knn_edges_from_distances",
+    "off_diagonal",
+    "off_diagonal_view",
+    "pairwise_planes",
+    "radius_edges_from_distances",
+    "stack_columns",
+    "uses_cell_list",
+    # adapters (imported on first use)
+    "SwarmGymEnv",
+    "SwarmParallelEnv",
+    "graph_instance",
+    "graph_space",
+    "parallel_env",
+    # rendering
+    "Trajectory",
+    "render",
+    "render_animation",
+    "render_episode",
+    "rollout",
 ]

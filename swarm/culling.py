@@ -45,10 +45,14 @@ __all__ = [
     "CULLING_METHODS",
     "RADIUS_METHODS",
     "bipartite_edges",
+    "bipartite_edges_from_distances",
     "edge_features",
     "full_edges",
     "knn_edges",
+    "knn_edges_from_distances",
     "radius_edges",
+    "radius_edges_from_distances",
+    "uses_cell_list",
 ]
 
 CULLING_METHODS = (None, "radius", "knn")
@@ -95,9 +99,24 @@ def radius_edges(
         if torus and n < 3:
             use_cells = False
     if not use_cells:
-        d = pairwise_distances(positions, world_size, torus)
-        return _from_mask((d > 0) & (d < radius), N, N)
+        return radius_edges_from_distances(pairwise_distances(positions, world_size, torus), radius)
     return _radius_edges_cells(positions, radius, world_size, torus, n)
+
+
+def uses_cell_list(num_agents: int, radius: float, world_size: float, torus: bool, method: str = "auto",
+                   cell_min_agents: int = 256) -> bool:
+    """Whether :func:`radius_edges` takes the cell-list path for these settings (else the dense one)."""
+    use_cells = method == "cells" or (method == "auto" and num_agents >= cell_min_agents)
+    return use_cells and not (torus and _num_cells(radius, world_size, num_agents) < 3)
+
+
+def radius_edges_from_distances(distances: Tensor, radius: float) -> EdgeList:
+    """The dense radius path on precomputed pairwise distances ``[B, N, N]``: ``j -> i`` iff ``0 < d_ij < radius``.
+
+    Same edges, order and counts as ``radius_edges(..., method="dense")`` on the positions the distances came from.
+    """
+    N = distances.shape[1]
+    return _from_mask((distances > 0) & (distances < radius), N, N)
 
 
 def _num_cells(radius: float, world_size: float, num_agents: int) -> int:
@@ -158,13 +177,21 @@ def knn_edges(positions: Tensor, k: int, world_size: float, torus: bool) -> Edge
     senders ordered nearest first. Returns ``senders [E]``, ``receivers [E]``, ``n_edge [B]``
     with ``E = B N min(k, N - 1)``.
     """
-    B, N, _ = positions.shape
+    return knn_edges_from_distances(pairwise_distances(positions, world_size, torus), k, inplace=True)
+
+
+def knn_edges_from_distances(distances: Tensor, k: int, inplace: bool = False) -> EdgeList:
+    """:func:`knn_edges` on precomputed pairwise distances ``[B, N, N]`` (zero diagonal).
+
+    ``inplace``: the diagonal of ``distances`` may be overwritten with ``inf`` (else a copy is made).
+    """
+    B, N, _ = distances.shape
     kk = min(int(k), N - 1)
-    device = positions.device
+    device = distances.device
     if kk <= 0:
         empty = torch.zeros(0, dtype=torch.int64, device=device)
         return empty, empty.clone(), torch.zeros(B, dtype=torch.int64, device=device)
-    d = pairwise_distances(positions, world_size, torus)
+    d = distances if inplace else distances.clone()
     d.diagonal(dim1=1, dim2=2).fill_(float("inf"))
     idx = torch.topk(d, kk, dim=-1, largest=False, sorted=True).indices  # [B, N, kk]
     base = (torch.arange(B, device=device) * N)[:, None, None]
@@ -191,10 +218,19 @@ def bipartite_edges(
     sources. Senders are global source rows (``b M + m``), receivers global receiver rows
     (``b N + i``); sorted by world, receiver, source. Returns ``senders, receivers [E]``, ``n_edge [B]``.
     """
-    B, M, _ = src_positions.shape
-    N = dst_positions.shape[1]
     v = relative_vectors(src_positions[:, None, :, :], dst_positions[:, :, None, :], world_size, torus)
-    d = vector_norm(v)  # [B, N, M]
+    return bipartite_edges_from_distances(vector_norm(v), culling, radius=radius, k=k, src_active=src_active)
+
+
+def bipartite_edges_from_distances(
+    d: Tensor,
+    culling: Optional[str],
+    radius: Optional[float] = None,
+    k: Optional[int] = None,
+    src_active: Optional[Tensor] = None,
+) -> EdgeList:
+    """:func:`bipartite_edges` on precomputed distances ``d [B, N_dst, M_src]`` (``d[b, i, m]``: source ``m`` to receiver ``i``)."""
+    B, N, M = d.shape
     active = (
         torch.ones(B, 1, M, dtype=torch.bool, device=d.device) if src_active is None else src_active[:, None, :]
     )

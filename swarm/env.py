@@ -20,7 +20,9 @@ Step and autoreset rule (gymnasium vector envs, "same-step" autoreset)
 5. ``info["episode_return"]``, ``info["episode_length"]`` ``[B]``: return and length of the
    episode so far, including this step (the final values for worlds that ended now);
 6. if some world ended (``done = terminated | truncated``): ``info["final_obs"]`` is the observation
-   of all B worlds *before* resetting, ``info["final_mask"] = done``; then every ended world is reset
+   of all B worlds *before* resetting, ``info["final_mask"] = done``, ``info["final_positions"]``
+   ``[B, N, 2]`` the agent positions before resetting (pursuit adds ``info["final_evader_positions"]``
+   ``[B, M, 2]``); then every ended world is reset
    (fresh start of the same ``start`` mode as the last :meth:`reset`, drawn from the env's generator);
 7. the returned ``obs`` is observed after the resets: rows of ended worlds already show the new episode.
 
@@ -41,9 +43,26 @@ from torch import Tensor
 from graphblocks import GraphsTuple
 
 from .config import START_MODES, SwarmConfig
-from .culling import bipartite_edges, edge_features, full_edges, knn_edges, radius_edges
+from .culling import (
+    bipartite_edges_from_distances,
+    edge_features,
+    full_edges,
+    knn_edges_from_distances,
+    radius_edges,
+    radius_edges_from_distances,
+    uses_cell_list,
+)
 from .errors import ActionError, ConfigError
-from .geometry import circle_positions, uniform_positions, wrap
+from .geometry import (
+    circle_positions,
+    off_diagonal_view,
+    pairwise_planes,
+    relative_vectors,
+    stack_columns,
+    uniform_positions,
+    vector_norm,
+    wrap,
+)
 
 __all__ = ["EDGE_FEATURE_SIZE", "SwarmEnv"]
 
@@ -97,6 +116,11 @@ class SwarmEnv:
         self._start = "random"
         self._ready = False
         self._full_edges_cache: Optional[tuple[Tensor, Tensor, Tensor]] = None
+        self._full_bipartite_cache: Optional[tuple[Tensor, Tensor, Tensor]] = None
+        # Per-state memo (see _memo): pairwise geometry computed once per step and shared by rewards,
+        # metrics, culling and edge features.
+        self._memo_store: dict[str, tuple[tuple[Tensor, ...], tuple[int, ...], Any]] = {}
+        self._plane_buffers: Optional[tuple[Tensor, Tensor, Tensor]] = None
         self._n_agent_nodes = torch.full((B,), N, dtype=torch.int64, device=self.device)
 
     # ------------------------------------------------------------------ public API
@@ -157,6 +181,7 @@ class SwarmEnv:
         if bool(done.any()):
             info["final_obs"] = self._observe()
             info["final_mask"] = done
+            self._add_final_state(info)
             self._reset_worlds(done)
         return self._observe(), reward, terminated, truncated, info
 
@@ -237,10 +262,40 @@ class SwarmEnv:
         self._return = torch.where(mask, torch.zeros_like(self._return), self._return)
         self._task_reset(mask)
 
+    def _memo(self, key: str, inputs: tuple[Tensor, ...], compute: Any) -> Any:
+        """``compute()``, cached while the ``inputs`` are the same tensor objects, unmodified.
+
+        State tensors are replaced (never written in place) by ``step``, resets and ``set_state``;
+        an in-place write by a user bumps the tensor's ``_version`` and also invalidates the entry.
+        Cached values are shared: callers must not modify them in place.
+        """
+        versions = tuple(t._version for t in inputs)
+        entry = self._memo_store.get(key)
+        if entry is not None and entry[1] == versions and all(a is b for a, b in zip(entry[0], inputs)):
+            return entry[2]
+        value = compute()
+        self._memo_store[key] = (inputs, versions, value)
+        return value
+
+    def _pair_planes(self) -> tuple[Tensor, Tensor, Tensor]:
+        """Agent-agent ``(dx, dy, d)`` ``[B, N, N]`` planes (world units) of the current positions, memoized."""
+        def compute() -> tuple[Tensor, Tensor, Tensor]:
+            # The planes are internal (features and metrics are computed from them, never returned as
+            # views), so the three [B, N, N] buffers are reused from state to state.
+            if self._plane_buffers is None:
+                B, N = self.num_envs, self.num_agents
+                self._plane_buffers = tuple(self.positions.new_empty(B, N, N) for _ in range(3))
+            return pairwise_planes(self.positions, self.world_size, self.torus, out=self._plane_buffers)
+
+        return self._memo("agent_pairs", (self.positions,), compute)
+
     def _agent_nodes(self) -> Tensor:
         """``[B N, F]`` agent node features: 1, [position / W], [velocity / max speed]."""
         B, N = self.num_envs, self.num_agents
-        cols = [torch.ones(B * N, 1, device=self.device, dtype=self.dtype)]
+        ones = torch.ones(B * N, 1, device=self.device, dtype=self.dtype)
+        if not (self.config.obs_positions or self.config.obs_velocity):
+            return ones
+        cols = [ones]
         if self.config.obs_positions:
             cols.append(self.positions.reshape(B * N, 2) / self.world_size)
         if self.config.obs_velocity:
@@ -248,33 +303,67 @@ class SwarmEnv:
         return torch.cat(cols, dim=1)
 
     def _agent_edges(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Agent -> agent edges by the configured culling: ``senders, receivers [E]``, ``n_edge [B]``, features ``[E, 3]``."""
+        """Agent -> agent edges by the configured culling: ``senders, receivers [E]``, ``n_edge [B]``, features ``[E, 3]``.
+
+        Features come from the memoized pairwise planes (the same numbers :func:`swarm.edge_features`
+        gives, bit for bit), except on the cell-list radius path, which never builds the N^2 planes.
+        """
         cfg = self.config
+        N, W = self.num_agents, self.world_size
+        if cfg.culling == "radius" and uses_cell_list(N, cfg.radius, W, self.torus, cfg.radius_method,
+                                                      cfg.cell_min_agents):
+            s, r, n = radius_edges(self.positions, cfg.radius, W, self.torus, cfg.radius_method, cfg.cell_min_agents)
+            flat = self.positions.reshape(-1, 2)
+            return s, r, n, edge_features(flat, flat, s, r, W, self.torus)
+        dx, dy, d = self._pair_planes()
         if cfg.culling is None:
             if self._full_edges_cache is None:
-                self._full_edges_cache = full_edges(self.num_envs, self.num_agents, self.device)
+                self._full_edges_cache = full_edges(self.num_envs, N, self.device)
             s, r, n = self._full_edges_cache
-        elif cfg.culling == "radius":
-            s, r, n = radius_edges(self.positions, cfg.radius, self.world_size, self.torus,
-                                   cfg.radius_method, cfg.cell_min_agents)
+            if N < 2:
+                return s, r, n, dx.new_empty(0, EDGE_FEATURE_SIZE)
+            f = stack_columns([off_diagonal_view(dx), off_diagonal_view(dy), off_diagonal_view(d)])
+            return s, r, n, f.div_(W)
+        if cfg.culling == "radius":
+            s, r, n = radius_edges_from_distances(d, cfg.radius)
         else:
-            s, r, n = knn_edges(self.positions, cfg.k, self.world_size, self.torus)
-        flat = self.positions.reshape(-1, 2)
-        return s, r, n, edge_features(flat, flat, s, r, self.world_size, self.torus)
+            s, r, n = knn_edges_from_distances(d, cfg.k)
+        idx = r * N + s % N  # row-major index of (world, receiver, sender) in the planes
+        f = stack_columns([dx.reshape(-1)[idx], dy.reshape(-1)[idx], d.reshape(-1)[idx]])
+        return s, r, n, f.div_(W)
+
+    def _source_planes(self, src_positions: Tensor) -> tuple[Tensor, Tensor]:
+        """Source -> agent ``v [B, N, M, 2]`` (``p_src - p_agent``, minimum image) and ``d [B, N, M]``, memoized."""
+        def compute() -> tuple[Tensor, Tensor]:
+            v = relative_vectors(src_positions[:, None, :, :], self.positions[:, :, None, :], self.world_size,
+                                 self.torus)
+            return v, vector_norm(v)
+
+        return self._memo("source_pairs", (self.positions, src_positions), compute)
 
     def _bipartite(self, src_positions: Tensor, src_active: Optional[Tensor] = None):
         """Source -> agent edges by the configured culling, with features ``[E, 3]``."""
         cfg = self.config
-        s, r, n = bipartite_edges(src_positions, self.positions, cfg.culling, self.world_size, self.torus,
-                                  radius=cfg.radius, k=cfg.k, src_active=src_active)
-        f = edge_features(src_positions.reshape(-1, 2), self.positions.reshape(-1, 2), s, r,
-                          self.world_size, self.torus)
-        return s, r, n, f
+        v, d = self._source_planes(src_positions)
+        B, N, M = d.shape
+        feats = stack_columns([v[..., 0], v[..., 1], d])  # rows in (world, agent, source) order
+        if cfg.culling is None and (src_active is None or bool(src_active.all())):
+            if self._full_bipartite_cache is None:  # depends on the sizes only
+                self._full_bipartite_cache = bipartite_edges_from_distances(d, None)
+            s, r, n = self._full_bipartite_cache
+            return s, r, n, feats.div_(self.world_size)
+        s, r, n = bipartite_edges_from_distances(d, cfg.culling, radius=cfg.radius, k=cfg.k, src_active=src_active)
+        f = feats[r * M + s % M]
+        return s, r, n, f.div_(self.world_size)
 
     def _homogeneous_observation(self) -> GraphsTuple:
         s, r, n, f = self._agent_edges()
         return GraphsTuple(nodes=self._agent_nodes(), edges=f, senders=s, receivers=r, globals=None,
                            n_node=self._n_agent_nodes, n_edge=n)
+
+    def _add_final_state(self, info: dict[str, Any]) -> None:
+        """Before an autoreset: the state the ended episodes stopped in (for plots and scripted evaluation)."""
+        info["final_positions"] = self.positions  # replaced, never written in place, by the reset
 
     # ------------------------------------------------------------------ task hooks
     def _task_reset(self, mask: Tensor) -> None:

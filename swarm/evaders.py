@@ -37,6 +37,8 @@ from .geometry import minimum_image, relative_vectors, vector_norm, wrap
 
 __all__ = ["linear_step", "voronoi_directions", "voronoi_grid"]
 
+_VORONOI_CHUNK_ELEMENTS = 1 << 20
+
 
 def linear_step(positions: Tensor, headings: Tensor, speed: float, world_size: float,
                 torus: bool) -> tuple[Tensor, Tensor]:
@@ -86,14 +88,34 @@ def voronoi_directions(
         return ox, oy
 
     ax, ay = axis_offsets(agent_positions)  # [B, N, G]
-    # squared distance of grid point (gy, gx) to agent n: [B, N, G, G] -> min over agents [B, G, G]
-    agent_d2 = (ay[:, :, :, None] ** 2 + ax[:, :, None, :] ** 2).amin(dim=1)
     ex, ey = axis_offsets(evader_positions)  # [B, M, G]
-    ev_d2 = ey[:, :, :, None] ** 2 + ex[:, :, None, :] ** 2  # [B, M, G, G]
-    cell = (ev_d2 < agent_d2[:, None]).to(evader_positions.dtype)  # [B, M, G, G]
-    count = cell.sum(dim=(2, 3))  # [B, M]
-    sum_x = (cell * ex[:, :, None, :]).sum(dim=(2, 3))
-    sum_y = (cell * ey[:, :, :, None]).sum(dim=(2, 3))
+    ax2, ay2, ex2, ey2 = ax * ax, ay * ay, ex * ex, ey * ey
+    N = agent_positions.shape[1]
+    count = evader_positions.new_empty(B, M)
+    sum_x = evader_positions.new_empty(B, M)
+    sum_y = evader_positions.new_empty(B, M)
+    # The [B, N, G, G] squared distances are the bulk of the work: process them in chunks of worlds
+    # small enough (about 2^20 elements, 4 MB in float32) to stay in cache. A loop over world chunks, not worlds.
+    chunk = min(B, max(1, _VORONOI_CHUNK_ELEMENTS // max(1, (N + M) * G * G)))
+    # scratch buffers reused by every chunk (no large allocation per chunk)
+    d2 = evader_positions.new_empty(chunk, N, G, G)
+    agent_d2 = evader_positions.new_empty(chunk, G, G)
+    ev_d2 = evader_positions.new_empty(chunk, M, G, G)
+    cell = torch.empty(chunk, M, G, G, dtype=torch.bool, device=evader_positions.device)
+    for lo in range(0, B, chunk):
+        hi = min(B, lo + chunk)
+        c = hi - lo
+        # squared distance of grid point (gy, gx) to agent n: [c, N, G, G] -> min over agents [c, G, G]
+        torch.add(ay2[lo:hi, :, :, None], ax2[lo:hi, :, None, :], out=d2[:c])
+        torch.amin(d2[:c], dim=1, out=agent_d2[:c])
+        torch.add(ey2[lo:hi, :, :, None], ex2[lo:hi, :, None, :], out=ev_d2[:c])  # [c, M, G, G]
+        torch.lt(ev_d2[:c], agent_d2[:c, None], out=cell[:c])  # the evader's sampled cell
+        rows = cell[:c].sum(dim=3, dtype=evader_positions.dtype)  # [c, M, G] cell points per gy
+        cols = cell[:c].sum(dim=2, dtype=evader_positions.dtype)  # [c, M, G] cell points per gx
+        count[lo:hi] = rows.sum(-1)
+        # sum over the cell of the x (y) offsets: the offsets only depend on gx (gy)
+        sum_x[lo:hi] = (cols * ex[lo:hi]).sum(-1)
+        sum_y[lo:hi] = (rows * ey[lo:hi]).sum(-1)
     centroid = torch.stack([sum_x, sum_y], dim=-1) / count.clamp(min=1.0)[..., None]  # offset [B, M, 2]
     # Fallback: flee from the nearest agent.
     away = relative_vectors(evader_positions[:, :, None, :], agent_positions[:, None, :, :], world_size, torus)

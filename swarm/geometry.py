@@ -20,9 +20,13 @@ from torch import Tensor
 __all__ = [
     "circle_positions",
     "minimum_image",
+    "off_diagonal",
+    "off_diagonal_view",
     "pairwise_distances",
+    "pairwise_planes",
     "pairwise_vectors",
     "relative_vectors",
+    "stack_columns",
     "uniform_positions",
     "vector_norm",
     "wrap",
@@ -92,6 +96,74 @@ def pairwise_distances(positions: Tensor, world_size: float, torus: bool) -> Ten
     dy = minimum_image(y[:, None, :] - y[:, :, None], world_size, torus)
     dx.mul_(dx).add_(dy * dy)
     return dx.sqrt_()
+
+
+_PLANE_CHUNK_ELEMENTS = 1 << 18
+
+
+def pairwise_planes(positions: Tensor, world_size: float, torus: bool,
+                    out: Optional[tuple[Tensor, Tensor, Tensor]] = None) -> tuple[Tensor, Tensor, Tensor]:
+    """``(dx, dy, d)``, three contiguous ``[B, N, N]`` planes for positions ``[B, N, 2]`` (world units).
+
+    ``(dx, dy)[b, i, j] = p[b, j] - p[b, i]`` (minimum image) and ``d = sqrt(dx^2 + dy^2)``: the same
+    elementwise operations as :func:`pairwise_vectors` + :func:`vector_norm` and
+    :func:`pairwise_distances`, so all agree bit for bit (``d`` is exactly symmetric, diagonal 0).
+    The envs compute these once per step and reuse them for rewards, metrics, culling and edge features.
+
+    Worlds are processed in chunks of about 2^18 pair entries, so the temporaries stay in cache;
+    ``out``: three preallocated ``[B, N, N]`` tensors to write into (the envs reuse theirs every step).
+    """
+    B, N, _ = positions.shape
+    if out is None:
+        out = (positions.new_empty(B, N, N), positions.new_empty(B, N, N), positions.new_empty(B, N, N))
+    dx, dy, d = out
+    chunk = max(1, _PLANE_CHUNK_ELEMENTS // max(1, N * N))
+    for lo in range(0, B, chunk):
+        hi = min(B, lo + chunk)
+        x, y = positions[lo:hi, :, 0], positions[lo:hi, :, 1]
+        cx = minimum_image(x[:, None, :] - x[:, :, None], world_size, torus)
+        cy = minimum_image(y[:, None, :] - y[:, :, None], world_size, torus)
+        dx[lo:hi] = cx
+        dy[lo:hi] = cy
+        torch.sqrt(cx * cx + cy * cy, out=d[lo:hi])
+    return dx, dy, d
+
+
+def off_diagonal(t: Tensor) -> Tensor:
+    """``[B, N, N-1, ...]`` copy of ``t [B, N, N, ...]`` without the diagonal ``t[:, i, i]``.
+
+    Row ``i`` keeps ``t[:, i, j]`` for ``j != i`` in increasing ``j``: the order of
+    :func:`swarm.full_edges` (receiver ``i``, then sender ``j``). Strided views, one copy, no index tensor.
+    """
+    B, N = t.shape[0], t.shape[1]
+    rest = tuple(t.shape[3:])
+    if N <= 1:
+        return t.new_empty((B, N, 0) + rest)
+    return off_diagonal_view(t).reshape((B, N, N - 1) + rest)
+
+
+def off_diagonal_view(t: Tensor) -> Tensor:
+    """A ``[B, N-1, N, ...]`` strided *view* of the off-diagonal entries of ``t [B, N, N, ...]`` (``N >= 2``).
+
+    Read row-major, it lists the same entries in the same order as :func:`off_diagonal` (whose shape
+    is ``[B, N, N-1, ...]``), so it can be copied straight into a preallocated output.
+    """
+    B, N = t.shape[0], t.shape[1]
+    rest = tuple(t.shape[3:])
+    flat = t.reshape((B, N * N) + rest)[:, 1:]
+    return flat.reshape((B, N - 1, N + 1) + rest)[:, :, :N]
+
+
+def stack_columns(columns: list[Tensor]) -> Tensor:
+    """``[n, len(columns)]``: the flattened tensors side by side (like ``torch.stack(..., dim=1)``, faster on CPU).
+
+    Each column is copied straight into a preallocated output; inputs may be strided views of ``n`` elements.
+    """
+    first = columns[0]
+    out = first.new_empty(first.numel(), len(columns))
+    for k, c in enumerate(columns):
+        out[:, k].view(c.shape).copy_(c)
+    return out
 
 
 def uniform_positions(

@@ -50,7 +50,7 @@ from .env import SwarmEnv
 from .evaders import linear_step, voronoi_directions, voronoi_grid
 from .errors import ConfigError
 from .geometry import circle_positions, minimum_image, uniform_positions, wrap
-from .rewards import evader_distances, velocity_penalty
+from .rewards import velocity_penalty
 
 __all__ = ["AGENT", "AGENT_TO_AGENT", "EVADER", "EVADER_TO_AGENT", "PursuitEnv"]
 
@@ -156,7 +156,7 @@ class PursuitEnv(SwarmEnv):
 
     def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
         cfg = self.config
-        d = evader_distances(self.positions, self.evader_positions, self.world_size, self.torus)  # [B, N, M]
+        d = self._source_planes(self.evader_positions)[1]  # [B, N, M], as evader_distances; memoized for the edges
         active = self.evader_active  # [B, M]
         d_active = d.masked_fill(~active[:, None, :], float("inf"))
         closest = d_active.amin(dim=1)  # [B, M] nearest agent per evader
@@ -210,6 +210,10 @@ class PursuitEnv(SwarmEnv):
                 raise ConfigError(f"evader_active: expected a bool tensor of shape {(B, M)}, "
                                   f"got {a.dtype} {tuple(a.shape)}")
             self.evader_active = a.clone()
+
+    def _add_final_state(self, info: dict[str, Any]) -> None:
+        super()._add_final_state(info)
+        info["final_evader_positions"] = self.evader_positions
 
     # ------------------------------------------------------------------ observation
     def _evader_nodes(self) -> Tensor:

@@ -19,7 +19,7 @@ from .errors import ConfigError
 from .pursuit import PursuitEnv
 from .tasks import DispersionEnv, RendezvousEnv
 
-__all__ = ["ENVS", "build_config", "make"]
+__all__ = ["ENVS", "GYM_IDS", "build_config", "make", "register_gym_envs"]
 
 #: Registered environments: name -> env class (its ``config_class`` holds the options).
 ENVS: dict[str, type[SwarmEnv]] = {
@@ -27,6 +27,31 @@ ENVS: dict[str, type[SwarmEnv]] = {
     "dispersion": DispersionEnv,
     "pursuit": PursuitEnv,
 }
+
+
+#: gymnasium ids registered on ``import swarm``: id -> keyword arguments of :class:`swarm.SwarmGymEnv`.
+GYM_IDS: dict[str, dict[str, Any]] = {
+    "swarm/Rendezvous-v0": {"task": "rendezvous", "num_agents": 10},
+    "swarm/Dispersion-v0": {"task": "dispersion", "num_agents": 10},
+    "swarm/Pursuit-v0": {"task": "pursuit", "num_agents": 10},
+    "swarm/MultiPursuit-v0": {"task": "pursuit", "num_agents": 50, "num_evaders": 5},
+}
+
+
+def register_gym_envs() -> bool:
+    """Register :data:`GYM_IDS` with gymnasium (entry point ``"swarm.gym_env:SwarmGymEnv"``; idempotent).
+
+    Runs on ``import swarm``; imports gymnasium but not :mod:`swarm.gym_env`. Returns False where
+    gymnasium is not installed.
+    """
+    try:
+        import gymnasium
+    except ImportError:  # pragma: no cover - gymnasium is a dependency
+        return False
+    for env_id, kwargs in GYM_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point="swarm.gym_env:SwarmGymEnv", kwargs=dict(kwargs))
+    return True
 
 
 def build_config(config_class: type[SwarmConfig], name: str, options: dict[str, Any]) -> SwarmConfig:

@@ -27,20 +27,24 @@ from torch import Tensor
 
 from .config import DispersionConfig, RendezvousConfig
 from .env import SwarmEnv
-from .geometry import pairwise_distances
+from .geometry import off_diagonal
 from .rewards import dispersion_score_from_distances, velocity_penalty
 
 __all__ = ["DispersionEnv", "RendezvousEnv"]
 
 
-def _distance_metrics(positions: Tensor, world_size: float, torus: bool) -> tuple[Tensor, Tensor, Tensor]:
-    """Pairwise distances ``[B, N, N]`` / W, mean over pairs ``[B]``, mean nearest-neighbour ``[B]``."""
-    N = positions.shape[1]
-    x = pairwise_distances(positions, world_size, torus) / world_size
-    mean = x.sum(dim=(1, 2)) / (N * (N - 1))
-    eye = torch.eye(N, dtype=torch.bool, device=x.device)
-    nn = x.masked_fill(eye, float("inf")).min(-1).values.mean(-1)
-    return x, mean, nn
+def _distance_metrics(env: SwarmEnv) -> tuple[Tensor, Tensor, Tensor]:
+    """Pairwise distances ``[B, N, N]`` (world units), mean over pairs / W ``[B]``, mean nearest-neighbour / W ``[B]``.
+
+    Uses the env's memoized pairwise planes, which the observation's edge features reuse. Minima are
+    taken before dividing by W (division by a positive constant keeps the order, so the values equal
+    ``min(d / W)`` exactly) to skip a pass over the ``[B, N, N]`` plane.
+    """
+    N, W = env.num_agents, env.world_size
+    d = env._pair_planes()[2]
+    mean = d.sum(dim=(1, 2)) / (N * (N - 1) * W)  # as swarm.mean_pairwise_distance
+    nn = (off_diagonal(d).amin(-1) / W).mean(-1)
+    return d, mean, nn
 
 
 class RendezvousEnv(SwarmEnv):
@@ -54,12 +58,12 @@ class RendezvousEnv(SwarmEnv):
 
     def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
         cfg = self.config
-        x, mean, nn = _distance_metrics(self.positions, self.world_size, self.torus)
+        d, mean, nn = _distance_metrics(self)
         vp = velocity_penalty(actions)
         dp = mean
         reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
         if cfg.success_distance is not None:
-            terminated = x.amax(dim=(1, 2)) < cfg.success_distance
+            terminated = d.amax(dim=(1, 2)) / self.world_size < cfg.success_distance
         else:
             terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         info = {"mean_pairwise_distance": mean, "nearest_neighbor_distance": nn,
@@ -79,8 +83,12 @@ class DispersionEnv(SwarmEnv):
 
     def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
         cfg = self.config
-        x, mean, nn = _distance_metrics(self.positions, self.world_size, self.torus)
-        score = dispersion_score_from_distances(x, cfg.dispersion_fn)
+        d, mean, nn = _distance_metrics(self)
+        # "min" is the mean nearest-neighbour distance, already computed (same values as the generic path)
+        if cfg.dispersion_fn == "min":
+            score = nn
+        else:
+            score = dispersion_score_from_distances(d / self.world_size, cfg.dispersion_fn)
         vp = velocity_penalty(actions)
         dp = -score
         reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)

@@ -1,0 +1,68 @@
+"""Agent-steps per second of whole PPO iterations, split into rollout and update.
+
+For each swarm size N (default 10, 20, 100) this trains ``--iterations`` iterations of the
+rendezvous preset (the thesis proof of concept: torus of side 12, 24-step episodes, no culling,
+2 hops, latent 16, separate actor and critic GNNs) with N agents and ``--envs`` worlds, and prints
+the median over the iterations after the first (warm-up) of:
+
+- rollout: stepping the env, normalizing the observation graphs, sampling actions;
+- update: GAE and ``update_epochs x num_minibatches`` minibatch steps of the PPO loss;
+- agent-steps/s of the whole iteration = num_steps * worlds * N / iteration time.
+
+Nothing is written except a temporary run directory. Usage::
+
+    python bench/bench_ppo.py                       # N = 10, 20, 100; 64 worlds; 1 thread
+    python bench/bench_ppo.py --agents 10 --iterations 5 --threads 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+
+import torch
+
+import ppo
+
+
+def measure(num_agents: int, num_envs: int, iterations: int, threads: int) -> dict[str, float]:
+    overrides = [
+        f"env.num_agents={num_agents}", f"env.num_envs={num_envs}", f"train.num_iterations={iterations}",
+        "train.eval_every=0", "train.plots=false", "train.tensorboard=false", "train.progress=false",
+        f"train.checkpoint_every={iterations}", f"train.num_threads={threads}",
+    ]
+    config = ppo.make_config("rendezvous", overrides=overrides)
+    with tempfile.TemporaryDirectory() as run_dir:
+        trainer = ppo.Trainer(config, run_dir, log=lambda _: None)
+        trainer.run()
+        rows = trainer.rows[1:] or trainer.rows  # drop the warm-up iteration
+    rollout = statistics.median(r["rollout_s"] for r in rows)
+    update = statistics.median(r["update_s"] for r in rows)
+    agent_steps = config.ppo.num_steps * num_envs * num_agents
+    return {"rollout_s": rollout, "update_s": update, "agent_steps": agent_steps,
+            "rollout_rate": agent_steps / rollout, "update_rate": agent_steps / update,
+            "rate": agent_steps / (rollout + update)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agents", type=int, nargs="+", default=[10, 20, 100])
+    parser.add_argument("--envs", type=int, default=64)
+    parser.add_argument("--iterations", type=int, default=4)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"rendezvous preset, {args.envs} worlds x 24 steps per iteration, {args.threads} thread(s), "
+          f"median of {max(args.iterations - 1, 1)} iterations")
+    print(f"| {'N':>4} | {'agent-steps/it':>14} | {'rollout s':>9} | {'update s':>8} | {'rollout agent-steps/s':>21} "
+          f"| {'update agent-steps/s':>20} | {'iteration agent-steps/s':>23} |")
+    print(f"|{'-' * 6}|{'-' * 16}|{'-' * 11}|{'-' * 10}|{'-' * 23}|{'-' * 22}|{'-' * 25}|")
+    for n in args.agents:
+        m = measure(n, args.envs, args.iterations, args.threads)
+        print(f"| {n:>4} | {m['agent_steps']:>14} | {m['rollout_s']:>9.3f} | {m['update_s']:>8.3f} | "
+              f"{m['rollout_rate']:>21,.0f} | {m['update_rate']:>20,.0f} | {m['rate']:>23,.0f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,220 @@
+"""Agent-steps per second of the swarm envs (observation graphs included) side by side with VMAS.
+
+What is timed: one ``env.step(actions)`` of ``B`` worlds x ``N`` agents with pre-drawn random actions,
+which in swarm includes the dynamics, the reward and metrics, the autoreset and building the
+observation graph (``GraphsTuple`` / ``HeteroGraphsTuple`` with edge features) for every world. VMAS
+(``vmas.make_env("dispersion", num_envs=B, n_agents=N, continuous_actions=True)``, its closest
+scenario that takes ``n_agents``: N agents and N food landmarks, no collisions) returns its flat
+observations. ``agent-steps/s = B N / (seconds per step)``.
+
+Rows per (B, N): swarm ``dispersion`` with each culling mode (``none``: everyone sees everyone,
+``radius`` with ``r`` chosen so that an agent has about 8 neighbours on average, ``knn`` with ``k = 8``),
+swarm ``pursuit`` (1 voronoi evader, no culling) and VMAS. The variants of one (B, N) are built
+together and timed interleaved (repetition by repetition), and medians are reported, so the ratios
+compare like with like on a noisy machine. ``--compare-with DIR`` adds the rows of another copy
+of the ``swarm`` package (e.g. a ``git worktree`` of an older commit) for before/after numbers.
+
+Usage::
+
+    python bench/bench_swarm.py            # B in {64, 1024} x N in {10, 20, 100}, plus N = 1000 (radius, B = 4)
+    python bench/bench_swarm.py --quick    # B = 64, N in {10, 20}; a few seconds
+    python bench/bench_swarm.py --no-vmas --threads 2
+
+VMAS is skipped where it is not installed; its per-step cost grows with N^2 Python-level operations,
+so rows whose single VMAS step exceeds ``--vmas-max-seconds`` are reported as ``skipped``, and N above
+``--vmas-max-agents`` (default 200: building a 1000-agent VMAS dispersion alone took about 2 minutes here)
+has no VMAS row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import swarm  # noqa: E402
+
+NEIGHBOURS = 8  # target mean number of neighbours for the radius and kNN rows
+
+
+def load_package_copy(path: str, alias: str = "swarm_baseline") -> Any:
+    """Import the ``swarm`` package found at ``path`` under another name (for before/after rows)."""
+    init = Path(path) / "__init__.py"
+    if not init.is_file():
+        raise SystemExit(f"--compare-with: {init} does not exist (pass the folder holding swarm/__init__.py)")
+    spec = importlib.util.spec_from_file_location(alias, init, submodule_search_locations=[str(Path(path))])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[alias] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def culling_options(culling: str, num_agents: int, world_size: float) -> dict[str, Any]:
+    if culling == "none":
+        return {}
+    if culling == "radius":
+        # mean neighbours ~ pi r^2 N / W^2 = NEIGHBOURS
+        r = world_size * math.sqrt(NEIGHBOURS / (math.pi * num_agents))
+        return {"culling": "radius", "radius": min(r, 0.49 * world_size)}
+    if culling == "knn":
+        return {"culling": "knn", "k": NEIGHBOURS}
+    raise ValueError(culling)
+
+
+class Variant:
+    """One row: a ``step()`` closure over a built env and a few pre-drawn actions."""
+
+    def __init__(self, label: str, step: Callable[[int], Any]) -> None:
+        self.label = label
+        self.step = step
+        self.times: list[float] = []
+        self.skipped: Optional[str] = None
+
+
+def swarm_variant(module: Any, label: str, task: str, B: int, N: int, culling: str, seed: int) -> Variant:
+    world = 100.0 if task == "pursuit" else 12.0
+    env = module.make(task, num_envs=B, num_agents=N, seed=seed, **culling_options(culling, N, world))
+    env.reset(seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    actions = [torch.rand(B, N, 2, generator=g) * 2 - 1 for _ in range(4)]
+    return Variant(label, lambda i: env.step(actions[i % 4]))
+
+
+def vmas_variant(B: int, N: int, seed: int, max_seconds: float) -> Optional[Variant]:
+    try:
+        import vmas
+    except ImportError:
+        return None
+    env = vmas.make_env("dispersion", num_envs=B, device="cpu", continuous_actions=True, n_agents=N, seed=seed)
+    env.reset()
+    g = torch.Generator().manual_seed(seed)
+    actions = [[torch.rand(B, 2, generator=g) * 2 - 1 for _ in range(N)] for _ in range(4)]
+    v = Variant("VMAS dispersion", lambda i: env.step(actions[i % 4]))
+    t = time.perf_counter()
+    v.step(0)
+    if time.perf_counter() - t > max_seconds:
+        v.skipped = f"skipped: one step took {time.perf_counter() - t:.1f} s"
+    return v
+
+
+def time_variants(variants: list[Variant], reps: int, steps: Optional[int], budget: float = 0.2) -> None:
+    """Warm up, then ``reps`` rounds; in each round every variant runs its steps (interleaved).
+
+    Each variant runs ``steps`` steps per round, or by default as many as take about ``budget`` seconds
+    (at least 1), judged from its warm-up step.
+    """
+    active = [v for v in variants if v.skipped is None]
+    counts = {}
+    for v in active:
+        v.step(1)
+        t = time.perf_counter()
+        v.step(2)
+        per = max(time.perf_counter() - t, 1e-5)
+        counts[v.label] = steps or max(1, min(50, int(budget / per)))
+    for _ in range(reps):
+        for v in active:
+            n = counts[v.label]
+            t = time.perf_counter()
+            for i in range(n):
+                v.step(i)
+            v.times.append((time.perf_counter() - t) / n)
+
+
+def main(argv: Optional[list[str]] = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="B = 64, N in {10, 20} only, fewer repetitions")
+    p.add_argument("--batch", type=int, nargs="*", default=None, help="numbers of worlds B (default 64 1024)")
+    p.add_argument("--agents", type=int, nargs="*", default=None, help="numbers of agents N (default 10 20 100)")
+    p.add_argument("--cullings", nargs="*", default=["none", "radius", "knn"], choices=["none", "radius", "knn"])
+    p.add_argument("--no-pursuit", action="store_true", help="leave out the pursuit rows")
+    p.add_argument("--no-large", action="store_true", help="leave out the N = 1000 radius rows")
+    p.add_argument("--no-vmas", action="store_true")
+    p.add_argument("--vmas-max-seconds", type=float, default=10.0,
+                   help="report VMAS as skipped where its first step takes longer")
+    p.add_argument("--vmas-max-agents", type=int, default=200,
+                   help="no VMAS rows above this N (building 1000 VMAS agents + landmarks took about 2 minutes here)")
+    p.add_argument("--compare-with", default=None, metavar="DIR",
+                   help="another copy of the swarm package (its folder) to time side by side, e.g. the last commit's")
+    p.add_argument("--steps", type=int, default=None, help="steps per repetition (default: about 0.2 s worth per variant)")
+    p.add_argument("--reps", type=int, default=None, help="repetitions (default 7, --quick 3)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    batches = args.batch or ([64] if args.quick else [64, 1024])
+    agents = args.agents or ([10, 20] if args.quick else [10, 20, 100])
+    reps = args.reps or (3 if args.quick else 7)
+    baseline = load_package_copy(args.compare_with) if args.compare_with else None
+
+    grid = [(B, N, list(args.cullings)) for B in batches for N in agents]
+    if not (args.quick or args.no_large or args.agents):
+        grid.append((4, 1000, ["radius"]))
+        grid.append((16, 1000, ["radius"]))
+
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); seconds per step are medians of "
+          f"{reps} interleaved repetitions")
+    header = f"{'B':>5} {'N':>5}  {'variant':<28} {'ms/step':>9} {'agent-steps/s':>14} {'x VMAS':>7} {'x base':>7}"
+    print(header)
+    print("-" * len(header))
+    results: dict[tuple[int, int, str], float] = {}
+    for B, N, cullings in grid:
+        variants: list[Variant] = []
+        for c in cullings:
+            variants.append(swarm_variant(swarm, f"swarm dispersion {c}", "dispersion", B, N, c, args.seed))
+            if baseline is not None:
+                variants.append(swarm_variant(baseline, f"  before: dispersion {c}", "dispersion", B, N, c,
+                                              args.seed))
+        if not args.no_pursuit and N <= 100:
+            variants.append(swarm_variant(swarm, "swarm pursuit none", "pursuit", B, N, "none", args.seed))
+            if baseline is not None:
+                variants.append(swarm_variant(baseline, "  before: pursuit none", "pursuit", B, N, "none",
+                                              args.seed))
+        vm = None
+        if not args.no_vmas and N <= args.vmas_max_agents:
+            vm = vmas_variant(B, N, args.seed, args.vmas_max_seconds)
+        if vm is not None:
+            variants.append(vm)
+        time_variants(variants, reps, args.steps)
+        vm_t = statistics.median(vm.times) if vm is not None and vm.times else None
+        for v in variants:
+            if v.skipped is not None:
+                print(f"{B:>5} {N:>5}  {v.label:<28} {v.skipped}")
+                continue
+            sec = statistics.median(v.times)
+            results[(B, N, v.label)] = sec
+            ratio = f"{vm_t / sec:7.2f}" if vm_t is not None else "      -"
+            base = "      -"
+            if baseline is not None and v.label.startswith("swarm "):
+                before = [w for w in variants if w.label == "  before: " + v.label[len("swarm "):]]
+                if before and before[0].times:
+                    base = f"{statistics.median(before[0].times) / sec:7.2f}"
+            print(f"{B:>5} {N:>5}  {v.label:<28} {sec * 1e3:9.2f} {B * N / sec:14,.0f} {ratio} {base}")
+        print()
+
+    # growth with N at fixed B: time per step relative to the smallest N
+    print("cost growth with N (ms/step relative to the smallest N at the same B; N^1 would be linear):")
+    labels = sorted({lab for (_, _, lab) in results if not lab.startswith("  before")})
+    for B in batches:
+        for lab in labels:
+            row = [(N, results.get((B, N, lab))) for N in agents]
+            row = [(N, t) for N, t in row if t is not None]
+            if len(row) < 2:
+                continue
+            n0, t0 = row[0]
+            cells = "  ".join(f"N={N}: {t / t0:6.1f}x" for N, t in row)
+            print(f"  B={B:<5} {lab:<28} {cells}")
+
+
+if __name__ == "__main__":
+    main()

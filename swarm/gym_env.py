@@ -1,0 +1,188 @@
+"""Gymnasium adapter: one swarm world as a ``gymnasium.Env`` with ``spaces.Graph`` observations.
+
+Registered on ``import swarm`` (entry point strings, so this module is only imported by ``gymnasium.make``):
+
+==========================  ===============================================================
+id                          env
+==========================  ===============================================================
+``swarm/Rendezvous-v0``     ``swarm.make("rendezvous", num_agents=10)`` (W = 12, 24 steps)
+``swarm/Dispersion-v0``     ``swarm.make("dispersion", num_agents=10)``
+``swarm/Pursuit-v0``        ``swarm.make("pursuit", num_agents=10)`` (1 voronoi evader, W = 100, 1024 steps)
+``swarm/MultiPursuit-v0``   ``swarm.make("pursuit", num_agents=50, num_evaders=5)``
+==========================  ===============================================================
+
+Keyword arguments of ``gymnasium.make`` go to :class:`SwarmGymEnv` and from there to :func:`swarm.make`
+(e.g. ``gymnasium.make("swarm/Rendezvous-v0", num_agents=20, culling="knn", k=5)``).
+
+Spaces
+======
+- action: ``Box(-1, 1, (N, 2), float32)``: row ``i`` is agent ``i``'s velocity / max speed.
+- observation: ``spaces.Graph(node_space=Box(...), edge_space=Box(...))``; observations are
+  ``spaces.GraphInstance(nodes [n, Fn] float32, edges [e, Fe] float32, edge_links [e, 2] int64)``.
+  ``edge_links[k] = (sender, receiver)``: the receiver observes the sender, as in the batched env.
+
+  * rendezvous / dispersion: nodes are the N agents with the batched env's node features
+    (``1``, [position / W], [velocity / max speed]); edges are its agent -> agent edges with
+    features ``(dx, dy, d) / W`` (``(dx, dy) = p_sender - p_receiver``, minimum image).
+  * pursuit: the heterogeneous graph flattened into one graph. Nodes ``0 .. N-1`` are the agents,
+    ``N .. N+M-1`` the evaders; node features are ``[is_agent, is_evader, *features]`` (a one-hot
+    type, then the batched env's columns). Edges: all agent -> agent edges, then all evader -> agent
+    edges, with features ``[is_agent_to_agent, is_evader_to_agent, dx, dy, d]``.
+
+Episodes: ``step`` returns the observation the episode ended in (the batched env resets the world
+at once; call ``reset()`` after ``terminated or truncated`` as usual). ``info`` holds the task metrics
+as Python numbers (see the task docs), ``reset(options={"start": "circle"})`` picks the start mode,
+``reset(seed=s)`` reseeds the env's torch generator. ``render_mode="rgb_array"`` draws the world
+with :mod:`swarm.render`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Optional
+
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from .env import SwarmEnv
+from .errors import ActionError
+from .pursuit import AGENT_TO_AGENT, EVADER_TO_AGENT
+from .registry import make
+
+__all__ = ["SwarmGymEnv", "graph_instance", "graph_space", "world_arrays"]
+
+def _feature_bounds(env: SwarmEnv) -> tuple[list[float], list[float]]:
+    """Per-column bounds of the batched env's node features (shared by agents and evaders)."""
+    vmax = max(1.0, float(getattr(env.config, "evader_speed_ratio", 1.0)))
+    low, high = [0.0], [1.0]  # the constant 1
+    if env.config.obs_positions:
+        low += [0.0, 0.0]
+        high += [1.0, 1.0]
+    if env.config.obs_velocity:
+        low += [-vmax, -vmax]
+        high += [vmax, vmax]
+    return low, high
+
+
+def _edge_bounds(env: SwarmEnv) -> tuple[list[float], list[float]]:
+    half = 0.5 if env.torus else 1.0
+    return [-half, -half, 0.0], [half, half, math.sqrt(2.0) * half]
+
+
+def graph_space(env: SwarmEnv) -> spaces.Graph:
+    """The ``spaces.Graph`` of one world's observation of the batched ``env`` (see the module docstring)."""
+    nlow, nhigh = _feature_bounds(env)
+    elow, ehigh = _edge_bounds(env)
+    if env.is_hetero:
+        nlow, nhigh = [0.0, 0.0] + nlow, [1.0, 1.0] + nhigh
+        elow, ehigh = [0.0, 0.0] + elow, [1.0, 1.0] + ehigh
+    node_space = spaces.Box(np.array(nlow, np.float32), np.array(nhigh, np.float32), dtype=np.float32)
+    edge_space = spaces.Box(np.array(elow, np.float32), np.array(ehigh, np.float32), dtype=np.float32)
+    return spaces.Graph(node_space=node_space, edge_space=edge_space)
+
+
+def _segment(counts: torch.Tensor, world: int) -> tuple[int, int]:
+    start = int(counts[:world].sum())
+    return start, start + int(counts[world])
+
+
+def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World ``world`` of a batched observation as ``(nodes [n, Fn], edges [e, Fe], edge_links [e, 2])`` numpy arrays.
+
+    Homogeneous graphs keep their features; heterogeneous pursuit graphs are flattened (agents first,
+    then evaders; one-hot type columns in front; see the module docstring). Node indices in
+    ``edge_links`` are local to the world.
+    """
+    if not hasattr(obs, "node_types"):
+        n0, n1 = _segment(obs.n_node, world)
+        e0, e1 = _segment(obs.n_edge, world)
+        links = torch.stack([obs.senders[e0:e1] - n0, obs.receivers[e0:e1] - n0], dim=1)
+        return (obs.nodes[n0:n1].detach().cpu().numpy().astype(np.float32),
+                obs.edges[e0:e1].detach().cpu().numpy().astype(np.float32),
+                links.cpu().numpy().astype(np.int64))
+    a0, a1 = _segment(obs.n_node["agent"], world)
+    v0, v1 = _segment(obs.n_node["evader"], world)
+    na, nv = a1 - a0, v1 - v0
+    agent_nodes, evader_nodes = obs.nodes["agent"][a0:a1], obs.nodes["evader"][v0:v1]
+    onehot = lambda n, k: torch.nn.functional.one_hot(torch.full((n,), k), 2).to(agent_nodes.dtype)  # noqa: E731
+    nodes = torch.cat([torch.cat([onehot(na, 0), agent_nodes], 1), torch.cat([onehot(nv, 1), evader_nodes], 1)], 0)
+    edges, links = [], []
+    for k, (et, src0, src_shift) in enumerate([(AGENT_TO_AGENT, a0, 0), (EVADER_TO_AGENT, v0, na)]):
+        e0, e1 = _segment(obs.n_edge[et], world)
+        f = obs.edges[et][e0:e1]
+        edges.append(torch.cat([onehot(e1 - e0, k).to(f.dtype), f], 1))
+        links.append(torch.stack([obs.senders[et][e0:e1] - src0 + src_shift, obs.receivers[et][e0:e1] - a0], 1))
+    return (nodes.detach().cpu().numpy().astype(np.float32),
+            torch.cat(edges, 0).detach().cpu().numpy().astype(np.float32),
+            torch.cat(links, 0).cpu().numpy().astype(np.int64))
+
+
+def graph_instance(obs: Any, world: int = 0) -> spaces.GraphInstance:
+    """World ``world`` of a batched observation as a ``spaces.GraphInstance`` (see :func:`world_arrays`)."""
+    return spaces.GraphInstance(*world_arrays(obs, world))
+
+
+def _scalar(value: Any) -> Any:
+    if isinstance(value, torch.Tensor):
+        return value.item()
+    return value
+
+
+class SwarmGymEnv(gymnasium.Env):
+    """One world of a swarm task as a ``gymnasium.Env`` (``spaces.Graph`` observations, ``Box (N, 2)`` actions).
+
+    ``SwarmGymEnv(task="rendezvous", num_agents=10, render_mode=None, **options)``: ``options``
+    go to :func:`swarm.make` (``num_envs`` is always 1). Attribute ``swarm_env``: the batched env.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, task: str = "rendezvous", num_agents: int = 10, render_mode: Optional[str] = None,
+                 **options: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        options.pop("num_envs", None)
+        self.swarm_env: SwarmEnv = make(task, num_envs=1, num_agents=num_agents, **options)
+        self.task = task
+        self.render_mode = render_mode
+        self.num_agents = num_agents
+        self.observation_space = graph_space(self.swarm_env)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(num_agents, 2), dtype=np.float32)
+        self._obs: Any = None
+        self._final_state: Optional[dict[str, torch.Tensor]] = None
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict[str, Any]] = None):
+        super().reset(seed=seed)
+        start = (options or {}).get("start", "random")
+        self._obs = self.swarm_env.reset(seed=seed, start=start)
+        return graph_instance(self._obs), {}
+
+    def step(self, action: Any):
+        if self._obs is None:
+            raise RuntimeError("SwarmGymEnv.step called before reset()")
+        a = torch.as_tensor(np.asarray(action, dtype=np.float32), dtype=self.swarm_env.dtype)
+        if tuple(a.shape) != (self.num_agents, 2):
+            raise ActionError(f"action: expected shape ({self.num_agents}, 2), got {tuple(a.shape)}")
+        a = a.reshape(1, self.num_agents, 2)
+        obs, reward, terminated, truncated, info = self.swarm_env.step(a)
+        self._obs = obs
+        shown = info["final_obs"] if "final_obs" in info else obs
+        out_info = {k: _scalar(v[0]) for k, v in info.items()
+                    if isinstance(v, torch.Tensor) and v.dim() == 1 and k != "final_mask"}
+        if "final_positions" in info:
+            self._final_state = {k: info[k] for k in ("final_positions", "final_evader_positions") if k in info}
+        else:
+            self._final_state = None
+        return graph_instance(shown), float(reward[0]), bool(terminated[0]), bool(truncated[0]), out_info
+
+    def render(self) -> Optional[np.ndarray]:
+        if self.render_mode != "rgb_array":
+            return None
+        from .render import render_frame
+
+        return render_frame(self.swarm_env, world=0, final_state=self._final_state)
+
+    def close(self) -> None:
+        self._obs = None

@@ -1,0 +1,374 @@
+"""Pictures and animations of swarm episodes (matplotlib Agg, no display needed; pillow writes GIFs).
+
+- :func:`rollout` runs one episode of world ``world`` of a batched env and records a :class:`Trajectory`
+  (agent positions ``[T+1, N, 2]``, evader positions ``[T+1, M, 2]`` for pursuit, rewards ``[T]``).
+- :func:`render_episode` draws a trajectory as one picture (like the thesis figures 5.1-5.4): a line per
+  agent (evaders in red), open circles at the start, filled dots at the end (evaders: ``x`` at the
+  start, a star at the end). On a torus, a path that leaves the world on one side continues on the
+  other: each path is unwrapped (minimum-image steps) and drawn with the periodic copies that cross
+  the world, clipped to the world square, so no line streaks across the picture.
+- :func:`render_animation` writes an animated GIF, one frame per ``every`` steps (plus the last step).
+- :func:`render_frame` draws the current state of an env as an RGB array (the adapters' ``render()``).
+- Scripted policies for examples: :func:`random_policy`, :func:`gather_policy` (each agent heads for
+  the mean position of the others, minimum image), :func:`chase_policy` (each agent heads for its
+  nearest evader at full speed).
+
+Files are written atomically: to a temporary file next to the target, then ``os.replace``.
+A policy is a callable ``policy(obs, env) -> actions [B, N, 2]``. Matplotlib is imported on first use.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional, Union
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .geometry import minimum_image
+
+__all__ = [
+    "Policy",
+    "Trajectory",
+    "animation_frames",
+    "chase_policy",
+    "gather_policy",
+    "random_policy",
+    "render_animation",
+    "render_episode",
+    "render_frame",
+    "rollout",
+]
+
+Policy = Callable[[Any, Any], Tensor]
+
+
+@dataclass
+class Trajectory:
+    """One recorded episode of one world.
+
+    ``positions [T+1, N, 2]`` agent positions from the start to the end of the episode (world units);
+    ``evader_positions [T+1, M, 2]`` or ``None``; ``rewards [T]``; ``caught [T]`` evaders caught per step
+    (pursuit) or ``None``; ``world_size``, ``torus``, ``task`` (env name), ``catch_radius`` (pursuit),
+    ``terminated`` (the episode ended by the task, not by the step limit).
+    """
+
+    positions: np.ndarray
+    rewards: np.ndarray
+    world_size: float
+    torus: bool
+    task: str = "swarm"
+    evader_positions: Optional[np.ndarray] = None
+    caught: Optional[np.ndarray] = None
+    catch_radius: Optional[float] = None
+    terminated: bool = False
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def num_steps(self) -> int:
+        """``T``, the number of steps."""
+        return int(self.rewards.shape[0])
+
+    @property
+    def episode_return(self) -> float:
+        return float(self.rewards.sum())
+
+
+# ----------------------------------------------------------------------------- policies
+
+
+def random_policy(seed: int = 0) -> Policy:
+    """Uniform random actions in ``[-1, 1]^2`` from a private generator seeded with ``seed``."""
+    g = torch.Generator().manual_seed(seed)
+
+    def policy(obs: Any, env: Any) -> Tensor:
+        return torch.rand(env.num_envs, env.num_agents, 2, generator=g, dtype=env.dtype) * 2 - 1
+
+    return policy
+
+
+def _unit(v: Tensor) -> Tensor:
+    n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    return torch.where(n > 1e-9, v / n.clamp(min=1e-9), torch.zeros_like(v))
+
+
+def gather_policy(gain: float = 1.0) -> Policy:
+    """Each agent moves toward the mean minimum-image offset of the other agents (rendezvous baseline).
+
+    Speed ``min(1, gain * |offset| / max_speed)`` so the swarm does not overshoot its meeting point.
+    """
+    def policy(obs: Any, env: Any) -> Tensor:
+        p = env.positions
+        v = minimum_image(p[:, None, :, :] - p[:, :, None, :], env.world_size, env.torus)  # [B, N, N, 2]
+        offset = v.sum(2) / max(1, env.num_agents - 1)
+        speed = (gain * torch.linalg.vector_norm(offset, dim=-1, keepdim=True) / env.max_speed).clamp(max=1.0)
+        return _unit(offset) * speed
+
+    return policy
+
+
+def chase_policy() -> Policy:
+    """Pursuit baseline: every agent runs at full speed toward its nearest (active) evader."""
+    def policy(obs: Any, env: Any) -> Tensor:
+        v = minimum_image(env.evader_positions[:, None, :, :] - env.positions[:, :, None, :], env.world_size,
+                          env.torus)  # [B, N, M, 2]
+        d = torch.linalg.vector_norm(v, dim=-1).masked_fill(~env.evader_active[:, None, :], float("inf"))
+        idx = d.argmin(-1)  # [B, N]
+        target = torch.gather(v, 2, idx[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+        return _unit(target)
+
+    return policy
+
+
+# ----------------------------------------------------------------------------- recording
+
+
+def rollout(env: Any, policy_fn: Optional[Policy] = None, world: int = 0, start: str = "circle",
+            seed: Optional[int] = None, max_steps: Optional[int] = None) -> Trajectory:
+    """Run the batched ``env`` until world ``world``'s episode ends (or ``max_steps``); record that world.
+
+    ``policy_fn(obs, env) -> actions [B, N, 2]`` (``None``: :func:`random_policy` with ``seed`` or 0).
+    ``env.reset(seed=seed, start=start)`` starts the episode. The last recorded positions are the state
+    the episode ended in (``info["final_positions"]``, before the env's autoreset).
+    """
+    if policy_fn is None:
+        policy_fn = random_policy(0 if seed is None else seed)
+    if not 0 <= world < env.num_envs:
+        raise ValueError(f"world: expected an index in [0, {env.num_envs}), got {world}")
+    limit = env.max_steps if max_steps is None else int(max_steps)
+    hetero = bool(getattr(env, "is_hetero", False))
+    obs = env.reset(seed=seed, start=start)
+    pos = [env.positions[world].detach().cpu().numpy().copy()]
+    evs = [env.evader_positions[world].detach().cpu().numpy().copy()] if hetero else None
+    rewards, caught = [], []
+    terminated = False
+    with torch.no_grad():
+        for _ in range(limit):
+            actions = policy_fn(obs, env)
+            obs, reward, term, trunc, info = env.step(actions)
+            rewards.append(float(reward[world]))
+            if "caught" in info:
+                caught.append(int(info["caught"][world]))
+            ended = bool(term[world] | trunc[world])
+            p = info["final_positions"] if ended else env.positions
+            pos.append(p[world].detach().cpu().numpy().copy())
+            if evs is not None:
+                e = info["final_evader_positions"] if ended else env.evader_positions
+                evs.append(e[world].detach().cpu().numpy().copy())
+            if ended:
+                terminated = bool(term[world])
+                break
+    return Trajectory(
+        positions=np.stack(pos), rewards=np.asarray(rewards, dtype=np.float64), world_size=float(env.world_size),
+        torus=bool(env.torus), task=getattr(env, "name", "swarm"),
+        evader_positions=None if evs is None else np.stack(evs),
+        caught=np.asarray(caught, dtype=np.int64) if caught else None,
+        catch_radius=getattr(env, "catch_radius", None), terminated=terminated,
+    )
+
+
+def _as_trajectory(source: Union[Trajectory, Any], policy_fn: Optional[Policy], world: int, start: str,
+                   seed: Optional[int]) -> Trajectory:
+    if isinstance(source, Trajectory):
+        return source
+    if not hasattr(source, "step"):
+        raise TypeError(f"expected a Trajectory or a swarm env, got {type(source).__name__}")
+    return rollout(source, policy_fn, world=world, start=start, seed=seed)
+
+
+# ----------------------------------------------------------------------------- drawing
+
+
+def _figure(figsize: tuple[float, float], dpi: int):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _torus_copies(path: np.ndarray, W: float, torus: bool) -> list[np.ndarray]:
+    """Polylines that draw ``path [T, 2]`` inside ``[0, W]^2`` (clipped by the axes) without wrap streaks."""
+    if not torus or len(path) < 2:
+        return [path]
+    steps = np.diff(path, axis=0)
+    steps -= W * np.round(steps / W)
+    unwrapped = np.concatenate([path[:1], path[:1] + np.cumsum(steps, axis=0)], axis=0)
+    lo = np.floor(unwrapped.min(0) / W).astype(int)
+    hi = np.floor(unwrapped.max(0) / W).astype(int)
+    return [unwrapped - W * np.array([kx, ky]) for kx in range(lo[0], hi[0] + 1) for ky in range(lo[1], hi[1] + 1)]
+
+
+def _agent_colors(n: int) -> list:
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    return [cmap(0.1 + 0.8 * i / max(1, n - 1)) for i in range(n)]
+
+
+def _setup_axes(ax: Any, W: float, title: Optional[str]) -> None:
+    ax.set_xlim(0, W)
+    ax.set_ylim(0, W)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def _draw_paths(ax: Any, traj: Trajectory, upto: Optional[int] = None, tail: Optional[int] = None) -> None:
+    """Paths up to step ``upto`` (inclusive; None: all), the last ``tail`` steps only if given."""
+    W, torus = traj.world_size, traj.torus
+    T1 = traj.positions.shape[0]
+    end = T1 if upto is None else upto + 1
+    begin = 0 if tail is None else max(0, end - 1 - tail)
+    N = traj.positions.shape[1]
+    colors = _agent_colors(N)
+    lw = 1.2 if N <= 20 else 0.6
+    for i in range(N):
+        for seg in _torus_copies(traj.positions[begin:end, i], W, torus):
+            ax.plot(seg[:, 0], seg[:, 1], color=colors[i], lw=lw, alpha=0.8, solid_capstyle="round")
+    if traj.evader_positions is not None:
+        for m in range(traj.evader_positions.shape[1]):
+            for seg in _torus_copies(traj.evader_positions[begin:end, m], W, torus):
+                ax.plot(seg[:, 0], seg[:, 1], color="tab:red", lw=1.6, alpha=0.9)
+
+
+def _draw_markers(ax: Any, traj: Trajectory, t_end: int, show_start: bool) -> None:
+    N = traj.positions.shape[1]
+    colors = _agent_colors(N)
+    size = 28 if N <= 20 else 10
+    if show_start:
+        p0 = traj.positions[0]
+        ax.scatter(p0[:, 0], p0[:, 1], s=size, facecolors="none", edgecolors=colors, linewidths=1.0,
+                   label="agent start", zorder=3)
+    pt = traj.positions[t_end]
+    ax.scatter(pt[:, 0], pt[:, 1], s=size, c=colors, edgecolors="black", linewidths=0.4, label="agent end", zorder=4)
+    if traj.evader_positions is not None:
+        if show_start:
+            e0 = traj.evader_positions[0]
+            ax.scatter(e0[:, 0], e0[:, 1], s=40, marker="x", c="tab:red", label="evader start", zorder=3)
+        et = traj.evader_positions[t_end]
+        ax.scatter(et[:, 0], et[:, 1], s=90, marker="*", c="tab:red", edgecolors="black", linewidths=0.4,
+                   label="evader end", zorder=5)
+        if traj.catch_radius:
+            from matplotlib.patches import Circle
+
+            for e in et:
+                ax.add_patch(Circle((e[0], e[1]), traj.catch_radius, fill=False, color="tab:red", lw=0.6, alpha=0.7))
+
+
+def _default_title(traj: Trajectory, t: Optional[int] = None) -> str:
+    T = traj.num_steps if t is None else t
+    ret = traj.rewards[:T].sum()
+    text = f"{traj.task}: N={traj.positions.shape[1]}, step {T}/{traj.num_steps}, return {ret:.2f}"
+    if traj.caught is not None and traj.caught.size:
+        text += f", catches {int(traj.caught[:T].sum())}"
+    return text
+
+
+def _atomic_target(path: Union[str, os.PathLike]) -> tuple[Path, Path]:
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.stem}.tmp{os.getpid()}{target.suffix}")
+    return target, tmp
+
+
+def render_episode(source: Union[Trajectory, Any], path: Union[str, os.PathLike], policy_fn: Optional[Policy] = None,
+                   *, world: int = 0, start: str = "circle", seed: Optional[int] = 0, title: Optional[str] = None,
+                   figsize: tuple[float, float] = (5.0, 5.0), dpi: int = 100, legend: bool = True) -> Path:
+    """Draw one episode as a picture (PNG, or any format matplotlib infers from ``path``); returns the path.
+
+    ``source``: a :class:`Trajectory`, or a swarm env (then :func:`rollout` records world ``world`` with
+    ``policy_fn``, ``start`` and ``seed``). Torus wraps are drawn without streaks (module docstring).
+    """
+    traj = _as_trajectory(source, policy_fn, world, start, seed)
+    fig = _figure(figsize, dpi)
+    ax = fig.add_subplot(1, 1, 1)
+    _setup_axes(ax, traj.world_size, title if title is not None else _default_title(traj))
+    _draw_paths(ax, traj)
+    _draw_markers(ax, traj, traj.positions.shape[0] - 1, show_start=True)
+    if legend:
+        ax.legend(loc="upper right", fontsize=6, framealpha=0.7, markerscale=0.7)
+    fig.tight_layout()
+    target, tmp = _atomic_target(path)
+    try:
+        fig.savefig(tmp, format=target.suffix.lstrip(".").lower() or "png")
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return target
+
+
+def animation_frames(num_steps: int, every: int = 1) -> list[int]:
+    """The steps :func:`render_animation` draws: ``0, every, 2 every, ...`` and always the last step ``T``."""
+    if every < 1:
+        raise ValueError(f"every: expected an int >= 1, got {every}")
+    frames = list(range(0, num_steps + 1, every))
+    if frames[-1] != num_steps:
+        frames.append(num_steps)
+    return frames
+
+
+def _canvas_rgb(fig: Any) -> np.ndarray:
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def render_animation(source: Union[Trajectory, Any], path: Union[str, os.PathLike],
+                     policy_fn: Optional[Policy] = None, *, world: int = 0, start: str = "circle",
+                     seed: Optional[int] = 0, fps: int = 10, every: int = 1, tail: Optional[int] = None,
+                     figsize: tuple[float, float] = (4.0, 4.0), dpi: int = 80) -> Path:
+    """Write an animated GIF of one episode (one frame per :func:`animation_frames`); returns the path.
+
+    ``source`` as in :func:`render_episode`. ``tail``: draw only the last ``tail`` steps of each path
+    (``None``: the whole path so far). ``fps``: frames per second of the GIF (loops forever).
+    """
+    from PIL import Image
+
+    traj = _as_trajectory(source, policy_fn, world, start, seed)
+    fig = _figure(figsize, dpi)
+    ax = fig.add_subplot(1, 1, 1)
+    images = []
+    for t in animation_frames(traj.num_steps, every):
+        ax.clear()
+        _setup_axes(ax, traj.world_size, _default_title(traj, t))
+        _draw_paths(ax, traj, upto=t, tail=tail)
+        _draw_markers(ax, traj, t, show_start=tail is None)
+        images.append(Image.fromarray(_canvas_rgb(fig)).convert("P", palette=Image.Palette.ADAPTIVE, colors=128))
+    target, tmp = _atomic_target(path)
+    try:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                       duration=max(1, int(round(1000 / fps))), loop=0, disposal=1)
+        os.replace(tmp, target)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return target
+
+
+def render_frame(env: Any, world: int = 0, final_state: Optional[dict] = None,
+                 figsize: tuple[float, float] = (4.0, 4.0), dpi: int = 80) -> np.ndarray:
+    """``[H, W, 3]`` uint8 picture of world ``world`` of ``env`` now (agents, evaders).
+
+    ``final_state``: ``{"final_positions": [B, N, 2], "final_evader_positions": [B, M, 2]}`` to draw
+    instead of the current state (the adapters pass it right after an episode ended).
+    """
+    pos = (final_state or {}).get("final_positions", env.positions)[world].detach().cpu().numpy()
+    evs = None
+    if getattr(env, "is_hetero", False):
+        evs = (final_state or {}).get("final_evader_positions", env.evader_positions)[world].detach().cpu().numpy()
+    traj = Trajectory(positions=pos[None], rewards=np.zeros(0), world_size=float(env.world_size),
+                      torus=bool(env.torus), task=getattr(env, "name", "swarm"),
+                      evader_positions=None if evs is None else evs[None], catch_radius=getattr(env, "catch_radius", None))
+    fig = _figure(figsize, dpi)
+    ax = fig.add_subplot(1, 1, 1)
+    _setup_axes(ax, traj.world_size, f"{traj.task}: step {int(env.elapsed[world])}")
+    _draw_markers(ax, traj, 0, show_start=False)
+    return _canvas_rgb(fig)
+
