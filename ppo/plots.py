@@ -30,14 +30,19 @@ def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
     plt = _pyplot()
     eval_keys = sorted({k for r in rows for k in r if k.startswith("eval_final_") and k != "eval_final_reward"})
     panels = 2 + len(eval_keys)
-    fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 3.4), squeeze=False)
-    axes = axes[0]
+    cols = min(panels, 3)
+    rows_ = -(-panels // cols)
+    fig, grid = plt.subplots(rows_, cols, figsize=(4.2 * cols, 3.4 * rows_), squeeze=False)
+    axes = list(grid.flat)[:panels]
+    for ax in list(grid.flat)[panels:]:
+        ax.set_visible(False)
 
     def curve(ax: Any, key: str, label: str) -> None:
         xs = [r["agent_steps"] for r in rows if key in r]
         ys = [r[key] for r in rows if key in r]
         if xs:
-            ax.plot(xs, ys, label=label, marker="." if len(xs) < 30 else None)
+            color = "C1" if label == "evaluation" else "C0"  # the same colour in every panel
+            ax.plot(xs, ys, label=label, color=color, marker="." if len(xs) < 30 else None)
 
     curve(axes[0], "episode_return", "training (sampled)")
     curve(axes[0], "eval_mean_return", "evaluation")
