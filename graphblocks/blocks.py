@@ -44,7 +44,8 @@ __all__ = [
 Model = Callable[[Tensor], Tensor]
 
 
-def _require(graph_field: Optional[Tensor], block: str, flag: str, field: str) -> Tensor:
+def require_field(graph_field: Optional[Tensor], block: str, flag: str, field: str) -> Tensor:
+    """``graph_field``, or a clear error naming the field and the ``use_*`` flag that needs it."""
     if graph_field is None:
         raise GraphValidationError(
             f"{field}: {block}({flag}=True) needs graph.{field}, got None; pass {flag}=False or set the field"
@@ -63,22 +64,22 @@ def check_reducer(reducer: str) -> str:
 
 def broadcast_receiver_nodes_to_edges(graph: GraphsTuple) -> Tensor:
     """``[E, Fn]``: the features of each edge's receiver node."""
-    return _require(graph.nodes, "broadcast", "use_receiver_nodes", "nodes").index_select(0, graph.receivers)
+    return require_field(graph.nodes, "broadcast", "use_receiver_nodes", "nodes").index_select(0, graph.receivers)
 
 
 def broadcast_sender_nodes_to_edges(graph: GraphsTuple) -> Tensor:
     """``[E, Fn]``: the features of each edge's sender node."""
-    return _require(graph.nodes, "broadcast", "use_sender_nodes", "nodes").index_select(0, graph.senders)
+    return require_field(graph.nodes, "broadcast", "use_sender_nodes", "nodes").index_select(0, graph.senders)
 
 
 def broadcast_globals_to_edges(graph: GraphsTuple) -> Tensor:
     """``[E, Fg]``: the globals of each edge's graph."""
-    return _require(graph.globals, "broadcast", "use_globals", "globals").index_select(0, graph.edge_graph_index())
+    return require_field(graph.globals, "broadcast", "use_globals", "globals").index_select(0, graph.edge_graph_index())
 
 
 def broadcast_globals_to_nodes(graph: GraphsTuple) -> Tensor:
     """``[N, Fg]``: the globals of each node's graph."""
-    return _require(graph.globals, "broadcast", "use_globals", "globals").index_select(0, graph.node_graph_index())
+    return require_field(graph.globals, "broadcast", "use_globals", "globals").index_select(0, graph.node_graph_index())
 
 
 # ----------------------------------------------------------------------------- aggregations
@@ -91,21 +92,21 @@ def _counts(graph: GraphsTuple, name: str, index: Tensor, segments: int, like: T
 
 def received_edges_to_nodes(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's in-edge features (0 for no in-edges)."""
-    edges = _require(graph.edges, "NodeBlock", "use_received_edges", "edges")
+    edges = require_field(graph.edges, "NodeBlock", "use_received_edges", "edges")
     counts = _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges) if reducer == "mean" else None
     return aggregate(edges, graph.receivers, graph.num_nodes, reducer, counts=counts)
 
 
 def sent_edges_to_nodes(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's out-edge features (0 for no out-edges)."""
-    edges = _require(graph.edges, "NodeBlock", "use_sent_edges", "edges")
+    edges = require_field(graph.edges, "NodeBlock", "use_sent_edges", "edges")
     counts = _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges) if reducer == "mean" else None
     return aggregate(edges, graph.senders, graph.num_nodes, reducer, counts=counts)
 
 
 def nodes_to_globals(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
     """``[G, Fn]``: the ``reducer`` of each graph's node features (0 for a graph without nodes)."""
-    nodes = _require(graph.nodes, "GlobalBlock", "use_nodes", "nodes")
+    nodes = require_field(graph.nodes, "GlobalBlock", "use_nodes", "nodes")
     index = graph.node_graph_index()
     counts = graph.n_node.to(nodes.dtype) if reducer == "mean" else None
     return aggregate(nodes, index, graph.num_graphs, reducer, counts=counts)
@@ -113,7 +114,7 @@ def nodes_to_globals(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
 
 def edges_to_globals(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
     """``[G, Fe]``: the ``reducer`` of each graph's edge features (0 for a graph without edges)."""
-    edges = _require(graph.edges, "GlobalBlock", "use_edges", "edges")
+    edges = require_field(graph.edges, "GlobalBlock", "use_edges", "edges")
     index = graph.edge_graph_index()
     counts = graph.n_edge.to(edges.dtype) if reducer == "mean" else None
     return aggregate(edges, index, graph.num_graphs, reducer, counts=counts)
@@ -152,13 +153,13 @@ class EdgeBlock(nn.Module):
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
         parts: list[Part] = []
         if self.use_edges:
-            parts.append((_require(graph.edges, "EdgeBlock", "use_edges", "edges"), None))
+            parts.append((require_field(graph.edges, "EdgeBlock", "use_edges", "edges"), None))
         if self.use_receiver_nodes:
-            parts.append((_require(graph.nodes, "EdgeBlock", "use_receiver_nodes", "nodes"), graph.receivers))
+            parts.append((require_field(graph.nodes, "EdgeBlock", "use_receiver_nodes", "nodes"), graph.receivers))
         if self.use_sender_nodes:
-            parts.append((_require(graph.nodes, "EdgeBlock", "use_sender_nodes", "nodes"), graph.senders))
+            parts.append((require_field(graph.nodes, "EdgeBlock", "use_sender_nodes", "nodes"), graph.senders))
         if self.use_globals:
-            parts.append((_require(graph.globals, "EdgeBlock", "use_globals", "globals"), graph.edge_graph_index()))
+            parts.append((require_field(graph.globals, "EdgeBlock", "use_globals", "globals"), graph.edge_graph_index()))
         return graph.replace(edges=call_model(self.model, parts))
 
 
@@ -191,13 +192,13 @@ class NodeBlock(nn.Module):
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
         parts: list[Part] = []
         if self.use_nodes:
-            parts.append((_require(graph.nodes, "NodeBlock", "use_nodes", "nodes"), None))
+            parts.append((require_field(graph.nodes, "NodeBlock", "use_nodes", "nodes"), None))
         if self.use_received_edges:
             parts.append((received_edges_to_nodes(graph, self.reducer), None))
         if self.use_sent_edges:
             parts.append((sent_edges_to_nodes(graph, self.reducer), None))
         if self.use_globals:
-            parts.append((_require(graph.globals, "NodeBlock", "use_globals", "globals"), graph.node_graph_index()))
+            parts.append((require_field(graph.globals, "NodeBlock", "use_globals", "globals"), graph.node_graph_index()))
         return graph.replace(nodes=call_model(self.model, parts))
 
 
@@ -231,5 +232,5 @@ class GlobalBlock(nn.Module):
         if self.use_edges:
             parts.append((edges_to_globals(graph, self.reducer), None))
         if self.use_globals:
-            parts.append((_require(graph.globals, "GlobalBlock", "use_globals", "globals"), None))
+            parts.append((require_field(graph.globals, "GlobalBlock", "use_globals", "globals"), None))
         return graph.replace(globals=call_model(self.model, parts))

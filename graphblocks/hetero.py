@@ -22,7 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from .aggregation import REDUCERS, aggregate, segment_counts
-from .blocks import Model, check_reducer
+from .blocks import Model, check_reducer, require_field
 from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .mlp import Part, call_model
 
@@ -76,14 +76,6 @@ def _node_models(models: Mapping[str, Model]) -> nn.ModuleDict:
     return nn.ModuleDict({t: _as_module(m) for t, m in models.items()})
 
 
-def _require(value: Optional[Tensor], block: str, flag: str, field: str) -> Tensor:
-    if value is None:
-        raise GraphValidationError(
-            f"{field}: {block}({flag}=True) needs graph.{field}, got None; pass {flag}=False or set the field"
-        )
-    return value
-
-
 def check_type_combine(type_combine: str) -> str:
     if type_combine not in TYPE_COMBINES:
         raise ValueError(f"type_combine: expected one of {list(TYPE_COMBINES)}, got {type_combine!r}")
@@ -116,7 +108,7 @@ def _sorted_edge_types(graph: HeteroGraphsTuple) -> list[EdgeType]:
 
 def _edges_to_nodes(graph: HeteroGraphsTuple, et: EdgeType, side: str, reducer: str, block: str, flag: str) -> Tensor:
     """Aggregate ``edges[et]`` onto its ``dst`` (side='receivers') or ``src`` (side='senders') nodes."""
-    edges = _require(graph.edges.get(et), block, flag, f"edges[{et}]")
+    edges = require_field(graph.edges.get(et), block, flag, f"edges[{et}]")
     node_type = et.dst if side == "receivers" else et.src
     index = getattr(graph, side)[et]
     rows = graph.num_nodes[node_type]
@@ -160,15 +152,15 @@ class HeteroEdgeBlock(nn.Module):
             parts: list[Part] = []
             name = "HeteroEdgeBlock"
             if self.use_edges:
-                parts.append((_require(graph.edges.get(et), name, "use_edges", f"edges[{et}]"), None))
+                parts.append((require_field(graph.edges.get(et), name, "use_edges", f"edges[{et}]"), None))
             if self.use_receiver_nodes:
-                nodes = _require(graph.nodes.get(et.dst), name, "use_receiver_nodes", f"nodes[{et.dst!r}]")
+                nodes = require_field(graph.nodes.get(et.dst), name, "use_receiver_nodes", f"nodes[{et.dst!r}]")
                 parts.append((nodes, graph.receivers[et]))
             if self.use_sender_nodes:
-                nodes = _require(graph.nodes.get(et.src), name, "use_sender_nodes", f"nodes[{et.src!r}]")
+                nodes = require_field(graph.nodes.get(et.src), name, "use_sender_nodes", f"nodes[{et.src!r}]")
                 parts.append((nodes, graph.senders[et]))
             if self.use_globals:
-                parts.append((_require(graph.globals, name, "use_globals", "globals"), graph.edge_graph_index(et)))
+                parts.append((require_field(graph.globals, name, "use_globals", "globals"), graph.edge_graph_index(et)))
             edges[et] = call_model(self.models[key], parts)
         return graph.replace(edges=edges)
 
@@ -214,7 +206,7 @@ class HeteroNodeBlock(nn.Module):
                 )
             parts: list[Part] = []
             if self.use_nodes:
-                parts.append((_require(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]"), None))
+                parts.append((require_field(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]"), None))
             if self.use_received_edges:
                 received = [_edges_to_nodes(graph, et, "receivers", self.reducer, name, "use_received_edges")
                             for et in edge_types if et.dst == t]
@@ -224,7 +216,7 @@ class HeteroNodeBlock(nn.Module):
                         for et in edge_types if et.src == t]
                 parts += [(a, None) for a in combine_types(sent, self.type_combine, f"sent edges of {t!r}")]
             if self.use_globals:
-                parts.append((_require(graph.globals, name, "use_globals", "globals"), graph.node_graph_index(t)))
+                parts.append((require_field(graph.globals, name, "use_globals", "globals"), graph.node_graph_index(t)))
             if not parts:
                 raise GraphValidationError(
                     f"nodes[{t!r}]: HeteroNodeBlock got no input for this node type (no own features used and "
@@ -267,19 +259,19 @@ class HeteroGlobalBlock(nn.Module):
         if self.use_nodes:
             aggs = []
             for t in sorted(graph.node_types):
-                x = _require(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]")
+                x = require_field(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]")
                 counts = graph.n_node[t].to(x.dtype) if self.reducer == "mean" else None
                 aggs.append(aggregate(x, graph.node_graph_index(t), G, self.reducer, counts=counts))
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "nodes per graph")]
         if self.use_edges:
             aggs = []
             for et in _sorted_edge_types(graph):
-                e = _require(graph.edges.get(et), name, "use_edges", f"edges[{et}]")
+                e = require_field(graph.edges.get(et), name, "use_edges", f"edges[{et}]")
                 counts = graph.n_edge[et].to(e.dtype) if self.reducer == "mean" else None
                 aggs.append(aggregate(e, graph.edge_graph_index(et), G, self.reducer, counts=counts))
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "edges per graph")]
         if self.use_globals:
-            parts.append((_require(graph.globals, name, "use_globals", "globals"), None))
+            parts.append((require_field(graph.globals, name, "use_globals", "globals"), None))
         return graph.replace(globals=call_model(self.model, parts))
 
 

@@ -18,24 +18,12 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
+from .plots import _pyplot, _save
 from .summary import RunInfo, find_runs, read_metrics
 
 __all__ = ["aggregate_curves", "parse_filters", "plot_episodes", "plot_sweep", "select_runs"]
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}.png"
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
 
 
 def _error(message: str) -> Exception:

@@ -19,13 +19,6 @@ SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[Healt
 REDUCERS = gb.REDUCERS
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 def reference(values: torch.Tensor, index: torch.Tensor, num_segments: int, reduce: str) -> torch.Tensor:
     """Brute force: reduce the rows of each segment in Python; 0 for an empty segment."""

@@ -26,14 +26,6 @@ FN, FE, FG = 3, 2, 2  # feature widths of the test graphs
 full_graphs = graphs_tuples(max_graphs=3, max_nodes=4, max_edges=6, node_size=FN, edge_size=FE, global_size=FG)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: intra-op threads only add overhead (and stall on shared CPUs)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 def mlp(out: int, in_size=None, dtype=torch.float32) -> gb.MLP:
     return gb.MLP([5], out, in_size=in_size, activation="tanh").to(dtype)

@@ -26,14 +26,6 @@ TYPE_COMBINES = gb.TYPE_COMBINES
 FN, FE, FG = 3, 2, 2
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: intra-op threads only add overhead (and stall on shared CPUs)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 def mlp(out: int, in_size=None, dtype=torch.float32) -> gb.MLP:
     return gb.MLP([5], out, in_size=in_size, activation="tanh").to(dtype)

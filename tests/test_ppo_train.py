@@ -184,3 +184,65 @@ def test_evaluate_cli_uses_saved_statistics(tmp_path, monkeypatch) -> None:
     assert result["num_agents"] == 5 and result["episodes"] == 2 and result["checkpoint_iteration"] == 3
     assert result["mean_return"] == pytest.approx(expected["mean_return"])
     assert "final_mean_pairwise_distance" in result
+
+
+#: Tiny real pursuit runs whose episodes run across iterations (7-step episodes, 5-step rollouts),
+#: with catches (large catch radius): the env state (evaders, generator, counters) is checkpointed.
+TINY_PURSUIT = [
+    "env.num_envs=4", "env.num_agents=3", "ppo.num_steps=5", "train.reset_each_iteration=false",
+    "env.options.world_size=10.0", "env.options.max_steps=7", "env.options.catch_radius=2.0",
+    "policy.latent_size=4", "policy.actor_hidden_sizes=[4]", "policy.critic_hidden_sizes=[4]",
+    "ppo.update_epochs=2", "ppo.num_minibatches=2", "train.num_iterations=6", "train.checkpoint_every=3",
+    "train.eval_every=0", "train.num_threads=1", "train.progress=false", "train.plots=false",
+    "train.tensorboard=false", "eval.episodes=2",
+]
+
+
+class _Killed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("extra", [[], ["env.options.num_evaders=3"], ["policy.type_combine=mean"]],
+                         ids=["single-voronoi", "multi-respawn", "type-combine-mean"])
+def test_pursuit_resume_across_episodes_is_bit_identical(tmp_path, monkeypatch, extra) -> None:
+    """Stopped right after the checkpoint of iteration 3 (mid-episode) and resumed by a fresh Trainer
+    (a fresh env), a pursuit run ends bit-identical to an uninterrupted one."""
+    torch.set_num_threads(1)
+    config = make_config("pursuit", overrides=TINY_PURSUIT + extra)
+    straight = Trainer(config, str(tmp_path / "straight"), log=lambda s: None)
+    straight.run()
+
+    save = Trainer.save
+
+    def save_then_die(self: Trainer) -> None:
+        save(self)
+        if self.iteration == 3:
+            raise _Killed
+
+    monkeypatch.setattr(Trainer, "save", save_then_die)
+    with pytest.raises(_Killed):
+        Trainer(config, str(tmp_path / "killed"), log=lambda s: None).run()
+    monkeypatch.setattr(Trainer, "save", save)
+    state = load_checkpoint(str(tmp_path / "killed" / "checkpoint.pt"))
+    assert state["iteration"] == 3 and state["env_state"]["kind"] == "get_state"
+    assert bool((state["env_state"]["state"]["elapsed"] > 0).any())  # episodes are cut by the checkpoint
+    resumed = Trainer(config, str(tmp_path / "killed"), log=lambda s: None)
+    resumed.run()
+    assert resumed.resumed
+
+    a, b = load_checkpoint(str(tmp_path / "straight" / "checkpoint.pt")), load_checkpoint(str(tmp_path / "killed" / "checkpoint.pt"))
+    assert a["iteration"] == b["iteration"] == 6
+    for name, tensor in a["model"].items():
+        assert torch.equal(tensor, b["model"][name]), name
+    ea, eb = a["env_state"]["state"], b["env_state"]["state"]
+    for key, value in ea.items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(value, eb[key]), key
+        else:
+            assert value == eb[key], key
+    rows_a = list(csv.DictReader(open(tmp_path / "straight" / "metrics.csv")))
+    rows_b = list(csv.DictReader(open(tmp_path / "killed" / "metrics.csv")))
+    skip = {"time", "agent_steps_per_s", "rollout_s", "update_s"}
+    assert [{k: v for k, v in r.items() if k not in skip} for r in rows_a] == \
+        [{k: v for k, v in r.items() if k not in skip} for r in rows_b]
+    assert sum(float(r.get("episode_episode_catches") or 0) for r in rows_a) > 0  # catches happened

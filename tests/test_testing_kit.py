@@ -34,13 +34,6 @@ from graphblocks.testing import (
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 def graph_network(reducer="max"):
     return gb.GraphNetwork(gb.MLP([6], 4), gb.MLP([6], 3), gb.MLP([6], 2), reducer=reducer, use_globals=True)

@@ -28,13 +28,6 @@ hetero_batches = hetero_graphs_tuples(**HETERO_TYPES, with_nodes=None, with_edge
 any_batch = st.one_of(graphs_tuples(with_nodes=None, with_edges=None, with_globals=None), hetero_batches)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 def same_fields(graphs):
     """Keep only the batchable lists (every graph with the same fields present)."""
