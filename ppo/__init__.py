@@ -25,7 +25,7 @@ from .config import (
     make_config,
     save_config,
 )
-from .evaluate import evaluate_policy
+from .evaluate import evaluate_actions, evaluate_policy
 from .normalization import GraphNormalizer, RewardScaler, RunningMeanStd
 from .policy import GNNActorCritic
 from .train import NonFiniteError, Trainer, load_run  # the function ppo.train.train stays in its module
@@ -48,6 +48,7 @@ __all__ = [
     "apply_overrides",
     "compute_gae",
     "config_to_toml",
+    "evaluate_actions",
     "evaluate_policy",
     "load_config",
     "load_run",

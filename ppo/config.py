@@ -279,12 +279,21 @@ TASK_PRESETS: dict[str, dict] = {
                 "clip_vloss": False},
     },
     "pursuit": {
-        # 1024-step episodes (ma_envs): rollouts of 128 steps, episodes run across iterations and
-        # the env state is checkpointed.
-        "env": {"num_agents": 10, "num_envs": 16, "options": {}},
+        # Single-evader pursuit, voronoi evader at 2x the agents' speed (the env defaults, as
+        # ma_envs), shortened for a laptop: 200-step episodes instead of 1024 (the task is scale-free:
+        # speed, catch radius and distances are fractions of W and the voronoi grid is fixed, so W
+        # itself changes nothing; the episode length in steps is what costs time). Episodes run
+        # across the 128-step rollouts (the env state is checkpointed). Reward: the thesis formula's
+        # mean agent-evader distance (distance_penalty = "mean") so that every agent, not only the
+        # nearest, is pulled toward the evader; obs_velocity shows the evader's (and the agents' own)
+        # last velocity. All penalties are negative and a catch ends the episode, so catching early
+        # always pays. See docs/ppo.md, "Pursuit".
+        "env": {"num_agents": 10, "num_envs": 16,
+                "options": {"max_steps": 200, "distance_penalty": "mean", "obs_velocity": True}},
         "ppo": {"num_steps": 128, "update_epochs": 4, "num_minibatches": 8, "learning_rate": 1e-3,
                 "clip_vloss": False},
-        "train": {"reset_each_iteration": False},
+        "train": {"reset_each_iteration": False, "num_iterations": 250},
+        "eval": {"episodes": 8},
     },
 }
 

@@ -9,12 +9,22 @@ saved with the model (never updated here). Metrics:
 - ``final_reward``: the reward of the last step;
 - ``final_<metric>`` for every per-world metric the env reports in ``info`` at the last step,
   e.g. ``final_mean_pairwise_distance`` (units of W; rendezvous "solved" at <= 0.02) or
-  ``final_caught`` (pursuit: the capture rate).
+  ``final_caught`` (single-evader pursuit: the capture rate);
+- ``mean_episode_length``: steps per episode, averaged over episodes (``episode_length`` is the
+  longest); ``terminated_rate``: the fraction of episodes that ended by ``terminated`` (task success:
+  a catch in single-evader pursuit) rather than by the step limit;
+- pursuit (envs whose ``info`` has ``episode_catches``): ``capture_rate``, the fraction of episodes
+  with a catch before the step limit, and ``mean_capture_time``, the step of the first catch
+  (1-based: the episode length for single-evader pursuit) averaged over the episodes with a catch
+  (NaN when none was caught).
+
+:func:`evaluate_actions` runs the same episodes for any action function (scripted baselines such as
+``swarm.render.random_policy`` / ``chase_policy``: ``bench/eval_pursuit_baselines.py``).
 """
 
 from __future__ import annotations
 
-from typing import Any, Optional, Union
+from typing import Any, Callable, Optional, Union
 
 import numpy as np
 import torch
@@ -25,7 +35,7 @@ from graphblocks import GraphsTuple, HeteroGraphsTuple
 from .normalization import GraphNormalizer
 from .policy import GNNActorCritic
 
-__all__ = ["evaluate_policy", "info_metrics", "env_positions"]
+__all__ = ["evaluate_actions", "evaluate_policy", "info_metrics", "env_positions"]
 
 AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
@@ -88,21 +98,45 @@ def evaluate_policy(
     """
     B, N, D = env.num_envs, env.num_agents, env.action_size
     generator = torch.Generator().manual_seed(seed)
-    obs = env.reset(seed=seed, start=start)
-    returns = torch.zeros(B, dtype=torch.float64)
-    finished = torch.zeros(B, dtype=torch.bool)
-    final_reward = torch.zeros(B, dtype=torch.float64)
-    final_metrics: dict[str, Tensor] = {}
-    trajectory = []
-    steps = 0
-    while not bool(finished.all()):
+
+    def act(obs: Any, env: Any) -> Tensor:
         graph = normalizer.normalize(obs, update=False)
         mean = policy.action_mean(graph)
         if deterministic:
             action = mean
         else:
             action = mean + torch.exp(policy.log_std) * torch.randn(mean.shape, generator=generator)
-        action = action.reshape(B, N, D)
+        return action.reshape(B, N, D)
+
+    result = evaluate_actions(act, env, start=start, seed=seed, record=record)
+    result["deterministic"] = deterministic
+    return result
+
+
+@torch.no_grad()
+def evaluate_actions(
+    act: Callable[[Any, Any], Tensor],
+    env: Any,
+    start: str = "circle",
+    seed: int = 0,
+    record: bool = False,
+) -> dict[str, Any]:
+    """One episode in each of the env's worlds with ``actions = act(obs, env)`` ``[B, N, 2]``; the metrics
+    of :func:`evaluate_policy` (see the module docstring), without ``deterministic``."""
+    B, N = env.num_envs, env.num_agents
+    obs = env.reset(seed=seed, start=start)
+    returns = torch.zeros(B, dtype=torch.float64)
+    finished = torch.zeros(B, dtype=torch.bool)
+    final_reward = torch.zeros(B, dtype=torch.float64)
+    lengths = torch.zeros(B, dtype=torch.float64)
+    ended_by_termination = torch.zeros(B, dtype=torch.bool)
+    first_catch = torch.full((B,), float("nan"), dtype=torch.float64)
+    has_catches = False
+    final_metrics: dict[str, Tensor] = {}
+    trajectory = []
+    steps = 0
+    while not bool(finished.all()):
+        action = act(obs, env)
         before = env_positions(env) if record else None
         obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
@@ -117,6 +151,13 @@ def evaluate_policy(
         returns = torch.where(active, returns + reward, returns)
         done = (terminated | truncated) & active
         final_reward = torch.where(done, reward, final_reward)
+        lengths = torch.where(done, torch.full_like(lengths, float(steps)), lengths)
+        ended_by_termination |= terminated & done
+        catches = info.get("episode_catches")
+        if isinstance(catches, Tensor):
+            has_catches = True
+            new_catch = active & (catches.detach().cpu() > 0) & torch.isnan(first_catch)
+            first_catch = torch.where(new_catch, torch.full_like(first_catch, float(steps)), first_catch)
         for key, value in info_metrics(info, B).items():
             previous = final_metrics.get(key, torch.zeros(B, dtype=torch.float64))
             final_metrics[key] = torch.where(done, value, previous)
@@ -127,11 +168,16 @@ def evaluate_policy(
         "episodes": B,
         "num_agents": N,
         "start": start,
-        "deterministic": deterministic,
         "episode_length": steps,
+        "mean_episode_length": float(lengths.mean()),
+        "terminated_rate": float(ended_by_termination.double().mean()),
         "mean_return": float(returns.mean()),
         "final_reward": float(final_reward.mean()),
     }
+    if has_catches:
+        caught = ~torch.isnan(first_catch)
+        result["capture_rate"] = float(caught.double().mean())
+        result["mean_capture_time"] = float(first_catch[caught].mean()) if bool(caught.any()) else float("nan")
     for key, value in final_metrics.items():
         result[f"final_{key}"] = float(value.mean())
     if record:

@@ -26,9 +26,11 @@ def _save(fig: Any, path: str) -> None:
 
 
 def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
-    """Episode return and final-step reward (training), and every ``eval_final_*`` metric."""
+    """Episode return and final-step reward (training), the pursuit capture rate and time, and every
+    ``eval_final_*`` metric."""
     plt = _pyplot()
-    eval_keys = sorted({k for r in rows for k in r if k.startswith("eval_final_") and k != "eval_final_reward"})
+    extra = [k for k in ("eval_capture_rate", "eval_mean_capture_time") if any(k in r for r in rows)]
+    eval_keys = extra + sorted({k for r in rows for k in r if k.startswith("eval_final_") and k != "eval_final_reward"})
     panels = 2 + len(eval_keys)
     cols = min(panels, 3)
     rows_ = -(-panels // cols)
@@ -52,7 +54,8 @@ def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
     axes[1].set_title("final-step reward")
     for ax, key in zip(axes[2:], eval_keys):
         curve(ax, key, "evaluation")
-        curve(ax, "episode_" + key[len("eval_final_"):], "training (sampled)")
+        if key.startswith("eval_final_"):
+            curve(ax, "episode_" + key[len("eval_final_"):], "training (sampled)")
         ax.set_title(key[len("eval_"):].replace("_", " "))
     for ax in axes:
         ax.set_xlabel("agent steps")

@@ -101,10 +101,12 @@ def check_finite_graph(graph: AnyGraph, what: str) -> None:
 def capture_env_state(env: Any) -> dict[str, Any]:
     """The env state needed to continue its episodes exactly.
 
-    Uses ``env.get_state()`` when the env has it; otherwise the public state tensors of
-    ``swarm`` envs (``positions``, ``velocities``, ``elapsed``) and the state of ``env.generator``,
-    which is the whole state of rendezvous and dispersion (task state such as pursuit's evaders
-    is then not captured, and a warning says so once).
+    ``env.get_state()`` where the env has it (every ``swarm`` env: positions, velocities, step
+    counters, return accumulators, start mode, generator state and the task state such as pursuit's
+    evaders), restored by ``env.load_state`` (or ``env.set_state(state)``): a resumed run is then
+    bit-identical. Other envs (without ``get_state``): their public state tensors (``positions``,
+    ``velocities``, ``elapsed``) and the state of ``env.generator``; a warning says once that the
+    task state of a heterogeneous env is then not captured.
     """
     get_state = getattr(env, "get_state", None)
     if callable(get_state):
@@ -126,7 +128,11 @@ def capture_env_state(env: Any) -> dict[str, Any]:
 def restore_env_state(env: Any, state: dict[str, Any]) -> None:
     """Inverse of :func:`capture_env_state`."""
     if state["kind"] == "get_state":
-        env.set_state(state["state"])
+        load_state = getattr(env, "load_state", None)
+        if callable(load_state):
+            load_state(state["state"])
+        else:
+            env.set_state(state["state"])
         return
     env.set_state(**state["fields"])
     if "generator" in state:

@@ -189,14 +189,81 @@ class SwarmEnv:
         """The observation graph of the current state (B graphs), without stepping."""
         return self._observe()
 
-    def set_state(self, positions: Optional[Tensor] = None, velocities: Optional[Tensor] = None,
-                  elapsed: Optional[Tensor] = None, **task_state: Tensor) -> None:
-        """Overwrite the state (hand-built states for tests and scripted evaluation).
+    def get_state(self) -> dict[str, Any]:
+        """A copy of everything that determines the future steps, for :meth:`load_state`.
 
-        ``positions [B, N, 2]`` (wrapped/clipped into the world), ``velocities [B, N, 2]``,
-        ``elapsed [B]``; tasks accept more (pursuit: ``evader_positions [B, M, 2]``, ...).
+        Keys: ``"format"`` (1), ``"task"``, ``"num_envs"``, ``"num_agents"``, ``"start"`` (the start
+        mode of autoresets), ``"ready"``, ``"generator"`` (the generator state), ``"positions"``,
+        ``"velocities"``, ``"elapsed"`` (also the episode lengths so far), ``"episode_return"`` (the
+        return accumulators); pursuit adds ``"evader_positions"``, ``"evader_headings"``,
+        ``"evader_velocities"``, ``"evader_active"`` and ``"episode_catches"``. Tensors are clones
+        (the dict can be kept, saved with ``torch.save`` and loaded into another env of the same config).
+        Restoring it and giving the same actions reproduces the same steps bit for bit.
+        """
+        state: dict[str, Any] = {
+            "format": 1,
+            "task": self.name,
+            "num_envs": self.num_envs,
+            "num_agents": self.num_agents,
+            "start": self._start,
+            "ready": self._ready,
+            "generator": self._generator.get_state(),
+            "positions": self.positions.clone(),
+            "velocities": self.velocities.clone(),
+            "elapsed": self.elapsed.clone(),
+            "episode_return": self._return.clone(),
+        }
+        state.update({k: v.clone() for k, v in self._get_task_state().items()})
+        return state
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state` exactly (raw tensors: nothing is wrapped or renormalized)."""
+        if not isinstance(state, dict) or state.get("format") != 1:
+            raise ConfigError("load_state: expected a dict from get_state() (format 1)")
+        if state.get("task") != self.name:
+            raise ConfigError(f"load_state: the state is of task {state.get('task')!r}, this env is {self.name!r}")
+        if (state.get("num_envs"), state.get("num_agents")) != (self.num_envs, self.num_agents):
+            raise ConfigError(f"load_state: the state has num_envs={state.get('num_envs')}, "
+                              f"num_agents={state.get('num_agents')}; this env has {self.num_envs}, {self.num_agents}")
+        if state["start"] not in START_MODES:
+            raise ConfigError(f"load_state: start: expected one of {START_MODES}, got {state['start']!r}")
+        B, N = self.num_envs, self.num_agents
+        fields = {"positions": (B, N, 2), "velocities": (B, N, 2), "elapsed": (B,), "episode_return": (B,)}
+        fields.update(self._task_state_shapes())
+        missing = sorted(k for k in fields if k not in state)
+        if missing:
+            raise ConfigError(f"load_state: missing field(s) {missing}")
+        values = {}
+        for key, shape in fields.items():
+            t = torch.as_tensor(state[key], device=self.device)
+            if tuple(t.shape) != shape:
+                raise ConfigError(f"load_state: {key}: expected shape {shape}, got {tuple(t.shape)}")
+            values[key] = t.clone()
+        self._generator.set_state(state["generator"])
+        self._start = state["start"]
+        self.positions = values.pop("positions").to(self.dtype)
+        self.velocities = values.pop("velocities").to(self.dtype)
+        self.elapsed = values.pop("elapsed").to(torch.int64)
+        self._return = values.pop("episode_return").to(self.dtype)
+        self._load_task_state(values)
+        self._ready = bool(state.get("ready", True))
+
+    def set_state(self, state: Optional[dict[str, Any]] = None, /, *, positions: Optional[Tensor] = None,
+                  velocities: Optional[Tensor] = None, elapsed: Optional[Tensor] = None,
+                  **task_state: Tensor) -> None:
+        """Overwrite the state: ``set_state(env.get_state())`` restores a saved state exactly
+        (:meth:`load_state`); keywords build states by hand (tests and scripted evaluation).
+
+        Keywords: ``positions [B, N, 2]`` (wrapped/clipped into the world), ``velocities [B, N, 2]``,
+        ``elapsed [B]``; tasks accept more (pursuit: ``evader_positions [B, M, 2]``, ...). Fields not
+        given keep their values (the generator and the return accumulators too).
         Marks the env ready to step.
         """
+        if state is not None:
+            if positions is not None or velocities is not None or elapsed is not None or task_state:
+                raise ConfigError("set_state: pass either a state dict or keyword fields, not both")
+            self.load_state(state)
+            return
         B, N = self.num_envs, self.num_agents
         if positions is not None:
             self.positions = wrap(self._state_tensor("positions", positions, (B, N, 2)), self.world_size, self.torus)
@@ -379,6 +446,17 @@ class SwarmEnv:
     def _set_task_state(self, **task_state: Tensor) -> None:
         if task_state:
             raise ConfigError(f"set_state: unknown state field(s) {sorted(task_state)} for {self.name}")
+
+    def _get_task_state(self) -> dict[str, Tensor]:
+        """Task state tensors for :meth:`get_state` (pursuit: the evaders and catch counters)."""
+        return {}
+
+    def _task_state_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Shapes of the :meth:`_get_task_state` fields."""
+        return {}
+
+    def _load_task_state(self, values: dict[str, Tensor]) -> None:
+        """Restore the :meth:`_get_task_state` fields (already shape-checked clones)."""
 
     def _observe(self) -> Any:
         return self._homogeneous_observation()

@@ -193,11 +193,32 @@ class PursuitEnv(SwarmEnv):
         info["episode_catches"] = self._catches.clone()
         return reward, terminated, info
 
+    def _get_task_state(self) -> dict[str, Tensor]:
+        return {"evader_positions": self.evader_positions, "evader_headings": self.evader_headings,
+                "evader_velocities": self.evader_velocities, "evader_active": self.evader_active,
+                "episode_catches": self._catches}
+
+    def _task_state_shapes(self) -> dict[str, tuple[int, ...]]:
+        B, M = self.num_envs, self.num_evaders
+        return {"evader_positions": (B, M, 2), "evader_headings": (B, M, 2), "evader_velocities": (B, M, 2),
+                "evader_active": (B, M), "episode_catches": (B,)}
+
+    def _load_task_state(self, values: dict[str, Tensor]) -> None:
+        self.evader_positions = values["evader_positions"].to(self.dtype)
+        self.evader_headings = values["evader_headings"].to(self.dtype)
+        self.evader_velocities = values["evader_velocities"].to(self.dtype)
+        self.evader_active = values["evader_active"].to(torch.bool)
+        self._catches = values["episode_catches"].to(torch.int64)
+
     def _set_task_state(self, evader_positions: Tensor | None = None, evader_headings: Tensor | None = None,
-                        evader_active: Tensor | None = None, **rest: Tensor) -> None:
-        """Pursuit state: ``evader_positions [B, M, 2]``, ``evader_headings [B, M, 2]``, ``evader_active [B, M]``."""
+                        evader_active: Tensor | None = None, evader_velocities: Tensor | None = None,
+                        **rest: Tensor) -> None:
+        """Pursuit state: ``evader_positions [B, M, 2]``, ``evader_headings [B, M, 2]``,
+        ``evader_velocities [B, M, 2]`` (last displacement / the agents' max speed), ``evader_active [B, M]``."""
         super()._set_task_state(**rest)
         B, M = self.num_envs, self.num_evaders
+        if evader_velocities is not None:
+            self.evader_velocities = self._state_tensor("evader_velocities", evader_velocities, (B, M, 2))
         if evader_positions is not None:
             self.evader_positions = wrap(self._state_tensor("evader_positions", evader_positions, (B, M, 2)),
                                          self.world_size, self.torus)

@@ -1,0 +1,38 @@
+"""Pursuit evaluation metrics: capture_rate and mean_capture_time of ppo.evaluate_actions."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+import swarm
+from ppo import evaluate_actions
+
+
+def _env(num_envs: int = 4, **options):
+    return swarm.make("pursuit", num_envs=num_envs, num_agents=6, max_steps=60, **options)
+
+
+def test_chase_from_the_circle_catches_and_times_the_capture() -> None:
+    r = evaluate_actions(swarm.render.chase_policy(), _env(), start="circle", seed=0)
+    assert r["capture_rate"] == 1.0 and r["terminated_rate"] == 1.0
+    assert 1 <= r["mean_capture_time"] < 60 and r["mean_capture_time"] == r["mean_episode_length"]
+
+
+def test_standing_still_never_catches() -> None:
+    r = evaluate_actions(lambda obs, env: torch.zeros(env.num_envs, env.num_agents, 2), _env(), start="random", seed=0)
+    assert r["capture_rate"] == 0.0 and math.isnan(r["mean_capture_time"])
+    assert r["mean_episode_length"] == 60.0 and r["terminated_rate"] == 0.0
+
+
+def test_multi_evader_capture_time_is_the_first_catch() -> None:
+    env = _env(num_envs=3, num_evaders=3, evader_speed_ratio=0.0, catch_radius=30.0)  # caught at once
+    r = evaluate_actions(lambda obs, env: torch.zeros(env.num_envs, env.num_agents, 2), env, start="random", seed=0)
+    assert r["capture_rate"] == 1.0 and r["mean_capture_time"] == 1.0 and r["mean_episode_length"] == 60.0
+
+
+def test_rendezvous_has_no_capture_metrics() -> None:
+    env = swarm.make("rendezvous", num_envs=2, num_agents=3, max_steps=5)
+    r = evaluate_actions(lambda obs, env: torch.zeros(2, 3, 2), env, start="circle", seed=0)
+    assert "capture_rate" not in r and r["mean_episode_length"] == 5.0
