@@ -13,6 +13,7 @@ Nothing is written except a temporary run directory. Usage::
 
     python bench/bench_ppo.py                       # N = 10, 20, 100; 64 worlds; 1 thread
     python bench/bench_ppo.py --agents 10 --iterations 5 --threads 2
+    python bench/bench_ppo.py --envs 16 --set env.options.culling='"knn"' --set env.options.k=8
 """
 
 from __future__ import annotations
@@ -26,8 +27,8 @@ import torch
 import ppo
 
 
-def measure(num_agents: int, num_envs: int, iterations: int, threads: int) -> dict[str, float]:
-    overrides = [
+def measure(num_agents: int, num_envs: int, iterations: int, threads: int, extra: list[str]) -> dict[str, float]:
+    overrides = extra + [
         f"env.num_agents={num_agents}", f"env.num_envs={num_envs}", f"train.num_iterations={iterations}",
         "train.eval_every=0", "train.plots=false", "train.tensorboard=false", "train.progress=false",
         f"train.checkpoint_every={iterations}", f"train.num_threads={threads}",
@@ -51,15 +52,17 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--iterations", type=int, default=4)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="extra config override, e.g. --set env.options.culling='\"knn\"' --set env.options.k=8")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"rendezvous preset, {args.envs} worlds x 24 steps per iteration, {args.threads} thread(s), "
-          f"median of {max(args.iterations - 1, 1)} iterations")
+          f"median of {max(args.iterations - 1, 1)} iterations" + (f", {' '.join(args.overrides)}" if args.overrides else ""))
     print(f"| {'N':>4} | {'agent-steps/it':>14} | {'rollout s':>9} | {'update s':>8} | {'rollout agent-steps/s':>21} "
           f"| {'update agent-steps/s':>20} | {'iteration agent-steps/s':>23} |")
     print(f"|{'-' * 6}|{'-' * 16}|{'-' * 11}|{'-' * 10}|{'-' * 23}|{'-' * 22}|{'-' * 25}|")
     for n in args.agents:
-        m = measure(n, args.envs, args.iterations, args.threads)
+        m = measure(n, args.envs, args.iterations, args.threads, args.overrides)
         print(f"| {n:>4} | {m['agent_steps']:>14} | {m['rollout_s']:>9.3f} | {m['update_s']:>8.3f} | "
               f"{m['rollout_rate']:>21,.0f} | {m['update_rate']:>20,.0f} | {m['rate']:>23,.0f} |")
 
