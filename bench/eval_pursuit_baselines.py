@@ -3,7 +3,7 @@
 ::
 
     python bench/eval_pursuit_baselines.py runs/pursuit-concat [--episodes 32] [--starts circle,random]
-        [--json OUT.json] [--figure episode.png]
+        [--json OUT.json] [--figure episode.png] [--max-steps N]
 
 Every policy plays ``--episodes`` episodes (parallel worlds) of the run's own env configuration
 (``config.toml`` of the run: task, agents, world, episode length, evader) from each start, with
@@ -27,6 +27,7 @@ import json
 import os
 import sys
 
+import attrs
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -61,9 +62,14 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation env and of the sampled actions")
     p.add_argument("--json", help="write the results here (default: RUN/baselines.json)")
     p.add_argument("--figure", help="PNG of one trained evaluation episode from the circle start")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="episode length of the evaluation episodes (default: the run's env.options.max_steps)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     trainer = load_run(args.run)
+    if args.max_steps is not None:
+        env_cfg = attrs.evolve(trainer.config.env, options={**trainer.config.env.options, "max_steps": args.max_steps})
+        trainer.config = attrs.evolve(trainer.config, env=env_cfg)
     results = []
     for start in args.starts.split(","):
         for name in args.policies.split(","):

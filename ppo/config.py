@@ -193,6 +193,8 @@ class TrainConfig:
     reset_each_iteration: bool = opt(True, "reset all worlds (seeded by seed and iteration) at the start of "
                                      "each rollout; needs num_steps to be a multiple of the episode length. "
                                      "False: episodes run across iterations and the env state is checkpointed")
+    start: str = opt("random", "start formation of the training episodes (every reset and autoreset)",
+                     choices=("circle", "random"))
     stop_metric: str = opt("", "evaluation metric that stops training early ('' = never), "
                            "e.g. final_mean_pairwise_distance")
     stop_threshold: float = opt(0.02, "stop when stop_metric is <= (stop_below) or >= this value")
@@ -280,19 +282,29 @@ TASK_PRESETS: dict[str, dict] = {
     },
     "pursuit": {
         # Single-evader pursuit, voronoi evader at 2x the agents' speed (the env defaults, as
-        # ma_envs), shortened for a laptop: 200-step episodes instead of 1024 (the task is scale-free:
-        # speed, catch radius and distances are fractions of W and the voronoi grid is fixed, so W
-        # itself changes nothing; the episode length in steps is what costs time). Episodes run
-        # across the 128-step rollouts (the env state is checkpointed). Reward: the thesis formula's
-        # mean agent-evader distance (distance_penalty = "mean") so that every agent, not only the
-        # nearest, is pulled toward the evader; obs_velocity shows the evader's (and the agents' own)
-        # last velocity. All penalties are negative and a catch ends the episode, so catching early
-        # always pays. See docs/ppo.md, "Pursuit".
-        "env": {"num_agents": 10, "num_envs": 16,
-                "options": {"max_steps": 200, "distance_penalty": "mean", "obs_velocity": True}},
-        "ppo": {"num_steps": 128, "update_epochs": 4, "num_minibatches": 8, "learning_rate": 1e-3,
+        # ma_envs). The task is scale-free (speed, catch radius and distances are fractions of W, the
+        # voronoi grid is fixed), so W = 100 is kept; the episode length in steps is what costs time.
+        # Reward: the thesis formula's mean agent-evader distance (distance_penalty = "mean") so that
+        # every agent, not only the nearest, is pulled toward the evader; obs_velocity shows the
+        # evader's (and the agents' own) last velocity. All penalties are negative and a catch ends
+        # the episode, so catching early always pays. See docs/ppo.md, "Pursuit".
+        # Measured changes from the first preset (random training starts, 16 worlds x 200 steps,
+        # episodes across iterations, log_std_init 0), which caught nothing in 2 M agent-steps:
+        # - train.start = "circle": train from the fixed start that is evaluated. From random starts
+        #   even the scripted chase catches the 2x evader in only 16 % of 200-step episodes and a
+        #   random policy never, so the catch (the terminal reward) was never seen in training.
+        # - max_steps = 64 with one episode per rollout (num_steps = 64, reset_each_iteration):
+        #   chase catches from the circle in 22 steps, noisy chase (std 0.6) in 33; 64 steps leave
+        #   room and 32 worlds give 2048 graphs per iteration at 3.2 s per iteration on one core.
+        # - log_std_init = -1 (std 0.37): with std 1 on actions clipped to [-1, 1] even the chase
+        #   policy catches only 62 % from the circle (42 steps) and the noise breaks the symmetry
+        #   that keeps the voronoi evader at the centre; with std 0.37 noisy chase still catches 100 %.
+        "env": {"num_agents": 10, "num_envs": 32,
+                "options": {"max_steps": 64, "distance_penalty": "mean", "obs_velocity": True}},
+        "policy": {"log_std_init": -1.0},
+        "ppo": {"num_steps": 64, "update_epochs": 4, "num_minibatches": 8, "learning_rate": 1e-3,
                 "clip_vloss": False},
-        "train": {"reset_each_iteration": False, "num_iterations": 250},
+        "train": {"start": "circle", "reset_each_iteration": True, "num_iterations": 100},
         "eval": {"episodes": 8},
     },
 }

@@ -171,7 +171,7 @@ class Trainer:
                 f"ppo.num_steps: with train.reset_each_iteration = true it must be a multiple of the episode "
                 f"length ({max_steps}), got {c.ppo.num_steps}; set train.reset_each_iteration = false to run "
                 "episodes across iterations")
-        self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, 0))
+        self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, 0), start=c.train.start)
 
         # ---- model, optimizer, normalizers
         self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy, agent_type=self.env.agent_type)
@@ -269,7 +269,7 @@ class Trainer:
         node_values = self.policy.value_mode == "node"
         value_shape = (T, B, N) if node_values else (T, B)
         if c.train.reset_each_iteration:
-            self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, iteration))
+            self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, iteration), start=c.train.start)
             self.reward_scaler.reset()
             self.episode_returns.zero_()
 

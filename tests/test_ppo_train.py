@@ -195,7 +195,20 @@ TINY_PURSUIT = [
     "ppo.update_epochs=2", "ppo.num_minibatches=2", "train.num_iterations=6", "train.checkpoint_every=3",
     "train.eval_every=0", "train.num_threads=1", "train.progress=false", "train.plots=false",
     "train.tensorboard=false", "eval.episodes=2",
+    # as the first pursuit preset: random training starts, std 1 (so that the tiny runs catch)
+    'train.start="random"', "policy.log_std_init=0.0",
 ]
+
+
+@pytest.mark.parametrize("start", ["circle", "random"])
+def test_train_start_sets_the_training_start(tmp_path, start) -> None:
+    """``train.start`` is the start formation of the training resets (the pursuit preset: circle)."""
+    config = make_config("pursuit", overrides=TINY_PURSUIT + [f'train.start="{start}"'])
+    trainer = Trainer(config, str(tmp_path), log=lambda s: None)
+    pos = trainer.env.positions
+    assert bool((pos == pos[0]).all()) == (start == "circle")
+    trainer.rollout(1)  # the per-iteration reset keeps the mode, as do the autoresets
+    assert trainer.env.get_state()["start"] == start
 
 
 class _Killed(Exception):
