@@ -30,7 +30,8 @@ Each config is resolved as: class defaults, the task preset, the config file, ``
 false`` (runs never draw their own progress bars unless ``[base]`` says so), ``[base]``, the grid
 values, the seed. ``[base]`` and the grid set single ``env.options`` entries (the preset's other
 options stay). Each run lives in ``SWEEP/<name>-<hash>/`` where the name is made of the grid values
-(``hops=2_latent=16_seed=0``) and the hash is a stable hash of the whole resolved config; it holds
+(``hops=2_latent=16_seed=0``) and the hash is a stable hash of the resolved config's values that
+differ from ppo's defaults (see :func:`config_hash`); it holds
 ``config.toml``, ``sweep_run.json`` (grid values), the checkpoints and ``metrics.csv`` of
 :mod:`ppo.train`, ``train.log``, ``error.txt`` when it failed, and ``done.json`` (written last,
 atomically, with the final metrics) when it completed.
@@ -326,8 +327,18 @@ def load_spec(path: str) -> SweepSpec:
 
 
 def config_hash(config: Config) -> str:
-    """A stable 8-hex-digit hash of the whole resolved config."""
-    text = json.dumps(config.to_dict(), sort_keys=True, separators=(",", ":"))
+    """A stable 8-hex-digit hash of the resolved config's values that differ from ppo's defaults.
+
+    Options at their class default are left out, so adding a new option (whose default keeps the
+    old behaviour) does not rename existing runs. The other side of that choice: changing an
+    existing default does not rename them either; start a new sweep directory (``--out``) then.
+    A partial run notices anyway: resuming it with a config that differs is refused by ppo.train.
+    """
+    defaults = Config().to_dict()
+    values = config.to_dict()
+    changed = {section: {k: v for k, v in options.items() if defaults[section].get(k) != v}
+               for section, options in values.items()}
+    text = json.dumps(changed, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:8]
 
 

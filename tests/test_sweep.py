@@ -248,3 +248,15 @@ def test_cli_commands(tmp_path, capsys):
     assert main(["plot", out, "--y", "eval_final_reward", "--group-by", "seed", "--out", str(tmp_path / "p.png")]) == 0
     assert os.path.exists(tmp_path / "p.png")
     assert main(["plot", out, "--y", "eval_final_reward"]) == 1  # no --group-by
+
+
+def test_config_hash_names_only_what_differs_from_the_defaults():
+    from ppo.config import Config
+    from ppo.sweep import config_hash
+
+    default = config_hash(Config())
+    # An option spelled out at its default value does not change the name (nor would a new option
+    # added later with a default that keeps the old behaviour).
+    assert config_hash(Config.from_dict({"ppo": {"gamma": Config().ppo.gamma}})) == default
+    assert config_hash(Config.from_dict({"ppo": {"gamma": 0.9}})) != default
+    assert config_hash(Config.from_dict({"ppo": {"gamma": 0.9}})) == config_hash(Config.from_dict({"ppo": {"gamma": 0.9}}))
