@@ -33,24 +33,10 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import swarm  # noqa: E402
-from ppo import evaluate_actions, evaluate_policy, load_run  # noqa: E402
+from ppo import evaluate_actions, evaluate_policy, load_run, policy_action_fn  # noqa: E402
 from ppo.train import make_env  # noqa: E402
 
 KEYS = ("capture_rate", "mean_capture_time", "mean_return", "mean_episode_length", "final_min_evader_distance")
-
-
-def trained_action_fn(trainer, deterministic: bool = True, seed: int = 0):
-    """``act(obs, env)`` of the trained policy (for :func:`swarm.render.rollout`)."""
-    g = torch.Generator().manual_seed(seed)
-
-    def act(obs, env):
-        with torch.no_grad():
-            mean = trainer.policy.action_mean(trainer.obs_normalizer.normalize(obs, update=False))
-            if not deterministic:
-                mean = mean + torch.exp(trainer.policy.log_std) * torch.randn(mean.shape, generator=g)
-        return mean.reshape(env.num_envs, env.num_agents, env.action_size)
-
-    return act
 
 
 def main(argv=None) -> int:
@@ -90,11 +76,13 @@ def main(argv=None) -> int:
     out = {"run": args.run, "checkpoint_iteration": trainer.iteration, "agent_steps": trainer.global_step * trainer.num_agents,
            "env": trainer.config.env.options, "results": results}
     path = args.json or os.path.join(args.run, "baselines.json")
-    with open(path, "w") as f:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
         json.dump(out, f, indent=2)
+    os.replace(tmp, path)  # atomic: an interrupted run never leaves a half-written file
     if args.figure:
         env = make_env(trainer.config, num_envs=1)
-        swarm.render_episode(env, args.figure, policy_fn=trained_action_fn(trainer), start="circle", seed=args.seed,
+        swarm.render_episode(env, args.figure, policy_fn=policy_action_fn(trainer.policy, trainer.obs_normalizer), start="circle", seed=args.seed,
                              figsize=(4.5, 4.5), dpi=90)
     return 0
 

@@ -25,7 +25,7 @@ from .config import (
     make_config,
     save_config,
 )
-from .evaluate import evaluate_actions, evaluate_policy
+from .evaluate import evaluate_actions, evaluate_policy, policy_action_fn
 from .normalization import GraphNormalizer, RewardScaler, RunningMeanStd
 from .policy import GNNActorCritic
 from .train import NonFiniteError, Trainer, load_run  # the function ppo.train.train stays in its module
@@ -54,6 +54,7 @@ __all__ = [
     "load_run",
     "make_config",
     "normalize_advantages",
+    "policy_action_fn",
     "ppo_loss",
     "save_config",
 ]

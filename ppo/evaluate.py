@@ -20,13 +20,14 @@ saved with the model (never updated here). Metrics:
 
 :func:`evaluate_actions` runs the same episodes for any action function (scripted baselines such as
 ``swarm.render.random_policy`` / ``chase_policy``: ``bench/eval_pursuit_baselines.py``).
+:func:`policy_action_fn` is the trained policy as such a function; pictures of its episodes are drawn
+by ``swarm.render_episode`` (:meth:`ppo.train.Trainer.render_episode`).
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, Optional, Union
+from typing import Any, Callable, Union
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -35,7 +36,7 @@ from graphblocks import GraphsTuple, HeteroGraphsTuple
 from .normalization import GraphNormalizer
 from .policy import GNNActorCritic
 
-__all__ = ["evaluate_actions", "evaluate_policy", "info_metrics", "env_positions"]
+__all__ = ["evaluate_actions", "evaluate_policy", "info_metrics", "policy_action_fn"]
 
 AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
@@ -55,34 +56,24 @@ def info_metrics(info: dict, num_envs: int) -> dict[str, Tensor]:
     return out
 
 
-def env_positions(env: Any) -> Optional[np.ndarray]:
-    """Agent positions ``[B, N, 2]`` (and ``None`` where the env does not expose them)."""
-    for name in ("positions", "agent_positions", "pos"):
-        value = getattr(env, name, None)
-        if callable(value):
-            value = value()
-        if isinstance(value, Tensor) and value.dim() == 3 and value.shape[-1] == 2:
-            return value.detach().cpu().numpy().copy()
-    return None
+def policy_action_fn(policy: GNNActorCritic, normalizer: GraphNormalizer, deterministic: bool = True,
+                     seed: int = 0) -> Callable[[Any, Any], Tensor]:
+    """``act(obs, env) -> actions [B, N, 2]`` of a trained policy: the Gaussian mean (or a sample with a
+    generator seeded by ``seed`` when ``deterministic=False``) of the observations normalized with the
+    saved statistics (never updated). The shape of a ``swarm.render.Policy``, so it also drives
+    ``swarm.rollout`` / ``swarm.render_episode``."""
+    generator = torch.Generator().manual_seed(seed)
+
+    @torch.no_grad()
+    def act(obs: Any, env: Any) -> Tensor:
+        mean = policy.action_mean(normalizer.normalize(obs, update=False))
+        if not deterministic:
+            mean = mean + torch.exp(policy.log_std) * torch.randn(mean.shape, generator=generator)
+        return mean.reshape(env.num_envs, env.num_agents, env.action_size)
+
+    return act
 
 
-def _positions_after(env: Any, before: np.ndarray, action: Tensor, info: dict) -> Optional[np.ndarray]:
-    """Positions at the end of the last step, before the autoreset replaced them (for plots).
-
-    Uses ``info["final_positions"]`` where the env gives it, else replays the direct dynamics
-    ``p + max_speed * clip(a, -1, 1)`` (wrapped on a torus, clipped in a bordered world).
-    """
-    final = info.get("final_positions")
-    if isinstance(final, Tensor):
-        return final.detach().cpu().numpy().copy()
-    speed, W = getattr(env, "max_speed", None), getattr(env, "world_size", None)
-    if speed is None or W is None:
-        return None
-    p = before + float(speed) * np.clip(action.detach().cpu().numpy(), -1.0, 1.0)
-    return np.mod(p, W) if getattr(env, "torus", True) else np.clip(p, 0.0, W)
-
-
-@torch.no_grad()
 def evaluate_policy(
     policy: GNNActorCritic,
     normalizer: GraphNormalizer,
@@ -90,25 +81,10 @@ def evaluate_policy(
     start: str = "circle",
     deterministic: bool = True,
     seed: int = 0,
-    record: bool = False,
 ) -> dict[str, Any]:
-    """One episode in each of the env's worlds; returns the metrics (and ``trajectory`` if ``record``).
-
-    ``trajectory`` is ``[steps + 1, B, N, 2]`` agent positions when the env exposes them.
-    """
-    B, N, D = env.num_envs, env.num_agents, env.action_size
-    generator = torch.Generator().manual_seed(seed)
-
-    def act(obs: Any, env: Any) -> Tensor:
-        graph = normalizer.normalize(obs, update=False)
-        mean = policy.action_mean(graph)
-        if deterministic:
-            action = mean
-        else:
-            action = mean + torch.exp(policy.log_std) * torch.randn(mean.shape, generator=generator)
-        return action.reshape(B, N, D)
-
-    result = evaluate_actions(act, env, start=start, seed=seed, record=record)
+    """One episode in each of the env's worlds with :func:`policy_action_fn`; returns the metrics."""
+    act = policy_action_fn(policy, normalizer, deterministic=deterministic, seed=seed)
+    result = evaluate_actions(act, env, start=start, seed=seed)
     result["deterministic"] = deterministic
     return result
 
@@ -119,7 +95,6 @@ def evaluate_actions(
     env: Any,
     start: str = "circle",
     seed: int = 0,
-    record: bool = False,
 ) -> dict[str, Any]:
     """One episode in each of the env's worlds with ``actions = act(obs, env)`` ``[B, N, 2]``; the metrics
     of :func:`evaluate_policy` (see the module docstring), without ``deterministic``."""
@@ -133,19 +108,11 @@ def evaluate_actions(
     first_catch = torch.full((B,), float("nan"), dtype=torch.float64)
     has_catches = False
     final_metrics: dict[str, Tensor] = {}
-    trajectory = []
     steps = 0
     while not bool(finished.all()):
         action = act(obs, env)
-        before = env_positions(env) if record else None
         obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
-        if before is not None:
-            trajectory.append(before)
-            if bool((terminated | truncated | finished).all()):  # every episode is over: add the end points
-                after = _positions_after(env, before, action, info)
-                if after is not None:
-                    trajectory.append(after)
         active = ~finished
         reward = reward.detach().to(torch.float64)
         returns = torch.where(active, returns + reward, returns)
@@ -180,7 +147,4 @@ def evaluate_actions(
         result["mean_capture_time"] = float(first_catch[caught].mean()) if bool(caught.any()) else float("nan")
     for key, value in final_metrics.items():
         result[f"final_{key}"] = float(value.mean())
-    if record:
-        result["trajectory"] = np.stack(trajectory) if len(trajectory) > 1 else None
-        result["world_size"] = float(getattr(env, "world_size", 1.0))
     return result

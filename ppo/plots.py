@@ -1,13 +1,11 @@
-"""PNG plots of a run (matplotlib, Agg backend): learning curve and one evaluation episode."""
+"""PNG learning curves of a run (matplotlib, Agg backend); episode pictures are ``swarm.render_episode``."""
 
 from __future__ import annotations
 
 import os
 from typing import Any, Sequence
 
-import numpy as np
-
-__all__ = ["plot_episode", "plot_learning_curve"]
+__all__ = ["plot_learning_curve"]
 
 
 def _pyplot():
@@ -62,35 +60,6 @@ def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-
-
-def plot_episode(result: dict[str, Any], path: str, title: str = "") -> None:
-    """Agent trajectories of the first evaluation world (start: circle marker, end: dot)."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(4.5, 4.5))
-    trajectory = result.get("trajectory")
-    W = float(result.get("world_size", 1.0))
-    if trajectory is None:
-        ax.text(0.5, 0.5, "the env exposes no positions", ha="center", va="center", transform=ax.transAxes)
-    else:
-        traj = np.asarray(trajectory)[:, 0]  # [steps + 1, N, 2] of world 0
-        for i in range(traj.shape[1]):
-            xy = traj[:, i]
-            # break the line where it wraps around the torus
-            jumps = np.where(np.abs(np.diff(xy, axis=0)).max(-1) > W / 2)[0]
-            for seg in np.split(np.arange(len(xy)), jumps + 1):
-                ax.plot(xy[seg, 0], xy[seg, 1], lw=1, color=f"C{i % 10}")
-            ax.plot(*xy[0], "o", mfc="none", color=f"C{i % 10}")
-            ax.plot(*xy[-1], ".", ms=8, color=f"C{i % 10}")
-        ax.set_xlim(0, W)
-        ax.set_ylim(0, W)
-        ax.set_aspect("equal")
-    metrics = [f"{k[len('final_'):]}: {v:.4g}" for k, v in result.items()
-               if k.startswith("final_") and isinstance(v, float)]
-    ax.set_title((title + "\n" if title else "") + ", ".join(metrics[:3]), fontsize=8)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)

@@ -4,7 +4,7 @@
   (runs sharing that key's value, over seeds and the other grid values) with a shaded band of one
   standard error of the mean (``std(ddof=1) / sqrt(n)``);
 - :func:`plot_episodes`: one evaluation episode of each chosen run, side by side (thesis figure 6.7),
-  drawn with :func:`ppo.plots.plot_episode`.
+  drawn with :meth:`ppo.train.Trainer.render_episode` (``swarm.render_episode``).
 """
 
 from __future__ import annotations
@@ -204,7 +204,6 @@ def _find_run(runs: Sequence[RunInfo], sweep_dir: str, name: str) -> RunInfo:
 def plot_episodes(sweep_dir: str, names: Sequence[str], out: Optional[str] = None,
                   num_agents: Optional[int] = None, start: Optional[str] = None) -> str:
     """One evaluation episode of each named run (name, prefix, hash or path), side by side in one PNG."""
-    from .plots import plot_episode
     from .train import load_run
 
     runs = find_runs(sweep_dir)
@@ -215,9 +214,10 @@ def plot_episodes(sweep_dir: str, names: Sequence[str], out: Optional[str] = Non
         for i, run in enumerate(chosen):
             trainer = load_run(run.run_dir)
             trainer.log = lambda text: None
-            result = trainer.evaluate(num_agents=num_agents, episodes=1, start=start, record=True)
             path = os.path.join(tmp, f"{i}.png")
-            plot_episode(result, path, title=f"{run.name}\n{result['num_agents']} agents, {result['start']} start")
+            n = num_agents or trainer.config.env.num_agents
+            trainer.render_episode(path, num_agents=num_agents, start=start,
+                                   title=f"{run.name}\n{n} agents, {start or trainer.config.eval.start} start")
             images.append(plt.imread(path))
     fig, axes = plt.subplots(1, len(images), figsize=(4.6 * len(images), 4.8), squeeze=False)
     for ax, image in zip(axes[0], images):

@@ -43,7 +43,7 @@ from graphblocks import GraphsTuple, HeteroGraphsTuple
 from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
 from .checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
 from .config import Config, ConfigError, config_diff, save_config
-from .evaluate import evaluate_policy, info_metrics
+from .evaluate import evaluate_policy, info_metrics, policy_action_fn
 from .normalization import GraphNormalizer, RewardScaler
 from .policy import GNNActorCritic
 
@@ -408,12 +408,27 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, num_agents: Optional[int] = None, episodes: Optional[int] = None,
-                 start: Optional[str] = None, record: bool = False) -> dict[str, Any]:
+                 start: Optional[str] = None) -> dict[str, Any]:
+        """The metrics of :func:`ppo.evaluate.evaluate_policy` (``eval.*`` settings unless given)."""
         e = self.config.eval
         env = make_env(self.config, num_envs=episodes or e.episodes, num_agents=num_agents,
                        factory=self.env_factory)
         return evaluate_policy(self.policy, self.obs_normalizer, env, start=start or e.start,
-                               deterministic=e.deterministic, seed=e.seed, record=record)
+                               deterministic=e.deterministic, seed=e.seed)
+
+    def render_episode(self, path: str, num_agents: Optional[int] = None, start: Optional[str] = None,
+                       title: Optional[str] = None) -> str:
+        """A picture of one evaluation episode (one world, with the ``eval.*`` seed, start and action
+        mode of :meth:`evaluate`), drawn by ``swarm.render_episode``; returns the path."""
+        from swarm import render_episode  # imported here so that ppo imports without the swarm package
+
+        e = self.config.eval
+        env = make_env(self.config, num_envs=1, num_agents=num_agents, factory=self.env_factory)
+        act = policy_action_fn(self.policy, self.obs_normalizer, deterministic=e.deterministic, seed=e.seed)
+        start = start or e.start
+        if title is None:
+            title = f"{self.config.env.task}: {env.num_agents} agents, {start} start, iteration {self.iteration}"
+        return str(render_episode(env, path, act, start=start, seed=e.seed, title=title))
 
     # ------------------------------------------------------------------ loop
     def run(self) -> dict[str, Any]:
@@ -517,11 +532,10 @@ class Trainer:
 
     def write_plots(self) -> None:
         """``learning_curve.png`` from the metrics, ``eval_episode.png`` of one evaluation episode."""
-        from .plots import plot_episode, plot_learning_curve
+        from .plots import plot_learning_curve
 
         plot_learning_curve(self.rows, self.path("learning_curve.png"))
-        result = self.evaluate(episodes=1, record=True)
-        plot_episode(result, self.path("eval_episode.png"), title=f"{self.config.env.task}, {result['start']} start")
+        self.render_episode(self.path("eval_episode.png"))
 
 
 def _read_csv(path: str) -> list[dict[str, Any]]:

@@ -100,6 +100,9 @@ class FakeRendezvous:
         if bool(truncated.any()):
             info["final_obs"] = self._observe()
             info["final_mask"] = truncated.clone()
+            info["final_positions"] = self.positions.clone()  # the swarm contract: the state before the reset
+            if self.is_hetero:
+                info["final_evader_positions"] = self.evader_positions.clone()
             new = self._start_positions()
             self.positions = torch.where(truncated[:, None, None], new, self.positions)
             self.elapsed = torch.where(truncated, torch.zeros_like(self.elapsed), self.elapsed)
@@ -133,6 +136,11 @@ class FakePursuit(FakeRendezvous):
             senders={AA: homo.senders, EA: ea_send}, receivers={AA: homo.receivers, EA: ea_recv},
             n_edge={AA: homo.n_edge, EA: torch.full((B,), N)},
         )
+
+    @property
+    def evader_positions(self) -> Tensor:
+        """``[B, 1, 2]``, as the swarm pursuit env (``swarm.rollout`` records it)."""
+        return self.evader
 
     def _reward(self, a: Tensor) -> tuple[Tensor, dict]:
         d = self.positions - self.evader

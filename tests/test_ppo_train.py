@@ -259,3 +259,36 @@ def test_pursuit_resume_across_episodes_is_bit_identical(tmp_path, monkeypatch, 
     assert [{k: v for k, v in r.items() if k not in skip} for r in rows_a] == \
         [{k: v for k, v in r.items() if k not in skip} for r in rows_b]
     assert sum(float(r.get("episode_episode_catches") or 0) for r in rows_a) > 0  # catches happened
+
+
+def test_render_episode_draws_the_evaluated_episode(tmp_path, monkeypatch) -> None:
+    """``Trainer.render_episode`` (``swarm.render_episode`` driven by ``policy_action_fn``) records the
+    same episode as a one-world :meth:`Trainer.evaluate` (same start, seed and actions): real pursuit
+    env, hetero observations."""
+    import swarm
+    from ppo import evaluate_actions, policy_action_fn
+    from ppo.train import make_env
+
+    config = make_config("pursuit", overrides=TINY_PURSUIT + ["eval.episodes=1"])
+    trainer = Trainer(config, str(tmp_path / "run"), log=lambda s: None)
+    trainer.run()
+    recorded = []
+    original = swarm.render.rollout
+
+    def recording_rollout(*args, **kwargs):
+        recorded.append(original(*args, **kwargs))
+        return recorded[-1]
+
+    monkeypatch.setattr(swarm.render, "rollout", recording_rollout)
+    path = trainer.render_episode(str(tmp_path / "episode.png"), start="random")
+    assert Path(path).stat().st_size > 0 and len(recorded) == 1
+    traj = recorded[0]
+    assert traj.evader_positions is not None and traj.positions.shape[1] == 3
+    expected = trainer.evaluate(start="random")
+    assert traj.episode_return == pytest.approx(expected["mean_return"], rel=1e-5)
+    assert traj.num_steps == expected["episode_length"]
+    # the action function is the policy's deterministic mean on normalized observations
+    env = make_env(config, num_envs=1)
+    act = policy_action_fn(trainer.policy, trainer.obs_normalizer)
+    again = evaluate_actions(act, env, start="random", seed=config.eval.seed)
+    assert again["mean_return"] == expected["mean_return"]
