@@ -2,12 +2,17 @@
 
 Reads ``SWEEP/summary.csv`` (``python -m ppo summarize SWEEP``) and each run's ``metrics.csv``.
 
-    python experiments/table.py SWEEP --group-by policy.num_hops policy.latent_size \
+    python experiments/table.py SWEEP --group-by policy.num_hops policy.latent_size \\
         --metric eval_final_mean_pairwise_distance --solved-below 0.02
+    python experiments/table.py SWEEP --group-by env.num_agents policy.num_hops --metric eval_n5_final_mean_pairwise_distance \\
+        --columns eval_n10_final_mean_pairwise_distance eval_n20_final_mean_pairwise_distance --solved-below 0.02
+    python experiments/table.py SWEEP --group-by policy.num_hops --metric eval_capture_rate --solved-above 1.0
 
-Columns: number of finished runs, the final value of ``--metric`` (mean +- s.e.), the first
-evaluated iteration where it is <= ``--solved-below`` (mean over the runs that got there, and how
-many did), and the training wall time per run (mean +- s.e.).
+Columns: number of finished runs, the final value of ``--metric`` and of each ``--columns`` entry
+(mean +- s.e.), the first evaluated iteration where ``--metric`` is <= ``--solved-below`` (or >=
+``--solved-above``; mean over the runs that got there, and how many did; only for metrics that are
+logged per iteration in metrics.csv), and the training wall time per run (mean +- s.e.).
+``--where KEY=VALUE`` keeps only the runs with that summary value (repeatable).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import math
 import os
 import statistics
 from collections import defaultdict
+from typing import Callable, Optional
 
 
 def mean_se(values: list[float]) -> str:
@@ -30,43 +36,64 @@ def mean_se(values: list[float]) -> str:
     return f"{m:.4g} +- {se:.2g}"
 
 
-def first_solved(run_dir: str, metric: str, threshold: float) -> float | None:
-    path = os.path.join(run_dir, "metrics.csv")
-    with open(path, newline="") as f:
+def first_solved(run_dir: str, metric: str, solved: Callable[[float], bool]) -> Optional[float]:
+    """The first iteration of ``run_dir/metrics.csv`` whose ``metric`` satisfies ``solved`` (None: never)."""
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
         for row in csv.DictReader(f):
             value = row.get(metric)
-            if value not in (None, "") and float(value) <= threshold:
+            if value not in (None, "") and solved(float(value)):
                 return float(row["iteration"])
     return None
 
 
-def main() -> None:
+def _order(key: tuple) -> tuple:
+    return tuple((0, float(k)) if k.replace(".", "", 1).isdigit() else (1, k) for k in key)
+
+
+def main(argv: Optional[list[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sweep")
     parser.add_argument("--group-by", nargs="+", required=True)
     parser.add_argument("--metric", default="eval_final_mean_pairwise_distance")
-    parser.add_argument("--solved-below", type=float, default=0.02)
-    args = parser.parse_args()
+    parser.add_argument("--columns", nargs="*", default=[], help="more final metrics to show (mean +- s.e.)")
+    threshold = parser.add_mutually_exclusive_group()
+    threshold.add_argument("--solved-below", type=float, default=None)
+    threshold.add_argument("--solved-above", type=float, default=None)
+    parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE")
+    args = parser.parse_args(argv)
+    if args.solved_below is None and args.solved_above is None:
+        args.solved_below = 0.02
 
     with open(os.path.join(args.sweep, "summary.csv"), newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["status"] == "done"]
+    for condition in args.where:
+        key, _, value = condition.partition("=")
+        if key not in (rows[0] if rows else {}):
+            parser.error(f"--where {condition}: no column {key!r} in the summary")
+        rows = [r for r in rows if r[key] == value]
+    for key in args.group_by + [args.metric] + args.columns:
+        if rows and key not in rows[0]:
+            parser.error(f"{key}: no such column in {args.sweep}/summary.csv")
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[tuple(r[k] for k in args.group_by)].append(r)
 
-    def order(key: tuple) -> tuple:
-        return tuple(float(k) if k.replace(".", "", 1).isdigit() else k for k in key)
-
+    if args.solved_above is not None:
+        bound, solved = f">= {args.solved_above}", (lambda v: v >= args.solved_above)
+    else:
+        bound, solved = f"<= {args.solved_below}", (lambda v: v <= args.solved_below)
+    metrics = [args.metric] + args.columns
     names = [k.split(".")[-1] for k in args.group_by]
-    print("| " + " | ".join(names) + f" | runs | final {args.metric} | iterations to <= {args.solved_below} (runs) | wall s per run |")
-    print("|" + "---|" * (len(names) + 4))
-    for key in sorted(groups, key=order):
+    print("| " + " | ".join(names) + " | runs | " + " | ".join(f"final {m}" for m in metrics)
+          + f" | iterations to {bound} (runs) | wall s per run |")
+    print("|" + "---|" * (len(names) + len(metrics) + 3))
+    for key in sorted(groups, key=_order):
         runs = groups[key]
-        finals = [float(r[args.metric]) for r in runs if r.get(args.metric)]
-        solved = [s for s in (first_solved(r["run_dir"], args.metric, args.solved_below) for r in runs) if s is not None]
+        finals = [mean_se([float(r[m]) for r in runs if r.get(m)]) for m in metrics]
+        reached = [s for s in (first_solved(r["run_dir"], args.metric, solved) for r in runs) if s is not None]
         walls = [float(r["wall_s"]) for r in runs if r.get("wall_s")]
-        print("| " + " | ".join(key) + f" | {len(runs)} | {mean_se(finals)} | "
-              f"{mean_se(solved)} ({len(solved)}/{len(runs)}) | {mean_se(walls)} |")
+        print("| " + " | ".join(key) + f" | {len(runs)} | " + " | ".join(finals)
+              + f" | {mean_se(reached)} ({len(reached)}/{len(runs)}) | {mean_se(walls)} |")
 
 
 if __name__ == "__main__":
