@@ -213,6 +213,8 @@ class EvalConfig:
     start: str = opt("circle", "start formation of evaluation episodes", choices=("circle", "random"))
     deterministic: bool = opt(True, "act with the Gaussian mean (False: sample)")
     seed: int = opt(12345, "seed of the evaluation env", ge=0)
+    agent_counts: list = opt((), "also evaluate on these agent counts at every evaluation, logged as "
+                             "eval_n<M>_<metric> (thesis 6.2: train on 5, evaluate on 20)", kind=list)
 
 
 _SECTIONS = {"env": EnvConfig, "policy": PolicyConfig, "ppo": PPOConfig, "train": TrainConfig, "eval": EvalConfig}

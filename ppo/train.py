@@ -59,7 +59,7 @@ METRICS = "metrics.csv"
 #: Config keys that may change when a run is resumed (they do not affect the learning state).
 RESUMABLE_CHANGES = {"train.num_iterations", "train.progress", "train.tensorboard", "train.plots",
                      "train.eval_every", "train.checkpoint_every", "train.stop_metric",
-                     "train.stop_threshold", "train.stop_below", "eval.episodes"}
+                     "train.stop_threshold", "train.stop_below", "eval.episodes", "eval.agent_counts"}
 
 
 class NonFiniteError(RuntimeError):
@@ -473,6 +473,9 @@ class Trainer:
                 if (c.train.eval_every and iteration % c.train.eval_every == 0) or iteration == c.train.num_iterations:
                     metrics = self.evaluate()
                     row.update({f"eval_{k}": v for k, v in metrics.items() if isinstance(v, float)})
+                    for m in c.eval.agent_counts:  # the same policy on other swarm sizes
+                        other = self.evaluate(num_agents=m)
+                        row.update({f"eval_n{m}_{k}": v for k, v in other.items() if isinstance(v, float)})
                     stop = self._should_stop(metrics)
                 self.rows.append(row)
                 last_row = row

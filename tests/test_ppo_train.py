@@ -292,3 +292,20 @@ def test_render_episode_draws_the_evaluated_episode(tmp_path, monkeypatch) -> No
     act = policy_action_fn(trainer.policy, trainer.obs_normalizer)
     again = evaluate_actions(act, env, start="random", seed=config.eval.seed)
     assert again["mean_return"] == expected["mean_return"]
+
+
+def test_eval_agent_counts_log_other_swarm_sizes(tmp_path) -> None:
+    """``eval.agent_counts`` evaluates the same policy on other agent counts at every evaluation
+    (thesis 6.2 learning curves); the last row matches a fresh evaluation of the final policy."""
+    config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=4", "train.eval_every=2",
+                                                          "eval.agent_counts=[2, 5]"])
+    trainer = Trainer(config, str(tmp_path / "run"), log=lambda s: None)
+    trainer.run()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
+    evaluated = [r for r in rows if r["eval_final_mean_pairwise_distance"]]
+    assert [int(r["iteration"]) for r in evaluated] == [2, 4]
+    for m in (2, 5):
+        assert all(r[f"eval_n{m}_final_mean_pairwise_distance"] for r in evaluated)
+        expected = trainer.evaluate(num_agents=m)
+        assert float(rows[-1][f"eval_n{m}_mean_return"]) == pytest.approx(expected["mean_return"])
+    assert float(rows[-1]["eval_n5_mean_return"]) != float(rows[-1]["eval_n2_mean_return"])

@@ -51,5 +51,10 @@ def test_spec_resolves(path, tmp_path):
         assert culling == {("knn", n // 2, None), ("knn", n // 4, None), ("knn", n // 8, None),
                            ("radius", None, w / 2), ("radius", None, w / 4), ("radius", None, w / 8)}
     if spec.name.startswith("6.5"):
-        assert {p.config.env.options["evader_policy"] for p in plans} == {"voronoi"}
-        assert {p.config.env.options["num_evaders"] for p in plans} == {1}
+        import swarm
+
+        # the resolved env (spec, pursuit preset and env defaults): one voronoi evader
+        for p in plans:
+            env = swarm.make("pursuit", num_envs=1, num_agents=p.config.env.num_agents, **p.config.env.options)
+            assert (env.config.evader_policy, env.config.num_evaders) == ("voronoi", 1)
+        assert {(p.config.train.start, p.config.env.num_agents) for p in plans} == {("circle", 10)}
