@@ -12,7 +12,7 @@ Columns: number of finished runs, the final value of ``--metric`` and of each ``
 (mean +- s.e.), the first evaluated iteration where ``--metric`` is <= ``--solved-below`` (or >=
 ``--solved-above``; mean over the runs that got there, and how many did; only for metrics that are
 logged per iteration in metrics.csv), and the training wall time per run (mean +- s.e.).
-``--where KEY=VALUE`` keeps only the runs with that summary value (repeatable).
+``--no-solved`` leaves that column out. ``--where KEY=VALUE`` keeps only the runs with that summary value (repeatable).
 """
 
 from __future__ import annotations
@@ -59,9 +59,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     threshold = parser.add_mutually_exclusive_group()
     threshold.add_argument("--solved-below", type=float, default=None)
     threshold.add_argument("--solved-above", type=float, default=None)
+    threshold.add_argument("--no-solved", action="store_true", help="leave out the iterations-to-solve column")
     parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
-    if args.solved_below is None and args.solved_above is None:
+    if args.solved_below is None and args.solved_above is None and not args.no_solved:
         args.solved_below = 0.02
 
     with open(os.path.join(args.sweep, "summary.csv"), newline="") as f:
@@ -80,20 +81,26 @@ def main(argv: Optional[list[str]] = None) -> None:
 
     if args.solved_above is not None:
         bound, solved = f">= {args.solved_above}", (lambda v: v >= args.solved_above)
-    else:
+    elif args.solved_below is not None:
         bound, solved = f"<= {args.solved_below}", (lambda v: v <= args.solved_below)
+    else:
+        bound, solved = None, None
     metrics = [args.metric] + args.columns
     names = [k.split(".")[-1] for k in args.group_by]
+    solved_header = f" | iterations to {bound} (runs)" if bound else ""
     print("| " + " | ".join(names) + " | runs | " + " | ".join(f"final {m}" for m in metrics)
-          + f" | iterations to {bound} (runs) | wall s per run |")
-    print("|" + "---|" * (len(names) + len(metrics) + 3))
+          + solved_header + " | wall s per run |")
+    print("|" + "---|" * (len(names) + len(metrics) + (3 if bound else 2)))
     for key in sorted(groups, key=_order):
         runs = groups[key]
         finals = [mean_se([float(r[m]) for r in runs if r.get(m)]) for m in metrics]
-        reached = [s for s in (first_solved(r["run_dir"], args.metric, solved) for r in runs) if s is not None]
+        solved_cell = ""
+        if solved is not None:
+            reached = [s for s in (first_solved(r["run_dir"], args.metric, solved) for r in runs) if s is not None]
+            solved_cell = f" | {mean_se(reached)} ({len(reached)}/{len(runs)})"
         walls = [float(r["wall_s"]) for r in runs if r.get("wall_s")]
-        print("| " + " | ".join(key) + f" | {len(runs)} | " + " | ".join(finals)
-              + f" | {mean_se(reached)} ({len(reached)}/{len(runs)}) | {mean_se(walls)} |")
+        print("| " + " | ".join(key) + f" | {len(runs)} | " + " | ".join(finals) + solved_cell
+              + f" | {mean_se(walls)} |")
 
 
 if __name__ == "__main__":

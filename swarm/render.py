@@ -11,7 +11,8 @@
 - :func:`render_frame` draws the current state of an env as an RGB array (the adapters' ``render()``).
 - Scripted policies for examples: :func:`random_policy`, :func:`gather_policy` (each agent heads for
   the mean position of the others, minimum image), :func:`chase_policy` (each agent heads for its
-  nearest evader at full speed).
+  nearest evader at full speed), :func:`spread_policy` (each agent runs away from the others, inverse
+  square weighted: a dispersion baseline).
 
 Files are written atomically: to a temporary file next to the target, then ``os.replace``.
 A policy is a callable ``policy(obs, env) -> actions [B, N, 2]``. Matplotlib is imported on first use.
@@ -41,6 +42,7 @@ __all__ = [
     "render_episode",
     "render_frame",
     "rollout",
+    "spread_policy",
 ]
 
 Policy = Callable[[Any, Any], Tensor]
@@ -106,6 +108,19 @@ def gather_policy(gain: float = 1.0) -> Policy:
         offset = v.sum(2) / max(1, env.num_agents - 1)
         speed = (gain * torch.linalg.vector_norm(offset, dim=-1, keepdim=True) / env.max_speed).clamp(max=1.0)
         return _unit(offset) * speed
+
+    return policy
+
+
+def spread_policy() -> Policy:
+    """Each agent runs at full speed away from the others, weighted by inverse square distance
+    (minimum image): a scripted dispersion baseline."""
+    def policy(obs: Any, env: Any) -> Tensor:
+        p = env.positions
+        v = minimum_image(p[:, None, :, :] - p[:, :, None, :], env.world_size, env.torus)  # [B, N, N, 2]: i -> j
+        d2 = (v * v).sum(-1, keepdim=True)
+        push = -(v / d2.clamp(min=1e-9).pow(1.5)).sum(2)  # self-offsets are 0 and add nothing
+        return _unit(push)
 
     return policy
 

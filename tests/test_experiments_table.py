@@ -60,6 +60,13 @@ def test_table_solved_above_and_where(sweep: Path, capsys) -> None:
     assert lines[2] == "| 0 | 1 | 0.2 | 10 (1/1) | 10 |" and lines[3] == "| 1 | 1 | 0.005 | - (0/1) | 11 |"
 
 
+def test_table_no_solved_column(sweep: Path, capsys) -> None:
+    _table_module().main([str(sweep), "--group-by", "policy.num_hops", "--metric", "eval_d", "--no-solved"])
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "| num_hops | runs | final eval_d | wall s per run |" and lines[1] == "|---|---|---|---|"
+    assert lines[2] == "| 1 | 2 | 0.01 +- 0 | 10.5 +- 0.5 |"
+
+
 def test_table_unknown_column_is_a_clear_error(sweep: Path, capsys) -> None:
     with pytest.raises(SystemExit):
         _table_module().main([str(sweep), "--group-by", "policy.num_hops", "--metric", "eval_missing"])

@@ -8,7 +8,7 @@ import torch
 from PIL import Image
 
 import swarm
-from swarm.render import _torus_copies, animation_frames, chase_policy, gather_policy, random_policy
+from swarm.render import _torus_copies, animation_frames, chase_policy, gather_policy, random_policy, spread_policy
 
 
 def test_rollout_records_one_episode_with_end_state():
@@ -68,3 +68,20 @@ def test_render_animation_gif_frames(tmp_path):
 def test_render_rejects_bad_source(tmp_path):
     with pytest.raises(TypeError):
         swarm.render_episode(object(), tmp_path / "x.png")
+
+
+def test_spread_policy_disperses_the_circle():
+    """From the circle start the scripted repulsion beats standing still and random actions on every
+    dispersion score (the baselines of docs/results.md, 6.3), at full speed."""
+    scores = {}
+    for name, policy in [("still", lambda obs, env: torch.zeros(env.num_envs, env.num_agents, 2)),
+                         ("random", random_policy(0)), ("spread", spread_policy())]:
+        env = swarm.make("dispersion", num_envs=4, num_agents=10, dispersion_fn="min")
+        obs = env.reset(seed=0, start="circle")
+        for _ in range(env.max_steps - 1):
+            action = policy(obs, env)
+            obs, *_ = env.step(action)
+        scores[name] = swarm.dispersion_score(env.positions, env.world_size, env.torus, "min")
+        if name == "spread":
+            assert torch.allclose(torch.linalg.vector_norm(action, dim=-1), torch.ones(4, 10))
+    assert bool((scores["spread"] > 1.3 * scores["still"]).all()) and bool((scores["spread"] > scores["random"]).all())

@@ -1,0 +1,49 @@
+"""Scripted baselines for the dispersion sweep (docs/results.md, 6.3): the final-step scores from the
+circle start of standing still, uniform random actions and :func:`swarm.render.spread_policy`, for
+each reward function, evaluated exactly as the trained runs are (``ppo.evaluate_actions``, 8 worlds,
+seed 12345, the 6.3 spec's env: 10 agents, torus of side 12, 24 steps).
+
+    python experiments/dispersion_baselines.py
+
+Prints a markdown table: per reward function and policy, the episode return, the final reward
+(``c_d S - c_v v_p``), the final spread score ``S`` of that reward function, the mean nearest-neighbour distance and the mean
+pairwise distance (units of W).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import swarm  # noqa: E402
+from ppo import evaluate_actions  # noqa: E402
+from swarm.render import random_policy, spread_policy  # noqa: E402
+
+FUNCTIONS = ("x", "x^2", "sqrt", "min", "max")
+
+
+def stand_still(obs, env):
+    return torch.zeros(env.num_envs, env.num_agents, env.action_size)
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    policies = {"stand still": stand_still, "random": random_policy(0), "spread (scripted)": spread_policy()}
+    print("| reward | policy | return | final reward | final dispersion score | nearest-neighbour distance | "
+          "mean pairwise distance |")
+    print("|---|---|---|---|---|---|---|")
+    for fn in FUNCTIONS:
+        for name, policy in policies.items():
+            env = swarm.make("dispersion", num_envs=8, num_agents=10, world_size=12.0, max_steps=24, torus=True,
+                             dispersion_fn=fn)
+            r = evaluate_actions(policy, env, start="circle", seed=12345)
+            print(f"| {fn} | {name} | {r['mean_return']:.3f} | {r['final_reward']:.4f} | {r['final_dispersion_score']:.4f} | "
+                  f"{r['final_nearest_neighbor_distance']:.4f} | {r['final_mean_pairwise_distance']:.4f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+#!/usr/bin/env bash
+# Reproduce the chapter-6 experiments of docs/results.md: sweeps, evaluations, tables and figures.
+#
+#   bash experiments/reproduce.sh 6.2          # one experiment
+#   bash experiments/reproduce.sh all          # 6.1 to 6.5 in order
+#   RUNS=/data/sweeps WORKERS=4 bash experiments/reproduce.sh 6.4
+#
+# RUNS (default experiments/runs) holds the sweep directories, WORKERS (default 2) the runs trained at
+# once. Rerunning resumes: finished runs are skipped, partial ones continue from their checkpoints.
+# Tables are printed (markdown, as pasted into docs/results.md); figures go to docs/figures/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+RUNS=${RUNS:-experiments/runs}
+WORKERS=${WORKERS:-2}
+FIG=docs/figures
+
+sweep() { python -m ppo sweep "experiments/$1.toml" --out "$RUNS/$1" --workers "$WORKERS" --no-progress; }
+table() { python experiments/table.py "$@"; }
+
+run_6_1() {
+  local S=$RUNS/6.1-rendezvous-hops-latent
+  sweep 6.1-rendezvous-hops-latent
+  python -m ppo summarize "$S"
+  table "$S" --group-by policy.num_hops policy.latent_size
+  table "$S" --group-by policy.num_hops
+  table "$S" --group-by policy.latent_size
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by hops --group-by latent --out $FIG/results_6_1_hops_latent.png
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by hops --filter latent=8 --out $FIG/results_6_1_latent8.png
+}
+
+run_6_2() {
+  local S=$RUNS/6.2-rendezvous-ablation-agents
+  local d=final_mean_pairwise_distance
+  sweep 6.2-rendezvous-ablation-agents
+  python -m ppo summarize "$S"
+  table "$S" --group-by env.num_agents policy.num_hops --metric eval_n5_$d --columns eval_n10_$d eval_n20_$d
+  table "$S" --group-by env.num_agents --metric eval_n5_$d --columns eval_n10_$d eval_n20_$d
+  python -m ppo plot "$S" --y eval_n20_$d --group-by hops --filter agents=5 --out $FIG/results_6_2_train5_eval20.png
+  python -m ppo plot "$S" --y eval_n5_$d --group-by hops --filter agents=20 --out $FIG/results_6_2_train20_eval5.png
+  python -m ppo plot "$S" --y eval_n20_$d --group-by hops --filter agents=20 --out $FIG/results_6_2_train20_eval20.png
+}
+
+run_6_3() {
+  local S=$RUNS/6.3-dispersion-reward-hops
+  sweep 6.3-dispersion-reward-hops
+  python -m ppo summarize "$S"
+  python experiments/dispersion_baselines.py
+  table "$S" --group-by env.options.dispersion_fn policy.num_hops --metric eval_final_reward \
+    --columns eval_mean_return eval_final_dispersion_score eval_final_nearest_neighbor_distance --no-solved
+  python -m ppo plot "$S" --y eval_final_reward --group-by hops --group-by reward --out $FIG/results_6_3_reward_hops.png
+  python -m ppo plot "$S" --y eval_final_nearest_neighbor_distance --group-by reward --out $FIG/results_6_3_nearest_neighbor.png
+}
+
+run_6_4() {
+  local S=$RUNS/6.4-rendezvous-culling-hops
+  sweep 6.4-rendezvous-culling-hops
+  python -m ppo summarize "$S"
+  table "$S" --group-by observation policy.num_hops
+  table "$S" --group-by observation
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by observation \
+    --filter observation=knn50 --filter observation=knn25 --filter observation=knn12.5 --out $FIG/results_6_4_knn.png
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by observation \
+    --filter observation=radius50 --filter observation=radius25 --filter observation=radius12.5 --out $FIG/results_6_4_radius.png
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by hops --group-by observation \
+    --filter observation=radius25 --filter observation=radius12.5 --out $FIG/results_6_4_radius_hops.png
+  python -m ppo plot "$S" --episodes observation=knn25_hops=2_seed=0 observation=radius25_hops=2_seed=0 --out $FIG/results_6_4_episodes.png
+}
+
+run_6_5() {
+  local S=$RUNS/6.5-pursuit-single-evader
+  sweep 6.5-pursuit-single-evader
+  python -m ppo evaluate-sweep "$S" --agents 10 --start random --episodes 32
+  table "$S" --group-by policy.num_hops policy.type_combine --metric eval_capture_rate --solved-above 1.0 \
+    --columns eval_mean_capture_time eval_n10_random_capture_rate
+  python -m ppo plot "$S" --y eval_capture_rate --group-by hops --group-by combine --out $FIG/results_6_5_capture_rate.png
+  python -m ppo plot "$S" --y episode_caught --group-by hops --group-by combine --out $FIG/results_6_5_training_catches.png
+  local first; first=$(ls -d "$S"/hops=2_combine=concat_seed=0-* | head -n 1)
+  python bench/eval_pursuit_baselines.py "$first" --episodes 32 --json "$S/baselines.json"
+}
+
+case "${1:-}" in
+  6.1) run_6_1 ;; 6.2) run_6_2 ;; 6.3) run_6_3 ;; 6.4) run_6_4 ;; 6.5) run_6_5 ;;
+  all) run_6_1; run_6_2; run_6_3; run_6_4; run_6_5 ;;
+  *) echo "usage: bash experiments/reproduce.sh 6.1|6.2|6.3|6.4|6.5|all" >&2; exit 2 ;;
+esac
