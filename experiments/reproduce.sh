@@ -47,7 +47,7 @@ run_6_3() {
   python experiments/dispersion_baselines.py
   table "$S" --group-by env.options.dispersion_fn policy.num_hops --metric eval_final_reward \
     --columns eval_mean_return eval_final_dispersion_score eval_final_nearest_neighbor_distance --no-solved
-  python -m ppo plot "$S" --y eval_final_reward --group-by hops --group-by reward --out $FIG/results_6_3_reward_hops.png
+  python -m ppo plot "$S" --y eval_mean_return --group-by hops --panel-by reward --out $FIG/results_6_3_return_hops.png
   python -m ppo plot "$S" --y eval_final_nearest_neighbor_distance --group-by reward --out $FIG/results_6_3_nearest_neighbor.png
 }
 
@@ -61,8 +61,10 @@ run_6_4() {
     --filter observation=knn50 --filter observation=knn25 --filter observation=knn12.5 --out $FIG/results_6_4_knn.png
   python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by observation \
     --filter observation=radius50 --filter observation=radius25 --filter observation=radius12.5 --out $FIG/results_6_4_radius.png
-  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by hops --group-by observation \
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by hops --panel-by observation \
     --filter observation=radius25 --filter observation=radius12.5 --out $FIG/results_6_4_radius_hops.png
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by hops --panel-by observation \
+    --filter observation=knn50 --filter observation=knn25 --filter observation=knn12.5 --out $FIG/results_6_4_knn_hops.png
   python -m ppo plot "$S" --episodes observation=knn25_hops=2_seed=0 observation=radius25_hops=2_seed=0 --out $FIG/results_6_4_episodes.png
 }
 

@@ -55,7 +55,7 @@ Command line (``python -m ppo.sweep ...``, or ``python -m ppo ...`` once registe
                     [--cpus-per-task C] [--mem-gb G] [--array-parallelism A] [--no-wait] [--dry-run]
     summarize SWEEP [--out F.csv] [--agents 5,10,20 [--episodes K] [--start circle|random]]
     evaluate-sweep SWEEP --agents 5,10,20 [--episodes K] [--start circle|random]
-    plot SWEEP --y METRIC [--x iteration] --group-by KEY [...] [--filter KEY=VALUE ...] [--out F.png]
+    plot SWEEP --y METRIC [--x iteration] --group-by KEY [...] [--panel-by KEY] [--filter KEY=VALUE ...] [--out F.png]
     plot SWEEP --episodes RUN [RUN ...] [--agents M] [--start circle|random] [--out F.png]
 
 Exit codes: 0 every run done, 1 bad spec or arguments, 2 some runs failed or are not finished.
@@ -921,7 +921,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         if not args.y or not args.group_by:
             raise SpecError("plot: give --y METRIC and --group-by KEY (or --episodes RUN ...)")
         path = plot_sweep(args.sweep, y=args.y, x=args.x, group_by=args.group_by,
-                          filters=parse_filters(args.filter), out=args.out, include_partial=args.include_partial)
+                          filters=parse_filters(args.filter), out=args.out, include_partial=args.include_partial,
+                          panel_by=args.panel_by)
     print(path)
     return 0
 
@@ -972,6 +973,8 @@ def register_commands(subparsers: Any) -> None:
     p.add_argument("--x", default="iteration", help="x column (default: iteration)")
     p.add_argument("--group-by", action="append", default=[], metavar="KEY",
                    help="grid key (full or its label) whose values are the curves; repeat for side-by-side panels")
+    p.add_argument("--panel-by", metavar="KEY",
+                   help="one panel per value of this grid key, each with the curves of the one --group-by key")
     p.add_argument("--filter", action="append", default=[], metavar="KEY=VALUE",
                    help="keep runs with this grid value (repeatable; the same key twice: either value)")
     p.add_argument("--include-partial", action="store_true", help="also plot unfinished runs")

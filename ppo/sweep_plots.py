@@ -2,7 +2,8 @@
 
 - :func:`plot_sweep`: one panel per ``group_by`` key; in each, the mean learning curve of every group
   (runs sharing that key's value, over seeds and the other grid values) with a shaded band of one
-  standard error of the mean (``std(ddof=1) / sqrt(n)``);
+  standard error of the mean (``std(ddof=1) / sqrt(n)``); or, with ``panel_by``, one panel per value
+  of that key, each with the curves of one ``group_by`` key;
 - :func:`plot_episodes`: one evaluation episode of each chosen run, side by side (thesis figure 6.7),
   drawn with :meth:`ppo.train.Trainer.render_episode` (``swarm.render_episode``).
 """
@@ -136,13 +137,21 @@ def _sort_key(v: Any) -> tuple:
 
 def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[str] = (),
                filters: Optional[dict[str, list]] = None, out: Optional[str] = None,
-               include_partial: bool = False, title: Optional[str] = None) -> str:
-    """Mean learning curves with standard-error bands per group, one panel per ``group_by`` key."""
+               include_partial: bool = False, title: Optional[str] = None,
+               panel_by: Optional[str] = None) -> str:
+    """Mean learning curves with standard-error bands per group, one panel per ``group_by`` key.
+
+    With ``panel_by`` (a grid key), one panel per value of that key instead, each with the curves of
+    the single ``group_by`` key over that panel's runs (e.g. hops per reward function), each panel
+    with its own y range.
+    """
     runs = find_runs(sweep_dir)
     if not runs:
         raise _error(f"{sweep_dir}: no runs (run the sweep first)")
     if not group_by:
         raise _error("--group-by: give at least one grid key")
+    if panel_by is not None and len(group_by) != 1:
+        raise _error(f"--panel-by {panel_by}: give exactly one --group-by key (got {list(group_by)})")
     keys = [_resolve_key(k, runs) for k in group_by]
     chosen = select_runs(runs, filters or {}, include_partial)
     if not chosen:
@@ -152,26 +161,28 @@ def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[
     if y not in columns or x not in columns:
         missing = y if y not in columns else x
         raise _error(f"{missing}: not a column of metrics.csv (columns: {sorted(columns)})")
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, len(keys), figsize=(5.2 * len(keys), 3.8), squeeze=False, sharey=True)
-    for ax, key, shown in zip(axes[0], keys, group_by):
-        groups: dict[str, tuple[Any, list]] = {}
+    # panels: (title, grid key of the curves, its shown name, the panel's runs)
+    if panel_by is None:
+        panels = [(f"by {shown}", key, shown, chosen) for key, shown in zip(keys, group_by)]
+    else:
+        panel_key = _resolve_key(panel_by, runs)
+        values: dict[str, tuple[Any, list]] = {}
         for run in chosen:
-            value = run.params.get(key)
-            groups.setdefault(str(value), (value, []))[1].append(curves[run.name])
-        for i, (_, (value, members)) in enumerate(sorted(groups.items(), key=lambda kv: _sort_key(kv[1][0]))):
-            xs, mean, se, n = aggregate_curves(members)
-            if not len(xs):
-                continue
-            color = f"C{i % 10}"
-            ax.plot(xs, mean, color=color, lw=1.6, label=f"{shown} = {value} (n={len(members)})")
-            ax.fill_between(xs, mean - se, mean + se, color=color, alpha=0.25, lw=0)
+            value = run.params.get(panel_key)
+            values.setdefault(str(value), (value, []))[1].append(run)
+        panels = [(f"{panel_by} = {value}", keys[0], group_by[0], members)
+                  for value, members in sorted(values.values(), key=lambda vm: _sort_key(vm[0]))]
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.8), squeeze=False,
+                             sharey=panel_by is None)
+    for ax, (panel_title, key, shown, members_of_panel) in zip(axes[0], panels):
+        _draw_groups(ax, members_of_panel, curves, key, shown)
         if x in ("iteration", "global_step", "agent_steps"):
             from matplotlib.ticker import MaxNLocator
 
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel(x.replace("_", " "))
-        ax.set_title(f"by {shown}", fontsize=10)
+        ax.set_title(panel_title, fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     axes[0][0].set_ylabel(y.replace("_", " "))
@@ -182,10 +193,26 @@ def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[
     fig.tight_layout()
     if out is None:
         suffix = "".join(f"_{k}={'+'.join(map(str, v))}" for k, v in (filters or {}).items())
-        out = os.path.join(sweep_dir, f"plot-{y}-by-{'-'.join(group_by)}{suffix}.png".replace("/", "_"))
+        panels_name = f"-per-{panel_by}" if panel_by else ""
+        out = os.path.join(sweep_dir, f"plot-{y}-by-{'-'.join(group_by)}{panels_name}{suffix}.png".replace("/", "_"))
     _save(fig, out)
     plt.close(fig)
     return out
+
+
+def _draw_groups(ax: Any, runs: Sequence[RunInfo], curves: dict, key: str, shown: str) -> None:
+    """One mean curve with a one-standard-error band per value of ``key`` among ``runs``."""
+    groups: dict[str, tuple[Any, list]] = {}
+    for run in runs:
+        value = run.params.get(key)
+        groups.setdefault(str(value), (value, []))[1].append(curves[run.name])
+    for i, (_, (value, members)) in enumerate(sorted(groups.items(), key=lambda kv: _sort_key(kv[1][0]))):
+        xs, mean, se, n = aggregate_curves(members)
+        if not len(xs):
+            continue
+        color = f"C{i % 10}"
+        ax.plot(xs, mean, color=color, lw=1.6, label=f"{shown} = {value} (n={len(members)})")
+        ax.fill_between(xs, mean - se, mean + se, color=color, alpha=0.25, lw=0)
 
 
 def _find_run(runs: Sequence[RunInfo], sweep_dir: str, name: str) -> RunInfo:

@@ -205,6 +205,20 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
 
     png = plot_sweep(out, y="eval_final_reward", group_by=["hops", "seed"], filters={"policy.num_hops": [1, 2]})
     assert os.path.getsize(png) > 1000 and png.endswith(".png")
+    # --panel-by: one panel per hops value, each with the seed curves of that value's runs only
+    import ppo.sweep_plots as sweep_plots
+
+    drawn, draw = [], sweep_plots._draw_groups
+    sweep_plots._draw_groups = lambda ax, members, curves, key, shown: (
+        drawn.append((sorted(r.params["policy.num_hops"] for r in members), key)), draw(ax, members, curves, key, shown))
+    try:
+        png = plot_sweep(out, y="eval_final_reward", group_by=["seed"], panel_by="hops")
+    finally:
+        sweep_plots._draw_groups = draw
+    assert os.path.getsize(png) > 1000 and "per-hops" in png
+    assert drawn == [([1, 1], "seed"), ([2, 2], "seed")]
+    with pytest.raises(SpecError, match="exactly one --group-by"):
+        plot_sweep(out, y="eval_final_reward", group_by=["seed", "hops"], panel_by="hops")
     with pytest.raises(SpecError, match="no_such_metric"):
         plot_sweep(out, y="no_such_metric", group_by=["hops"])
     with pytest.raises(SpecError, match="nokey"):
