@@ -33,11 +33,10 @@ run_6_2() {
   local d=final_mean_pairwise_distance
   sweep 6.2-rendezvous-ablation-agents
   python -m ppo summarize "$S"
-  table "$S" --group-by env.num_agents policy.num_hops --metric eval_n5_$d --columns eval_n10_$d eval_n20_$d
-  table "$S" --group-by env.num_agents --metric eval_n5_$d --columns eval_n10_$d eval_n20_$d
-  python -m ppo plot "$S" --y eval_n20_$d --group-by hops --filter agents=5 --out $FIG/results_6_2_train5_eval20.png
-  python -m ppo plot "$S" --y eval_n5_$d --group-by hops --filter agents=20 --out $FIG/results_6_2_train20_eval5.png
-  python -m ppo plot "$S" --y eval_n20_$d --group-by hops --filter agents=20 --out $FIG/results_6_2_train20_eval20.png
+  table "$S" --group-by env.num_agents policy.num_hops --metric eval_n20_$d --columns eval_n5_$d eval_n10_$d
+  table "$S" --group-by env.num_agents policy.num_hops --metric eval_n5_$d --columns eval_n20_$d
+  python -m ppo plot "$S" --y eval_n20_$d --group-by hops --panel-by agents --out $FIG/results_6_2_eval20.png
+  python -m ppo plot "$S" --y eval_n5_$d --group-by hops --panel-by agents --out $FIG/results_6_2_eval5.png
 }
 
 run_6_3() {
