@@ -44,10 +44,13 @@ run_6_3() {
   sweep 6.3-dispersion-reward-hops
   python -m ppo summarize "$S"
   python experiments/dispersion_baselines.py
-  table "$S" --group-by env.options.dispersion_fn policy.num_hops --metric eval_final_reward \
-    --columns eval_mean_return eval_final_dispersion_score eval_final_nearest_neighbor_distance --no-solved
+  table "$S" --group-by env.options.dispersion_fn policy.num_hops --metric eval_mean_return \
+    --columns eval_final_dispersion_score eval_final_nearest_neighbor_distance eval_final_mean_pairwise_distance --no-solved
+  table "$S" --group-by env.options.dispersion_fn --metric eval_mean_return \
+    --columns eval_final_dispersion_score eval_final_nearest_neighbor_distance eval_final_mean_pairwise_distance --no-solved
   python -m ppo plot "$S" --y eval_mean_return --group-by hops --panel-by reward --out $FIG/results_6_3_return_hops.png
   python -m ppo plot "$S" --y eval_final_nearest_neighbor_distance --group-by reward --out $FIG/results_6_3_nearest_neighbor.png
+  python -m ppo plot "$S" --episodes reward=x_hops=2_seed=0 reward=min_hops=2_seed=0 reward=max_hops=2_seed=0 --out $FIG/results_6_3_episodes.png
 }
 
 run_6_4() {
