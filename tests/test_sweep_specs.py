@@ -16,7 +16,7 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.1-rendezvous-hops-latent": (36, ["policy.num_hops", "policy.latent_size"], "rendezvous"),
     "6.2-rendezvous-ablation-agents": (24, ["env.num_agents", "policy.num_hops"], "rendezvous"),
     "6.3-dispersion-reward-hops": (45, ["env.options.dispersion_fn", "policy.num_hops"], "dispersion"),
-    "6.4-rendezvous-culling-hops": (72, ["observation", "policy.num_hops"], "rendezvous"),
+    "6.4-rendezvous-culling-hops": (84, ["observation", "policy.num_hops"], "rendezvous"),
     "6.5-pursuit-single-evader": (18, ["policy.num_hops", "policy.type_combine"], "pursuit"),
 }
 
@@ -45,10 +45,10 @@ def test_spec_resolves(path, tmp_path):
     if spec.name.startswith("6.3"):
         assert {p.config.env.options["dispersion_fn"] for p in plans} == {"x", "x^2", "sqrt", "min", "max"}
     if spec.name.startswith("6.4"):
-        culling = {(p.config.env.options["culling"], p.config.env.options.get("k"), p.config.env.options.get("radius"))
+        culling = {(p.config.env.options.get("culling"), p.config.env.options.get("k"), p.config.env.options.get("radius"))
                    for p in plans}
         n, w = plans[0].config.env.num_agents, plans[0].config.env.options["world_size"]
-        assert culling == {("knn", n // 2, None), ("knn", n // 4, None), ("knn", n // 8, None),
+        assert culling == {(None, None, None), ("knn", n // 2, None), ("knn", n // 4, None), ("knn", n // 8, None),
                            ("radius", None, w / 2), ("radius", None, w / 4), ("radius", None, w / 8)}
     if spec.name.startswith("6.5"):
         import swarm
