@@ -59,9 +59,10 @@ run_6_4() {
   python -m ppo summarize "$S"
   table "$S" --group-by observation policy.num_hops
   table "$S" --group-by observation
-  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by observation \
+  table "$S" --group-by policy.num_hops --where observation=radius25
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by observation --filter observation=none \
     --filter observation=knn50 --filter observation=knn25 --filter observation=knn12.5 --out $FIG/results_6_4_knn.png
-  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by observation \
+  python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by observation --filter observation=none \
     --filter observation=radius50 --filter observation=radius25 --filter observation=radius12.5 --out $FIG/results_6_4_radius.png
   python -m ppo plot "$S" --y eval_final_mean_pairwise_distance --group-by hops --panel-by observation \
     --filter observation=radius25 --filter observation=radius12.5 --out $FIG/results_6_4_radius_hops.png
