@@ -474,7 +474,7 @@ class Trainer:
                     metrics = self.evaluate()
                     row.update({f"eval_{k}": v for k, v in metrics.items() if isinstance(v, float)})
                     for m in c.eval.agent_counts:  # the same policy on other swarm sizes
-                        other = self.evaluate(num_agents=m)
+                        other = metrics if m == self.num_agents else self.evaluate(num_agents=m)
                         row.update({f"eval_n{m}_{k}": v for k, v in other.items() if isinstance(v, float)})
                     stop = self._should_stop(metrics)
                 self.rows.append(row)

@@ -298,7 +298,7 @@ def test_eval_agent_counts_log_other_swarm_sizes(tmp_path) -> None:
     """``eval.agent_counts`` evaluates the same policy on other agent counts at every evaluation
     (thesis 6.2 learning curves); the last row matches a fresh evaluation of the final policy."""
     config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=4", "train.eval_every=2",
-                                                          "eval.agent_counts=[2, 5]"])
+                                                          "eval.agent_counts=[2, 3, 5]"])
     trainer = Trainer(config, str(tmp_path / "run"), log=lambda s: None)
     trainer.run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
@@ -309,3 +309,5 @@ def test_eval_agent_counts_log_other_swarm_sizes(tmp_path) -> None:
         expected = trainer.evaluate(num_agents=m)
         assert float(rows[-1][f"eval_n{m}_mean_return"]) == pytest.approx(expected["mean_return"])
     assert float(rows[-1]["eval_n5_mean_return"]) != float(rows[-1]["eval_n2_mean_return"])
+    # the training size (3 agents) reuses the main evaluation instead of running it again
+    assert all(r["eval_n3_mean_return"] == r["eval_mean_return"] for r in evaluated)
