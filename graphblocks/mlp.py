@@ -70,9 +70,10 @@ class ConcatLinear(nn.Linear):
 
     def forward_parts(self, parts: Sequence[Part]) -> Tensor:
         width = sum(values.shape[-1] for values, _ in parts)
-        if width != self.in_features:
+        expected = self.weight.shape[1]
+        if width != expected:
             raise ModelInputError(
-                f"inputs: expected a total width of {self.in_features} features, got {width} "
+                f"inputs: expected a total width of {expected} features, got {width} "
                 f"(parts of widths {[v.shape[-1] for v, _ in parts]})"
             )
         out: Optional[Tensor] = None
@@ -114,15 +115,23 @@ class LazyConcatLinear(LazyModuleMixin, ConcatLinear):
     def initialize_parameters(self, input: Tensor) -> None:  # noqa: A002 (torch's name)
         if self.has_uninitialized_params():
             with torch.no_grad():
-                self.in_features = input.shape[-1]
-                self.weight.materialize((self.out_features, self.in_features))
+                self.weight.materialize((self.out_features, input.shape[-1]))
                 if self.bias is not None:
                     self.bias.materialize((self.out_features,))
+                self.in_features = input.shape[-1]
                 self.reset_parameters()
+        else:
+            # The weights came from load_state_dict: take the width from them.
+            self.in_features = self.weight.shape[1]
 
     def forward_parts(self, parts: Sequence[Part]) -> Tensor:
-        # The first call goes through __call__ so the lazy hook infers in_features.
-        return self(concat_parts(parts))
+        # Infer the width from the parts (a zero-row stand-in input: no concat is built), let the
+        # lazy machinery turn this module into a ConcatLinear, then take the same per-part path as
+        # every later call, so outputs never depend on whether this was the first call.
+        width = sum(values.shape[-1] for values, _ in parts)
+        first = parts[0][0]
+        self._infer_parameters(self, (first.new_empty((0, width)),))
+        return ConcatLinear.forward_parts(self, parts)
 
 
 def _activation(activation: Union[str, Callable[[], nn.Module]]) -> nn.Module:

@@ -442,3 +442,32 @@ def test_mlp_activation_error_and_custom_activation():
         gb.MLP([3], 2, activation="swish-ish")
     net = gb.MLP([3], 2, in_size=2, activation=nn.Softplus)
     assert any(isinstance(m, nn.Softplus) for m in net.rest)
+
+
+def _lazy_network() -> gb.GraphNetwork:
+    return gb.GraphNetwork(gb.MLP([8], 5), gb.MLP([8], 6), reducer="mean")
+
+
+def test_lazy_network_loads_a_state_dict_and_runs_twice():
+    # Regression: after load_state_dict into a fresh lazy model, the second call raised
+    # "expected a total width of 0 features" (in_features was never set from the loaded weights).
+    graph = corner_case_batch()
+    trained = _lazy_network()
+    expected = trained(graph)
+    fresh = _lazy_network()
+    fresh.load_state_dict(trained.state_dict())
+    for _ in range(2):
+        assert_graphs_close(fresh(graph), expected, atol=0, rtol=0)
+
+
+def test_lazy_model_output_does_not_depend_on_call_order():
+    # Regression: the first call of a lazy model concatenated the parts, later calls projected them
+    # part by part; the two differed by float rounding (about 3e-8).
+    torch.manual_seed(3)
+    graph = gb.GraphsTuple(
+        nodes=torch.randn(40, 7), edges=torch.randn(120, 5), senders=torch.randint(0, 40, (120,)),
+        receivers=torch.randint(0, 40, (120,)), globals=None, n_node=torch.tensor([40]), n_edge=torch.tensor([120]),
+    )
+    net = _lazy_network()
+    first, second = net(graph), net(graph)
+    assert torch.equal(first.nodes, second.nodes) and torch.equal(first.edges, second.edges)
