@@ -20,7 +20,7 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import os
-from typing import Iterator, Literal, Optional
+from typing import Callable, Iterator, Literal, NamedTuple, Optional, Sequence, Union
 
 import torch
 from torch import Tensor
@@ -28,10 +28,15 @@ from torch import Tensor
 __all__ = [
     "AGGREGATION_BACKENDS",
     "AggregationError",
-    "segment_counts",
     "REDUCERS",
     "Reducer",
+    "ReducerLike",
+    "SegmentReduceFn",
     "aggregate",
+    "check_reducer",
+    "combine",
+    "reducer_needs_counts",
+    "segment_counts",
     "aggregation_backend",
     "get_aggregation_backend",
     "scatter_available",
@@ -39,8 +44,19 @@ __all__ = [
 ]
 
 Reducer = Literal["sum", "mean", "max", "min"]
-REDUCERS: tuple[str, ...] = ("sum", "mean", "max", "min")
+#: A user reducer: ``fn(values [R, F...], index [R], num_segments) -> [num_segments, F...]``.
+SegmentReduceFn = Callable[[Tensor, Tensor, int], Tensor]
+#: What every ``reducer=`` / ``reduce=`` argument accepts: a built-in name or a :data:`SegmentReduceFn`.
+ReducerLike = Union[str, SegmentReduceFn]
 AGGREGATION_BACKENDS: tuple[str, ...] = ("torch", "scatter")
+
+
+class _Builtin(NamedTuple):
+    """One row of the reducer table."""
+
+    segment: Callable[[Tensor, Tensor, int, Optional[Tensor]], Tensor]  # native torch: (values, index, S, counts)
+    needs_counts: bool                     # mean divides by the rows per segment (cached by the blocks)
+    combine: Callable[[Tensor], Tensor]    # elementwise over a stack ``[T, rows, F]`` (hetero type_combine)
 
 
 class AggregationError(ValueError):
@@ -89,26 +105,67 @@ def aggregation_backend(name: str) -> Iterator[None]:
         _backend = previous
 
 
+def check_reducer(reducer: ReducerLike, argument: str = "reducer") -> ReducerLike:
+    """``reducer`` if it is a built-in name or a callable, else an error naming ``argument``."""
+    if callable(reducer) or (isinstance(reducer, str) and reducer in _REDUCER_TABLE):
+        return reducer
+    raise AggregationError(
+        f"{argument}: expected one of {list(REDUCERS)} or a callable (values, index, num_segments) -> "
+        f"[num_segments, ...], got {reducer!r}"
+    )
+
+
+def reducer_needs_counts(reducer: ReducerLike) -> bool:
+    """Whether a built-in reducer uses the rows per segment (``mean``); user callables count themselves."""
+    return isinstance(reducer, str) and _REDUCER_TABLE[check_reducer(reducer)].needs_counts
+
+
+def reducer_name(reducer: ReducerLike) -> str:
+    """A short name for messages and reprs: the built-in name, or the callable's ``__name__``."""
+    return reducer if isinstance(reducer, str) else getattr(reducer, "__name__", type(reducer).__name__)
+
+
 def segment_counts(index: Tensor, num_segments: int, dtype: torch.dtype) -> Tensor:
-    """``[num_segments]`` number of rows in each segment, as ``dtype``."""
-    return torch.bincount(index, minlength=num_segments).to(dtype)
+    """``[num_segments]`` number of rows in each segment, as ``dtype``.
+
+    Written as an ``index_add_`` (not ``bincount``) so that the output shape never depends on the
+    data: ``torch.compile`` traces it without a graph break.
+    """
+    ones = torch.ones(index.shape[0], dtype=dtype, device=index.device)
+    return torch.zeros(num_segments, dtype=dtype, device=index.device).index_add_(0, index, ones)
 
 
-def _torch_aggregate(values: Tensor, index: Tensor, num_segments: int, reduce: str,
-                     counts: Optional[Tensor]) -> Tensor:
-    out_shape = (num_segments,) + tuple(values.shape[1:])
-    if reduce in ("sum", "mean"):
-        out = values.new_zeros(out_shape).index_add_(0, index, values)
-        if reduce == "mean":
-            if counts is None:
-                counts = segment_counts(index, num_segments, values.dtype)
-            out = out / counts.clamp(min=1).view((-1,) + (1,) * (values.dim() - 1))
-        return out
-    # max / min: zeros where a segment is empty, because include_self=False keeps the initial
-    # value only for segments that receive no row.
-    expanded = index.view((-1,) + (1,) * (values.dim() - 1)).expand_as(values)
-    op = "amax" if reduce == "max" else "amin"
-    return values.new_zeros(out_shape).scatter_reduce(0, expanded, values, op, include_self=False)
+def _segment_sum(values: Tensor, index: Tensor, num_segments: int, counts: Optional[Tensor]) -> Tensor:
+    return values.new_zeros((num_segments,) + tuple(values.shape[1:])).index_add_(0, index, values)
+
+
+def _segment_mean(values: Tensor, index: Tensor, num_segments: int, counts: Optional[Tensor]) -> Tensor:
+    if counts is None:
+        counts = segment_counts(index, num_segments, values.dtype)
+    total = _segment_sum(values, index, num_segments, None)
+    return total / counts.clamp(min=1).view((-1,) + (1,) * (values.dim() - 1))
+
+
+def _segment_extreme(op: str) -> Callable[[Tensor, Tensor, int, Optional[Tensor]], Tensor]:
+    def reduce(values: Tensor, index: Tensor, num_segments: int, counts: Optional[Tensor]) -> Tensor:
+        # Zeros where a segment is empty: include_self=False keeps the initial value only for
+        # segments that receive no row.
+        expanded = index.view((-1,) + (1,) * (values.dim() - 1)).expand_as(values)
+        out = values.new_zeros((num_segments,) + tuple(values.shape[1:]))
+        return out.scatter_reduce(0, expanded, values, op, include_self=False)
+
+    return reduce
+
+
+# The one reducer table: every block, `aggregate` and hetero `type_combine` look names up here, so an
+# unknown name fails everywhere the same way instead of falling through to some default.
+_REDUCER_TABLE: dict[str, _Builtin] = {
+    "sum": _Builtin(_segment_sum, False, lambda stacked: stacked.sum(0)),
+    "mean": _Builtin(_segment_mean, True, lambda stacked: stacked.mean(0)),
+    "max": _Builtin(_segment_extreme("amax"), False, lambda stacked: stacked.amax(0)),
+    "min": _Builtin(_segment_extreme("amin"), False, lambda stacked: stacked.amin(0)),
+}
+REDUCERS: tuple[str, ...] = tuple(_REDUCER_TABLE)
 
 
 def _scatter_aggregate(values: Tensor, index: Tensor, num_segments: int, reduce: str) -> Tensor:
@@ -121,7 +178,7 @@ def aggregate(
     values: Tensor,
     index: Tensor,
     num_segments: int,
-    reduce: str = "sum",
+    reduce: ReducerLike = "sum",
     *,
     backend: Optional[str] = None,
     counts: Optional[Tensor] = None,
@@ -132,15 +189,16 @@ def aggregate(
         values: ``[R, F...]`` floating tensor.
         index: ``[R]`` int64 segment id of each row, in ``[0, num_segments)``; need not be sorted.
         num_segments: number of output rows (segments without rows give 0).
-        reduce: ``"sum" | "mean" | "max" | "min"``.
-        backend: ``"torch" | "scatter"``; ``None`` uses :func:`get_aggregation_backend`.
+        reduce: ``"sum" | "mean" | "max" | "min"``, or a callable
+            ``fn(values, index, num_segments) -> [num_segments, F...]`` (its output shape is checked).
+        backend: ``"torch" | "scatter"`` for the built-in names; ``None`` uses
+            :func:`get_aggregation_backend`.
         counts: optional precomputed ``[num_segments]`` row counts (float), used by ``mean``.
 
     Returns:
         ``[num_segments, F...]`` tensor of ``values.dtype``.
     """
-    if reduce not in REDUCERS:
-        raise AggregationError(f"reduce: expected one of {list(REDUCERS)}, got {reduce!r}")
+    check_reducer(reduce, "reduce")
     if index.dim() != 1 or index.shape[0] != values.shape[0]:
         raise AggregationError(
             f"index: expected shape [{values.shape[0]}] (one segment id per row of values), "
@@ -148,7 +206,33 @@ def aggregate(
         )
     if index.dtype != torch.int64:
         raise AggregationError(f"index: expected dtype torch.int64, got {index.dtype}")
+    if not isinstance(reduce, str):
+        return _user_aggregate(reduce, values, index, num_segments)
     name = _backend if backend is None else _check_backend(backend)
     if name == "scatter":
         return _scatter_aggregate(values, index, num_segments, reduce)
-    return _torch_aggregate(values, index, num_segments, reduce, counts)
+    return _REDUCER_TABLE[reduce].segment(values, index, num_segments, counts)
+
+
+def _user_aggregate(fn: SegmentReduceFn, values: Tensor, index: Tensor, num_segments: int) -> Tensor:
+    out = fn(values, index, num_segments)
+    expected = (num_segments,) + tuple(values.shape[1:])
+    if not isinstance(out, Tensor) or tuple(out.shape) != expected:
+        got = f"shape {tuple(out.shape)}" if isinstance(out, Tensor) else type(out).__name__
+        raise AggregationError(f"reduce: the callable {reducer_name(fn)} must return a tensor of shape {expected}, got {got}")
+    return out
+
+
+def combine(tensors: Sequence[Tensor], reduce: ReducerLike) -> Tensor:
+    """Elementwise combination of equally shaped tensors ``[rows, F]`` (hetero ``type_combine``).
+
+    A built-in name reduces the stack ``[T, rows, F]`` over ``T``; a user callable gets it as a
+    segment reduction (row ``i`` of every tensor is segment ``i``), so one reducer works everywhere.
+    """
+    check_reducer(reduce, "type_combine")
+    stacked = torch.stack(list(tensors), dim=0)
+    if isinstance(reduce, str):
+        return _REDUCER_TABLE[reduce].combine(stacked)
+    rows = stacked.shape[1]
+    index = torch.arange(rows, device=stacked.device).repeat(stacked.shape[0])
+    return _user_aggregate(reduce, stacked.reshape((-1,) + tuple(stacked.shape[2:])), index, rows)

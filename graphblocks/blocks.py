@@ -21,7 +21,7 @@ from typing import Callable, Optional
 
 from torch import Tensor, nn
 
-from .aggregation import REDUCERS, aggregate, segment_counts
+from .aggregation import ReducerLike, aggregate, check_reducer, reducer_needs_counts, segment_counts
 from .graphs import GraphsTuple, GraphValidationError
 from .mlp import Part, call_model
 
@@ -51,12 +51,6 @@ def require_field(graph_field: Optional[Tensor], block: str, flag: str, field: s
             f"{field}: {block}({flag}=True) needs graph.{field}, got None; pass {flag}=False or set the field"
         )
     return graph_field
-
-
-def check_reducer(reducer: str) -> str:
-    if reducer not in REDUCERS:
-        raise ValueError(f"reducer: expected one of {list(REDUCERS)}, got {reducer!r}")
-    return reducer
 
 
 # ----------------------------------------------------------------------------- broadcasts
@@ -90,33 +84,33 @@ def _counts(graph: GraphsTuple, name: str, index: Tensor, segments: int, like: T
     return graph.cached((name, like.dtype, like.device), lambda: segment_counts(index, segments, like.dtype))
 
 
-def received_edges_to_nodes(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
+def received_edges_to_nodes(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's in-edge features (0 for no in-edges)."""
     edges = require_field(graph.edges, "NodeBlock", "use_received_edges", "edges")
-    counts = _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges) if reducer == "mean" else None
+    counts = _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges) if reducer_needs_counts(reducer) else None
     return aggregate(edges, graph.receivers, graph.num_nodes, reducer, counts=counts)
 
 
-def sent_edges_to_nodes(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
+def sent_edges_to_nodes(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's out-edge features (0 for no out-edges)."""
     edges = require_field(graph.edges, "NodeBlock", "use_sent_edges", "edges")
-    counts = _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges) if reducer == "mean" else None
+    counts = _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges) if reducer_needs_counts(reducer) else None
     return aggregate(edges, graph.senders, graph.num_nodes, reducer, counts=counts)
 
 
-def nodes_to_globals(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
+def nodes_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[G, Fn]``: the ``reducer`` of each graph's node features (0 for a graph without nodes)."""
     nodes = require_field(graph.nodes, "GlobalBlock", "use_nodes", "nodes")
     index = graph.node_graph_index()
-    counts = graph.n_node.to(nodes.dtype) if reducer == "mean" else None
+    counts = graph.n_node.to(nodes.dtype) if reducer_needs_counts(reducer) else None
     return aggregate(nodes, index, graph.num_graphs, reducer, counts=counts)
 
 
-def edges_to_globals(graph: GraphsTuple, reducer: str = "sum") -> Tensor:
+def edges_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[G, Fe]``: the ``reducer`` of each graph's edge features (0 for a graph without edges)."""
     edges = require_field(graph.edges, "GlobalBlock", "use_edges", "edges")
     index = graph.edge_graph_index()
-    counts = graph.n_edge.to(edges.dtype) if reducer == "mean" else None
+    counts = graph.n_edge.to(edges.dtype) if reducer_needs_counts(reducer) else None
     return aggregate(edges, index, graph.num_graphs, reducer, counts=counts)
 
 
@@ -177,7 +171,7 @@ class NodeBlock(nn.Module):
         use_received_edges: bool = True,
         use_sent_edges: bool = False,
         use_globals: bool = True,
-        reducer: str = "sum",
+        reducer: ReducerLike = "sum",
     ) -> None:
         super().__init__()
         if not (use_nodes or use_received_edges or use_sent_edges or use_globals):
@@ -214,7 +208,7 @@ class GlobalBlock(nn.Module):
         use_nodes: bool = True,
         use_edges: bool = True,
         use_globals: bool = True,
-        reducer: str = "sum",
+        reducer: ReducerLike = "sum",
     ) -> None:
         super().__init__()
         if not (use_nodes or use_edges or use_globals):

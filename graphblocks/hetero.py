@@ -21,8 +21,8 @@ from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union
 import torch
 from torch import Tensor, nn
 
-from .aggregation import REDUCERS, aggregate, segment_counts
-from .blocks import Model, check_reducer, require_field
+from .aggregation import REDUCERS, ReducerLike, aggregate, check_reducer, combine, reducer_needs_counts, segment_counts
+from .blocks import Model, require_field
 from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .mlp import Part, call_model
 
@@ -76,15 +76,16 @@ def _node_models(models: Mapping[str, Model]) -> nn.ModuleDict:
     return nn.ModuleDict({t: _as_module(m) for t, m in models.items()})
 
 
-def check_type_combine(type_combine: str) -> str:
-    if type_combine not in TYPE_COMBINES:
-        raise ValueError(f"type_combine: expected one of {list(TYPE_COMBINES)}, got {type_combine!r}")
-    return type_combine
+def check_type_combine(type_combine: ReducerLike) -> ReducerLike:
+    """``"concat"``, a reducer name or a reducer callable (see :func:`graphblocks.check_reducer`)."""
+    if type_combine == "concat":
+        return type_combine
+    return check_reducer(type_combine, "type_combine")
 
 
-def combine_types(aggregates: Sequence[Tensor], type_combine: str, what: str) -> list[Tensor]:
+def combine_types(aggregates: Sequence[Tensor], type_combine: ReducerLike, what: str) -> list[Tensor]:
     """Per-type aggregates ``[rows, F_r]`` -> model input parts (one per type, or one combined)."""
-    if type_combine == "concat" or len(aggregates) <= 1:
+    if check_type_combine(type_combine) == "concat" or len(aggregates) <= 1:
         return list(aggregates)
     widths = {a.shape[-1] for a in aggregates}
     if len(widths) != 1:
@@ -92,28 +93,21 @@ def combine_types(aggregates: Sequence[Tensor], type_combine: str, what: str) ->
             f"{what}: type_combine={type_combine!r} needs the same feature width for every type, got widths "
             f"{[a.shape[-1] for a in aggregates]}; use type_combine='concat' or encode to a common width"
         )
-    stacked = torch.stack(list(aggregates), dim=0)
-    if type_combine == "sum":
-        return [stacked.sum(0)]
-    if type_combine == "mean":
-        return [stacked.mean(0)]
-    if type_combine == "max":
-        return [stacked.amax(0)]
-    return [stacked.amin(0)]
+    return [combine(aggregates, type_combine)]
 
 
 def _sorted_edge_types(graph: HeteroGraphsTuple) -> list[EdgeType]:
     return sorted(graph.edge_types)
 
 
-def _edges_to_nodes(graph: HeteroGraphsTuple, et: EdgeType, side: str, reducer: str, block: str, flag: str) -> Tensor:
+def _edges_to_nodes(graph: HeteroGraphsTuple, et: EdgeType, side: str, reducer: ReducerLike, block: str, flag: str) -> Tensor:
     """Aggregate ``edges[et]`` onto its ``dst`` (side='receivers') or ``src`` (side='senders') nodes."""
     edges = require_field(graph.edges.get(et), block, flag, f"edges[{et}]")
     node_type = et.dst if side == "receivers" else et.src
     index = getattr(graph, side)[et]
     rows = graph.num_nodes[node_type]
     counts = None
-    if reducer == "mean":
+    if reducer_needs_counts(reducer):
         counts = graph.cached((side, et, edges.dtype, edges.device), lambda: segment_counts(index, rows, edges.dtype))
     return aggregate(edges, index, rows, reducer, counts=counts)
 
@@ -180,8 +174,8 @@ class HeteroNodeBlock(nn.Module):
         use_received_edges: bool = True,
         use_sent_edges: bool = False,
         use_globals: bool = False,
-        reducer: str = "sum",
-        type_combine: str = "concat",
+        reducer: ReducerLike = "sum",
+        type_combine: ReducerLike = "concat",
     ) -> None:
         super().__init__()
         if not (use_nodes or use_received_edges or use_sent_edges or use_globals):
@@ -239,8 +233,8 @@ class HeteroGlobalBlock(nn.Module):
         use_nodes: bool = True,
         use_edges: bool = True,
         use_globals: bool = False,
-        reducer: str = "sum",
-        type_combine: str = "concat",
+        reducer: ReducerLike = "sum",
+        type_combine: ReducerLike = "concat",
     ) -> None:
         super().__init__()
         if not (use_nodes or use_edges or use_globals):
@@ -260,14 +254,14 @@ class HeteroGlobalBlock(nn.Module):
             aggs = []
             for t in sorted(graph.node_types):
                 x = require_field(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]")
-                counts = graph.n_node[t].to(x.dtype) if self.reducer == "mean" else None
+                counts = graph.n_node[t].to(x.dtype) if reducer_needs_counts(self.reducer) else None
                 aggs.append(aggregate(x, graph.node_graph_index(t), G, self.reducer, counts=counts))
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "nodes per graph")]
         if self.use_edges:
             aggs = []
             for et in _sorted_edge_types(graph):
                 e = require_field(graph.edges.get(et), name, "use_edges", f"edges[{et}]")
-                counts = graph.n_edge[et].to(e.dtype) if self.reducer == "mean" else None
+                counts = graph.n_edge[et].to(e.dtype) if reducer_needs_counts(self.reducer) else None
                 aggs.append(aggregate(e, graph.edge_graph_index(et), G, self.reducer, counts=counts))
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "edges per graph")]
         if self.use_globals:
@@ -282,9 +276,11 @@ class HeteroGraphNetwork(nn.Module):
         edge_models: a model per edge type (``{EdgeType | (src, dst): model}``).
         node_models: a model per node type (``{name: model}``).
         global_model: model of the global update, or ``None`` to leave globals unchanged.
-        reducer: ``(+)``, aggregation within an edge/node type.
-        type_combine: ``(x)``, combination across types: ``concat | sum | mean | max | min``.
-        use_globals: whether edge and node updates read the globals.
+        reducer: ``(+)``, aggregation within an edge/node type (a name or a callable; default ``"sum"``).
+        type_combine: ``(x)``, combination across types: ``concat | sum | mean | max | min`` or a
+            reducer callable.
+        use_globals: whether the blocks read the input globals; like :class:`GraphNetwork`, it
+            applies to the global block too (``global_block_opt={"use_globals": True}`` for that one).
         edge_block_opt, node_block_opt, global_block_opt: extra keyword arguments per block.
     """
 
@@ -293,8 +289,8 @@ class HeteroGraphNetwork(nn.Module):
         edge_models: Mapping[EdgeTypeLike, Model],
         node_models: Mapping[str, Model],
         global_model: Optional[Model] = None,
-        reducer: str = "mean",
-        type_combine: str = "concat",
+        reducer: ReducerLike = "sum",
+        type_combine: ReducerLike = "concat",
         use_globals: bool = False,
         edge_block_opt: Optional[Mapping[str, Any]] = None,
         node_block_opt: Optional[Mapping[str, Any]] = None,

@@ -14,6 +14,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 from torch import Tensor, nn
 
+from .aggregation import ReducerLike
 from .blocks import EdgeBlock, GlobalBlock, Model, NodeBlock
 from .graphs import GraphsTuple, HeteroGraphsTuple
 
@@ -29,8 +30,13 @@ class GraphNetwork(nn.Module):
         edge_model: model of the edge update (input ``[edges, receiver nodes, sender nodes, globals]``).
         node_model: model of the node update (input ``[nodes, received edges, globals]``).
         global_model: model of the global update, or ``None`` to leave globals unchanged.
-        reducer: aggregation ``sum | mean | max | min`` used by the node and global blocks.
-        use_globals: whether the edge and node updates read the globals (needs ``graph.globals``).
+        reducer: aggregation used by the node and global blocks: ``sum | mean | max | min`` or a
+            callable (see :data:`~graphblocks.SegmentReduceFn`). Default ``"sum"``, as the blocks
+            and graph_nets.
+        use_globals: whether the blocks read the input globals (needs ``graph.globals``). It
+            applies to all three blocks, the global block included: with the default ``False`` the
+            global update sees only the aggregated nodes and edges. To let only the global block
+            read them, pass ``global_block_opt={"use_globals": True}``.
         edge_block_opt, node_block_opt, global_block_opt: extra keyword arguments of each block
             (the ``use_*`` flags), overriding the defaults above.
 
@@ -42,7 +48,7 @@ class GraphNetwork(nn.Module):
         edge_model: Model,
         node_model: Model,
         global_model: Optional[Model] = None,
-        reducer: str = "mean",
+        reducer: ReducerLike = "sum",
         use_globals: bool = False,
         edge_block_opt: Optional[Mapping[str, Any]] = None,
         node_block_opt: Optional[Mapping[str, Any]] = None,

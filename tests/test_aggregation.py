@@ -205,3 +205,48 @@ def test_scatter_backend_through_blocks(reduce):
     from graphblocks.testing import assert_graphs_close
 
     assert_graphs_close(out, expected)
+
+
+# ----------------------------------------------------------------------------- the reducer table
+
+
+def _sum_by_loop(values, index, num_segments):
+    out = values.new_zeros((num_segments,) + tuple(values.shape[1:]))
+    for row, segment in enumerate(index.tolist()):
+        out[segment] = out[segment] + values[row]
+    return out
+
+
+@pytest.mark.parametrize("name", ["median", "Mean", "", "concat"])
+def test_unknown_reducer_names_are_rejected_everywhere(name):
+    # Regression: unknown names used to fall through to `min` in some paths.
+    values, index = torch.randn(5, 2), torch.tensor([0, 0, 1, 2, 2])
+    with pytest.raises(gb.AggregationError, match="reduce: expected one of"):
+        gb.aggregate(values, index, 3, name)
+    with pytest.raises(ValueError, match="reducer: expected one of"):
+        gb.NodeBlock(lambda x: x, reducer=name)
+    with pytest.raises(ValueError, match="reducer: expected one of"):
+        gb.GraphNetwork(lambda x: x, lambda x: x, reducer=name)
+    # A reducer changed after construction fails at the call instead of computing something else.
+    block = gb.NodeBlock(lambda x: x, use_globals=False, reducer="max")
+    block.reducer = name
+    with pytest.raises(ValueError, match="expected one of"):
+        block(corner_case_batch())
+
+
+def test_user_callable_reducer_equals_the_builtin_it_reimplements():
+    graph = corner_case_batch()
+    model = gb.MLP([4], 3, in_size=graph.nodes.shape[1] + graph.edges.shape[1])
+    builtin = gb.NodeBlock(model, use_globals=False, reducer="sum")(graph)
+    custom = gb.NodeBlock(model, use_globals=False, reducer=_sum_by_loop)(graph)
+    torch.testing.assert_close(custom.nodes, builtin.nodes)
+    values, index = torch.randn(6, 2), torch.tensor([1, 1, 3, 0, 3, 3])
+    torch.testing.assert_close(gb.aggregate(values, index, 5, _sum_by_loop), gb.aggregate(values, index, 5, "sum"))
+
+
+def test_user_reducer_with_a_wrong_output_shape_is_named():
+    def first_row(values, index, num_segments):
+        return values[:1]
+
+    with pytest.raises(gb.AggregationError, match="callable first_row must return a tensor of shape"):
+        gb.aggregate(torch.randn(4, 2), torch.tensor([0, 1, 1, 2]), 3, first_row)

@@ -471,3 +471,24 @@ def test_lazy_model_output_does_not_depend_on_call_order():
     net = _lazy_network()
     first, second = net(graph), net(graph)
     assert torch.equal(first.nodes, second.nodes) and torch.equal(first.edges, second.edges)
+
+
+def test_graph_network_use_globals_applies_to_the_global_block_too():
+    graph = corner_case_batch()  # nodes [9, 3], edges [6, 2], globals [4, 2]
+    widths = []
+
+    def recording(x):
+        widths.append(x.shape[1])
+        return x[:, :1]
+
+    gb.GraphNetwork(lambda x: x[:, :2], lambda x: x[:, :3], recording)(graph)
+    gb.GraphNetwork(lambda x: x[:, :2], lambda x: x[:, :3], recording, global_block_opt={"use_globals": True})(graph)
+    # [aggregated nodes 3, aggregated edges 2], then the same plus the globals (2)
+    assert widths == [5, 7]
+
+
+def test_graph_network_default_reducer_is_sum_like_the_blocks():
+    import inspect
+
+    for cls in (gb.GraphNetwork, gb.HeteroGraphNetwork, gb.NodeBlock, gb.GlobalBlock):
+        assert inspect.signature(cls).parameters["reducer"].default == "sum", cls.__name__

@@ -419,3 +419,36 @@ def test_from_homogeneous():
     assert_graphs_equal(gb.get_graph(h, 3), gb.from_homogeneous(gb.get_graph(graph, 3), "n", ("n", "n", "r")))
     with pytest.raises(gb.GraphValidationError, match="edge_type: expected both ends"):
         gb.from_homogeneous(graph, node_type="n", edge_type=("n", "m"))
+
+
+# ----------------------------------------------------------------------------- reducer table in hetero blocks
+
+
+def _max_by_loop(values, index, num_segments):
+    out = values.new_zeros((num_segments,) + tuple(values.shape[1:]))
+    for segment in range(num_segments):
+        rows = values[index == segment]
+        if rows.shape[0]:
+            out[segment] = rows.amax(0)
+    return out
+
+
+def test_type_combine_accepts_a_reducer_callable_and_rejects_unknown_names():
+    graph = hetero_corner_case_batch()
+    widths = {t: 4 for t in graph.node_types}
+    encoded = gb.HeteroGraphIndependent(
+        edge_models={et: torch.nn.LazyLinear(4) for et in graph.edge_types},
+        node_models={t: torch.nn.LazyLinear(widths[t]) for t in graph.node_types},
+    )(graph)
+    models = {t: identity for t in graph.node_types}
+    builtin = gb.HeteroNodeBlock(models, reducer="sum", type_combine="max")(encoded)
+    custom = gb.HeteroNodeBlock(models, reducer="sum", type_combine=_max_by_loop)(encoded)
+    for t in graph.node_types:
+        torch.testing.assert_close(custom.nodes[t], builtin.nodes[t])
+    for name in ("median", "cat"):
+        with pytest.raises(ValueError, match="type_combine: expected one of"):
+            gb.HeteroNodeBlock(models, type_combine=name)
+        block = gb.HeteroNodeBlock(models, type_combine="sum")
+        block.type_combine = name
+        with pytest.raises(ValueError, match="type_combine: expected one of"):
+            block(encoded)
