@@ -34,7 +34,7 @@ from .blocks import (
     received_edges_to_nodes,
     sent_edges_to_nodes,
 )
-from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .hetero import (
     TYPE_COMBINES,
     HeteroEdgeBlock,
@@ -53,6 +53,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     # containers
+    "AnyGraph",
     "EdgeType",
     "GraphValidationError",
     "GraphsTuple",

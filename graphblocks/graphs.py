@@ -27,13 +27,16 @@ finite features). Every failure raises :class:`GraphValidationError`, a ``ValueE
 
 from __future__ import annotations
 
+import json
 from typing import Any, Callable, Iterable, Mapping, NamedTuple, Optional, Union
 
-import attrs
 import torch
+import torch._subclasses.fake_tensor as _fake_tensor
+import torch.utils._pytree as _pytree
 from torch import Tensor
 
 __all__ = [
+    "AnyGraph",
     "EdgeType",
     "GraphValidationError",
     "GraphsTuple",
@@ -44,6 +47,8 @@ __all__ = [
 FEATURE_FIELDS = ("nodes", "edges", "globals")
 NODE_FIELDS = FEATURE_FIELDS  # kept for the public name: the fields ``map`` applies to by default.
 _STRUCTURE_FIELDS = ("senders", "receivers", "n_node", "n_edge")
+_ALL_FIELDS = ("nodes", "edges", "senders", "receivers", "globals", "n_node", "n_edge")  # constructor order
+_HETERO_FIELDS = ("nodes", "n_node", "edges", "senders", "receivers", "n_edge", "globals")  # constructor order
 
 
 class GraphValidationError(ValueError):
@@ -119,14 +124,6 @@ def _check_features(field: str, t: Any, rows: Optional[int]) -> None:
         raise _fail(field, f"{rows} rows", f"{t.shape[0]} rows (shape {tuple(t.shape)})")
 
 
-def _total(field: str, counts: Tensor) -> int:
-    """``counts.sum()`` as int; needs a host sync, which the checks accept once per container."""
-    total = int(counts.sum()) if counts.numel() else 0
-    if counts.numel() and int(counts.min()) < 0:
-        raise _fail(field, "non-negative counts", counts.tolist())
-    return total
-
-
 def _check_finite(field: str, t: Optional[Tensor]) -> None:
     if t is not None and t.numel() and not bool(torch.isfinite(t).all()):
         bad = (~torch.isfinite(t)).nonzero()[0].tolist()
@@ -172,17 +169,92 @@ def _segment_ids(counts: Tensor, total: int) -> Tensor:
     )
 
 
+# ----------------------------------------------------------------------------- shared machinery
+
+
+def is_tracing(t: Tensor) -> bool:
+    """Whether ``torch.compile`` / ``torch.export`` is tracing (``t`` a fake tensor, or dynamo running).
+
+    Value checks that need a host sync are skipped then; the sizes come from the shapes.
+    """
+    check = getattr(torch.compiler, "is_compiling", None)
+    compiling = check() if check is not None else torch._dynamo.is_compiling()
+    return bool(compiling) or _fake_tensor.is_fake(t)
+
+
+def _counts_summary(field_counts: Mapping[str, Tensor]) -> dict[str, int]:
+    """``{field: counts.sum()}`` for several count tensors with ONE host sync, rejecting negative counts."""
+    fields = list(field_counts)
+    stats = []
+    for name in fields:
+        c = field_counts[name]
+        stats.append(torch.stack([c.sum(), c.min()]) if c.numel() else c.new_zeros(2))
+    values = torch.stack(stats).tolist() if stats else []
+    out = {}
+    for name, (total, low) in zip(fields, values):
+        if low < 0:
+            raise _fail(name, "non-negative counts", field_counts[name].tolist())
+        out[name] = int(total)
+    return out
+
+
+def _parse_to(*args: Any, **kwargs: Any) -> tuple[Optional[torch.device], Optional[torch.dtype], bool]:
+    """``(device, dtype, non_blocking)`` from the arguments ``Tensor.to`` accepts."""
+    device, dtype, non_blocking, _ = torch._C._nn._parse_to(*args, **kwargs)
+    if dtype is not None and not dtype.is_floating_point and not dtype.is_complex:
+        raise GraphValidationError(
+            f"to: dtype {dtype} is not a floating point dtype; a cast applies to the feature fields, which must "
+            "stay floating (the index fields always stay int64)"
+        )
+    return device, dtype, non_blocking
+
+
+def _feature_to(t: Optional[Tensor], device: Any, dtype: Any, non_blocking: bool) -> Optional[Tensor]:
+    return None if t is None else t.to(device=device, dtype=dtype, non_blocking=non_blocking)
+
+
+def _index_to(t: Tensor, device: Any, non_blocking: bool) -> Tensor:
+    # Index fields move but are never cast: casting them to bfloat16/float16 would corrupt node ids.
+    return t if device is None else t.to(device=device, non_blocking=non_blocking)
+
+
+def _sizes_only(cache: dict) -> dict:
+    """The sizes of a cache (python ints, valid on any device), without its derived tensors."""
+    return {k: cache[k] for k in ("num_nodes", "num_edges") if k in cache}
+
+
+class _Frozen:
+    """Immutable fields: set once in ``__init__`` through ``_set``; ``replace`` makes changed copies."""
+
+    __slots__ = ()
+
+    def _set(self, name: str, value: Any) -> None:
+        object.__setattr__(self, name, value)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError(f"{type(self).__name__} is immutable: use .replace({name}=...) for a changed copy")
+
+    def __delattr__(self, name: str) -> None:
+        raise AttributeError(f"{type(self).__name__} is immutable")
+
+
 # ----------------------------------------------------------------------------- GraphsTuple
 
 
-@attrs.frozen(eq=False, repr=False)
-class GraphsTuple:
+class GraphsTuple(_Frozen):
     """A batch of ``G`` homogeneous graphs (see the module docstring for the field shapes).
 
     Immutable: change fields with :meth:`replace`. Construction checks shapes, dtypes and counts
-    (one host sync for ``n_node.sum()``/``n_edge.sum()``); :meth:`validate` checks index ranges,
-    that every edge stays in its own graph, and that features are finite.
+    (one host sync, none when the sizes are carried over by ``replace``/``map``; none under
+    ``torch.compile``, where the sizes come from the tensor shapes); :meth:`validate` checks index
+    ranges, that every edge stays in its own graph, and that features are finite.
+
+    A registered pytree node: ``torch.utils._pytree.tree_map`` maps its fields, and
+    ``torch.compile`` / ``torch.export`` take and return it. Tensor-like methods: :meth:`to`,
+    :meth:`cpu`, :meth:`cuda`, :meth:`pin_memory`, :meth:`detach`, :meth:`clone`.
     """
+
+    __slots__ = ("nodes", "edges", "senders", "receivers", "globals", "n_node", "n_edge", "_cache")
 
     nodes: Optional[Tensor]
     edges: Optional[Tensor]
@@ -191,24 +263,53 @@ class GraphsTuple:
     globals: Optional[Tensor]
     n_node: Tensor
     n_edge: Tensor
-    # Derived index tensors (graph of each node/edge, in-degree), carried over by `replace`
-    # while the structure fields stay the same: every hop of a Stack reuses them.
-    _cache: dict = attrs.field(factory=dict, alias="_cache", kw_only=True)
+    # Derived index tensors (graph of each node/edge, degrees) and the sizes, carried over by
+    # `replace` while the structure fields stay the same: every hop of a Stack reuses them.
+    _cache: dict
 
-    def __attrs_post_init__(self) -> None:
+    def __init__(
+        self,
+        nodes: Optional[Tensor],
+        edges: Optional[Tensor],
+        senders: Tensor,
+        receivers: Tensor,
+        globals: Optional[Tensor],  # noqa: A002 (graph_nets' field name)
+        n_node: Tensor,
+        n_edge: Tensor,
+        *,
+        _cache: Optional[dict] = None,
+    ) -> None:
+        for name, value in (("nodes", nodes), ("edges", edges), ("senders", senders), ("receivers", receivers),
+                            ("globals", globals), ("n_node", n_node), ("n_edge", n_edge)):
+            self._set(name, value)
+        self._set("_cache", {} if _cache is None else _cache)
+        self._check()
+
+    def _check(self) -> None:
         for name in _STRUCTURE_FIELDS:
             _check_index(name, getattr(self, name))
         num_graphs = self.n_node.shape[0]
         if self.n_edge.shape[0] != num_graphs:
             raise _fail("n_edge", f"length {num_graphs} (the length of n_node)", self.n_edge.shape[0])
-        if "num_nodes" not in self._cache:
-            self._cache["num_nodes"] = _total("n_node", self.n_node)
-            self._cache["num_edges"] = _total("n_edge", self.n_edge)
-        num_edges = self._cache["num_edges"]
+        for name in ("nodes", "edges", "globals"):
+            _check_features(name, getattr(self, name), None)
+        cache = self._cache
+        if "num_nodes" not in cache:
+            if is_tracing(self.n_node):
+                # No host syncs while tracing: the sizes are the shapes (checked eagerly elsewhere).
+                cache["num_edges"] = self.senders.shape[0]
+                if self.nodes is not None:
+                    cache["num_nodes"] = self.nodes.shape[0]
+                else:
+                    cache["num_nodes"] = int(self.n_node.sum())
+            else:
+                totals = _counts_summary({"n_node": self.n_node, "n_edge": self.n_edge})
+                cache["num_nodes"], cache["num_edges"] = totals["n_node"], totals["n_edge"]
+        num_edges = cache["num_edges"]
         for name in ("senders", "receivers"):
             if getattr(self, name).shape[0] != num_edges:
                 raise _fail(name, f"length {num_edges} (sum of n_edge)", getattr(self, name).shape[0])
-        _check_features("nodes", self.nodes, self._cache["num_nodes"])
+        _check_features("nodes", self.nodes, cache["num_nodes"])
         _check_features("edges", self.edges, num_edges)
         _check_features("globals", self.globals, num_graphs)
 
@@ -232,17 +333,13 @@ class GraphsTuple:
     # ---- derived indices
     def node_graph_index(self) -> Tensor:
         """``[N]`` int64: the graph each node belongs to."""
-        if "node_graph" not in self._cache:
-            self._cache["node_graph"] = _segment_ids(self.n_node, self.num_nodes)
-        return self._cache["node_graph"]
+        return self.cached("node_graph", lambda: _segment_ids(self.n_node, self.num_nodes))
 
     def edge_graph_index(self) -> Tensor:
         """``[E]`` int64: the graph each edge belongs to."""
-        if "edge_graph" not in self._cache:
-            self._cache["edge_graph"] = _segment_ids(self.n_edge, self.num_edges)
-        return self._cache["edge_graph"]
+        return self.cached("edge_graph", lambda: _segment_ids(self.n_edge, self.num_edges))
 
-    def cached(self, key: str, compute: Callable[[], Any]) -> Any:
+    def cached(self, key: Any, compute: Callable[[], Any]) -> Any:
         """A value derived from the structure (senders, receivers, counts) only, computed once.
 
         Blocks use it for segment counts; it survives :meth:`replace` of feature fields.
@@ -253,41 +350,66 @@ class GraphsTuple:
 
     # ---- functional updates
     def replace(self, **fields: Any) -> "GraphsTuple":
-        """A copy with the given fields replaced (like ``attrs.evolve``)."""
-        unknown = set(fields) - set(FEATURE_FIELDS + _STRUCTURE_FIELDS)
+        """A copy with the given fields replaced (like ``attrs.evolve`` / ``NamedTuple._replace``)."""
+        unknown = set(fields) - set(_ALL_FIELDS)
         if unknown:
             raise GraphValidationError(
-                f"replace: unknown field(s) {sorted(unknown)}; fields are {list(FEATURE_FIELDS + _STRUCTURE_FIELDS)}"
+                f"replace: unknown field(s) {sorted(unknown)}; fields are {list(_ALL_FIELDS)}"
             )
         same_structure = not any(k in fields for k in _STRUCTURE_FIELDS)
-        values = {k: fields.get(k, getattr(self, k)) for k in FEATURE_FIELDS + _STRUCTURE_FIELDS}
-        return GraphsTuple(**values, _cache=self._cache if same_structure else {})
+        values = {k: fields[k] if k in fields else getattr(self, k) for k in _ALL_FIELDS}
+        return GraphsTuple(**values, _cache=self._cache if same_structure else None)
 
     def map(self, fn: Callable[[Tensor], Tensor], fields: Iterable[str] = FEATURE_FIELDS) -> "GraphsTuple":
         """Apply ``fn`` to each named field that is not ``None``."""
         fields = tuple(fields)
         return self.replace(**{k: fn(getattr(self, k)) for k in fields if getattr(self, k) is not None})
 
-    def to(self, *args: Any, **kwargs: Any) -> "GraphsTuple":
-        """Move to a device and/or cast features to a dtype (index fields stay int64).
-
-        Accepts what ``Tensor.to`` accepts: ``graph.to("cuda")``, ``graph.to(torch.float64)``.
-        """
-        def feature(t: Optional[Tensor]) -> Optional[Tensor]:
-            return None if t is None else t.to(*args, **kwargs)
-
-        def index(t: Tensor) -> Tensor:
-            return t.to(*args, **kwargs).long()
+    def _map_all(self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor],
+                 cache: Optional[dict]) -> "GraphsTuple":
+        def opt(t: Optional[Tensor]) -> Optional[Tensor]:
+            return None if t is None else feature(t)
 
         return GraphsTuple(
-            nodes=feature(self.nodes),
-            edges=feature(self.edges),
-            globals=feature(self.globals),
-            senders=index(self.senders),
-            receivers=index(self.receivers),
-            n_node=index(self.n_node),
-            n_edge=index(self.n_edge),
+            nodes=opt(self.nodes), edges=opt(self.edges), senders=index(self.senders),
+            receivers=index(self.receivers), globals=opt(self.globals), n_node=index(self.n_node),
+            n_edge=index(self.n_edge), _cache=cache,
         )
+
+    def to(self, *args: Any, **kwargs: Any) -> "GraphsTuple":
+        """Move to a device and/or cast the feature fields (index fields stay int64).
+
+        Accepts what ``Tensor.to`` accepts: ``graph.to("cuda")``, ``graph.to(torch.bfloat16)``,
+        ``graph.to("cuda", torch.float16, non_blocking=True)``, ``graph.to(other_tensor)``. A
+        dtype applies to ``nodes``, ``edges`` and ``globals`` only and must be floating.
+        """
+        device, dtype, non_blocking = _parse_to(*args, **kwargs)
+        return self._map_all(lambda t: t.to(device=device, dtype=dtype, non_blocking=non_blocking),
+                             lambda t: _index_to(t, device, non_blocking), _sizes_only(self._cache))
+
+    def cpu(self) -> "GraphsTuple":
+        """The graph with every field on the CPU."""
+        return self.to("cpu")
+
+    def cuda(self, device: Any = None, non_blocking: bool = False) -> "GraphsTuple":
+        """The graph with every field on a CUDA device (default: the current one)."""
+        if device is None:
+            device = "cuda"
+        elif isinstance(device, int):
+            device = torch.device("cuda", device)
+        return self.to(device, non_blocking=non_blocking)
+
+    def pin_memory(self) -> "GraphsTuple":
+        """Every field in pinned (page-locked) host memory, for fast ``non_blocking`` copies to a GPU."""
+        return self._map_all(Tensor.pin_memory, Tensor.pin_memory, _sizes_only(self._cache))
+
+    def detach(self) -> "GraphsTuple":
+        """Features detached from the autograd graph (shares storage)."""
+        return self.map(Tensor.detach)
+
+    def clone(self) -> "GraphsTuple":
+        """A copy with every field cloned (new storage)."""
+        return self._map_all(Tensor.clone, Tensor.clone, _sizes_only(self._cache))
 
     def validate(self) -> "GraphsTuple":
         """Run the full checks; returns ``self`` so it can be chained. Costs host syncs."""
@@ -297,13 +419,21 @@ class GraphsTuple:
         return self
 
     def __repr__(self) -> str:
-        def shape(t: Optional[Tensor]) -> str:
-            return "None" if t is None else str(list(t.shape))
-
         return (
-            f"GraphsTuple(num_graphs={self.num_graphs}, nodes={shape(self.nodes)}, "
-            f"edges={shape(self.edges)}, globals={shape(self.globals)})"
+            f"GraphsTuple(num_graphs={self.num_graphs}, nodes={_shape(self.nodes)}, "
+            f"edges={_shape(self.edges)}, globals={_shape(self.globals)})"
         )
+
+    def __reduce__(self) -> Any:  # pickling (DataLoader workers, torch.save): fields only, no cache
+        return (_rebuild_graphs_tuple, tuple(getattr(self, k) for k in _ALL_FIELDS))
+
+
+def _rebuild_graphs_tuple(*fields: Any) -> GraphsTuple:
+    return GraphsTuple(*fields)
+
+
+def _shape(t: Optional[Tensor]) -> str:
+    return "None" if t is None else str(list(t.shape))
 
 
 # ----------------------------------------------------------------------------- HeteroGraphsTuple
@@ -333,8 +463,7 @@ def _node_keyed(field: str, mapping: Mapping) -> dict:
     return dict(mapping)
 
 
-@attrs.frozen(eq=False, repr=False)
-class HeteroGraphsTuple:
+class HeteroGraphsTuple(_Frozen):
     """A batch of ``G`` heterogeneous graphs with typed nodes and typed directed edges.
 
     Fields (``N_t`` rows of node type ``t``, ``E_r`` rows of edge type ``r``):
@@ -345,18 +474,55 @@ class HeteroGraphsTuple:
       rows of node types ``r.src`` and ``r.dst``; ``n_edge[r]``: ``[G]`` int64. The edge types are
       the keys of ``n_edge``; keys are :class:`EdgeType` (plain tuples are normalized).
     - ``globals``: ``[G, Fg]`` or ``None``.
+
+    Immutable, a registered pytree node, and tensor-like (``to``, ``cpu``, ``cuda``,
+    ``pin_memory``, ``detach``, ``clone``), as :class:`GraphsTuple`.
     """
 
-    nodes: Mapping[str, Optional[Tensor]] = attrs.field(converter=lambda m: _node_keyed("nodes", m))
-    n_node: Mapping[str, Tensor] = attrs.field(converter=lambda m: _node_keyed("n_node", m))
-    edges: Mapping[EdgeType, Optional[Tensor]] = attrs.field(converter=lambda m: _edge_keyed("edges", m))
-    senders: Mapping[EdgeType, Tensor] = attrs.field(converter=lambda m: _edge_keyed("senders", m))
-    receivers: Mapping[EdgeType, Tensor] = attrs.field(converter=lambda m: _edge_keyed("receivers", m))
-    n_edge: Mapping[EdgeType, Tensor] = attrs.field(converter=lambda m: _edge_keyed("n_edge", m))
-    globals: Optional[Tensor] = None
-    _cache: dict = attrs.field(factory=dict, alias="_cache", kw_only=True)
+    __slots__ = ("nodes", "n_node", "edges", "senders", "receivers", "n_edge", "globals", "_cache")
 
-    def __attrs_post_init__(self) -> None:
+    nodes: Mapping[str, Optional[Tensor]]
+    n_node: Mapping[str, Tensor]
+    edges: Mapping[EdgeType, Optional[Tensor]]
+    senders: Mapping[EdgeType, Tensor]
+    receivers: Mapping[EdgeType, Tensor]
+    n_edge: Mapping[EdgeType, Tensor]
+    globals: Optional[Tensor]
+    _cache: dict
+
+    def __init__(
+        self,
+        nodes: Mapping[str, Optional[Tensor]],
+        n_node: Mapping[str, Tensor],
+        edges: Mapping[Any, Optional[Tensor]],
+        senders: Mapping[Any, Tensor],
+        receivers: Mapping[Any, Tensor],
+        n_edge: Mapping[Any, Tensor],
+        globals: Optional[Tensor] = None,  # noqa: A002 (graph_nets' field name)
+        *,
+        _cache: Optional[dict] = None,
+    ) -> None:
+        self._set("nodes", _node_keyed("nodes", nodes))
+        self._set("n_node", _node_keyed("n_node", n_node))
+        for name, value in (("edges", edges), ("senders", senders), ("receivers", receivers), ("n_edge", n_edge)):
+            self._set(name, _edge_keyed(name, value))
+        self._set("globals", globals)
+        self._set("_cache", {} if _cache is None else _cache)
+        self._check()
+
+    def _sizes(self) -> tuple[dict[str, int], dict[EdgeType, int]]:
+        """Rows per node type and per edge type: from the shapes while tracing, else one host sync."""
+        if is_tracing(next(iter(self.n_node.values()))):
+            num_nodes = {t: (self.nodes[t].shape[0] if self.nodes.get(t) is not None else int(c.sum()))
+                         for t, c in self.n_node.items()}
+            return num_nodes, {et: self.senders[et].shape[0] for et in self.n_edge}
+        keyed: dict[str, Tensor] = {f"n_node[{t!r}]": c for t, c in self.n_node.items()}
+        keyed.update({f"n_edge[{et}]": c for et, c in self.n_edge.items()})
+        totals = _counts_summary(keyed)
+        return ({t: totals[f"n_node[{t!r}]"] for t in self.n_node},
+                {et: totals[f"n_edge[{et}]"] for et in self.n_edge})
+
+    def _check(self) -> None:
         if not self.n_node:
             raise _fail("n_node", "at least one node type", "an empty mapping")
         num_graphs = None
@@ -369,11 +535,6 @@ class HeteroGraphsTuple:
         for t in self.nodes:
             if t not in self.n_node:
                 raise _fail("nodes", f"node types among {sorted(self.n_node)} (the keys of n_node)", repr(t))
-        if "num_nodes" not in self._cache:
-            self._cache["num_nodes"] = {t: _total(f"n_node[{t!r}]", c) for t, c in self.n_node.items()}
-            self._cache["num_edges"] = {}
-        for t, rows in self._cache["num_nodes"].items():
-            _check_features(f"nodes[{t!r}]", self.nodes.get(t), rows)
         for name in ("edges", "senders", "receivers"):
             extra = set(getattr(self, name)) - set(self.n_edge)
             if extra:
@@ -386,14 +547,24 @@ class HeteroGraphsTuple:
             _check_index(f"n_edge[{et}]", counts)
             if counts.shape[0] != num_graphs:
                 raise _fail(f"n_edge[{et}]", f"length {num_graphs} (the number of graphs)", counts.shape[0])
-            if et not in self._cache["num_edges"]:
-                self._cache["num_edges"][et] = _total(f"n_edge[{et}]", counts)
-            rows = self._cache["num_edges"][et]
             for name in ("senders", "receivers"):
                 idx = getattr(self, name).get(et)
                 if idx is None:
                     raise _fail(f"{name}[{et}]", "an index tensor for every edge type in n_edge", "nothing")
                 _check_index(f"{name}[{et}]", idx)
+        for t in self.n_node:
+            _check_features(f"nodes[{t!r}]", self.nodes.get(t), None)
+        for et in self.n_edge:
+            _check_features(f"edges[{et}]", self.edges.get(et), None)
+        _check_features("globals", self.globals, None)
+        cache = self._cache
+        if "num_nodes" not in cache:
+            cache["num_nodes"], cache["num_edges"] = self._sizes()
+        for t, rows in cache["num_nodes"].items():
+            _check_features(f"nodes[{t!r}]", self.nodes.get(t), rows)
+        for et, rows in cache["num_edges"].items():
+            for name in ("senders", "receivers"):
+                idx = getattr(self, name)[et]
                 if idx.shape[0] != rows:
                     raise _fail(f"{name}[{et}]", f"length {rows} (sum of n_edge[{et}])", idx.shape[0])
             _check_features(f"edges[{et}]", self.edges.get(et), rows)
@@ -444,13 +615,12 @@ class HeteroGraphsTuple:
     # ---- functional updates
     def replace(self, **fields: Any) -> "HeteroGraphsTuple":
         """A copy with the given fields replaced. Mappings are replaced whole."""
-        names = ("nodes", "edges", "globals") + _STRUCTURE_FIELDS
-        unknown = set(fields) - set(names)
+        unknown = set(fields) - set(_HETERO_FIELDS)
         if unknown:
-            raise GraphValidationError(f"replace: unknown field(s) {sorted(unknown)}; fields are {list(names)}")
+            raise GraphValidationError(f"replace: unknown field(s) {sorted(unknown)}; fields are {list(_HETERO_FIELDS)}")
         same_structure = not any(k in fields for k in _STRUCTURE_FIELDS)
-        values = {k: fields.get(k, getattr(self, k)) for k in names}
-        return HeteroGraphsTuple(**values, _cache=self._cache if same_structure else {})
+        values = {k: fields[k] if k in fields else getattr(self, k) for k in _HETERO_FIELDS}
+        return HeteroGraphsTuple(**values, _cache=self._cache if same_structure else None)
 
     def map(self, fn: Callable[[Tensor], Tensor], fields: Iterable[str] = FEATURE_FIELDS) -> "HeteroGraphsTuple":
         """Apply ``fn`` to every tensor of the named feature fields that is not ``None``."""
@@ -464,23 +634,51 @@ class HeteroGraphsTuple:
                 out[name] = {k: (None if v is None else fn(v)) for k, v in value.items()}
         return self.replace(**out)
 
-    def to(self, *args: Any, **kwargs: Any) -> "HeteroGraphsTuple":
-        """Move to a device and/or cast features to a dtype (index fields stay int64)."""
-        def feature(t: Optional[Tensor]) -> Optional[Tensor]:
-            return None if t is None else t.to(*args, **kwargs)
-
-        def index(t: Tensor) -> Tensor:
-            return t.to(*args, **kwargs).long()
+    def _map_all(self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor],
+                 cache: Optional[dict]) -> "HeteroGraphsTuple":
+        def opt(t: Optional[Tensor]) -> Optional[Tensor]:
+            return None if t is None else feature(t)
 
         return HeteroGraphsTuple(
-            nodes={k: feature(v) for k, v in self.nodes.items()},
+            nodes={k: opt(v) for k, v in self.nodes.items()},
             n_node={k: index(v) for k, v in self.n_node.items()},
-            edges={k: feature(v) for k, v in self.edges.items()},
+            edges={k: opt(v) for k, v in self.edges.items()},
             senders={k: index(v) for k, v in self.senders.items()},
             receivers={k: index(v) for k, v in self.receivers.items()},
             n_edge={k: index(v) for k, v in self.n_edge.items()},
-            globals=feature(self.globals),
+            globals=opt(self.globals),
+            _cache=cache,
         )
+
+    def to(self, *args: Any, **kwargs: Any) -> "HeteroGraphsTuple":
+        """Move to a device and/or cast the feature fields (index fields stay int64); see :meth:`GraphsTuple.to`."""
+        device, dtype, non_blocking = _parse_to(*args, **kwargs)
+        return self._map_all(lambda t: t.to(device=device, dtype=dtype, non_blocking=non_blocking),
+                             lambda t: _index_to(t, device, non_blocking), _sizes_only(self._cache))
+
+    def cpu(self) -> "HeteroGraphsTuple":
+        """The graph with every field on the CPU."""
+        return self.to("cpu")
+
+    def cuda(self, device: Any = None, non_blocking: bool = False) -> "HeteroGraphsTuple":
+        """The graph with every field on a CUDA device (default: the current one)."""
+        if device is None:
+            device = "cuda"
+        elif isinstance(device, int):
+            device = torch.device("cuda", device)
+        return self.to(device, non_blocking=non_blocking)
+
+    def pin_memory(self) -> "HeteroGraphsTuple":
+        """Every field in pinned (page-locked) host memory, for fast ``non_blocking`` copies to a GPU."""
+        return self._map_all(Tensor.pin_memory, Tensor.pin_memory, _sizes_only(self._cache))
+
+    def detach(self) -> "HeteroGraphsTuple":
+        """Features detached from the autograd graph (shares storage)."""
+        return self.map(Tensor.detach)
+
+    def clone(self) -> "HeteroGraphsTuple":
+        """A copy with every field cloned (new storage)."""
+        return self._map_all(Tensor.clone, Tensor.clone, _sizes_only(self._cache))
 
     def validate(self) -> "HeteroGraphsTuple":
         """Full checks: index ranges, edges inside their graph, finite features."""
@@ -496,12 +694,130 @@ class HeteroGraphsTuple:
         return self
 
     def __repr__(self) -> str:
-        def shape(t: Optional[Tensor]) -> str:
-            return "None" if t is None else str(list(t.shape))
-
-        nodes = ", ".join(f"{t}: {shape(self.nodes.get(t))}" for t in self.node_types)
-        edges = ", ".join(f"{et}: {shape(self.edges.get(et))}" for et in self.edge_types)
+        nodes = ", ".join(f"{t}: {_shape(self.nodes.get(t))}" for t in self.node_types)
+        edges = ", ".join(f"{et}: {_shape(self.edges.get(et))}" for et in self.edge_types)
         return (
             f"HeteroGraphsTuple(num_graphs={self.num_graphs}, nodes={{{nodes}}}, "
-            f"edges={{{edges}}}, globals={shape(self.globals)})"
+            f"edges={{{edges}}}, globals={_shape(self.globals)})"
         )
+
+    def __reduce__(self) -> Any:  # pickling: fields only, no cache
+        return (_rebuild_hetero, tuple(getattr(self, k) for k in _HETERO_FIELDS))
+
+
+def _rebuild_hetero(*fields: Any) -> HeteroGraphsTuple:
+    return HeteroGraphsTuple(*fields)
+
+
+#: Either container: what batching, slicing, ``Stack`` and the testing kit accept.
+AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
+
+
+# ----------------------------------------------------------------------------- pytrees
+#
+# Both containers are pytree nodes: their tensor fields are the leaves (``None`` fields are empty
+# subtrees), the structure is the context. So `torch.utils._pytree.tree_map` maps every tensor,
+# and `torch.compile` / `torch.export` take containers as inputs and return them as outputs.
+# The cache of derived indices is not part of the tree: it is rebuilt (cheaply) on unflatten.
+
+
+def _flatten_graphs_tuple(graph: GraphsTuple) -> tuple[list[Any], Optional[int]]:
+    # The context is the node count when no node features carry it in their shape, else None
+    # (so that graphs of different sizes share one tree structure).
+    return [getattr(graph, k) for k in _ALL_FIELDS], (graph.num_nodes if graph.nodes is None else None)
+
+
+def _flatten_graphs_tuple_with_keys(graph: GraphsTuple) -> tuple[list[tuple[Any, Any]], Optional[int]]:
+    values, context = _flatten_graphs_tuple(graph)
+    return [(_pytree.GetAttrKey(k), v) for k, v in zip(_ALL_FIELDS, values)], context
+
+
+def _unflatten_graphs_tuple(values: Iterable[Any], context: Optional[int]) -> GraphsTuple:
+    # Eagerly the full checks run. While torch.export traces (fake tensors), the sizes come from the
+    # shapes and the context: no host sync.
+    fields = dict(zip(_ALL_FIELDS, values))
+    senders, nodes = fields["senders"], fields["nodes"]
+    if not isinstance(senders, Tensor) or not is_tracing(senders):
+        return GraphsTuple(**fields)
+    num_nodes = nodes.shape[0] if nodes is not None else context
+    cache = None if num_nodes is None else {"num_nodes": num_nodes, "num_edges": senders.shape[0]}
+    return GraphsTuple(**fields, _cache=cache)
+
+
+# Hetero context: (node types, node types with a `nodes` entry, edge types as (src, dst, rel)
+# tuples, edge types with an `edges` entry, (type, rows) of the node types without features);
+# the leaves follow that order.
+_HeteroContext = tuple[Any, ...]
+
+
+def _hetero_leaves(graph: HeteroGraphsTuple) -> tuple[list[tuple[str, Any]], _HeteroContext]:
+    node_types, edge_types = tuple(graph.n_node), tuple(graph.n_edge)
+    featured_nodes = tuple(t for t in node_types if t in graph.nodes)
+    featured_edges = tuple(et for et in edge_types if et in graph.edges)
+    leaves: list[tuple[str, Any]] = []
+    # Key labels without quotes: torch.export writes them into generated guard code.
+    leaves += [(f"nodes[{t}]", graph.nodes[t]) for t in featured_nodes]
+    leaves += [(f"n_node[{t}]", graph.n_node[t]) for t in node_types]
+    leaves += [(f"edges[{et}]", graph.edges[et]) for et in featured_edges]
+    for name in ("senders", "receivers", "n_edge"):
+        leaves += [(f"{name}[{et}]", getattr(graph, name)[et]) for et in edge_types]
+    leaves.append(("globals", graph.globals))
+    rows_without_features = tuple((t, graph.num_nodes[t]) for t in node_types if graph.nodes.get(t) is None)
+    context = (node_types, featured_nodes, tuple(map(tuple, edge_types)), tuple(map(tuple, featured_edges)),
+               rows_without_features)
+    return leaves, context
+
+def _flatten_hetero(graph: HeteroGraphsTuple) -> tuple[list[Any], _HeteroContext]:
+    leaves, context = _hetero_leaves(graph)
+    return [v for _, v in leaves], context
+
+
+def _flatten_hetero_with_keys(graph: HeteroGraphsTuple) -> tuple[list[tuple[Any, Any]], _HeteroContext]:
+    leaves, context = _hetero_leaves(graph)
+    return [(_pytree.MappingKey(k), v) for k, v in leaves], context
+
+
+def _unflatten_hetero(values: Iterable[Any], context: _HeteroContext) -> HeteroGraphsTuple:
+    node_types, featured_nodes, edge_types_raw, featured_raw, rows_without_features = context
+    edge_types = [EdgeType(*et) for et in edge_types_raw]
+    featured_edges = [EdgeType(*et) for et in featured_raw]
+    it = iter(values)
+    nodes = {t: next(it) for t in featured_nodes}
+    n_node = {t: next(it) for t in node_types}
+    edges = {et: next(it) for et in featured_edges}
+    senders = {et: next(it) for et in edge_types}
+    receivers = {et: next(it) for et in edge_types}
+    n_edge = {et: next(it) for et in edge_types}
+    globals_ = next(it)
+    # Sizes from the shapes and the context while tracing, no host sync (see _unflatten_graphs_tuple).
+    cache: Optional[dict] = None
+    first = next(iter(n_node.values()), None)
+    if isinstance(first, Tensor) and is_tracing(first):
+        num_nodes = dict(rows_without_features)
+        num_nodes.update({t: v.shape[0] for t, v in nodes.items() if v is not None})
+        cache = {"num_nodes": {t: num_nodes[t] for t in node_types},
+                 "num_edges": {et: senders[et].shape[0] for et in edge_types}}
+    return HeteroGraphsTuple(nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers,
+                             n_edge=n_edge, globals=globals_, _cache=cache)
+
+
+def _hetero_context_to_json(context: _HeteroContext) -> str:
+    return json.dumps([list(map(list, part)) if part and isinstance(part[0], tuple) else list(part)
+                       for part in context])
+
+
+def _hetero_context_from_json(text: str) -> _HeteroContext:
+    node_types, featured_nodes, edge_types, featured_edges, rows = json.loads(text)
+    return (tuple(node_types), tuple(featured_nodes), tuple(tuple(et) for et in edge_types),
+            tuple(tuple(et) for et in featured_edges), tuple((t, n) for t, n in rows))
+
+
+_pytree.register_pytree_node(
+    GraphsTuple, _flatten_graphs_tuple, _unflatten_graphs_tuple,
+    serialized_type_name="graphblocks.GraphsTuple", flatten_with_keys_fn=_flatten_graphs_tuple_with_keys,
+)
+_pytree.register_pytree_node(
+    HeteroGraphsTuple, _flatten_hetero, _unflatten_hetero,
+    serialized_type_name="graphblocks.HeteroGraphsTuple", flatten_with_keys_fn=_flatten_hetero_with_keys,
+    to_dumpable_context=_hetero_context_to_json, from_dumpable_context=_hetero_context_from_json,
+)

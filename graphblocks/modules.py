@@ -16,11 +16,9 @@ from torch import Tensor, nn
 
 from .aggregation import ReducerLike
 from .blocks import EdgeBlock, GlobalBlock, Model, NodeBlock
-from .graphs import GraphsTuple, HeteroGraphsTuple
+from .graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
 
 __all__ = ["GraphIndependent", "GraphNetwork", "Stack", "residual_add"]
-
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
 
 class GraphNetwork(nn.Module):
@@ -98,13 +96,18 @@ class GraphIndependent(nn.Module):
 
 
 def _add_if_same_shape(new: Optional[Tensor], old: Optional[Tensor]) -> Optional[Tensor]:
-    if new is not None and old is not None and new.shape == old.shape:
+    # `new is old`: the hop passed the field through unchanged (e.g. a NodeBlock leaves the edges);
+    # adding it to itself would double it on every hop.
+    if new is not None and old is not None and new is not old and new.shape == old.shape:
         return new + old
     return new
 
 
 def residual_add(out: AnyGraph, inp: AnyGraph) -> AnyGraph:
-    """``out`` with ``inp`` added to every feature tensor whose shape matches (per type if hetero)."""
+    """``out`` with ``inp`` added to every feature tensor whose shape matches (per type if hetero).
+
+    Fields the hop passed through unchanged (the same tensor object) are left as they are.
+    """
     if isinstance(out, HeteroGraphsTuple):
         assert isinstance(inp, HeteroGraphsTuple)
         return out.replace(

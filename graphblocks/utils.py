@@ -19,11 +19,9 @@ import attrs
 import torch
 from torch import Tensor
 
-from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 
 __all__ = ["Padded", "batch", "from_data_dicts", "get_graph", "pad", "to_data_dicts", "unbatch", "unpad"]
-
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
 
 # ----------------------------------------------------------------------------- batch

@@ -492,3 +492,15 @@ def test_graph_network_default_reducer_is_sum_like_the_blocks():
 
     for cls in (gb.GraphNetwork, gb.HeteroGraphNetwork, gb.NodeBlock, gb.GlobalBlock):
         assert inspect.signature(cls).parameters["reducer"].default == "sum", cls.__name__
+
+
+def test_residual_stack_leaves_fields_a_hop_passes_through_unchanged():
+    # Regression: a NodeBlock in a residual Stack doubled the (untouched) edges and globals every hop.
+    graph = corner_case_batch()
+    node_hop = gb.NodeBlock(gb.MLP([4], graph.nodes.shape[1], in_size=3 + 2 + 2), reducer="sum")
+    out = gb.Stack([node_hop] * 3, residual=True)(graph)
+    assert torch.equal(out.edges, graph.edges) and torch.equal(out.globals, graph.globals)
+    expected = graph
+    for _ in range(3):
+        expected = expected.replace(nodes=node_hop(expected).nodes + expected.nodes)
+    torch.testing.assert_close(out.nodes, expected.nodes)
