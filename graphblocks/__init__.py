@@ -49,6 +49,9 @@ from .mlp import MLP, ConcatLinear, Part, concat_parts
 from .modules import GraphIndependent, GraphNetwork, Stack, residual_add
 from .utils import batch, from_data_dicts, get_graph, pad, to_data_dicts, unbatch, unpad
 
+# attention and segment utilities
+from .segment_ops import segment_normalize, segment_softmax, segment_std, segment_variance
+
 __version__ = "0.1.0"
 
 __all__ = [
@@ -110,4 +113,9 @@ __all__ = [
     "HeteroNodeBlock",
     "add_reversed_edges",
     "from_homogeneous",
+    # attention and segment utilities
+    "segment_normalize",
+    "segment_softmax",
+    "segment_std",
+    "segment_variance",
 ]
