@@ -50,6 +50,7 @@ from .modules import GraphIndependent, GraphNetwork, Stack, residual_add
 from .utils import batch, from_data_dicts, get_graph, pad, to_data_dicts, unbatch, unpad
 
 # attention and segment utilities
+from .attention import GAT, AttentionBlock, HeteroAttentionBlock, SelfAttention
 from .segment_ops import segment_normalize, segment_softmax, segment_std, segment_variance
 
 __version__ = "0.1.0"
@@ -114,6 +115,10 @@ __all__ = [
     "add_reversed_edges",
     "from_homogeneous",
     # attention and segment utilities
+    "AttentionBlock",
+    "GAT",
+    "HeteroAttentionBlock",
+    "SelfAttention",
     "segment_normalize",
     "segment_softmax",
     "segment_std",

@@ -63,7 +63,9 @@ def _check_arguments(name: str, values: Any, index: Any, num_segments: Any) -> i
     if index.device.type == "cpu" and index.numel():
         lo, hi = int(index.min()), int(index.max())
         if lo < 0 or hi >= count:
-            raise AggregationError(f"index: expected segment ids in [0, {count}) (num_segments), got range [{lo}, {hi}]")
+            raise AggregationError(
+                f"index: expected segment ids in [0, {count}) (num_segments), got range [{lo}, {hi}]"
+            )
     return count
 
 
