@@ -266,7 +266,7 @@ class GATLogits(nn.Module):
             nn.init.xavier_uniform_(p)
 
     def _heads(self, x: Tensor) -> Tensor:
-        return x.view(x.shape[0], self.num_heads, self.head_size)
+        return x.reshape(x.shape[0], self.num_heads, self.head_size)
 
     def forward_parts(self, parts: Sequence[Part]) -> Tensor:
         if len(parts) != 2:
