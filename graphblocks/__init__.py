@@ -47,7 +47,7 @@ from .hetero import (
 )
 from .mlp import MLP, ConcatLinear, Part, concat_parts
 from .modules import GraphIndependent, GraphNetwork, Stack, residual_add
-from .utils import batch, from_data_dicts, get_graph, pad, to_data_dicts, unbatch, unpad
+from .utils import Padded, batch, from_data_dicts, get_graph, pad, to_data_dicts, unbatch, unpad
 
 # attention and segment utilities
 from .attention import GAT, AttentionBlock, HeteroAttentionBlock, SelfAttention
@@ -63,6 +63,7 @@ __all__ = [
     "GraphsTuple",
     "HeteroGraphsTuple",
     # batching and padding
+    "Padded",
     "batch",
     "from_data_dicts",
     "get_graph",

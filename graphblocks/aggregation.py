@@ -9,7 +9,7 @@ send it to the arg-extreme rows (split evenly between ties).
 Backends
 --------
 ``"torch"`` (default): native ``index_add_`` / ``scatter_reduce_``. ``"scatter"``: the
-``torch_scatter`` package (``pip install graphblocks[scatter]``), which may be faster on GPU; on
+``torch_scatter`` package (``pip install torch-graphblocks[scatter]``), which may be faster on GPU; on
 CPU the two are within about 20 %. Choose per call (``backend=``), for a block of code
 (``with aggregation_backend("scatter"): ...``), for the process (``set_aggregation_backend``), or
 with the environment variable ``GRAPHBLOCKS_AGGREGATION_BACKEND`` read at import.

@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from .aggregation import AggregationError, aggregate, segment_counts
+from .graphs import is_tracing
 
 __all__ = ["segment_normalize", "segment_softmax", "segment_std", "segment_variance"]
 
@@ -60,7 +61,8 @@ def _check_arguments(name: str, values: Any, index: Any, num_segments: Any) -> i
             f"index: expected shape [{values.shape[0]}] (one segment id per row of {name}), got {tuple(index.shape)}"
         )
     count = _check_num_segments(num_segments)
-    if index.device.type == "cpu" and index.numel():
+    # The range check costs a host sync: on CPU only, and never while torch.compile/export traces.
+    if index.device.type == "cpu" and index.numel() and not is_tracing(index):
         lo, hi = int(index.min()), int(index.max())
         if lo < 0 or hi >= count:
             raise AggregationError(

@@ -13,9 +13,8 @@ Each function takes a :class:`~graphblocks.GraphsTuple` or a :class:`~graphblock
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Optional, Sequence, Union
+from typing import Any, Mapping, NamedTuple, Optional, Sequence, Union
 
-import attrs
 import torch
 from torch import Tensor
 
@@ -172,9 +171,8 @@ def unbatch(graph: AnyGraph) -> list[AnyGraph]:
 # ----------------------------------------------------------------------------- padding
 
 
-@attrs.frozen(eq=False)
-class Padded:
-    """A padded batch and boolean masks of its real rows.
+class Padded(NamedTuple):
+    """A padded batch and boolean masks of its real rows (a NamedTuple, so a pytree too).
 
     ``graph``: the padded container. ``graph_mask [G']``; ``node_mask [N']`` (a mapping per node
     type for hetero graphs); ``edge_mask [E']`` (a mapping per edge type). ``True`` marks real rows;

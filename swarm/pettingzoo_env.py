@@ -1,6 +1,6 @@
 """PettingZoo adapter (optional extra): one swarm world as a ``pettingzoo.ParallelEnv``.
 
-Needs ``pip install pettingzoo`` (or the ``graphblocks[pettingzoo]`` extra); ``import swarm`` does not
+Needs ``pip install pettingzoo`` (or the ``torch-graphblocks[pettingzoo]`` extra); ``import swarm`` does not
 import pettingzoo, and building :class:`SwarmParallelEnv` without it raises an ``ImportError`` saying so.
 
 Agents ``"agent_0" .. "agent_{N-1}"`` act at the same time; ``action_space(agent)`` is
@@ -44,7 +44,7 @@ __all__ = ["OBSERVATION_MODES", "SwarmParallelEnv", "parallel_env"]
 OBSERVATION_MODES = ("local", "global")
 
 _MISSING = ("swarm.SwarmParallelEnv needs the optional package pettingzoo: "
-            "pip install pettingzoo  (or pip install 'graphblocks[pettingzoo]')")
+            "pip install pettingzoo  (or pip install 'torch-graphblocks[pettingzoo]')")
 
 
 class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  # type: ignore[misc]

@@ -119,3 +119,53 @@ def test_ci_runs_the_readme_test_command() -> None:
     assert "pytest" in command, f"the last line of .ci/run should be the test command, got {command!r}"
     readme = (ROOT / "README.md").read_text()
     assert command in readme, f"README.md does not show the test command that CI runs: {command!r}"
+
+
+# ----------------------------------------------------------------------------- lean install
+
+# Modules `import graphblocks` must not pull in (beyond what `import torch` itself loads): the RL stack,
+# optional interop, the test tools.
+NOT_IMPORTED_BY_GRAPHBLOCKS = ("gymnasium", "matplotlib", "PIL", "tqdm", "swarm", "ppo", "torch_geometric",
+                               "networkx", "hypothesis", "pytest", "tensorboard", "attrs", "attr")
+
+
+def test_importing_graphblocks_imports_no_rl_or_optional_package():
+    import json
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, json, torch; before = set(sys.modules); import graphblocks, graphblocks.testing; "
+        f"print(json.dumps(sorted({{m.split('.')[0] for m in set(sys.modules) - before}} & set({list(NOT_IMPORTED_BY_GRAPHBLOCKS)!r}))))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) == [], f"import graphblocks imported {out.stdout.strip()}"
+
+
+def _top_level_imports(package: str) -> set[str]:
+    """Third-party top-level modules imported at module level (not inside functions) by ``package``."""
+    import sys
+
+    found = set()
+    for path in python_files(package):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in tree.body:  # module level only: lazy imports inside functions are optional
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            found |= {n.split(".")[0] for n in names}
+    return {n for n in found if n not in sys.stdlib_module_names and n not in ("graphblocks", "__future__")}
+
+
+def test_graphblocks_dependencies_are_exactly_what_it_imports():
+    import re
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    declared = {re.split(r"[<>=!~\[; ]", d, maxsplit=1)[0].replace("-", "_") for d in project["dependencies"]}
+    # graphblocks.testing's strategies import hypothesis at module level; it is the `testing` extra.
+    imported = _top_level_imports("graphblocks") - {"hypothesis"}
+    assert imported == declared, f"graphblocks imports {sorted(imported)} but pyproject declares {sorted(declared)}"
+    assert "hypothesis>=6.80" in project["optional-dependencies"]["testing"]

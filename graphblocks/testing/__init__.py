@@ -70,7 +70,7 @@ _STRATEGIES = ("graphs_tuples", "hetero_graphs_tuples")
 def _missing_hypothesis(name: str, error: ImportError) -> Any:
     def strategy(*args: Any, **kwargs: Any) -> Any:
         raise ImportError(
-            f"graphblocks.testing.{name} needs the hypothesis package (pip install 'graphblocks[test]' "
+            f"graphblocks.testing.{name} needs the hypothesis package (pip install 'torch-graphblocks[testing]' "
             f"or pip install hypothesis): {error}"
         )
 

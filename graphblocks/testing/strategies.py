@@ -1,4 +1,4 @@
-"""Hypothesis strategies for graph containers (needs the ``hypothesis`` package: ``graphblocks[test]``).
+"""Hypothesis strategies for graph containers (needs the ``hypothesis`` package: ``torch-graphblocks[testing]``).
 
 - :func:`graphs_tuples` draws :class:`~graphblocks.GraphsTuple` batches,
 - :func:`hetero_graphs_tuples` draws :class:`~graphblocks.HeteroGraphsTuple` batches.
