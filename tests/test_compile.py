@@ -222,3 +222,13 @@ def test_data_loader_recipe_with_batch_as_collate_fn():
     batches = list(loader)
     assert [b.num_graphs for b in batches] == [4, 4, 4]
     assert_graphs_equal(batches[0], corner_case_batch())
+
+
+def test_compiled_attention_equals_eager_without_graph_breaks():
+    graph = padded(corner_case_batch())
+    torch.manual_seed(0)
+    stack = gb.Stack([gb.GAT(4, num_heads=2, in_size=graph.nodes.shape[1]), gb.GAT(3, num_heads=2, in_size=8)],
+                     residual=False)
+    expected = stack(graph)
+    torch._dynamo.reset()
+    assert_graphs_close(torch.compile(stack, backend="eager", fullgraph=True)(graph), expected, atol=0, rtol=0)
