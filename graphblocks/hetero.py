@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union
 
-import torch
 from torch import Tensor, nn
 
 from .aggregation import REDUCERS, ReducerLike, aggregate, check_reducer, combine, reducer_needs_counts, segment_counts
