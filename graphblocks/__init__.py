@@ -53,6 +53,9 @@ from .utils import Padded, batch, from_data_dicts, get_graph, pad, to_data_dicts
 from .attention import GAT, AttentionBlock, HeteroAttentionBlock, SelfAttention
 from .segment_ops import segment_normalize, segment_softmax, segment_std, segment_variance
 
+# standard modules and encode-process-decode
+from .models import CommNet, DeepSets, EncodeProcessDecode, InteractionNetwork, RelationNetwork, concat_features
+
 __version__ = "0.1.0"
 
 __all__ = [
@@ -125,4 +128,11 @@ __all__ = [
     "segment_softmax",
     "segment_std",
     "segment_variance",
+    # standard modules and encode-process-decode
+    "CommNet",
+    "DeepSets",
+    "EncodeProcessDecode",
+    "InteractionNetwork",
+    "RelationNetwork",
+    "concat_features",
 ]

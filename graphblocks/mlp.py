@@ -142,8 +142,24 @@ def _activation(activation: Union[str, Callable[[], nn.Module]]) -> nn.Module:
     return activation()
 
 
+def _check_dropout(dropout: float) -> float:
+    if isinstance(dropout, bool) or not isinstance(dropout, (int, float)) or not 0.0 <= dropout < 1.0:
+        raise ValueError(f"dropout: expected a float in [0, 1), got {dropout!r}")
+    return float(dropout)
+
+
+def _check_flag(name: str, value: bool) -> bool:
+    if not isinstance(value, bool):
+        raise TypeError(f"{name}: expected True or False, got {value!r}")
+    return value
+
+
 class MLP(nn.Module):
     """Multi-layer perceptron ``[rows, in_size] -> [rows, out_size]``.
+
+    Each hidden layer is ``Linear -> [LayerNorm] -> activation -> [Dropout]`` (the bracketed
+    parts when ``hidden_layer_norm`` / ``dropout`` are on), the last layer is ``Linear``, then
+    ``[activation]`` if ``activate_final`` and ``[LayerNorm]`` if ``layer_norm``.
 
     Args:
         hidden_sizes: widths of the hidden layers (empty: a single linear layer).
@@ -152,10 +168,14 @@ class MLP(nn.Module):
             forward pass on example data before building the optimizer).
         activation: ``"relu" | "tanh" | "elu" | "gelu" | "silu" | "identity"`` or a module class.
         activate_final: apply the activation after the last layer too.
-        layer_norm: apply ``LayerNorm`` to the output.
+        layer_norm: apply ``LayerNorm(out_size)`` to the output (graph_nets' demo MLPs do).
+        hidden_layer_norm: apply ``LayerNorm`` to each hidden layer's pre-activation.
+        dropout: drop probability in ``[0, 1)`` of an ``nn.Dropout`` after each hidden
+            activation (not after the output); ``model.eval()`` turns it off.
 
     ``forward_parts(parts)`` takes block inputs as parts (see the module docstring), so blocks
-    never build the concatenated edge input.
+    never build the concatenated edge input: only the first linear layer sees the parts, and
+    every option acts after it, on the ``[rows, width]`` output rows.
     """
 
     def __init__(
@@ -166,18 +186,31 @@ class MLP(nn.Module):
         activation: Union[str, Callable[[], nn.Module]] = "relu",
         activate_final: bool = False,
         layer_norm: bool = False,
+        hidden_layer_norm: bool = False,
+        dropout: float = 0.0,
     ) -> None:
         super().__init__()
         sizes = list(hidden_sizes) + [out_size]
         for s in sizes:
             if not isinstance(s, int) or s <= 0:
                 raise ValueError(f"hidden_sizes/out_size: expected positive ints, got {sizes}")
+        _check_flag("activate_final", activate_final)
+        _check_flag("layer_norm", layer_norm)
+        _check_flag("hidden_layer_norm", hidden_layer_norm)
+        self.dropout = _check_dropout(dropout)
         self.in_size = in_size
         self.out_size = out_size
         self.first = LazyConcatLinear(sizes[0]) if in_size is None else ConcatLinear(in_size, sizes[0])
         rest: list[nn.Module] = []
         for a, b in zip(sizes[:-1], sizes[1:]):
-            rest += [_activation(activation), nn.Linear(a, b)]
+            # The hidden layer of width `a` ends here: its norm, activation and dropout, then
+            # the next linear layer. Options off add no module, so old state dicts still load.
+            if hidden_layer_norm:
+                rest.append(nn.LayerNorm(a))
+            rest.append(_activation(activation))
+            if self.dropout > 0:
+                rest.append(nn.Dropout(self.dropout))
+            rest.append(nn.Linear(a, b))
         if activate_final:
             rest.append(_activation(activation))
         if layer_norm:

@@ -133,9 +133,17 @@ class Stack(nn.Module):
         blocks: the modules of the hops, each ``graph -> graph``.
         num_hops: with a single block, how many times to apply it (shared weights).
         residual: add each hop's input to its output for every feature whose shape matches.
+        return_all: return the list of every hop's output ``[graph_1, ..., graph_H]`` (after the
+            residual add; empty for 0 hops) instead of the last graph, for a loss on every hop.
     """
 
-    def __init__(self, blocks: Sequence[nn.Module], num_hops: Optional[int] = None, residual: bool = True) -> None:
+    def __init__(
+        self,
+        blocks: Sequence[nn.Module],
+        num_hops: Optional[int] = None,
+        residual: bool = True,
+        return_all: bool = False,
+    ) -> None:
         super().__init__()
         blocks = list(blocks)
         if num_hops is None:
@@ -149,25 +157,34 @@ class Stack(nn.Module):
         self.blocks = nn.ModuleList(blocks)
         self.num_hops = num_hops
         self.residual = residual
+        self.return_all = return_all
 
     @classmethod
     def from_factory(
-        cls, make_block: Callable[[], nn.Module], num_hops: int, shared: bool = False, residual: bool = True
+        cls,
+        make_block: Callable[[], nn.Module],
+        num_hops: int,
+        shared: bool = False,
+        residual: bool = True,
+        return_all: bool = False,
     ) -> "Stack":
         """A stack of ``num_hops`` hops from ``make_block()``: new weights per hop unless ``shared``."""
         if num_hops < 0:
             raise ValueError(f"num_hops: expected >= 0, got {num_hops}")
         if shared:
-            return cls([make_block()] if num_hops else [], num_hops=num_hops, residual=residual)
-        return cls([make_block() for _ in range(num_hops)], residual=residual)
+            return cls([make_block()] if num_hops else [], num_hops=num_hops, residual=residual, return_all=return_all)
+        return cls([make_block() for _ in range(num_hops)], residual=residual, return_all=return_all)
 
     @property
     def shared(self) -> bool:
         return len(self.blocks) == 1 and self.num_hops > 1
 
-    def forward(self, graph: AnyGraph) -> AnyGraph:
+    def forward(self, graph: AnyGraph) -> Union[AnyGraph, list[AnyGraph]]:
+        outputs = []
         for hop in range(self.num_hops):
             block = self.blocks[0] if len(self.blocks) == 1 else self.blocks[hop]
             out = block(graph)
             graph = residual_add(out, graph) if self.residual else out
-        return graph
+            if self.return_all:
+                outputs.append(graph)
+        return outputs if self.return_all else graph

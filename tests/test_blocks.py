@@ -504,3 +504,84 @@ def test_residual_stack_leaves_fields_a_hop_passes_through_unchanged():
     for _ in range(3):
         expected = expected.replace(nodes=node_hop(expected).nodes + expected.nodes)
     torch.testing.assert_close(out.nodes, expected.nodes)
+
+
+# ----------------------------------------------------------------------------- MLP dropout and layer norm
+
+
+def _mlp_inputs():
+    gen = torch.Generator().manual_seed(4)
+    x, y = torch.randn(50, 2, generator=gen), torch.randn(7, 3, generator=gen)
+    idx = torch.randint(0, 7, (50,), generator=gen)
+    return [(x, None), (y, idx)], torch.cat([x, y[idx]], 1)
+
+
+@pytest.mark.parametrize("hidden_layer_norm", [False, True])
+@pytest.mark.parametrize("dropout", [0.0, 0.3])
+@pytest.mark.parametrize("lazy", [False, True])
+def test_mlp_options_keep_forward_parts_equal_to_forward(hidden_layer_norm, dropout, lazy):
+    torch.manual_seed(0)
+    net = gb.MLP([16, 16], 4, in_size=None if lazy else 5, hidden_layer_norm=hidden_layer_norm, dropout=dropout,
+                 layer_norm=True, activate_final=True)
+    parts, concat = _mlp_inputs()
+    net.eval()  # dropout off
+    torch.testing.assert_close(net.forward_parts(parts), net(concat))
+    # Train mode: the two paths draw the same dropout masks from the same seed (the first layer
+    # is the only one that sees the parts, and it draws no random numbers).
+    net.train()
+    torch.manual_seed(5)
+    by_parts = net.forward_parts(parts)
+    torch.manual_seed(5)
+    torch.testing.assert_close(by_parts, net(concat))
+    assert type(net.first) is gb.ConcatLinear  # the per-part first layer, materialized if lazy
+    norms = [m for m in net.rest if isinstance(m, nn.LayerNorm)]
+    drops = [m for m in net.rest if isinstance(m, nn.Dropout)]
+    assert [n.normalized_shape for n in norms] == [(16,)] * 2 * hidden_layer_norm + [(4,)]
+    assert len(drops) == (2 if dropout else 0) and all(d.p == dropout for d in drops)
+
+
+def test_mlp_layer_order_and_hidden_layer_norm_normalizes_the_pre_activation():
+    net = gb.MLP([8], 3, in_size=4, hidden_layer_norm=True, dropout=0.5)
+    assert [type(m) for m in net.rest] == [nn.LayerNorm, nn.ReLU, nn.Dropout, nn.Linear]
+    net.eval()
+    x = torch.randn(10, 4)
+    h = net.first(x)
+    expected = net.rest[3](torch.relu((h - h.mean(1, keepdim=True)) / torch.sqrt(h.var(1, unbiased=False, keepdim=True) + 1e-5)))
+    torch.testing.assert_close(net(x), expected)
+
+
+def test_mlp_dropout_statistics_in_train_mode():
+    # Identity activation and linear layers set to identity: the output is the input with the
+    # dropout mask applied, each kept value scaled by 1 / (1 - p).
+    p = 0.25
+    net = gb.MLP([200], 200, in_size=200, activation="identity", dropout=p)
+    with torch.no_grad():
+        for layer in net.linear_layers:
+            layer.weight.copy_(torch.eye(200))
+            layer.bias.zero_()
+    x = torch.ones(100, 200)
+    torch.manual_seed(0)
+    out = net(x)
+    zero = out == 0
+    assert abs(zero.float().mean().item() - p) < 0.01  # 20,000 draws: std of the rate ~0.003
+    torch.testing.assert_close(out[~zero], torch.full_like(out[~zero], 1 / (1 - p)))
+    net.eval()
+    assert torch.equal(net(x), x)
+
+
+@pytest.mark.parametrize("dropout", [-0.1, 1.0, 1.5, "0.2", True, None])
+def test_mlp_dropout_must_be_a_probability(dropout):
+    with pytest.raises(ValueError, match=r"dropout: expected a float in \[0, 1\)"):
+        gb.MLP([4], 2, dropout=dropout)
+
+
+@pytest.mark.parametrize("flag", ["layer_norm", "hidden_layer_norm", "activate_final"])
+def test_mlp_flags_must_be_bools(flag):
+    with pytest.raises(TypeError, match=f"{flag}: expected True or False"):
+        gb.MLP([4], 2, **{flag: "yes"})
+
+
+def test_mlp_without_new_options_keeps_its_state_dict_layout():
+    # Checkpoints saved before dropout/hidden_layer_norm existed still load.
+    assert list(gb.MLP([4, 4], 2, in_size=3).state_dict()) == [
+        "first.weight", "first.bias", "rest.1.weight", "rest.1.bias", "rest.3.weight", "rest.3.bias"]
