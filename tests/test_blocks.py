@@ -546,7 +546,8 @@ def test_mlp_layer_order_and_hidden_layer_norm_normalizes_the_pre_activation():
     net.eval()
     x = torch.randn(10, 4)
     h = net.first(x)
-    expected = net.rest[3](torch.relu((h - h.mean(1, keepdim=True)) / torch.sqrt(h.var(1, unbiased=False, keepdim=True) + 1e-5)))
+    normalized = (h - h.mean(1, keepdim=True)) / torch.sqrt(h.var(1, unbiased=False, keepdim=True) + 1e-5)
+    expected = net.rest[3](torch.relu(normalized))
     torch.testing.assert_close(net(x), expected)
 
 

@@ -56,12 +56,12 @@ def epd_without_globals():
 # (factory, which fields a drawn graph must have): the others are drawn present or absent, so a
 # module that read a field it should not would fail on None.
 MODULES = {
-    "InteractionNetwork": (interaction_network, dict(with_globals=None)),
-    "RelationNetwork": (relation_network, dict(with_edges=None, with_globals=None)),
-    "DeepSets": (deep_sets, dict(with_edges=None)),
-    "CommNet": (comm_net, dict(with_edges=None, with_globals=None)),
+    "InteractionNetwork": (interaction_network, {"with_globals": None}),
+    "RelationNetwork": (relation_network, {"with_edges": None, "with_globals": None}),
+    "DeepSets": (deep_sets, {"with_edges": None}),
+    "CommNet": (comm_net, {"with_edges": None, "with_globals": None}),
     "EncodeProcessDecode": (epd_demo, {}),
-    "EncodeProcessDecode(no globals)": (epd_without_globals, dict(with_globals=None)),
+    "EncodeProcessDecode(no globals)": (epd_without_globals, {"with_globals": None}),
 }
 
 
