@@ -295,7 +295,7 @@ class EncodeProcessDecode(nn.Module):
         def independent() -> GraphIndependent:
             return GraphIndependent(mlp(), mlp(), mlp() if use_globals else None)
 
-        if use_globals is False and global_output_size is not None:
+        if not use_globals and global_output_size is not None:
             raise ValueError("global_output_size: needs use_globals=True (the model has no global model)")
         core = GraphNetwork(mlp(), mlp(), mlp() if use_globals else None, reducer=reducer, use_globals=use_globals)
         output = GraphIndependent(linear(edge_output_size), linear(node_output_size), linear(global_output_size))
