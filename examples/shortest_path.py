@@ -276,7 +276,10 @@ def main(argv: Optional[Sequence[str]] = None) -> dict:
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--theta", type=float, default=20.0, help="threshold of the geographic graph (larger: sparser)")
     parser.add_argument("--log-every", type=int, default=100)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads (the ops are small: more threads mostly wait on each other)")
     args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
     result = train(args.steps, args.seed, args.batch_size, args.nodes, args.test_nodes, args.processing_steps,
                    args.latent, args.lr, args.theta, args.log_every)
     print(f"untrained test accuracy: {_format(result['untrained'])}")

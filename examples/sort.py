@@ -14,7 +14,7 @@ positive), and the fraction of lists solved outright.
 Differences from the demo: no self-edges; small lists and few steps by default so that it runs in
 seconds on a CPU; a held-out batch of larger lists (``--test-elements``) for generalization.
 
-    python examples/sort.py                     # about 15 s on one CPU core
+    python examples/sort.py                     # about 25 s on one CPU core
     # graph_nets' own setting (minutes):
     python examples/sort.py --steps 3000 --elements 8 17 --test-elements 16 33 --processing-steps 10 --lr 1e-3
 """
@@ -173,7 +173,10 @@ def main(argv: Optional[Sequence[str]] = None) -> dict:
     parser.add_argument("--latent", type=int, default=16)
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--log-every", type=int, default=100)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads (the ops are small: more threads mostly wait on each other)")
     args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
     result = train(args.steps, args.seed, args.batch_size, args.elements, args.test_elements,
                    args.processing_steps, args.latent, args.lr, args.log_every)
     print(f"untrained test accuracy: {_format(result['untrained'])}")
