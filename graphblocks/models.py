@@ -28,21 +28,18 @@ feature-axis concatenation it uses (graph_nets' ``utils_tf.concat(graphs, axis=1
 
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence, Union
+from typing import Optional, Sequence, Union
 
 import torch
 from torch import Tensor, nn
 
+from .aggregation import ReducerLike
 from .blocks import EdgeBlock, GlobalBlock, Model, NodeBlock
-from .graphs import GraphsTuple, HeteroGraphsTuple
+from .graphs import AnyGraph, GraphsTuple
 from .mlp import MLP
 from .modules import GraphIndependent, GraphNetwork
 
 __all__ = ["CommNet", "DeepSets", "EncodeProcessDecode", "InteractionNetwork", "RelationNetwork", "concat_features"]
-
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
-#: What the blocks' ``reducer=`` takes: a name (``"sum" | "mean" | "max" | "min"``) or a callable.
-ReducerArg = Union[str, Callable[..., Tensor]]
 
 
 # ----------------------------------------------------------------------------- graph_nets' modules
@@ -65,7 +62,7 @@ class InteractionNetwork(nn.Module):
         reducer: ``(+)`` over each node's in-edges (0 for a node without in-edges).
     """
 
-    def __init__(self, edge_model: Model, node_model: Model, reducer: ReducerArg = "sum") -> None:
+    def __init__(self, edge_model: Model, node_model: Model, reducer: ReducerLike = "sum") -> None:
         super().__init__()
         self.edge_block = EdgeBlock(edge_model, use_globals=False)
         self.node_block = NodeBlock(node_model, use_sent_edges=False, use_globals=False, reducer=reducer)
@@ -92,7 +89,7 @@ class RelationNetwork(nn.Module):
         reducer: ``(+)`` over each graph's edges.
     """
 
-    def __init__(self, edge_model: Model, global_model: Model, reducer: ReducerArg = "sum") -> None:
+    def __init__(self, edge_model: Model, global_model: Model, reducer: ReducerLike = "sum") -> None:
         super().__init__()
         self.edge_block = EdgeBlock(edge_model, use_edges=False, use_globals=False)
         self.global_block = GlobalBlock(global_model, use_nodes=False, use_globals=False, reducer=reducer)
@@ -119,7 +116,7 @@ class DeepSets(nn.Module):
         reducer: ``(+)`` over each graph's nodes.
     """
 
-    def __init__(self, node_model: Model, global_model: Model, reducer: ReducerArg = "sum") -> None:
+    def __init__(self, node_model: Model, global_model: Model, reducer: ReducerLike = "sum") -> None:
         super().__init__()
         self.node_block = NodeBlock(node_model, use_received_edges=False, use_sent_edges=False, use_globals=True)
         self.global_block = GlobalBlock(global_model, use_edges=False, use_globals=False, reducer=reducer)
@@ -147,7 +144,7 @@ class CommNet(nn.Module):
     """
 
     def __init__(
-        self, edge_model: Model, node_encoder_model: Model, node_model: Model, reducer: ReducerArg = "sum"
+        self, edge_model: Model, node_encoder_model: Model, node_model: Model, reducer: ReducerLike = "sum"
     ) -> None:
         super().__init__()
         self.edge_block = EdgeBlock(edge_model, use_edges=False, use_receiver_nodes=False, use_globals=False)
@@ -275,7 +272,7 @@ class EncodeProcessDecode(nn.Module):
         latent_size: int = 16,
         num_layers: int = 2,
         use_globals: bool = True,
-        reducer: ReducerArg = "sum",
+        reducer: ReducerLike = "sum",
         num_processing_steps: int = 1,
         return_all: bool = True,
     ) -> "EncodeProcessDecode":
