@@ -13,7 +13,9 @@ Each function takes a :class:`~graphblocks.GraphsTuple` or a :class:`~graphblock
 
 from __future__ import annotations
 
-from typing import Any, Mapping, NamedTuple, Optional, Sequence, Union
+import sys
+from collections import abc
+from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence, Union
 
 import torch
 from torch import Tensor
@@ -26,35 +28,50 @@ __all__ = ["Padded", "batch", "from_data_dicts", "get_graph", "pad", "to_data_di
 # ----------------------------------------------------------------------------- batch
 
 
-def _cat_optional(field: str, values: Sequence[Optional[Tensor]]) -> Optional[Tensor]:
-    present = [v is not None for v in values]
-    if not any(present):
-        return None
-    if not all(present):
-        missing = [i for i, p in enumerate(present) if not p]
+def _present(field: str, values: Sequence[Any]) -> bool:
+    """Whether a field is in every graph (``True``) or in none (``False``); a mix is an error."""
+    missing = [i for i, v in enumerate(values) if v is None]
+    if len(missing) == len(values):
+        return False
+    if missing:
         raise GraphValidationError(f"{field}: expected every graph to have it or none, graphs {missing} have None")
-    widths = {v.shape[1] for v in values}  # type: ignore[union-attr]
+    return True
+
+
+def _check_one_width(field: str, values: Sequence[Any]) -> int:
+    widths = {v.shape[-1] for v in values}
     if len(widths) != 1:
         raise GraphValidationError(f"{field}: expected the same feature width in every graph, got {sorted(widths)}")
+    return widths.pop()
+
+
+def _cat_optional(field: str, values: Sequence[Optional[Tensor]]) -> Optional[Tensor]:
+    if not _present(field, values):
+        return None
+    _check_one_width(field, values)
     return torch.cat(list(values), dim=0)  # type: ignore[arg-type]
 
 
-def _offsets(counts: Sequence[int], device: torch.device) -> list[int]:
-    out, total = [], 0
-    for c in counts:
-        out.append(total)
-        total += c
-    return out
+def _offset_cat(flat: Tensor, rows: Sequence[int], counts: Sequence[int]) -> Tensor:
+    """Shift concatenated local edge indices past the rows of the parts before their own.
+
+    ``flat`` joins the indices of several parts, ``counts[k]`` of them indexing the ``rows[k]`` rows of
+    part ``k``; the result indexes the concatenated rows. One ``repeat_interleave``, no op per part.
+    """
+    sizes = torch.tensor(list(rows), dtype=torch.int64, device=flat.device)
+    starts = torch.cumsum(sizes, 0) - sizes
+    repeats = torch.tensor(list(counts), dtype=torch.int64, device=flat.device)
+    return flat + torch.repeat_interleave(starts, repeats, output_size=flat.shape[0])
 
 
 def _batch_homogeneous(graphs: Sequence[GraphsTuple]) -> GraphsTuple:
-    node_offsets = _offsets([g.num_nodes for g in graphs], graphs[0].device)
+    node_rows, edge_rows = [g.num_nodes for g in graphs], [g.num_edges for g in graphs]
     return GraphsTuple(
         nodes=_cat_optional("nodes", [g.nodes for g in graphs]),
         edges=_cat_optional("edges", [g.edges for g in graphs]),
         globals=_cat_optional("globals", [g.globals for g in graphs]),
-        senders=torch.cat([g.senders + o for g, o in zip(graphs, node_offsets)]),
-        receivers=torch.cat([g.receivers + o for g, o in zip(graphs, node_offsets)]),
+        senders=_offset_cat(torch.cat([g.senders for g in graphs]), node_rows, edge_rows),
+        receivers=_offset_cat(torch.cat([g.receivers for g in graphs]), node_rows, edge_rows),
         n_node=torch.cat([g.n_node for g in graphs]),
         n_edge=torch.cat([g.n_edge for g in graphs]),
     )
@@ -74,11 +91,12 @@ def _same_types(graphs: Sequence[HeteroGraphsTuple]) -> None:
 def _batch_hetero(graphs: Sequence[HeteroGraphsTuple]) -> HeteroGraphsTuple:
     _same_types(graphs)
     first = graphs[0]
-    offsets = {t: _offsets([g.num_nodes[t] for g in graphs], first.device) for t in first.node_types}
+    node_rows = {t: [g.num_nodes[t] for g in graphs] for t in first.node_types}
     senders, receivers = {}, {}
     for et in first.edge_types:
-        senders[et] = torch.cat([g.senders[et] + o for g, o in zip(graphs, offsets[et.src])])
-        receivers[et] = torch.cat([g.receivers[et] + o for g, o in zip(graphs, offsets[et.dst])])
+        edge_rows = [g.num_edges[et] for g in graphs]
+        senders[et] = _offset_cat(torch.cat([g.senders[et] for g in graphs]), node_rows[et.src], edge_rows)
+        receivers[et] = _offset_cat(torch.cat([g.receivers[et] for g in graphs]), node_rows[et.dst], edge_rows)
     return HeteroGraphsTuple(
         nodes={t: _cat_optional(f"nodes[{t!r}]", [g.nodes.get(t) for g in graphs]) for t in first.node_types},
         n_node={t: torch.cat([g.n_node[t] for g in graphs]) for t in first.node_types},
@@ -286,37 +304,134 @@ def unpad(padded: Padded) -> AnyGraph:
 
 # ----------------------------------------------------------------------------- data dicts
 
+_DICT_KEYS = frozenset({"nodes", "edges", "senders", "receivers", "globals", "n_node", "n_edge"})
+_NO_EDGES = torch.zeros(0, dtype=torch.int64)  # senders/receivers of a dict without them; left out of the join
 
-def _tensor(field: str, value: Any, dtype: Optional[torch.dtype] = None) -> Optional[Tensor]:
-    if value is None:
-        return None
+# ``from_data_dicts`` reads every dict once and keeps each value as it came (a numpy array or a
+# tensor; anything else goes through ``torch.as_tensor``), checks the shapes of each graph on
+# their own, then joins each field with one concatenation. Numpy arrays of one dtype are joined
+# by numpy and converted once: a per-array ``torch.from_numpy`` costs more than the join.
+# graphblocks does not depend on numpy: its array type is looked up where numpy is loaded (no
+# numpy array can exist before), and is ``()``, which nothing is an instance of, where it is not.
+
+
+def _ndarray() -> Any:
+    np = sys.modules.get("numpy")
+    return np.ndarray if np is not None else ()
+
+
+def _is_mapping(value: Any) -> bool:
+    # Arrays first: an isinstance check against the abstract Mapping is several times slower.
+    if isinstance(value, (Tensor, list)) or isinstance(value, _ndarray()):
+        return False
+    return isinstance(value, abc.Mapping)
+
+
+def _as_tensor(field: str, value: Any) -> Tensor:
+    if isinstance(value, Tensor):
+        return value
+    if isinstance(value, _ndarray()):
+        try:
+            return torch.from_numpy(value)
+        except (TypeError, ValueError):
+            pass  # negative strides, object or non-native dtypes: as_tensor decides below
     try:
-        t = torch.as_tensor(value)
+        return torch.as_tensor(value)
     except Exception as e:  # noqa: BLE001 - re-raised with the field name
         raise GraphValidationError(f"{field}: expected an array-like, got {type(value).__name__} ({e})") from None
-    if dtype is not None:
-        t = t.to(dtype)
-    elif not t.is_floating_point():
-        t = t.to(torch.get_default_dtype())
-    return t
 
 
-def _globals_row(value: Any) -> Optional[Tensor]:
-    g = _tensor("globals", value)
-    return None if g is None else g.reshape(1, -1)
+def _array(field: str, value: Any) -> Any:
+    """One graph's value as a numpy array or a tensor (``None`` stays ``None``)."""
+    if value is None or isinstance(value, Tensor) or isinstance(value, _ndarray()):
+        return value
+    return _as_tensor(field, value)
 
 
-def _count(field: str, explicit: Any, rows: Optional[Tensor]) -> Tensor:
-    if explicit is not None:
-        return torch.as_tensor(explicit, dtype=torch.int64).reshape(1)
-    if rows is None:
-        raise GraphValidationError(f"{field}: give it (an int) when the features are None")
-    return torch.tensor([rows.shape[0]], dtype=torch.int64)
+def _index_array(field: str, value: Any) -> Any:
+    """One graph's senders or receivers, flattened to ``[e]``; ``None`` means no edges."""
+    if value is None:
+        return _NO_EDGES
+    t = _array(field, value)
+    return t if t.ndim == 1 else t.reshape(-1)
 
 
-def _index(field: str, value: Any) -> Tensor:
-    t = torch.as_tensor([] if value is None else value, dtype=torch.int64)
-    return t.reshape(-1)
+def _join(field: str, arrays: Sequence[Any]) -> Tensor:
+    """``torch.cat`` of the arrays of all graphs, with one conversion where they are numpy arrays of one dtype."""
+    ndarray = _ndarray()
+    if ndarray and all(isinstance(a, ndarray) for a in arrays) and len({a.dtype for a in arrays}) == 1:
+        try:
+            return torch.from_numpy(sys.modules["numpy"].concatenate(arrays))
+        except (TypeError, ValueError):
+            pass  # dtypes torch has not: the per-array path raises the error
+    return torch.cat([_as_tensor(field, a) for a in arrays])
+
+
+def _float_features(t: Tensor) -> Tensor:
+    return t if t.is_floating_point() else t.to(torch.get_default_dtype())
+
+
+def _join_features(field: str, arrays: Sequence[Any]) -> Optional[Tensor]:
+    """``[rows, F]`` features of all graphs (each checked 2-d); integer and bool become the default float dtype."""
+    if not _present(field, arrays):
+        return None
+    _check_one_width(field, arrays)
+    return _float_features(_join(field, arrays))
+
+
+def _join_globals(arrays: Sequence[Any]) -> Optional[Tensor]:
+    """``[G, Fg]`` from one globals vector per graph (any shape, flattened)."""
+    if not _present("globals", arrays):
+        return None
+    flat = [a if a.ndim == 1 else a.reshape(-1) for a in arrays]
+    width = _check_one_width("globals", flat)
+    return _float_features(_join("globals", flat)).reshape(len(flat), width)
+
+
+def _join_index(field: str, arrays: Sequence[Any]) -> Tensor:
+    given = [a for a in arrays if a is not _NO_EDGES]  # so numpy arrays of the others join by numpy
+    t = _join(field, given) if given else _NO_EDGES
+    return t if t.dtype == torch.int64 else t.to(torch.int64)
+
+
+def _count(field: str, explicit: Any, rows: Any, i: int) -> int:
+    """The number of rows of one graph: ``explicit`` if given, else the rows of ``rows``."""
+    if explicit is None:
+        if rows is None:
+            raise GraphValidationError(f"{field}: give it (an int) when the features are None; dicts[{i}] has neither")
+        return rows.shape[0]
+    if isinstance(explicit, int) and not isinstance(explicit, bool):
+        count = explicit
+    else:
+        t = torch.as_tensor(explicit)
+        if t.numel() != 1 or t.is_floating_point() or t.is_complex() or t.dtype == torch.bool:
+            raise GraphValidationError(f"{field}: expected one int per graph, got {explicit!r} in dicts[{i}]")
+        count = int(t.reshape(()))
+    if count < 0:
+        raise GraphValidationError(f"{field}: expected non-negative counts, got {count} in dicts[{i}]")
+    return count
+
+
+def _check_rows(field: str, features: Any, rows: int, i: int) -> None:
+    """Features of one graph are ``None`` or ``[rows, F]``; the message names the dict."""
+    if features is None:
+        return
+    if features.ndim != 2:
+        raise GraphValidationError(
+            f"{field}: expected a 2-d array [rows, features], got shape {tuple(features.shape)} in dicts[{i}]"
+        )
+    if features.shape[0] != rows:
+        raise GraphValidationError(
+            f"{field}: expected {rows} rows in dicts[{i}], got {features.shape[0]} rows (shape {tuple(features.shape)})"
+        )
+
+
+def _check_lengths(suffix: str, senders: Any, receivers: Any, rows: int, i: int) -> None:
+    for name, idx in (("senders", senders), ("receivers", receivers)):
+        if idx.shape[0] != rows:
+            raise GraphValidationError(
+                f"{name}{suffix}: expected length {rows} (n_edge) in dicts[{i}], got {idx.shape[0]}"
+            )
 
 
 def from_data_dicts(dicts: Sequence[Mapping[str, Any]]) -> AnyGraph:
@@ -328,49 +443,132 @@ def from_data_dicts(dicts: Sequence[Mapping[str, Any]]) -> AnyGraph:
     ``receivers`` is a mapping (keyed by node type / edge type) builds a :class:`HeteroGraphsTuple`
     the same way, with ``n_node``/``n_edge`` mappings where features are absent.
     Arrays may be numpy arrays, lists or tensors; integer features become the default float dtype.
+    The result equals :func:`batch` of the one-graph containers; it is built without them, each
+    field concatenated once over all dicts.
     """
     dicts = list(dicts)
     if not dicts:
         raise GraphValidationError("dicts: expected at least one graph dict")
-    graphs = []
+    hetero = []
     for i, d in enumerate(dicts):
-        unknown = set(d) - {"nodes", "edges", "senders", "receivers", "globals", "n_node", "n_edge"}
-        if unknown:
-            raise GraphValidationError(f"dicts[{i}]: unknown key(s) {sorted(unknown)}")
-        hetero = any(isinstance(d.get(k), Mapping) for k in ("nodes", "edges", "senders", "receivers", "n_node", "n_edge"))
-        graphs.append(_hetero_from_dict(d) if hetero else _homogeneous_from_dict(d))
-    return batch(graphs)
+        if not _DICT_KEYS.issuperset(d):
+            raise GraphValidationError(f"dicts[{i}]: unknown key(s) {sorted(set(d) - _DICT_KEYS)}")
+        hetero.append(any(_is_mapping(v) for v in d.values()))
+    if all(hetero):
+        return _hetero_from_dicts(dicts)
+    if not any(hetero):
+        return _homogeneous_from_dicts(dicts)
+    raise GraphValidationError(
+        f"dicts: expected all homogeneous or all heterogeneous (typed by mappings) graph dicts; "
+        f"dicts[{hetero.index(True)}] is heterogeneous, dicts[{hetero.index(False)}] homogeneous"
+    )
 
 
-def _homogeneous_from_dict(d: Mapping[str, Any]) -> GraphsTuple:
-    nodes, edges = _tensor("nodes", d.get("nodes")), _tensor("edges", d.get("edges"))
-    senders, receivers = _index("senders", d.get("senders")), _index("receivers", d.get("receivers"))
-    n_edge = _count("n_edge", d.get("n_edge"), edges if edges is not None else senders.reshape(-1, 1))
-    return GraphsTuple(nodes=nodes, edges=edges, senders=senders, receivers=receivers,
-                       globals=_globals_row(d.get("globals")), n_node=_count("n_node", d.get("n_node"), nodes),
-                       n_edge=n_edge)
+def _homogeneous_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> GraphsTuple:
+    nodes, edges, senders, receivers, globals_, n_node, n_edge = [], [], [], [], [], [], []
+    for i, d in enumerate(dicts):
+        x, e = _array("nodes", d.get("nodes")), _array("edges", d.get("edges"))
+        s, r = _index_array("senders", d.get("senders")), _index_array("receivers", d.get("receivers"))
+        n = _count("n_node", d.get("n_node"), x, i)
+        m = _count("n_edge", d.get("n_edge"), s if e is None else e, i)
+        _check_rows("nodes", x, n, i)
+        _check_rows("edges", e, m, i)
+        _check_lengths("", s, r, m, i)
+        nodes.append(x)
+        edges.append(e)
+        senders.append(s)
+        receivers.append(r)
+        globals_.append(_array("globals", d.get("globals")))
+        n_node.append(n)
+        n_edge.append(m)
+    return GraphsTuple(
+        nodes=_join_features("nodes", nodes),
+        edges=_join_features("edges", edges),
+        globals=_join_globals(globals_),
+        senders=_offset_cat(_join_index("senders", senders), n_node, n_edge),
+        receivers=_offset_cat(_join_index("receivers", receivers), n_node, n_edge),
+        n_node=torch.tensor(n_node, dtype=torch.int64),
+        n_edge=torch.tensor(n_edge, dtype=torch.int64),
+    )
 
 
-def _hetero_from_dict(d: Mapping[str, Any]) -> HeteroGraphsTuple:
-    nodes = {t: _tensor(f"nodes[{t!r}]", v) for t, v in (d.get("nodes") or {}).items()}
-    counts = dict(d.get("n_node") or {})
-    node_types = list(dict.fromkeys(list(nodes) + list(counts)))
-    n_node = {t: _count(f"n_node[{t!r}]", counts.get(t), nodes.get(t)) for t in node_types}
-    senders = {EdgeType.coerce(k): _index(f"senders[{k}]", v) for k, v in (d.get("senders") or {}).items()}
-    receivers = {EdgeType.coerce(k): _index(f"receivers[{k}]", v) for k, v in (d.get("receivers") or {}).items()}
-    edges = {EdgeType.coerce(k): _tensor(f"edges[{k}]", v) for k, v in (d.get("edges") or {}).items()}
-    edge_counts = {EdgeType.coerce(k): v for k, v in (d.get("n_edge") or {}).items()}
-    edge_types = list(dict.fromkeys(list(senders) + list(edges) + list(edge_counts)))
-    n_edge = {}
+def _hetero_keys(d: Mapping[str, Any], i: int, edge_type: Callable[[Any], EdgeType]) -> dict[str, Any]:
+    """One hetero graph dict with its edge type keys normalized; values stay as given."""
+    parts = {name: dict(d.get(name) or {}) for name in ("nodes", "n_node")}
+    for name in ("edges", "senders", "receivers", "n_edge"):
+        parts[name] = {edge_type(k): v for k, v in (d.get(name) or {}).items()}
+    parts["node_types"] = list(dict.fromkeys([*parts["nodes"], *parts["n_node"]]))
+    parts["edge_types"] = list(dict.fromkeys([*parts["senders"], *parts["edges"], *parts["n_edge"]]))
+    extra = set(parts["receivers"]) - set(parts["edge_types"])
+    if extra:
+        raise GraphValidationError(
+            f"receivers: expected edge types among {sorted(map(str, parts['edge_types']))} (the keys of senders, "
+            f"edges and n_edge), got {sorted(map(str, extra))} in dicts[{i}]"
+        )
+    return parts
+
+
+def _hetero_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> HeteroGraphsTuple:
+    coerced: dict[Any, EdgeType] = {}
+
+    def edge_type(key: Any) -> EdgeType:  # the same few keys come in every dict: normalize each once
+        if key not in coerced:
+            coerced[key] = EdgeType.coerce(key)
+        return coerced[key]
+
+    graphs = [_hetero_keys(d, i, edge_type) for i, d in enumerate(dicts)]
+    node_types, edge_types = graphs[0]["node_types"], graphs[0]["edge_types"]
+    for i, g in enumerate(graphs[1:], 1):
+        if set(g["node_types"]) != set(node_types):
+            raise GraphValidationError(
+                f"n_node: graph {i} has node types {sorted(g['node_types'])}, graph 0 {sorted(node_types)}"
+            )
+        if set(g["edge_types"]) != set(edge_types):
+            raise GraphValidationError(
+                f"n_edge: graph {i} has edge types {sorted(map(str, g['edge_types']))}, "
+                f"graph 0 {sorted(map(str, edge_types))}"
+            )
+    for et in edge_types:  # checked here, not by the container: the offsets below index n_node by both ends
+        for side in (et.src, et.dst):
+            if side not in node_types:
+                raise GraphValidationError(
+                    f"n_edge[{et}]: expected node types among {sorted(node_types)}, got {side!r}"
+                )
+    nodes, n_node = {}, {}
+    for t in node_types:
+        field, count_field = f"nodes[{t!r}]", f"n_node[{t!r}]"
+        xs, counts = [], []
+        for i, g in enumerate(graphs):
+            x = _array(field, g["nodes"].get(t))
+            n = _count(count_field, g["n_node"].get(t), x, i)
+            _check_rows(field, x, n, i)
+            xs.append(x)
+            counts.append(n)
+        nodes[t], n_node[t] = _join_features(field, xs), counts
+    edges, senders, receivers, n_edge = {}, {}, {}, {}
     for et in edge_types:
-        rows = edges.get(et)
-        if rows is None and et in senders:
-            rows = senders[et].reshape(-1, 1)
-        n_edge[et] = _count(f"n_edge[{et}]", edge_counts.get(et), rows)
-        senders.setdefault(et, torch.zeros(0, dtype=torch.int64))
-        receivers.setdefault(et, torch.zeros(0, dtype=torch.int64))
-    return HeteroGraphsTuple(nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers,
-                             n_edge=n_edge, globals=_globals_row(d.get("globals")))
+        field, count_field, suffix = f"edges[{et}]", f"n_edge[{et}]", f"[{et}]"
+        es, ss, rs, counts = [], [], [], []
+        for i, g in enumerate(graphs):
+            e = _array(field, g["edges"].get(et))
+            s = _index_array(f"senders{suffix}", g["senders"].get(et))
+            r = _index_array(f"receivers{suffix}", g["receivers"].get(et))
+            m = _count(count_field, g["n_edge"].get(et), s if e is None and et in g["senders"] else e, i)
+            _check_rows(field, e, m, i)
+            _check_lengths(suffix, s, r, m, i)
+            es.append(e)
+            ss.append(s)
+            rs.append(r)
+            counts.append(m)
+        edges[et], n_edge[et] = _join_features(field, es), counts
+        senders[et] = _offset_cat(_join_index(f"senders{suffix}", ss), n_node[et.src], counts)
+        receivers[et] = _offset_cat(_join_index(f"receivers{suffix}", rs), n_node[et.dst], counts)
+    return HeteroGraphsTuple(
+        nodes=nodes, n_node={t: torch.tensor(c, dtype=torch.int64) for t, c in n_node.items()},
+        edges=edges, senders=senders, receivers=receivers,
+        n_edge={et: torch.tensor(c, dtype=torch.int64) for et, c in n_edge.items()},
+        globals=_join_globals([_array("globals", d.get("globals")) for d in dicts]),
+    )
 
 
 def to_data_dicts(graph: AnyGraph) -> list[dict[str, Any]]:
