@@ -56,6 +56,15 @@ from .segment_ops import segment_normalize, segment_softmax, segment_std, segmen
 # standard modules and encode-process-decode
 from .models import CommNet, DeepSets, EncodeProcessDecode, InteractionNetwork, RelationNetwork, concat_features
 
+# interop (torch_geometric and networkx are imported inside the functions) and container utilities
+from .interop import from_networkx, from_pyg, to_networkx, to_pyg
+from .utils import (
+    fully_connect,
+    set_zero_edge_features,
+    set_zero_global_features,
+    set_zero_node_features,
+)
+
 __version__ = "0.1.0"
 
 __all__ = [
@@ -135,4 +144,13 @@ __all__ = [
     "InteractionNetwork",
     "RelationNetwork",
     "concat_features",
+    # interop and container utilities
+    "from_networkx",
+    "from_pyg",
+    "fully_connect",
+    "set_zero_edge_features",
+    "set_zero_global_features",
+    "set_zero_node_features",
+    "to_networkx",
+    "to_pyg",
 ]

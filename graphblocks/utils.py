@@ -9,6 +9,9 @@ Each function takes a :class:`~graphblocks.GraphsTuple` or a :class:`~graphblock
   batch has the same static shapes (torch.compile, CUDA graphs); it returns a :class:`Padded`
   holding the padded graph and boolean masks of the real rows. ``unpad(padded)`` removes them.
 - ``from_data_dicts`` / ``to_data_dicts``: lists of plain dicts of arrays, one dict per graph.
+- ``fully_connect(g)``: every ordered pair of nodes of each graph as its edges.
+- ``set_zero_node_features`` / ``set_zero_edge_features`` / ``set_zero_global_features``: zero
+  features of a given width where a field is ``None`` (graph_nets names).
 """
 
 from __future__ import annotations
@@ -22,7 +25,20 @@ from torch import Tensor
 
 from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 
-__all__ = ["Padded", "batch", "from_data_dicts", "get_graph", "pad", "to_data_dicts", "unbatch", "unpad"]
+__all__ = [
+    "Padded",
+    "batch",
+    "from_data_dicts",
+    "fully_connect",
+    "get_graph",
+    "pad",
+    "set_zero_edge_features",
+    "set_zero_global_features",
+    "set_zero_node_features",
+    "to_data_dicts",
+    "unbatch",
+    "unpad",
+]
 
 
 # ----------------------------------------------------------------------------- batch
@@ -587,3 +603,156 @@ def to_data_dicts(graph: AnyGraph) -> list[dict[str, Any]]:
                 "n_edge": {et: int(c[0]) for et, c in g.n_edge.items()},
             })
     return out
+
+
+# ----------------------------------------------------------------------------- structure and feature utilities
+
+
+def _all_pairs(n_src: Tensor, n_dst: Tensor, skip_self: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """Every (sender, receiver) pair of nodes within each graph, ordered by graph, sender, then receiver.
+
+    ``n_src``, ``n_dst``: ``[G]`` nodes of the sender and receiver type. Returns ``senders [E]``,
+    ``receivers [E]`` (global rows) and ``n_edge [G]``; ``skip_self`` leaves out ``sender == receiver``
+    (for one node type without self loops).
+    """
+    receivers_per_sender = (n_dst - 1).clamp(min=0) if skip_self else n_dst
+    n_edge = n_src * receivers_per_sender
+    num_edges = int(n_edge.sum()) if n_edge.numel() else 0
+    device = n_src.device
+    edge_graph = torch.repeat_interleave(torch.arange(n_edge.shape[0], device=device), n_edge, output_size=num_edges)
+    position = torch.arange(num_edges, device=device) - (torch.cumsum(n_edge, 0) - n_edge)[edge_graph]
+    width = receivers_per_sender[edge_graph]  # > 0 on every edge row
+    sender, receiver = position // width, position % width
+    if skip_self:
+        receiver = receiver + (receiver >= sender)  # skip the diagonal
+    src_start, dst_start = torch.cumsum(n_src, 0) - n_src, torch.cumsum(n_dst, 0) - n_dst
+    return sender + src_start[edge_graph], receiver + dst_start[edge_graph], n_edge
+
+
+def fully_connect(graph: AnyGraph, self_loops: bool = False) -> AnyGraph:
+    """Replace the edges of every graph by all ordered pairs of its nodes; edge features become ``None``.
+
+    Edges are ordered graph after graph, then by sender, then by receiver (graph_nets'
+    ``fully_connect_graph_static`` order); ``self_loops`` adds ``i -> i``. A graph of ``n`` nodes gets
+    ``n * n`` edges with self loops and ``n * (n - 1)`` without. For a :class:`HeteroGraphsTuple` every
+    edge type ``(src, dst)`` gets all pairs of a ``src`` node and a ``dst`` node of the same graph
+    (``self_loops`` applies where ``src == dst``). Nodes, globals and counts of nodes stay.
+    """
+    if isinstance(graph, GraphsTuple):
+        senders, receivers, n_edge = _all_pairs(graph.n_node, graph.n_node, skip_self=not self_loops)
+        return graph.replace(edges=None, senders=senders, receivers=receivers, n_edge=n_edge)
+    if not isinstance(graph, HeteroGraphsTuple):
+        raise TypeError(f"graph: expected a GraphsTuple or a HeteroGraphsTuple, got {type(graph).__name__}")
+    senders, receivers, n_edge = {}, {}, {}
+    for et in graph.edge_types:
+        skip_self = et.src == et.dst and not self_loops
+        senders[et], receivers[et], n_edge[et] = _all_pairs(graph.n_node[et.src], graph.n_node[et.dst], skip_self)
+    return graph.replace(edges={et: None for et in graph.edge_types}, senders=senders, receivers=receivers,
+                         n_edge=n_edge)
+
+
+def _feature_tensors(graph: AnyGraph) -> list[Tensor]:
+    if isinstance(graph, GraphsTuple):
+        values = [graph.nodes, graph.edges, graph.globals]
+    else:
+        values = [*graph.nodes.values(), *graph.edges.values(), graph.globals]
+    return [v for v in values if v is not None]
+
+
+def _zeros_dtype(graph: AnyGraph, dtype: Optional[torch.dtype]) -> torch.dtype:
+    """``dtype``, else the dtype of the graph's features (so float64 graphs get float64 zeros), else the default."""
+    if dtype is None:
+        present = _feature_tensors(graph)
+        return present[0].dtype if present else torch.get_default_dtype()
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise GraphValidationError(f"dtype: expected a floating torch dtype or None, got {dtype!r}")
+    return dtype
+
+
+def _check_size(name: str, size: Any) -> int:
+    if not isinstance(size, int) or isinstance(size, bool) or size < 0:
+        raise GraphValidationError(f"{name}: expected a non-negative int feature width, got {size!r}")
+    return size
+
+
+def _check_graph(graph: Any) -> None:
+    if not isinstance(graph, (GraphsTuple, HeteroGraphsTuple)):
+        raise TypeError(f"graph: expected a GraphsTuple or a HeteroGraphsTuple, got {type(graph).__name__}")
+
+
+def _absent(field: str, value: Optional[Tensor], fn: str) -> None:
+    if value is not None:
+        raise GraphValidationError(
+            f"{field}: {fn} sets features that are None, got a tensor of shape {list(value.shape)}; "
+            f"replace them by None first to overwrite them"
+        )
+
+
+def _sizes_per_type(name: str, size: Union[int, Mapping[Any, int]], types: Sequence[Any], key: Callable) -> dict:
+    """``{type: width}`` from one width for every type or a mapping of some types to widths."""
+    if not isinstance(size, Mapping):
+        return {t: _check_size(name, size) for t in types}
+    out = {}
+    for k, v in size.items():
+        t = key(k)
+        if t not in types:
+            label = repr(t) if isinstance(t, str) else str(t)
+            raise GraphValidationError(f"{name}: {label} is not a type of the graph (types: {sorted(map(str, types))})")
+        out[t] = _check_size(f"{name}[{t!s}]", v)
+    return out
+
+
+def set_zero_node_features(
+    graph: AnyGraph, size: Union[int, Mapping[str, int]], dtype: Optional[torch.dtype] = None
+) -> AnyGraph:
+    """Set the node features, which must be ``None``, to zeros ``[N, size]`` (graph_nets' name).
+
+    For a :class:`HeteroGraphsTuple`, ``size`` is one width for every node type or a mapping
+    ``{node_type: width}`` for some of them; each chosen type gets ``[N_t, width]`` zeros. ``dtype``
+    defaults to the dtype of the graph's other features (else ``torch.get_default_dtype()``).
+    """
+    _check_graph(graph)
+    dtype = _zeros_dtype(graph, dtype)
+    if isinstance(graph, GraphsTuple):
+        _absent("nodes", graph.nodes, "set_zero_node_features")
+        rows = graph.num_nodes
+        return graph.replace(nodes=torch.zeros(rows, _check_size("size", size), dtype=dtype, device=graph.device))
+    nodes = dict(graph.nodes)
+    for t, width in _sizes_per_type("size", size, graph.node_types, lambda k: k).items():
+        _absent(f"nodes[{t!r}]", nodes.get(t), "set_zero_node_features")
+        nodes[t] = torch.zeros(graph.num_nodes[t], width, dtype=dtype, device=graph.device)
+    return graph.replace(nodes=nodes)
+
+
+def set_zero_edge_features(
+    graph: AnyGraph, size: Union[int, Mapping[Any, int]], dtype: Optional[torch.dtype] = None
+) -> AnyGraph:
+    """Set the edge features, which must be ``None``, to zeros ``[E, size]`` (graph_nets' name).
+
+    For a :class:`HeteroGraphsTuple`, ``size`` is one width for every edge type or a mapping
+    ``{edge_type: width}`` for some of them (keys: :class:`EdgeType` or tuples). ``dtype`` as in
+    :func:`set_zero_node_features`.
+    """
+    _check_graph(graph)
+    dtype = _zeros_dtype(graph, dtype)
+    if isinstance(graph, GraphsTuple):
+        _absent("edges", graph.edges, "set_zero_edge_features")
+        rows = graph.num_edges
+        return graph.replace(edges=torch.zeros(rows, _check_size("size", size), dtype=dtype, device=graph.device))
+    edges = dict(graph.edges)
+    for et, width in _sizes_per_type("size", size, graph.edge_types, EdgeType.coerce).items():
+        _absent(f"edges[{et}]", edges.get(et), "set_zero_edge_features")
+        edges[et] = torch.zeros(graph.num_edges[et], width, dtype=dtype, device=graph.device)
+    return graph.replace(edges=edges)
+
+
+def set_zero_global_features(graph: AnyGraph, size: int, dtype: Optional[torch.dtype] = None) -> AnyGraph:
+    """Set the globals, which must be ``None``, to zeros ``[G, size]`` (graph_nets' name; hetero too).
+
+    ``dtype`` as in :func:`set_zero_node_features`.
+    """
+    _check_graph(graph)
+    dtype = _zeros_dtype(graph, dtype)
+    _absent("globals", graph.globals, "set_zero_global_features")
+    zeros = torch.zeros(graph.num_graphs, _check_size("size", size), dtype=dtype, device=graph.device)
+    return graph.replace(globals=zeros)

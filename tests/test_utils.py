@@ -11,8 +11,10 @@ from hypothesis import strategies as st
 import graphblocks as gb
 from graphblocks import EdgeType, GraphsTuple, GraphValidationError
 from graphblocks.testing import (
+    assert_batch_consistent,
     assert_graphs_close,
     assert_graphs_equal,
+    assert_permutation_equivariant,
     corner_case_batch,
     graphs_tuples,
     hetero_corner_case_batch,
@@ -20,6 +22,7 @@ from graphblocks.testing import (
 )
 
 SETTINGS = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+KIT_SETTINGS = settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # Fixed widths so independently drawn graphs batch together; any field may be None.
 single_graphs = graphs_tuples(min_graphs=1, max_graphs=1, with_globals=None)
@@ -250,3 +253,251 @@ def test_from_data_dicts_hetero_inputs():
     assert h.edges.get(EdgeType("a", "b")) is None
     with pytest.raises(GraphValidationError, match=r"^n_node\['b'\]: give it"):
         gb.from_data_dicts([{"nodes": {"a": [[1.0]], "b": None}}])
+
+
+# ----------------------------------------------------------------------------- from_data_dicts: inputs and speed path
+
+
+def as_numpy(value):
+    if isinstance(value, torch.Tensor):
+        return value.numpy()
+    if isinstance(value, dict):
+        return {k: as_numpy(v) for k, v in value.items()}
+    return value
+
+
+def as_lists(value):
+    if isinstance(value, torch.Tensor):  # an empty list has no width: keep empty arrays as numpy
+        return value.tolist() if value.numel() else value.numpy()
+    if isinstance(value, dict):
+        return {k: as_lists(v) for k, v in value.items()}
+    return value
+
+
+@SETTINGS
+@given(graph=any_batch, data=st.data())
+def test_from_data_dicts_of_numpy_lists_and_tensors_equals_batch(graph, data):
+    dicts = gb.to_data_dicts(graph)
+    kinds = data.draw(st.lists(st.sampled_from(["numpy", "tensor", "lists"]), min_size=len(dicts),
+                               max_size=len(dicts)), label="kinds")
+    convert = {"numpy": as_numpy, "tensor": lambda v: v, "lists": as_lists}
+    mixed = [{k: convert[kind](v) for k, v in d.items()} for d, kind in zip(dicts, kinds)]
+    if graph.num_graphs == 0:
+        return
+    expected = gb.batch(gb.unbatch(graph))
+    if any(kind == "lists" for kind in kinds):  # lists carry no dtype: features come back in the default one
+        expected = expected.to(torch.get_default_dtype())
+    assert_graphs_equal(gb.from_data_dicts(mixed), expected)
+
+
+def test_from_data_dicts_dtypes_follow_torch_cat():
+    f32, f64 = np.ones((2, 1), dtype=np.float32), np.ones((1, 1), dtype=np.float64)
+    assert gb.from_data_dicts([{"nodes": f32}, {"nodes": f64}]).nodes.dtype == torch.float64
+    assert gb.from_data_dicts([{"nodes": f32}, {"nodes": f32}]).nodes.dtype == torch.float32
+    ints = gb.from_data_dicts([{"nodes": np.ones((2, 1), dtype=np.int32)}, {"nodes": np.ones((1, 1), dtype=np.int32)}])
+    assert ints.nodes.dtype == torch.get_default_dtype()
+    idx = gb.from_data_dicts([{"n_node": 3, "senders": np.array([0, 2], dtype=np.int32), "receivers": [1, 1]}] * 2)
+    assert idx.senders.dtype == torch.int64 and idx.senders.tolist() == [0, 2, 3, 5]
+    reversed_strides = gb.from_data_dicts([{"nodes": np.arange(6.0).reshape(3, 2)[::-1].copy()[::-1]}])
+    assert reversed_strides.nodes[:, 0].tolist() == [0.0, 2.0, 4.0]
+    assert gb.from_data_dicts([{"nodes": [[1.0]], "globals": 2.0}]).globals.tolist() == [[2.0]]
+
+
+def test_from_data_dicts_errors_name_the_field_and_dict():
+    ok = {"nodes": np.ones((2, 1), dtype=np.float32), "senders": [0], "receivers": [1]}
+    a_a, a_c = ("a", "a"), ("a", "c")
+    one_a = {"a": [[1.0]]}
+    cases = [
+        ([ok, {**ok, "nodes": np.ones(2, dtype=np.float32)}],
+         r"^nodes: expected a 2-d array \[rows, features\], got shape \(2,\) in dicts\[1\]"),
+        ([ok, {**ok, "n_node": 3}], r"^nodes: expected 3 rows in dicts\[1\], got 2 rows"),
+        ([ok, {**ok, "receivers": [1, 0]}], r"^receivers: expected length 1 \(n_edge\) in dicts\[1\], got 2"),
+        ([ok, {**ok, "edges": np.ones((2, 1), dtype=np.float32)}],
+         r"^senders: expected length 2 \(n_edge\) in dicts\[1\]"),
+        ([{**ok, "n_node": -1, "nodes": None}], r"^n_node: expected non-negative counts, got -1 in dicts\[0\]"),
+        ([{**ok, "n_node": 2.0}], r"^n_node: expected one int per graph, got 2.0 in dicts\[0\]"),
+        ([{**ok, "n_node": [2, 2]}], r"^n_node: expected one int per graph, got \[2, 2\]"),
+        ([ok, {**ok, "nodes": np.ones((2, 3), dtype=np.float32)}],
+         r"^nodes: expected the same feature width in every graph, got \[1, 3\]"),
+        ([ok, {**ok, "globals": [1.0]}], r"^globals: expected every graph to have it or none, graphs \[0\] have None"),
+        ([ok, {**ok, "nodes": np.array([["a"], ["b"]], dtype=object)}], "^nodes: expected an array-like, got ndarray"),
+        ([ok, {"nodes": one_a}],
+         r"^dicts: expected all homogeneous or all heterogeneous .* dicts\[1\] is heterogeneous, dicts\[0\] homo"),
+        ([{"nodes": one_a, "receivers": {a_a: [0]}}], r"^receivers: expected edge types among \[\] .* in dicts\[0\]"),
+        ([{"nodes": one_a, "senders": {a_c: [0]}, "receivers": {a_c: [0]}}],
+         r"^n_edge\[a-\[to\]->c\]: expected node types among \['a'\], got 'c'"),
+        ([{"nodes": one_a}, {"nodes": {"b": [[1.0]]}}], r"^n_node: graph 1 has node types \['b'\], graph 0 \['a'\]"),
+        ([{"nodes": one_a, "n_edge": {a_a: 0}}, {"nodes": one_a}], r"^n_edge: graph 1 has edge types \[\]"),
+        ([{"nodes": one_a, "senders": {a_a: [0]}, "receivers": {a_a: []}}],
+         r"^receivers\[a-\[to\]->a\]: expected length 1"),
+    ]
+    for dicts, message in cases:
+        with pytest.raises(GraphValidationError, match=message):
+            gb.from_data_dicts(dicts)
+
+
+def test_batch_offsets_edges_of_multi_graph_parts():
+    g = corner_case_batch()
+    both = gb.batch([g, gb.get_graph(g, slice(1, 4))])
+    assert both.senders.tolist() == g.senders.tolist() + (g.senders[:] + 9).tolist()
+    assert both.receivers[6:].tolist() == (g.receivers + 9).tolist()
+
+
+# ----------------------------------------------------------------------------- fully_connect
+
+
+def all_pairs_reference(counts_src, counts_dst, skip_self):
+    """senders, receivers, n_edge of every pair per graph, by plain loops (the order fully_connect promises)."""
+    senders, receivers, n_edge, off_s, off_d = [], [], [], 0, 0
+    for ns, nd in zip(counts_src, counts_dst):
+        pairs = [(s, r) for s in range(ns) for r in range(nd) if not (skip_self and s == r)]
+        senders += [off_s + s for s, _ in pairs]
+        receivers += [off_d + r for _, r in pairs]
+        n_edge.append(len(pairs))
+        off_s, off_d = off_s + ns, off_d + nd
+    return senders, receivers, n_edge
+
+
+@SETTINGS
+@given(graph=graphs_tuples(min_graphs=0, with_nodes=None, with_edges=None, with_globals=None), self_loops=st.booleans())
+def test_fully_connect_matches_reference(graph, self_loops):
+    full = gb.fully_connect(graph, self_loops=self_loops).validate()
+    s, r, n = all_pairs_reference(graph.n_node.tolist(), graph.n_node.tolist(), skip_self=not self_loops)
+    assert full.senders.tolist() == s and full.receivers.tolist() == r and full.n_edge.tolist() == n
+    assert full.edges is None
+    assert_graphs_equal(full.replace(senders=graph.senders, receivers=graph.receivers, n_edge=graph.n_edge,
+                                     edges=graph.edges), graph)  # nodes, globals, n_node unchanged
+    if graph.num_graphs:
+        parts = [gb.fully_connect(p, self_loops=self_loops) for p in gb.unbatch(graph)]
+        assert_graphs_equal(full, gb.batch(parts))
+
+
+@KIT_SETTINGS
+@given(graph=hetero_graphs_tuples(with_nodes=None, with_edges=None, send_only_type=True), self_loops=st.booleans())
+def test_hetero_fully_connect_matches_reference(graph, self_loops):
+    full = gb.fully_connect(graph, self_loops=self_loops).validate()
+    for et in graph.edge_types:
+        s, r, n = all_pairs_reference(graph.n_node[et.src].tolist(), graph.n_node[et.dst].tolist(),
+                                      skip_self=et.src == et.dst and not self_loops)
+        assert full.senders[et].tolist() == s and full.receivers[et].tolist() == r and full.n_edge[et].tolist() == n
+        assert full.edges[et] is None
+    parts = [gb.fully_connect(p, self_loops=self_loops) for p in gb.unbatch(graph)]
+    assert_graphs_equal(full, gb.batch(parts))
+
+
+def test_fully_connect_of_corner_cases():
+    full = gb.fully_connect(corner_case_batch())
+    assert full.n_edge.tolist() == [0, 6, 0, 20]
+    assert full.senders[:6].tolist() == [0, 0, 1, 1, 2, 2] and full.receivers[:6].tolist() == [1, 2, 0, 2, 0, 1]
+    loops = gb.fully_connect(corner_case_batch(), self_loops=True)
+    assert loops.n_edge.tolist() == [0, 9, 1, 25] and loops.senders[9].item() == 3 == loops.receivers[9].item()
+    h = gb.fully_connect(hetero_corner_case_batch())
+    assert h.n_edge[EdgeType("a", "b")].tolist() == [0, 2, 0, 6]  # a x b per graph
+    assert h.n_edge[EdgeType("a", "a")].tolist() == [0, 2, 0, 6]  # a x (a - 1)
+    with pytest.raises(TypeError, match="^graph: expected a GraphsTuple or a HeteroGraphsTuple, got list"):
+        gb.fully_connect([corner_case_batch()])
+
+
+def complete_graph_messages(graph):
+    """Node outputs of one message-passing hop on fully_connect(graph): equivariant iff its edge set is right."""
+    torch.manual_seed(0)
+    net = gb.GraphNetwork(gb.MLP([4], 3, in_size=1 + 2 * graph.nodes.shape[1]), gb.MLP([4], 2), reducer="sum")
+    return net(gb.set_zero_edge_features(gb.fully_connect(graph), 1)).nodes
+
+
+def hetero_complete_graph_sums(graph):
+    full = gb.fully_connect(graph)
+    return tuple(gb.aggregate(graph.nodes[et.src][full.senders[et]], full.receivers[et], graph.num_nodes[et.dst],
+                              "sum") for et in graph.edge_types)
+
+
+def test_fully_connect_passes_the_kit():
+    graph = corner_case_batch()
+    assert_permutation_equivariant(complete_graph_messages, graph, graphs=True)
+    assert_batch_consistent(complete_graph_messages, graph)
+    h = hetero_corner_case_batch()
+    kinds = [("nodes", et.dst) for et in h.edge_types]
+    assert_permutation_equivariant(hetero_complete_graph_sums, h, graphs=True, output_kinds=kinds)
+    assert_batch_consistent(hetero_complete_graph_sums, h, output_kinds=kinds)
+
+
+@KIT_SETTINGS
+@given(graph=graphs_tuples(with_edges=None, with_globals=None))
+def test_fully_connect_passes_the_kit_on_drawn_graphs(graph):
+    assert_permutation_equivariant(complete_graph_messages, graph)
+    assert_batch_consistent(complete_graph_messages, graph)
+
+
+# ----------------------------------------------------------------------------- set_zero_*_features
+
+
+def test_set_zero_features():
+    g = corner_case_batch().replace(nodes=None, edges=None, globals=None)
+    z = gb.set_zero_global_features(gb.set_zero_edge_features(gb.set_zero_node_features(g, 4), 2), 3)
+    assert z.nodes.shape == (9, 4) and z.edges.shape == (6, 2) and z.globals.shape == (4, 3)
+    assert not z.nodes.any() and not z.edges.any() and not z.globals.any()
+    assert z.nodes.dtype == torch.get_default_dtype()
+    f64 = corner_case_batch(dtype=torch.float64).replace(edges=None)
+    assert gb.set_zero_edge_features(f64, 1).edges.dtype == torch.float64  # follows the other features
+    assert gb.set_zero_edge_features(f64, 1, dtype=torch.float16).edges.dtype == torch.float16
+    assert gb.set_zero_node_features(g, 0).nodes.shape == (9, 0)
+    assert_graphs_equal(gb.set_zero_node_features(g, 4).replace(nodes=None), g)
+
+
+def test_hetero_set_zero_features():
+    h = hetero_corner_case_batch()
+    bare = h.replace(nodes={t: None for t in h.node_types}, edges={et: None for et in h.edge_types}, globals=None)
+    all_types = gb.set_zero_node_features(bare, 2)
+    assert {t: tuple(x.shape) for t, x in all_types.nodes.items()} == {"a": (6, 2), "b": (3, 2), "source": (3, 2)}
+    some = gb.set_zero_node_features(bare, {"b": 5})
+    assert some.nodes["b"].shape == (3, 5) and some.nodes["a"] is None
+    edges = gb.set_zero_edge_features(bare, {("a", "b"): 1, EdgeType("source", "a"): 3})
+    assert edges.edges[EdgeType("a", "b")].shape == (2, 1) and edges.edges[EdgeType("source", "a")].shape == (5, 3)
+    assert edges.edges[EdgeType("a", "a")] is None
+    assert gb.set_zero_global_features(bare, 2).globals.shape == (4, 2)
+
+
+def test_set_zero_features_errors():
+    g = corner_case_batch()
+    with pytest.raises(
+        GraphValidationError,
+        match=r"^nodes: set_zero_node_features sets features that are None, got a tensor of shape \[9, 3\]",
+    ):
+        gb.set_zero_node_features(g, 2)
+    with pytest.raises(GraphValidationError, match="^edges: set_zero_edge_features sets features that are None"):
+        gb.set_zero_edge_features(g, 2)
+    with pytest.raises(GraphValidationError, match="^globals: set_zero_global_features sets features that are None"):
+        gb.set_zero_global_features(g, 2)
+    bare = g.replace(nodes=None)
+    for bad in (-1, 2.0, True, None):
+        with pytest.raises(GraphValidationError, match="^size: expected a non-negative int feature width"):
+            gb.set_zero_node_features(bare, bad)
+    with pytest.raises(GraphValidationError, match="^dtype: expected a floating torch dtype or None, got torch.int64"):
+        gb.set_zero_node_features(bare, 2, dtype=torch.int64)
+    with pytest.raises(TypeError, match="^graph: expected a GraphsTuple or a HeteroGraphsTuple, got dict"):
+        gb.set_zero_global_features({}, 2)
+    h = hetero_corner_case_batch()
+    with pytest.raises(
+        GraphValidationError, match=r"^nodes\['a'\]: set_zero_node_features sets features that are None"
+    ):
+        gb.set_zero_node_features(h, 2)
+    with pytest.raises(
+        GraphValidationError, match=r"^size: 'c' is not a type of the graph \(types: \['a', 'b', 'source'\]\)"
+    ):
+        gb.set_zero_node_features(h, {"c": 2})
+    with pytest.raises(GraphValidationError, match=r"^size: b-\[to\]->a is not a type of the graph"):
+        gb.set_zero_edge_features(h.replace(edges={et: None for et in h.edge_types}), {("b", "a"): 2})
+    with pytest.raises(GraphValidationError, match=r"^size\[a-\[to\]->a\]: expected a non-negative int"):
+        gb.set_zero_edge_features(h.replace(edges={et: None for et in h.edge_types}), {("a", "a"): -2})
+
+
+def test_set_zero_features_pass_the_kit():
+    def zero_nodes_then_hop(graph):
+        torch.manual_seed(0)
+        net = gb.GraphNetwork(gb.MLP([4], 3), gb.MLP([4], 2), reducer="sum")
+        return net(gb.set_zero_node_features(graph.replace(nodes=None), 2))
+
+    for graph in (corner_case_batch(), corner_case_batch().replace(edges=None, globals=None)):
+        graph = gb.set_zero_edge_features(graph, 2) if graph.edges is None else graph
+        assert_permutation_equivariant(zero_nodes_then_hop, graph, graphs=True)
+        assert_batch_consistent(zero_nodes_then_hop, graph)
