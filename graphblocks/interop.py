@@ -198,10 +198,15 @@ def _features(field: str, value: Any, rows: int, hint: str) -> Optional[Tensor]:
     return value
 
 
-def _edge_index(field: str, value: Any) -> tuple[Tensor, Tensor]:
+def _device(values: Any) -> torch.device:
+    """The device of the first tensor among ``values`` (the counts go there too), else the CPU."""
+    return next((v.device for v in values if isinstance(v, Tensor)), torch.device("cpu"))
+
+
+def _edge_index(field: str, value: Any, device: torch.device) -> tuple[Tensor, Tensor]:
     """``(senders, receivers)`` from a ``[2, E]`` int64 edge index (``None``: no edges)."""
     if value is None:
-        empty = torch.zeros(0, dtype=torch.int64)
+        empty = torch.zeros(0, dtype=torch.int64, device=device)
         return empty, empty
     if not isinstance(value, Tensor) or value.dim() != 2 or value.shape[0] != 2:
         shape = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
@@ -271,7 +276,8 @@ def _from_pyg_homogeneous(data: Any, batched: bool, globals_attr: str, drop_extr
     if num_nodes is None:
         raise GraphValidationError("data.num_nodes: expected it (or x), got None; set data.num_nodes")
     nodes = _features("x", data.x, num_nodes, "num_nodes")
-    senders, receivers = _edge_index("edge_index", data.edge_index)
+    device = _device([data.x, data.edge_index])
+    senders, receivers = _edge_index("edge_index", data.edge_index, device)
     edges = _features("edge_attr", data.edge_attr, senders.shape[0], "edges of edge_index")
     _check_index_range("edge_index[0]", senders, num_nodes)
     _check_index_range("edge_index[1]", receivers, num_nodes)
@@ -281,8 +287,8 @@ def _from_pyg_homogeneous(data: Any, batched: bool, globals_attr: str, drop_extr
         n_edge = _edge_counts("edge_index", senders, node_graph, G)
     else:
         G = 1
-        n_node = torch.tensor([num_nodes])
-        n_edge = torch.tensor([senders.shape[0]])
+        n_node = torch.tensor([num_nodes], device=device)
+        n_edge = torch.tensor([senders.shape[0]], device=device)
     graph = GraphsTuple(nodes=nodes, edges=edges, senders=senders, receivers=receivers,
                         globals=_globals(globals_attr, data.get(globals_attr), G), n_node=n_node, n_edge=n_edge)
     return graph.validate()
@@ -310,6 +316,7 @@ def _from_pyg_hetero(data: Any, batched: bool, globals_attr: str, drop_extra: bo
     global_keys = [k for store in data.stores if id(store) not in typed for k in store.keys()]
     _check_extra("data", global_keys, frozenset({globals_attr}), drop_extra)
     G = data.num_graphs if batched else 1
+    device = _device([*(data[t].get("x") for t in node_types), *(data[k].get("edge_index") for k in edge_types)])
     nodes, n_node, node_graph, num_nodes = {}, {}, {}, {}
     for t in node_types:
         store = data[t]
@@ -321,14 +328,14 @@ def _from_pyg_hetero(data: Any, batched: bool, globals_attr: str, drop_extra: bo
         if batched:
             n_node[t], node_graph[t] = _node_counts(f"data[{t!r}]", store, num_nodes[t], G)
         else:
-            n_node[t] = torch.tensor([num_nodes[t]])
+            n_node[t] = torch.tensor([num_nodes[t]], device=device)
     edges, senders, receivers, n_edge = {}, {}, {}, {}
     for key, et in edge_types.items():
         store = data[key]
         _check_extra(f"data[{key!r}]", store.keys(), _PYG_EDGE_KEYS, drop_extra)
         if "edge_index" not in store:
             raise GraphValidationError(f"edge type {key!r}: expected an edge_index, got none")
-        s, r = _edge_index(f"data[{key!r}].edge_index", store.edge_index)
+        s, r = _edge_index(f"data[{key!r}].edge_index", store.edge_index, device)
         _check_index_range(f"data[{key!r}].edge_index[0]", s, num_nodes[et.src])
         _check_index_range(f"data[{key!r}].edge_index[1]", r, num_nodes[et.dst])
         senders[et], receivers[et] = s, r
@@ -336,7 +343,7 @@ def _from_pyg_hetero(data: Any, batched: bool, globals_attr: str, drop_extra: bo
         if batched:
             n_edge[et] = _edge_counts(f"data[{key!r}].edge_index", s, node_graph[et.src], G)
         else:
-            n_edge[et] = torch.tensor([s.shape[0]])
+            n_edge[et] = torch.tensor([s.shape[0]], device=device)
     graph = HeteroGraphsTuple(nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers,
                               n_edge=n_edge, globals=_globals(globals_attr, data.get(globals_attr), G))
     return graph.validate()

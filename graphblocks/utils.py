@@ -327,26 +327,30 @@ _NO_EDGES = torch.zeros(0, dtype=torch.int64)  # senders/receivers of a dict wit
 # tensor; anything else goes through ``torch.as_tensor``), checks the shapes of each graph on
 # their own, then joins each field with one concatenation. Numpy arrays of one dtype are joined
 # by numpy and converted once: a per-array ``torch.from_numpy`` costs more than the join.
-# graphblocks does not depend on numpy: its array type is looked up where numpy is loaded (no
-# numpy array can exist before), and is ``()``, which nothing is an instance of, where it is not.
+# graphblocks does not depend on numpy: numpy's array type joins ``_ARRAY_TYPES`` once numpy is
+# loaded (no numpy array can exist before); ``from_data_dicts`` refreshes it on every call.
+_ARRAY_TYPES: tuple = (Tensor,)
 
 
-def _ndarray() -> Any:
-    np = sys.modules.get("numpy")
-    return np.ndarray if np is not None else ()
+def _refresh_array_types() -> None:
+    global _ARRAY_TYPES
+    if len(_ARRAY_TYPES) == 1 and "numpy" in sys.modules:
+        _ARRAY_TYPES = (Tensor, sys.modules["numpy"].ndarray)
+
+
+def _is_ndarray(value: Any) -> bool:
+    return len(_ARRAY_TYPES) > 1 and isinstance(value, _ARRAY_TYPES[1])
 
 
 def _is_mapping(value: Any) -> bool:
     # Arrays first: an isinstance check against the abstract Mapping is several times slower.
-    if isinstance(value, (Tensor, list)) or isinstance(value, _ndarray()):
-        return False
-    return isinstance(value, abc.Mapping)
+    return not isinstance(value, _ARRAY_TYPES) and not isinstance(value, list) and isinstance(value, abc.Mapping)
 
 
 def _as_tensor(field: str, value: Any) -> Tensor:
     if isinstance(value, Tensor):
         return value
-    if isinstance(value, _ndarray()):
+    if _is_ndarray(value):
         try:
             return torch.from_numpy(value)
         except (TypeError, ValueError):
@@ -359,7 +363,7 @@ def _as_tensor(field: str, value: Any) -> Tensor:
 
 def _array(field: str, value: Any) -> Any:
     """One graph's value as a numpy array or a tensor (``None`` stays ``None``)."""
-    if value is None or isinstance(value, Tensor) or isinstance(value, _ndarray()):
+    if value is None or isinstance(value, _ARRAY_TYPES):
         return value
     return _as_tensor(field, value)
 
@@ -374,13 +378,17 @@ def _index_array(field: str, value: Any) -> Any:
 
 def _join(field: str, arrays: Sequence[Any]) -> Tensor:
     """``torch.cat`` of the arrays of all graphs, with one conversion where they are numpy arrays of one dtype."""
-    ndarray = _ndarray()
-    if ndarray and all(isinstance(a, ndarray) for a in arrays) and len({a.dtype for a in arrays}) == 1:
+    ndarray = _ARRAY_TYPES[1] if len(_ARRAY_TYPES) > 1 else None
+    if ndarray is not None and all(isinstance(a, ndarray) for a in arrays) and len({a.dtype for a in arrays}) == 1:
         try:
             return torch.from_numpy(sys.modules["numpy"].concatenate(arrays))
         except (TypeError, ValueError):
             pass  # dtypes torch has not: the per-array path raises the error
     return torch.cat([_as_tensor(field, a) for a in arrays])
+
+
+def _first_device(values: Sequence[Optional[Tensor]]) -> torch.device:
+    return next((v.device for v in values if v is not None), torch.device("cpu"))
 
 
 def _float_features(t: Tensor) -> Tensor:
@@ -442,6 +450,21 @@ def _check_rows(field: str, features: Any, rows: int, i: int) -> None:
         )
 
 
+def _rows(field: str, count_field: str, features: Any, explicit: Any, i: int, index: Any = None) -> int:
+    """The rows of one graph: ``explicit``, else the rows of ``features``, else the length of ``index``.
+
+    Checks that ``features`` (``None`` or ``[rows, F]``) has that many rows.
+    """
+    if explicit is None:  # the common case first: the count is the rows of what was given
+        if features is not None and features.ndim == 2:
+            return features.shape[0]
+        if features is None and index is not None:
+            return index.shape[0]
+    rows = _count(count_field, explicit, features if features is not None else index, i)
+    _check_rows(field, features, rows, i)
+    return rows
+
+
 def _check_lengths(suffix: str, senders: Any, receivers: Any, rows: int, i: int) -> None:
     for name, idx in (("senders", senders), ("receivers", receivers)):
         if idx.shape[0] != rows:
@@ -465,6 +488,7 @@ def from_data_dicts(dicts: Sequence[Mapping[str, Any]]) -> AnyGraph:
     dicts = list(dicts)
     if not dicts:
         raise GraphValidationError("dicts: expected at least one graph dict")
+    _refresh_array_types()
     hetero = []
     for i, d in enumerate(dicts):
         if not _DICT_KEYS.issuperset(d):
@@ -485,10 +509,8 @@ def _homogeneous_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> GraphsTuple:
     for i, d in enumerate(dicts):
         x, e = _array("nodes", d.get("nodes")), _array("edges", d.get("edges"))
         s, r = _index_array("senders", d.get("senders")), _index_array("receivers", d.get("receivers"))
-        n = _count("n_node", d.get("n_node"), x, i)
-        m = _count("n_edge", d.get("n_edge"), s if e is None else e, i)
-        _check_rows("nodes", x, n, i)
-        _check_rows("edges", e, m, i)
+        n = _rows("nodes", "n_node", x, d.get("n_node"), i)
+        m = _rows("edges", "n_edge", e, d.get("n_edge"), i, index=s)
         _check_lengths("", s, r, m, i)
         nodes.append(x)
         edges.append(e)
@@ -497,20 +519,22 @@ def _homogeneous_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> GraphsTuple:
         globals_.append(_array("globals", d.get("globals")))
         n_node.append(n)
         n_edge.append(m)
+    fields = {"nodes": _join_features("nodes", nodes), "edges": _join_features("edges", edges),
+              "globals": _join_globals(globals_)}
+    senders_ = _offset_cat(_join_index("senders", senders), n_node, n_edge)
+    device = _first_device([*fields.values(), senders_])  # counts go where the data is
     return GraphsTuple(
-        nodes=_join_features("nodes", nodes),
-        edges=_join_features("edges", edges),
-        globals=_join_globals(globals_),
-        senders=_offset_cat(_join_index("senders", senders), n_node, n_edge),
-        receivers=_offset_cat(_join_index("receivers", receivers), n_node, n_edge),
-        n_node=torch.tensor(n_node, dtype=torch.int64),
-        n_edge=torch.tensor(n_edge, dtype=torch.int64),
+        **fields,
+        senders=senders_.to(device),
+        receivers=_offset_cat(_join_index("receivers", receivers), n_node, n_edge).to(device),
+        n_node=torch.tensor(n_node, dtype=torch.int64, device=device),
+        n_edge=torch.tensor(n_edge, dtype=torch.int64, device=device),
     )
 
 
 def _hetero_keys(d: Mapping[str, Any], i: int, edge_type: Callable[[Any], EdgeType]) -> dict[str, Any]:
     """One hetero graph dict with its edge type keys normalized; values stay as given."""
-    parts = {name: dict(d.get(name) or {}) for name in ("nodes", "n_node")}
+    parts = {name: d.get(name) or {} for name in ("nodes", "n_node")}
     for name in ("edges", "senders", "receivers", "n_edge"):
         parts[name] = {edge_type(k): v for k, v in (d.get(name) or {}).items()}
     parts["node_types"] = list(dict.fromkeys([*parts["nodes"], *parts["n_node"]]))
@@ -556,8 +580,7 @@ def _hetero_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> HeteroGraphsTuple:
         xs, counts = [], []
         for i, g in enumerate(graphs):
             x = _array(field, g["nodes"].get(t))
-            n = _count(count_field, g["n_node"].get(t), x, i)
-            _check_rows(field, x, n, i)
+            n = _rows(field, count_field, x, g["n_node"].get(t), i)
             xs.append(x)
             counts.append(n)
         nodes[t], n_node[t] = _join_features(field, xs), counts
@@ -569,8 +592,7 @@ def _hetero_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> HeteroGraphsTuple:
             e = _array(field, g["edges"].get(et))
             s = _index_array(f"senders{suffix}", g["senders"].get(et))
             r = _index_array(f"receivers{suffix}", g["receivers"].get(et))
-            m = _count(count_field, g["n_edge"].get(et), s if e is None and et in g["senders"] else e, i)
-            _check_rows(field, e, m, i)
+            m = _rows(field, count_field, e, g["n_edge"].get(et), i, index=s if et in g["senders"] else None)
             _check_lengths(suffix, s, r, m, i)
             es.append(e)
             ss.append(s)
@@ -579,11 +601,14 @@ def _hetero_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> HeteroGraphsTuple:
         edges[et], n_edge[et] = _join_features(field, es), counts
         senders[et] = _offset_cat(_join_index(f"senders{suffix}", ss), n_node[et.src], counts)
         receivers[et] = _offset_cat(_join_index(f"receivers{suffix}", rs), n_node[et.dst], counts)
+    globals_ = _join_globals([_array("globals", d.get("globals")) for d in dicts])
+    device = _first_device([*nodes.values(), *edges.values(), globals_, *senders.values()])  # counts go there
     return HeteroGraphsTuple(
-        nodes=nodes, n_node={t: torch.tensor(c, dtype=torch.int64) for t, c in n_node.items()},
-        edges=edges, senders=senders, receivers=receivers,
-        n_edge={et: torch.tensor(c, dtype=torch.int64) for et, c in n_edge.items()},
-        globals=_join_globals([_array("globals", d.get("globals")) for d in dicts]),
+        nodes=nodes, n_node={t: torch.tensor(c, dtype=torch.int64, device=device) for t, c in n_node.items()},
+        edges=edges, senders={et: s.to(device) for et, s in senders.items()},
+        receivers={et: r.to(device) for et, r in receivers.items()},
+        n_edge={et: torch.tensor(c, dtype=torch.int64, device=device) for et, c in n_edge.items()},
+        globals=globals_,
     )
 
 

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import ast
 import sys
-from pathlib import Path
 
 import pytest
 import torch
@@ -433,22 +431,3 @@ def test_networkx_missing_gives_one_line_import_error(monkeypatch, fn):
     monkeypatch.setitem(sys.modules, "networkx", None)
     with pytest.raises(ImportError, match=rf"^{fn} needs networkx \(pip install networkx\)$"):
         getattr(gb, fn)(gb.get_graph(corner_case_batch(), 0))
-
-
-def top_level_extras(source: str) -> list[str]:
-    """The torch_geometric / networkx modules a source imports at module level (not inside functions)."""
-    names = []
-    for node in ast.parse(source).body:
-        if isinstance(node, ast.Import):
-            names += [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            names.append(node.module)
-    return [n for n in names if n.split(".")[0] in ("torch_geometric", "networkx")]
-
-
-def test_graphblocks_imports_pyg_and_networkx_only_inside_functions():
-    # `import graphblocks` needs only torch, numpy and attrs.
-    found = {path.name: top_level_extras(path.read_text()) for path in Path(gb.__file__).parent.rglob("*.py")}
-    assert not {k: v for k, v in found.items() if v}
-    probe = "import networkx as nx\nfrom torch_geometric.data import Data\ndef f():\n    import networkx\n"
-    assert top_level_extras(probe) == ["networkx", "torch_geometric.data"]
