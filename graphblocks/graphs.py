@@ -183,13 +183,19 @@ def is_tracing(t: Tensor) -> bool:
 
 
 def _counts_summary(field_counts: Mapping[str, Tensor]) -> dict[str, int]:
-    """``{field: counts.sum()}`` for several count tensors with ONE host sync, rejecting negative counts."""
+    """``{field: counts.sum()}`` for several count tensors, rejecting negative counts.
+
+    On the CPU the counts are read as Python lists (fastest for the small ``[G]`` tensors of single
+    graphs); elsewhere the sums and minima travel to the host in ONE transfer.
+    """
     fields = list(field_counts)
-    stats = []
-    for name in fields:
-        c = field_counts[name]
-        stats.append(torch.stack([c.sum(), c.min()]) if c.numel() else c.new_zeros(2))
-    values = torch.stack(stats).tolist() if stats else []
+    if all(field_counts[name].device.type == "cpu" for name in fields):
+        lists = [field_counts[name].tolist() for name in fields]
+        values = [(sum(c), min(c, default=0)) for c in lists]
+    else:
+        stats = [torch.stack([c.sum(), c.min()]) if c.numel() else c.new_zeros(2)
+                 for c in (field_counts[name] for name in fields)]
+        values = [tuple(v) for v in torch.stack(stats).tolist()] if stats else []
     out = {}
     for name, (total, low) in zip(fields, values):
         if low < 0:
@@ -291,11 +297,10 @@ class GraphsTuple(_Frozen):
         num_graphs = self.n_node.shape[0]
         if self.n_edge.shape[0] != num_graphs:
             raise _fail("n_edge", f"length {num_graphs} (the length of n_node)", self.n_edge.shape[0])
-        for name in ("nodes", "edges", "globals"):
-            _check_features(name, getattr(self, name), None)
         cache = self._cache
         if "num_nodes" not in cache:
             if is_tracing(self.n_node):
+                _check_features("nodes", self.nodes, None)
                 # No host syncs while tracing: the sizes are the shapes (checked eagerly elsewhere).
                 cache["num_edges"] = self.senders.shape[0]
                 if self.nodes is not None:
