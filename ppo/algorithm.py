@@ -36,8 +36,9 @@ def segment_rows(starts: Tensor, counts: Tensor) -> tuple[Tensor, Tensor, Tensor
     """
     new_offsets = torch.cumsum(counts, 0) - counts
     total = int(counts.sum())
-    segment = torch.repeat_interleave(torch.arange(counts.shape[0]), counts, output_size=total)
-    rows = starts.index_select(0, segment) + torch.arange(total) - new_offsets.index_select(0, segment)
+    device = counts.device
+    segment = torch.repeat_interleave(torch.arange(counts.shape[0], device=device), counts, output_size=total)
+    rows = starts.index_select(0, segment) + torch.arange(total, device=device) - new_offsets.index_select(0, segment)
     return rows, segment, new_offsets
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import io
 import json
 import os
-from typing import Any
+from typing import Any, Union
 
 import torch
 
@@ -41,7 +41,12 @@ def save_checkpoint(path: str, state: dict) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def load_checkpoint(path: str) -> dict:
-    """Load a checkpoint written by :func:`save_checkpoint` (on the CPU)."""
+def load_checkpoint(path: str, map_location: Union[str, torch.device] = "cpu") -> dict:
+    """Load a checkpoint written by :func:`save_checkpoint`, every tensor onto ``map_location``.
+
+    A checkpoint written on one device loads on any other (``"cpu"`` on a machine without CUDA).
+    RNG states are tensors too and land on ``map_location``; ``Generator.set_state`` and
+    ``torch.set_rng_state`` want them on the CPU (``.cpu()`` them, as :meth:`ppo.Trainer.load_state_dict` does).
+    """
     # weights_only=False: the checkpoint holds RNG states and plain Python containers we wrote.
-    return torch.load(path, map_location="cpu", weights_only=False)
+    return torch.load(path, map_location=map_location, weights_only=False)

@@ -3,7 +3,7 @@
 ::
 
     python -m ppo train TASK [--config F.toml] [--set key=value ...] [--out DIR]
-    python -m ppo evaluate RUN [--agents M] [--episodes K] [--start circle|random] [--sample]
+    python -m ppo evaluate RUN [--agents M] [--episodes K] [--start circle|random] [--sample] [--device D]
     python -m ppo defaults [TASK]          # every option with its default, as commented TOML
     python -m ppo sweep SPEC.toml [--workers W] [--backend local|slurm]    # see ppo.sweep
     python -m ppo summarize SWEEP | evaluate-sweep SWEEP --agents 5,10,20 | plot SWEEP --y METRIC --group-by KEY
@@ -45,6 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, help="number of episodes (default: eval.episodes)")
     e.add_argument("--start", choices=("circle", "random"), help="start formation (default: eval.start)")
     e.add_argument("--sample", action="store_true", help="sample actions instead of the Gaussian mean")
+    e.add_argument("--device", choices=("cpu", "cuda", "auto"),
+                   help="evaluate on this device instead of the run's train.device (e.g. a CUDA run on a CPU machine)")
     e.add_argument("--output", help="metrics JSON path (default: RUN/eval-<start>-<M>agents.json)")
 
     d = sub.add_parser("defaults", help="print every option with its default and documentation")
@@ -78,7 +80,7 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from .train import load_run
 
-    trainer = load_run(args.run)
+    trainer = load_run(args.run, device=args.device)
     if args.sample:
         trainer.config.eval.deterministic = False
     result = trainer.evaluate(num_agents=args.agents, episodes=args.episodes, start=args.start)

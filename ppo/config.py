@@ -151,6 +151,8 @@ class PolicyConfig:
     value_mode: str = opt("mean", "'node': one value per agent; mean|min|max: one value per world "
                           "aggregated over agent nodes", choices=("node", "mean", "min", "max"))
     log_std_init: float = opt(0.0, "initial log std of the state-independent Gaussian", ge=-10.0, le=5.0)
+    compile: bool = opt(False, "torch.compile the GNN trunks (encoder + hops) of actor and critic; off by default: "
+                        "on this project's CPU it measured slower (docs/ppo.md, Devices)")
 
 
 @attrs.define
@@ -190,6 +192,9 @@ class TrainConfig:
     checkpoint_every: int = opt(10, "write a checkpoint every K iterations (and at the end)", ge=1)
     eval_every: int = opt(10, "evaluate (deterministic, eval.start) every K iterations; 0 = only at the end", ge=0)
     num_threads: int = opt(0, "torch.set_num_threads (0: leave torch's default)", ge=0)
+    device: str = opt("cpu", "device of the env, rollout buffers, normalizers, policy, updates and evaluations: "
+                      "cpu | cuda | auto (cuda if available, else cpu); the env's device is derived from it "
+                      "(env.options.device may only repeat it)", choices=("cpu", "cuda", "auto"))
     reset_each_iteration: bool = opt(True, "reset all worlds (seeded by seed and iteration) at the start of "
                                      "each rollout; needs num_steps to be a multiple of the episode length. "
                                      "False: episodes run across iterations and the env state is checkpointed")

@@ -61,14 +61,17 @@ def policy_action_fn(policy: GNNActorCritic, normalizer: GraphNormalizer, determ
     """``act(obs, env) -> actions [B, N, 2]`` of a trained policy: the Gaussian mean (or a sample with a
     generator seeded by ``seed`` when ``deterministic=False``) of the observations normalized with the
     saved statistics (never updated). The shape of a ``swarm.render.Policy``, so it also drives
-    ``swarm.rollout`` / ``swarm.render_episode``."""
-    generator = torch.Generator().manual_seed(seed)
+    ``swarm.rollout`` / ``swarm.render_episode``. The generator lives on the policy's device (so sampled
+    evaluations on CUDA differ from those on the CPU; deterministic ones agree up to float rounding)."""
+    device = policy.log_std.device
+    generator = torch.Generator(device=device).manual_seed(seed)
 
     @torch.no_grad()
     def act(obs: Any, env: Any) -> Tensor:
         mean = policy.action_mean(normalizer.normalize(obs, update=False))
         if not deterministic:
-            mean = mean + torch.exp(policy.log_std) * torch.randn(mean.shape, generator=generator)
+            noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=device)
+            mean = mean + torch.exp(policy.log_std) * noise
         return mean.reshape(env.num_envs, env.num_agents, env.action_size)
 
     return act
@@ -100,12 +103,13 @@ def evaluate_actions(
     of :func:`evaluate_policy` (see the module docstring), without ``deterministic``."""
     B, N = env.num_envs, env.num_agents
     obs = env.reset(seed=seed, start=start)
-    returns = torch.zeros(B, dtype=torch.float64)
-    finished = torch.zeros(B, dtype=torch.bool)
-    final_reward = torch.zeros(B, dtype=torch.float64)
-    lengths = torch.zeros(B, dtype=torch.float64)
-    ended_by_termination = torch.zeros(B, dtype=torch.bool)
-    first_catch = torch.full((B,), float("nan"), dtype=torch.float64)
+    device = obs.device  # the env's device: every accumulator lives next to its rewards and flags
+    returns = torch.zeros(B, dtype=torch.float64, device=device)
+    finished = torch.zeros(B, dtype=torch.bool, device=device)
+    final_reward = torch.zeros(B, dtype=torch.float64, device=device)
+    lengths = torch.zeros(B, dtype=torch.float64, device=device)
+    ended_by_termination = torch.zeros(B, dtype=torch.bool, device=device)
+    first_catch = torch.full((B,), float("nan"), dtype=torch.float64, device=device)
     has_catches = False
     final_metrics: dict[str, Tensor] = {}
     steps = 0
@@ -123,10 +127,10 @@ def evaluate_actions(
         catches = info.get("episode_catches")
         if isinstance(catches, Tensor):
             has_catches = True
-            new_catch = active & (catches.detach().cpu() > 0) & torch.isnan(first_catch)
+            new_catch = active & (catches.detach() > 0) & torch.isnan(first_catch)
             first_catch = torch.where(new_catch, torch.full_like(first_catch, float(steps)), first_catch)
         for key, value in info_metrics(info, B).items():
-            previous = final_metrics.get(key, torch.zeros(B, dtype=torch.float64))
+            previous = final_metrics.get(key, torch.zeros(B, dtype=torch.float64, device=device))
             final_metrics[key] = torch.where(done, value, previous)
         finished |= done
         if steps > 100_000:

@@ -11,7 +11,9 @@
   an episode ended.
 
 All state is plain tensors, saved with ``state_dict()`` and restored with ``load_state_dict()``
-so that evaluation and resumed training use the statistics the model was trained with.
+so that evaluation and resumed training use the statistics the model was trained with. The
+statistics live on the device of the observations (``device=``, or the example graph's for
+:class:`GraphNormalizer`) and are restored onto it, whichever device wrote them.
 """
 
 from __future__ import annotations
@@ -31,9 +33,10 @@ AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 class RunningMeanStd:
     """Running mean and variance of ``[..., F]`` samples (float64 statistics of shape ``[F]``)."""
 
-    def __init__(self, shape: tuple[int, ...] = (), epsilon: float = 1e-4) -> None:
-        self.mean = torch.zeros(shape, dtype=torch.float64)
-        self.var = torch.ones(shape, dtype=torch.float64)
+    def __init__(self, shape: tuple[int, ...] = (), epsilon: float = 1e-4,
+                 device: Union[str, torch.device] = "cpu") -> None:
+        self.mean = torch.zeros(shape, dtype=torch.float64, device=device)
+        self.var = torch.ones(shape, dtype=torch.float64, device=device)
         self.count = float(epsilon)
 
     def update(self, x: Tensor) -> None:
@@ -61,8 +64,10 @@ class RunningMeanStd:
         return {"mean": self.mean.clone(), "var": self.var.clone(), "count": self.count}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.mean = state["mean"].clone().to(torch.float64)
-        self.var = state["var"].clone().to(torch.float64)
+        """Restore on this instance's device (a checkpoint written on another device loads too)."""
+        device = self.mean.device
+        self.mean = state["mean"].to(device=device, dtype=torch.float64).clone()
+        self.var = state["var"].to(device=device, dtype=torch.float64).clone()
         self.count = float(state["count"])
 
 
@@ -96,8 +101,10 @@ class GraphNormalizer:
         self.clip = float(clip)
         self.epsilon = float(epsilon)
         self.enabled = enabled
+        # The statistics live where the observations do (the example's device).
         self.stats: dict[str, RunningMeanStd] = {
-            name: RunningMeanStd((x.shape[-1],)) for name, x in _graph_fields(example).items() if x is not None
+            name: RunningMeanStd((x.shape[-1],), device=x.device)
+            for name, x in _graph_fields(example).items() if x is not None
         }
 
     def normalize(self, graph: AnyGraph, update: bool = True) -> AnyGraph:
@@ -132,13 +139,13 @@ class RewardScaler:
     """Scale rewards by the running std of the discounted return, one accumulator per world."""
 
     def __init__(self, num_envs: int, gamma: float, clip: float = 10.0, epsilon: float = 1e-8,
-                 enabled: bool = True) -> None:
+                 enabled: bool = True, device: Union[str, torch.device] = "cpu") -> None:
         self.gamma = float(gamma)
         self.clip = float(clip)
         self.epsilon = float(epsilon)
         self.enabled = enabled
-        self.returns = torch.zeros(num_envs, dtype=torch.float64)
-        self.rms = RunningMeanStd(())
+        self.returns = torch.zeros(num_envs, dtype=torch.float64, device=device)
+        self.rms = RunningMeanStd((), device=device)
 
     def __call__(self, reward: Tensor, done: Tensor) -> Tensor:
         """``reward [B]`` of this step and ``done [B]`` (episode ended at this step) -> scaled ``[B]``."""
@@ -158,5 +165,5 @@ class RewardScaler:
         return {"returns": self.returns.clone(), "rms": self.rms.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.returns = state["returns"].clone().to(torch.float64)
+        self.returns = state["returns"].to(device=self.returns.device, dtype=torch.float64).clone()
         self.rms.load_state_dict(state["rms"])

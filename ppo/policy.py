@@ -19,9 +19,10 @@ Heads, on the latent of each agent node (node type ``agent_type`` in heterogeneo
   (``graphblocks.aggregate``) to one value per world ``[G]``.
 
 Everything is built with explicit input sizes read from an example observation (no lazy
-modules), and initialized orthogonally: hidden layers gain sqrt(2), policy output 0.01,
-value output 1.0, biases 0. The weights do not depend on the number of agents, so a policy
-trained on N agents runs on M.
+modules), on the CPU (move the policy with ``.to(device)``), and initialized orthogonally: hidden
+layers gain sqrt(2), policy output 0.01, value output 1.0, biases 0. The weights do not depend on
+the number of agents, so a policy trained on N agents runs on M. ``compile = true`` wraps both
+trunks in ``torch.compile`` (``nn.Module.compile``: parameter names and checkpoints unchanged).
 """
 
 from __future__ import annotations
@@ -167,12 +168,21 @@ class GNNActorCritic(nn.Module):
         self.agent_type = agent_type if hetero else None
         self.value_mode = config.value_mode
         L = config.latent_size
-        self.actor_trunk = GraphTrunk(example, config, self.agent_type)
-        self.critic_trunk = None if config.share_gnn else GraphTrunk(example, config, self.agent_type)
-        self.actor_head = MLP(list(config.actor_hidden_sizes), action_size, in_size=L, activation="tanh")
-        self.critic_head = MLP(list(config.critic_hidden_sizes), 1, in_size=L, activation="tanh")
-        self.log_std = nn.Parameter(torch.full((action_size,), float(config.log_std_init)))
-        self._orthogonal_init()
+        # Built and initialized on the CPU whatever the default device (move it with .to(device)):
+        # the initial weights come from torch's seeded CPU generator, the same numbers on every device.
+        with torch.device("cpu"):
+            self.actor_trunk = GraphTrunk(example, config, self.agent_type)
+            self.critic_trunk = None if config.share_gnn else GraphTrunk(example, config, self.agent_type)
+            self.actor_head = MLP(list(config.actor_hidden_sizes), action_size, in_size=L, activation="tanh")
+            self.critic_head = MLP(list(config.critic_hidden_sizes), 1, in_size=L, activation="tanh")
+            self.log_std = nn.Parameter(torch.full((action_size,), float(config.log_std_init), device="cpu"))
+            self._orthogonal_init()
+        if config.compile:
+            # The trunks are the cost (graphblocks containers are pytrees, so they compile); the heads are
+            # two small MLPs. Module.compile keeps the parameter names, so checkpoints do not depend on it.
+            for trunk in (self.actor_trunk, self.critic_trunk):
+                if trunk is not None:
+                    trunk.compile()
 
     # ---- initialization
     def _orthogonal_init(self) -> None:

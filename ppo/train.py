@@ -21,6 +21,13 @@ states, the env state when episodes run across iterations, the config). Rerunnin
 run directory resumes; a resumed run ends bit-identical to an uninterrupted one on the CPU.
 A non-finite observation, action, loss or gradient raises :class:`NonFiniteError`; nothing is saved
 after it, so the last good checkpoint stays.
+
+Devices: ``train.device`` (cpu | cuda | auto) is the one source of the run's device. The env is made
+on it (``swarm.make(..., device=...)``; an ``env.options.device`` naming another device is a
+:class:`ConfigError`), and the rollout buffers, normalizers, policy, minibatches, evaluations and the
+training generator live there. Checkpoints load onto the configured device (``map_location``), so a
+run resumes or evaluates on another device than it was written on; a CUDA run is not bit-identical
+to a CPU run (other kernels, another generator).
 """
 
 from __future__ import annotations
@@ -47,7 +54,7 @@ from .evaluate import evaluate_policy, info_metrics, policy_action_fn
 from .normalization import GraphNormalizer, RewardScaler
 from .policy import GNNActorCritic
 
-__all__ = ["NonFiniteError", "Trainer", "make_env", "reset_seed", "train"]
+__all__ = ["NonFiniteError", "Trainer", "make_env", "reset_seed", "resolve_device", "train"]
 
 AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 EnvFactory = Callable[..., Any]
@@ -56,10 +63,12 @@ CHECKPOINT = "checkpoint.pt"
 CONFIG = "config.toml"
 METRICS = "metrics.csv"
 
-#: Config keys that may change when a run is resumed (they do not affect the learning state).
+#: Config keys that may change when a run is resumed (they do not affect the learning state; a new
+#: train.device or policy.compile changes the float rounding from there on, not what is learned).
 RESUMABLE_CHANGES = {"train.num_iterations", "train.progress", "train.tensorboard", "train.plots",
                      "train.eval_every", "train.checkpoint_every", "train.stop_metric",
-                     "train.stop_threshold", "train.stop_below", "eval.episodes", "eval.agent_counts"}
+                     "train.stop_threshold", "train.stop_below", "eval.episodes", "eval.agent_counts",
+                     "train.device", "policy.compile"}
 
 
 class NonFiniteError(RuntimeError):
@@ -72,12 +81,44 @@ def _swarm_make(*args: Any, **kwargs: Any) -> Any:
     return swarm.make(*args, **kwargs)
 
 
+def resolve_device(config: Config) -> torch.device:
+    """The run's device: ``train.device`` with ``auto`` resolved (cuda if available, else cpu).
+
+    Raises :class:`ConfigError` for ``cuda`` on a machine without CUDA, and for an ``env.options.device``
+    that contradicts it (the env's device is derived from ``train.device``; the option may only repeat it).
+    """
+    name = config.train.device
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("train.device: 'cuda' was asked for, but torch.cuda.is_available() is False "
+                          "(use 'cpu', or 'auto' for cuda where there is one)")
+    device = torch.device(name)
+    env_device = config.env.options.get("device")
+    if env_device is not None:
+        try:
+            asked = torch.device(env_device)
+        except (RuntimeError, TypeError):
+            raise ConfigError(f"env.options.device: expected a device name, got {env_device!r}") from None
+        # "cuda" means the current CUDA device; an explicit index other than 0 is another device.
+        if asked.type != device.type or (asked.index is not None and asked.index != (device.index or 0)):
+            raise ConfigError(f"env.options.device: {env_device!r} contradicts train.device = "
+                              f"{config.train.device!r} (here {device}); the env runs on train.device, "
+                              "so drop env.options.device or set train.device")
+    return device
+
+
 def make_env(config: Config, num_envs: Optional[int] = None, num_agents: Optional[int] = None,
-             factory: Optional[EnvFactory] = None) -> Any:
-    """``swarm.make(task, num_envs=..., num_agents=..., **env.options)`` (or ``factory``)."""
+             factory: Optional[EnvFactory] = None, device: Optional[torch.device] = None) -> Any:
+    """``swarm.make(task, num_envs=..., num_agents=..., **env.options, device=...)`` (or ``factory``).
+
+    ``device``: the env's device (default: :func:`resolve_device` of the config).
+    """
     factory = factory or _swarm_make
+    options = dict(config.env.options)
+    options["device"] = str(device if device is not None else resolve_device(config))
     return factory(config.env.task, num_envs=num_envs or config.env.num_envs,
-                   num_agents=num_agents or config.env.num_agents, **config.env.options)
+                   num_agents=num_agents or config.env.num_agents, **options)
 
 
 def reset_seed(seed: int, iteration: int) -> int:
@@ -136,7 +177,16 @@ def restore_env_state(env: Any, state: dict[str, Any]) -> None:
         return
     env.set_state(**state["fields"])
     if "generator" in state:
-        env.generator.set_state(state["generator"])
+        env.generator.set_state(state["generator"].cpu())  # generator states are CPU byte tensors
+
+
+def _with_generator_of(env_state: dict[str, Any], env: Any, seed: int) -> dict[str, Any]:
+    """``env_state`` with the generator state replaced by that of ``env``'s own generator reseeded with
+    ``seed`` (a generator state saved on another kind of device does not fit this env's generator)."""
+    env.generator.manual_seed(seed)
+    if env_state["kind"] == "get_state":
+        return {**env_state, "state": {**env_state["state"], "generator": env.generator.get_state()}}
+    return {k: v for k, v in env_state.items() if k != "generator"}
 
 
 class Trainer:
@@ -151,19 +201,21 @@ class Trainer:
         self.run_dir = run_dir
         self.env_factory = env_factory
         self.log = log
+        self.device = resolve_device(config)  # first: a bad device must not leave a run directory behind
         os.makedirs(run_dir, exist_ok=True)
         c = config
         if c.train.num_threads:
             torch.set_num_threads(c.train.num_threads)
 
-        # ---- seeding: torch for the initialization, a dedicated generator for actions/minibatches
+        # ---- seeding: torch (CPU) for the initialization, a dedicated generator on the run's device
+        # for actions and minibatches (on the CPU the same stream as ever; on CUDA another one)
         random.seed(c.train.seed)
         np.random.seed(c.train.seed)
         torch.manual_seed(c.train.seed)
-        self.generator = torch.Generator().manual_seed(c.train.seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(c.train.seed)
 
         # ---- env
-        self.env = make_env(c, factory=env_factory)
+        self.env = make_env(c, factory=env_factory, device=self.device)
         self.num_envs, self.num_agents, self.action_size = self.env.num_envs, self.env.num_agents, self.env.action_size
         max_steps = int(self.env.max_steps)
         if c.train.reset_each_iteration and c.ppo.num_steps % max_steps != 0:
@@ -173,20 +225,22 @@ class Trainer:
                 "episodes across iterations")
         self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, 0), start=c.train.start)
 
-        # ---- model, optimizer, normalizers
-        self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy, agent_type=self.env.agent_type)
+        # ---- model (initialized on the CPU, then moved), optimizer, normalizers
+        self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy,
+                                     agent_type=self.env.agent_type).to(self.device)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.ppo.learning_rate, eps=c.ppo.adam_eps)
         self.obs_normalizer = GraphNormalizer(self.next_obs, clip=c.ppo.obs_clip, epsilon=c.ppo.norm_epsilon,
                                               enabled=c.ppo.normalize_obs)
         self.reward_scaler = RewardScaler(self.num_envs, c.ppo.gamma, clip=c.ppo.reward_clip,
-                                          epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_reward)
+                                          epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_reward,
+                                          device=self.device)
 
         # ---- counters and logs
         self.iteration = 0  # completed iterations
         self.global_step = 0  # env steps summed over worlds
         self.elapsed = 0.0  # training wall time over all sessions (s)
         self.rows: list[dict[str, Any]] = []
-        self.episode_returns = torch.zeros(self.num_envs, dtype=torch.float64)  # raw, for logging
+        self.episode_returns = torch.zeros(self.num_envs, dtype=torch.float64, device=self.device)  # raw, for logging
         self.resumed = False
 
     # ------------------------------------------------------------------ paths
@@ -197,6 +251,7 @@ class Trainer:
     def state_dict(self) -> dict[str, Any]:
         state = {
             "format": 1,
+            "device": str(self.device),  # where the generator states below come from
             "config": self.config.to_dict(),
             "iteration": self.iteration,
             "global_step": self.global_step,
@@ -221,28 +276,44 @@ class Trainer:
         save_checkpoint(self.path(CHECKPOINT), self.state_dict())
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` onto this trainer's device, whichever device wrote it.
+
+        Written on another kind of device (cpu <-> cuda), the generator states do not fit this
+        device's generators: the training and env generators are then reseeded from
+        ``(seed, iteration)`` with a warning, and the run continues, not bit-identically.
+        """
         self.iteration = int(state["iteration"])
         self.global_step = int(state["global_step"])
         self.elapsed = float(state["elapsed"])
-        self.policy.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.policy.load_state_dict(state["model"])  # copies into the parameters, on their device
+        self.optimizer.load_state_dict(state["optimizer"])  # casts its state to the parameters' device
         self.obs_normalizer.load_state_dict(state["obs_normalizer"])
         self.reward_scaler.load_state_dict(state["reward_scaler"])
-        self.episode_returns = state["episode_returns"].clone()
+        self.episode_returns = state["episode_returns"].to(device=self.device, dtype=torch.float64).clone()
         rng = state["rng"]
-        self.generator.set_state(rng["generator"])
-        torch.set_rng_state(rng["torch"])
+        # RNG states are CPU byte tensors to the setters, wherever map_location put them.
+        torch.set_rng_state(rng["torch"].cpu())
         np.random.set_state(rng["numpy"])
         random.setstate(rng["python"])
+        same_device_type = torch.device(state.get("device", "cpu")).type == self.device.type
+        if same_device_type:
+            self.generator.set_state(rng["generator"].cpu())
+        else:
+            warnings.warn(f"the checkpoint was written on {state.get('device')}, this run is on {self.device}: "
+                          "its generators are reseeded, so it does not continue bit-identically", stacklevel=2)
+            self.generator.manual_seed(reset_seed(self.config.train.seed, self.iteration))
         if not self.config.train.reset_each_iteration:
-            restore_env_state(self.env, state["env_state"])
-            self.next_obs = state["next_obs"]
+            env_state = state["env_state"]
+            if not same_device_type:
+                env_state = _with_generator_of(env_state, self.env, reset_seed(self.config.train.seed, self.iteration))
+            restore_env_state(self.env, env_state)
+            self.next_obs = state["next_obs"].to(self.device)
 
     def try_resume(self) -> bool:
         """Resume from ``run_dir/checkpoint.pt`` if there is one; returns whether it did."""
         if not os.path.exists(self.path(CHECKPOINT)):
             return False
-        state = load_checkpoint(self.path(CHECKPOINT))
+        state = load_checkpoint(self.path(CHECKPOINT), map_location=self.device)
         saved = Config.from_dict(state["config"])
         changed = [k for k in config_diff(saved, self.config) if k not in RESUMABLE_CHANGES]
         if changed:
@@ -274,14 +345,15 @@ class Trainer:
             self.episode_returns.zero_()
 
         graphs: list[AnyGraph] = []
-        actions = torch.zeros(T, B, N, D)
-        log_probs = torch.zeros(T, B, N)
-        values = torch.zeros(value_shape)
-        final_values = torch.zeros(value_shape)  # V(final_obs) where an episode ended at t
-        raw_rewards = torch.zeros(T, B, dtype=torch.float64)
-        rewards = torch.zeros(T, B)
-        terminated = torch.zeros(T, B, dtype=torch.bool)
-        dones = torch.zeros(T, B, dtype=torch.bool)
+        device = self.device
+        actions = torch.zeros(T, B, N, D, device=device)
+        log_probs = torch.zeros(T, B, N, device=device)
+        values = torch.zeros(value_shape, device=device)
+        final_values = torch.zeros(value_shape, device=device)  # V(final_obs) where an episode ended at t
+        raw_rewards = torch.zeros(T, B, dtype=torch.float64, device=device)
+        rewards = torch.zeros(T, B, device=device)
+        terminated = torch.zeros(T, B, dtype=torch.bool, device=device)
+        dones = torch.zeros(T, B, dtype=torch.bool, device=device)
         ep_returns, ep_final_rewards = [], []
         ep_metrics: dict[str, list[Tensor]] = {}
 
@@ -365,7 +437,7 @@ class Trainer:
         count = 0
         grad_norm_sum = 0.0
         for epoch in range(c.update_epochs):
-            order = torch.randperm(G, generator=self.generator)
+            order = torch.randperm(G, generator=self.generator, device=self.device)
             approx_kls = []
             for start in range(0, G, minibatch_size):
                 ids = order[start:start + minibatch_size]
@@ -412,7 +484,7 @@ class Trainer:
         """The metrics of :func:`ppo.evaluate.evaluate_policy` (``eval.*`` settings unless given)."""
         e = self.config.eval
         env = make_env(self.config, num_envs=episodes or e.episodes, num_agents=num_agents,
-                       factory=self.env_factory)
+                       factory=self.env_factory, device=self.device)
         return evaluate_policy(self.policy, self.obs_normalizer, env, start=start or e.start,
                                deterministic=e.deterministic, seed=e.seed)
 
@@ -423,7 +495,7 @@ class Trainer:
         from swarm import render_episode  # imported here so that ppo imports without the swarm package
 
         e = self.config.eval
-        env = make_env(self.config, num_envs=1, num_agents=num_agents, factory=self.env_factory)
+        env = make_env(self.config, num_envs=1, num_agents=num_agents, factory=self.env_factory, device=self.device)
         act = policy_action_fn(self.policy, self.obs_normalizer, deterministic=e.deterministic, seed=e.seed)
         start = start or e.start
         if title is None:
@@ -565,13 +637,20 @@ def train(config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None
     return Trainer(config, run_dir, env_factory=env_factory).run()
 
 
-def load_run(run_dir: str, env_factory: Optional[EnvFactory] = None) -> Trainer:
-    """A :class:`Trainer` with the latest checkpoint of ``run_dir`` loaded (for evaluation)."""
+def load_run(run_dir: str, env_factory: Optional[EnvFactory] = None, device: Optional[str] = None) -> Trainer:
+    """A :class:`Trainer` with the latest checkpoint of ``run_dir`` loaded (for evaluation).
+
+    ``device`` (cpu | cuda | auto) replaces the run's ``train.device``: a run trained on CUDA
+    evaluates on a machine without one with ``device="cpu"``.
+    """
     path = os.path.join(run_dir, CHECKPOINT)
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: no checkpoint (train first: python -m ppo train TASK --out {run_dir})")
-    state = load_checkpoint(path)
+    state = load_checkpoint(path)  # on the CPU: the device to load onto comes from the config inside
     config = Config.from_dict(state["config"])
+    if device is not None:
+        config.train.device = device  # validated like any option
+        config.env.options.pop("device", None)  # derived from train.device (see resolve_device)
     trainer = Trainer(config, run_dir, env_factory=env_factory)
     trainer.load_state_dict(state)
     return trainer

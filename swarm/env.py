@@ -294,7 +294,7 @@ class SwarmEnv:
         B, N = self.num_envs, self.num_agents
         if not isinstance(actions, Tensor):
             try:
-                actions = torch.as_tensor(actions)
+                actions = torch.as_tensor(actions, device=self.device)
             except (TypeError, ValueError, RuntimeError):
                 raise ActionError(f"actions: expected a float tensor of shape [B, N, 2] = {[B, N, 2]}, "
                                   f"got {type(actions).__name__}") from None

@@ -106,7 +106,8 @@ def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.n
     v0, v1 = _segment(obs.n_node["evader"], world)
     na, nv = a1 - a0, v1 - v0
     agent_nodes, evader_nodes = obs.nodes["agent"][a0:a1], obs.nodes["evader"][v0:v1]
-    onehot = lambda n, k: torch.nn.functional.one_hot(torch.full((n,), k), 2).to(agent_nodes.dtype)  # noqa: E731
+    onehot = lambda n, k: torch.nn.functional.one_hot(  # noqa: E731
+        torch.full((n,), k, device=agent_nodes.device), 2).to(agent_nodes.dtype)
     nodes = torch.cat([torch.cat([onehot(na, 0), agent_nodes], 1), torch.cat([onehot(nv, 1), evader_nodes], 1)], 0)
     edges, links = [], []
     for k, (et, src0, src_shift) in enumerate([(AGENT_TO_AGENT, a0, 0), (EVADER_TO_AGENT, v0, na)]):
@@ -162,7 +163,8 @@ class SwarmGymEnv(gymnasium.Env):
     def step(self, action: Any):
         if self._obs is None:
             raise RuntimeError("SwarmGymEnv.step called before reset()")
-        a = torch.as_tensor(np.asarray(action, dtype=np.float32), dtype=self.swarm_env.dtype)
+        a = torch.as_tensor(np.asarray(action, dtype=np.float32), dtype=self.swarm_env.dtype,
+                            device=self.swarm_env.device)
         if tuple(a.shape) != (self.num_agents, 2):
             raise ActionError(f"action: expected shape ({self.num_agents}, 2), got {tuple(a.shape)}")
         a = a.reshape(1, self.num_agents, 2)

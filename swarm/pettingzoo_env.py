@@ -100,7 +100,7 @@ class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  #
         for agent, act in actions.items():
             a[self._index[agent]] = np.asarray(act, dtype=np.float32).reshape(2)
         obs, reward, terminated, truncated, info = self.swarm_env.step(
-            torch.as_tensor(a, dtype=self.swarm_env.dtype).reshape(1, N, 2))
+            torch.as_tensor(a, dtype=self.swarm_env.dtype, device=self.swarm_env.device).reshape(1, N, 2))
         shown = info["final_obs"] if "final_obs" in info else obs
         self._final_state = ({k: info[k] for k in ("final_positions", "final_evader_positions") if k in info}
                              if "final_positions" in info else None)

@@ -83,11 +83,14 @@ class Trajectory:
 
 
 def random_policy(seed: int = 0) -> Policy:
-    """Uniform random actions in ``[-1, 1]^2`` from a private generator seeded with ``seed``."""
-    g = torch.Generator().manual_seed(seed)
+    """Uniform random actions in ``[-1, 1]^2`` from a private generator seeded with ``seed``.
+
+    Drawn on the CPU (the same actions whatever the env's device), then moved to the env's device."""
+    g = torch.Generator(device="cpu").manual_seed(seed)
 
     def policy(obs: Any, env: Any) -> Tensor:
-        return torch.rand(env.num_envs, env.num_agents, 2, generator=g, dtype=env.dtype) * 2 - 1
+        u = torch.rand(env.num_envs, env.num_agents, 2, generator=g, dtype=env.dtype, device="cpu")
+        return (u * 2 - 1).to(env.device)
 
     return policy
 
