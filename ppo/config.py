@@ -151,8 +151,9 @@ class PolicyConfig:
     value_mode: str = opt("mean", "'node': one value per agent; mean|min|max: one value per world "
                           "aggregated over agent nodes", choices=("node", "mean", "min", "max"))
     log_std_init: float = opt(0.0, "initial log std of the state-independent Gaussian", ge=-10.0, le=5.0)
-    compile: bool = opt(False, "torch.compile the GNN trunks (encoder + hops) of actor and critic; off by default: "
-                        "on this project's CPU it measured slower (docs/ppo.md, Devices)")
+    compile: bool = opt(False, "torch.compile the GNN trunks (encoder + hops) of actor and critic: about 1.3x "
+                        "faster iterations on this project's CPU after a compile of 5-12 s (3 min on a cold cache); "
+                        "deterministic, but rounds differently from eager (docs/ppo.md, Devices)")
 
 
 @attrs.define

@@ -54,7 +54,7 @@ from .evaluate import evaluate_policy, info_metrics, policy_action_fn
 from .normalization import GraphNormalizer, RewardScaler
 from .policy import GNNActorCritic
 
-__all__ = ["NonFiniteError", "Trainer", "make_env", "reset_seed", "resolve_device", "train"]
+__all__ = ["NonFiniteError", "Trainer", "generator_seed", "make_env", "reset_seed", "resolve_device", "train"]
 
 AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 EnvFactory = Callable[..., Any]
@@ -124,6 +124,12 @@ def make_env(config: Config, num_envs: Optional[int] = None, num_agents: Optiona
 def reset_seed(seed: int, iteration: int) -> int:
     """The env reset seed of an iteration: independent streams per (seed, iteration)."""
     return int(np.random.SeedSequence([seed, iteration]).generate_state(1)[0])
+
+
+def generator_seed(seed: int, iteration: int) -> int:
+    """The training generator's seed after ``iteration`` when its saved state cannot be restored (a
+    checkpoint from another kind of device); a stream apart from the env's :func:`reset_seed`."""
+    return int(np.random.SeedSequence([seed, iteration, 1]).generate_state(1)[0])
 
 
 def check_finite_graph(graph: AnyGraph, what: str) -> None:
@@ -280,7 +286,8 @@ class Trainer:
 
         Written on another kind of device (cpu <-> cuda), the generator states do not fit this
         device's generators: the training and env generators are then reseeded from
-        ``(seed, iteration)`` with a warning, and the run continues, not bit-identically.
+        ``(seed, iteration)`` (:func:`generator_seed`, :func:`reset_seed`) with a warning, and the run
+        continues, not bit-identically.
         """
         self.iteration = int(state["iteration"])
         self.global_step = int(state["global_step"])
@@ -301,7 +308,7 @@ class Trainer:
         else:
             warnings.warn(f"the checkpoint was written on {state.get('device')}, this run is on {self.device}: "
                           "its generators are reseeded, so it does not continue bit-identically", stacklevel=2)
-            self.generator.manual_seed(reset_seed(self.config.train.seed, self.iteration))
+            self.generator.manual_seed(generator_seed(self.config.train.seed, self.iteration))
         if not self.config.train.reset_each_iteration:
             env_state = state["env_state"]
             if not same_device_type:

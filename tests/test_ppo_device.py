@@ -11,7 +11,9 @@ same run outside the block. The CUDA tests at the end skip without a GPU.
 
 from __future__ import annotations
 
+import ast
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -22,7 +24,7 @@ from ppo.checkpoint import load_checkpoint, save_checkpoint
 from ppo.cli import main as cli_main
 from ppo.config import ConfigError, PolicyConfig, make_config
 from ppo.policy import GNNActorCritic
-from ppo.train import Trainer, load_run, reset_seed, resolve_device
+from ppo.train import Trainer, generator_seed, load_run, reset_seed, resolve_device
 from test_ppo_fake_env import make as fake_make
 from test_ppo_train import TINY, TINY_PURSUIT
 
@@ -103,6 +105,26 @@ def test_the_meta_check_catches_a_stray_constructor(tmp_path, monkeypatch) -> No
     one_iteration(task, overrides, str(tmp_path / "plain"))  # harmless outside the meta block
     with torch.device("meta"), pytest.raises(RuntimeError, match="meta"):
         one_iteration(task, overrides, str(tmp_path / "meta"))
+
+
+#: torch functions that make a new tensor (or generator) on the default device unless told otherwise.
+FACTORIES = {"arange", "as_tensor", "asarray", "empty", "empty_strided", "eye", "full", "Generator", "linspace",
+             "logspace", "normal", "ones", "rand", "randint", "randn", "randperm", "scalar_tensor", "tensor", "zeros"}
+
+
+def test_every_factory_call_in_ppo_and_swarm_names_its_device() -> None:
+    # The static half of the check: it also covers paths the runs above do not take (the cell-list
+    # radius culling, the gymnasium and PettingZoo adapters). `*_like` and `Tensor.new_*` follow their
+    # argument's device and need no keyword.
+    root = Path(__file__).resolve().parents[1]
+    missing = []
+    for path in sorted([*root.glob("ppo/*.py"), *root.glob("swarm/*.py")]):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in FACTORIES
+                    and isinstance(node.func.value, ast.Name) and node.func.value.id == "torch"
+                    and not any(k.arg == "device" for k in node.keywords)):
+                missing.append(f"{path.relative_to(root)}:{node.lineno}: torch.{node.func.attr}(...) without device=")
+    assert not missing, "\n".join(missing)
 
 
 # ----------------------------------------------------------------------------- train.device
@@ -189,9 +211,9 @@ def test_a_checkpoint_from_another_device_type_resumes_with_reseeded_generators(
     resumed = Trainer(config, str(tmp_path), env_factory=factory)
     with pytest.warns(UserWarning, match="reseeded"):
         assert resumed.try_resume()
-    expected = torch.Generator().manual_seed(reset_seed(config.train.seed, 1)).get_state()
-    assert torch.equal(resumed.generator.get_state(), expected)
-    assert torch.equal(resumed.env.generator.get_state(), expected)
+    seeded = lambda seed: torch.Generator().manual_seed(seed).get_state()  # noqa: E731
+    assert torch.equal(resumed.generator.get_state(), seeded(generator_seed(config.train.seed, 1)))
+    assert torch.equal(resumed.env.generator.get_state(), seeded(reset_seed(config.train.seed, 1)))
     assert torch.equal(resumed.env.positions, trainer.env.positions)  # the rest of the env state is restored
     for (name, x), y in zip(trainer.policy.state_dict().items(), resumed.policy.state_dict().values()):
         assert torch.equal(x, y), name
