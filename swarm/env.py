@@ -239,7 +239,8 @@ class SwarmEnv:
             if tuple(t.shape) != shape:
                 raise ConfigError(f"load_state: {key}: expected shape {shape}, got {tuple(t.shape)}")
             values[key] = t.clone()
-        self._generator.set_state(state["generator"])
+        # A generator state is a CPU byte tensor to set_state, wherever torch.load(map_location=...) put it.
+        self._generator.set_state(state["generator"].cpu())
         self._start = state["start"]
         self.positions = values.pop("positions").to(self.dtype)
         self.velocities = values.pop("velocities").to(self.dtype)
