@@ -169,3 +169,10 @@ def test_graphblocks_dependencies_are_exactly_what_it_imports():
     imported = _top_level_imports("graphblocks") - {"hypothesis"}
     assert imported == declared, f"graphblocks imports {sorted(imported)} but pyproject declares {sorted(declared)}"
     assert "hypothesis>=6.80" in project["optional-dependencies"]["testing"]
+
+
+@pytest.mark.parametrize("module", ["graphblocks", "graphblocks.testing"])
+def test_every_public_name_of_graphblocks_is_in_the_docs_table(module: str) -> None:
+    table = (ROOT / "docs" / "graphblocks.md").read_text().split("## Public names", 1)[1]
+    missing = [n for n in importlib.import_module(module).__all__ if f"| `{n}` |" not in table]
+    assert not missing, f"docs/graphblocks.md 'Public names' lacks rows for {missing}"
