@@ -33,6 +33,7 @@ __all__ = [
     "ReducerLike",
     "SegmentReduceFn",
     "aggregate",
+    "aggregate_repeated",
     "check_reducer",
     "combine",
     "reducer_needs_counts",
@@ -236,3 +237,25 @@ def combine(tensors: Sequence[Tensor], reduce: ReducerLike) -> Tensor:
     rows = stacked.shape[1]
     index = torch.arange(rows, device=stacked.device).repeat(stacked.shape[0])
     return _user_aggregate(reduce, stacked.reshape((-1,) + tuple(stacked.shape[2:])), index, rows)
+
+
+def aggregate_repeated(values: Tensor, times: int, reduce: str) -> Tensor:
+    """:func:`aggregate` for the index ``arange(S).repeat_interleave(times)``, without a scatter.
+
+    ``values [S * times, F...]`` is viewed as ``[S, times, F...]`` and reduced over ``times`` with
+    the built-in ``reduce`` (the regular-layout fast path, see :mod:`graphblocks.layout`); its
+    backward is a broadcast instead of a gather. Returns ``[S, F...]``; equals the generic path up
+    to float rounding (max/min ties share the gradient evenly, as there).
+    """
+    if not isinstance(reduce, str):
+        raise AggregationError(f"reduce: aggregate_repeated takes a built-in name {list(REDUCERS)}, got {reduce!r}")
+    check_reducer(reduce, "reduce")
+    if times < 1 or values.shape[0] % times:
+        raise AggregationError(f"times: expected a positive divisor of the {values.shape[0]} rows of values, "
+                               f"got {times}")
+    grouped = values.reshape((values.shape[0] // times, times) + tuple(values.shape[1:])).transpose(0, 1)
+    if reduce == "mean":
+        # The sum divided by the count, as the generic path; a mean over the transposed view would
+        # also materialize its gradient in the transposed layout and copy it back.
+        return _REDUCER_TABLE["sum"].combine(grouped) / times
+    return _REDUCER_TABLE[reduce].combine(grouped)

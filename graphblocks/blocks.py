@@ -13,17 +13,29 @@ left out. A model is any callable ``[rows, width] -> [rows, out]``; models with 
 building the ``[E, width]`` edge input (see :mod:`graphblocks.mlp`).
 
 Each block returns ``graph.replace(<field>=...)``: the other fields pass through.
+
+Where an index has a regular layout (every receiver the same in-degree, edges sorted by receiver;
+equally sized graphs), aggregations are a reshape and gathers a broadcast (see
+:mod:`graphblocks.layout`); any other graph takes the generic scatter/gather path.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from typing import Any, Callable, Optional, Union
 
 from torch import Tensor, nn
 
-from .aggregation import ReducerLike, aggregate, check_reducer, reducer_needs_counts, segment_counts
-from .graphs import GraphsTuple, GraphValidationError
-from .mlp import Part, call_model
+from .aggregation import (
+    ReducerLike,
+    aggregate,
+    aggregate_repeated,
+    check_reducer,
+    reducer_needs_counts,
+    segment_counts,
+)
+from .graphs import GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .layout import graph_repeat_count
+from .mlp import Part, RepeatIndex, call_model, gather_part
 
 __all__ = [
     "EdgeBlock",
@@ -40,6 +52,8 @@ __all__ = [
     "sent_edges_to_nodes",
 ]
 
+AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
+
 #: A block model: maps the concatenated block input ``[rows, width]`` to ``[rows, out]``.
 Model = Callable[[Tensor], Tensor]
 
@@ -53,12 +67,46 @@ def require_field(graph_field: Optional[Tensor], block: str, flag: str, field: s
     return graph_field
 
 
+# ----------------------------------------------------------------------------- layouts
+
+
+def _receivers_index(graph: GraphsTuple) -> Union[Tensor, RepeatIndex]:
+    """``graph.receivers``, as a :class:`RepeatIndex` where every node receives the same number of edges in order."""
+    return part_index(graph, "receivers", graph.receivers, graph.num_nodes)
+
+
+def _edge_graph_index(graph: GraphsTuple) -> Union[Tensor, RepeatIndex]:
+    """``graph.edge_graph_index()``, as a :class:`RepeatIndex` where all graphs have the same number of edges."""
+    return part_index(graph, "edge_graph", graph.edge_graph_index(), graph.num_graphs)
+
+
+def _node_graph_index(graph: GraphsTuple) -> Union[Tensor, RepeatIndex]:
+    """``graph.node_graph_index()``, as a :class:`RepeatIndex` where all graphs have the same number of nodes."""
+    return part_index(graph, "node_graph", graph.node_graph_index(), graph.num_graphs)
+
+
+def part_index(graph: AnyGraph, name: Any, index: Tensor, num_segments: int) -> Union[Tensor, RepeatIndex]:
+    """``index`` as a model part index: a :class:`RepeatIndex` where it has a regular layout (cached as ``name``)."""
+    times = graph_repeat_count(graph, name, index, num_segments)
+    return index if times is None else RepeatIndex(index, times)
+
+
+def reduce_segments(graph: AnyGraph, name: Any, values: Tensor, index: Tensor, num_segments: int,
+            reducer: ReducerLike, counts: Callable[[], Optional[Tensor]]) -> Tensor:
+    """``aggregate(values, index, ...)``; a reshape where ``index`` has a regular layout (built-in reducers)."""
+    times = graph_repeat_count(graph, name, index, num_segments) if isinstance(reducer, str) else None
+    if times is not None:
+        return aggregate_repeated(values, times, reducer)
+    return aggregate(values, index, num_segments, reducer, counts=counts() if reducer_needs_counts(reducer) else None)
+
+
 # ----------------------------------------------------------------------------- broadcasts
 
 
 def broadcast_receiver_nodes_to_edges(graph: GraphsTuple) -> Tensor:
     """``[E, Fn]``: the features of each edge's receiver node."""
-    return require_field(graph.nodes, "broadcast", "use_receiver_nodes", "nodes").index_select(0, graph.receivers)
+    nodes = require_field(graph.nodes, "broadcast", "use_receiver_nodes", "nodes")
+    return gather_part((nodes, _receivers_index(graph)))
 
 
 def broadcast_sender_nodes_to_edges(graph: GraphsTuple) -> Tensor:
@@ -68,12 +116,12 @@ def broadcast_sender_nodes_to_edges(graph: GraphsTuple) -> Tensor:
 
 def broadcast_globals_to_edges(graph: GraphsTuple) -> Tensor:
     """``[E, Fg]``: the globals of each edge's graph."""
-    return require_field(graph.globals, "broadcast", "use_globals", "globals").index_select(0, graph.edge_graph_index())
+    return gather_part((require_field(graph.globals, "broadcast", "use_globals", "globals"), _edge_graph_index(graph)))
 
 
 def broadcast_globals_to_nodes(graph: GraphsTuple) -> Tensor:
     """``[N, Fg]``: the globals of each node's graph."""
-    return require_field(graph.globals, "broadcast", "use_globals", "globals").index_select(0, graph.node_graph_index())
+    return gather_part((require_field(graph.globals, "broadcast", "use_globals", "globals"), _node_graph_index(graph)))
 
 
 # ----------------------------------------------------------------------------- aggregations
@@ -87,31 +135,29 @@ def _counts(graph: GraphsTuple, name: str, index: Tensor, segments: int, like: T
 def received_edges_to_nodes(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's in-edge features (0 for no in-edges)."""
     edges = require_field(graph.edges, "NodeBlock", "use_received_edges", "edges")
-    counts = _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges) if reducer_needs_counts(reducer) else None
-    return aggregate(edges, graph.receivers, graph.num_nodes, reducer, counts=counts)
+    return reduce_segments(graph, "receivers", edges, graph.receivers, graph.num_nodes, reducer,
+                   lambda: _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges))
 
 
 def sent_edges_to_nodes(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's out-edge features (0 for no out-edges)."""
     edges = require_field(graph.edges, "NodeBlock", "use_sent_edges", "edges")
-    counts = _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges) if reducer_needs_counts(reducer) else None
-    return aggregate(edges, graph.senders, graph.num_nodes, reducer, counts=counts)
+    return reduce_segments(graph, "senders", edges, graph.senders, graph.num_nodes, reducer,
+                   lambda: _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges))
 
 
 def nodes_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[G, Fn]``: the ``reducer`` of each graph's node features (0 for a graph without nodes)."""
     nodes = require_field(graph.nodes, "GlobalBlock", "use_nodes", "nodes")
-    index = graph.node_graph_index()
-    counts = graph.n_node.to(nodes.dtype) if reducer_needs_counts(reducer) else None
-    return aggregate(nodes, index, graph.num_graphs, reducer, counts=counts)
+    return reduce_segments(graph, "node_graph", nodes, graph.node_graph_index(), graph.num_graphs, reducer,
+                   lambda: graph.n_node.to(nodes.dtype))
 
 
 def edges_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[G, Fe]``: the ``reducer`` of each graph's edge features (0 for a graph without edges)."""
     edges = require_field(graph.edges, "GlobalBlock", "use_edges", "edges")
-    index = graph.edge_graph_index()
-    counts = graph.n_edge.to(edges.dtype) if reducer_needs_counts(reducer) else None
-    return aggregate(edges, index, graph.num_graphs, reducer, counts=counts)
+    return reduce_segments(graph, "edge_graph", edges, graph.edge_graph_index(), graph.num_graphs, reducer,
+                   lambda: graph.n_edge.to(edges.dtype))
 
 
 # ----------------------------------------------------------------------------- blocks
@@ -149,11 +195,13 @@ class EdgeBlock(nn.Module):
         if self.use_edges:
             parts.append((require_field(graph.edges, "EdgeBlock", "use_edges", "edges"), None))
         if self.use_receiver_nodes:
-            parts.append((require_field(graph.nodes, "EdgeBlock", "use_receiver_nodes", "nodes"), graph.receivers))
+            nodes = require_field(graph.nodes, "EdgeBlock", "use_receiver_nodes", "nodes")
+            parts.append((nodes, _receivers_index(graph)))
         if self.use_sender_nodes:
             parts.append((require_field(graph.nodes, "EdgeBlock", "use_sender_nodes", "nodes"), graph.senders))
         if self.use_globals:
-            parts.append((require_field(graph.globals, "EdgeBlock", "use_globals", "globals"), graph.edge_graph_index()))
+            globals_ = require_field(graph.globals, "EdgeBlock", "use_globals", "globals")
+            parts.append((globals_, _edge_graph_index(graph)))
         return graph.replace(edges=call_model(self.model, parts))
 
 
@@ -192,7 +240,8 @@ class NodeBlock(nn.Module):
         if self.use_sent_edges:
             parts.append((sent_edges_to_nodes(graph, self.reducer), None))
         if self.use_globals:
-            parts.append((require_field(graph.globals, "NodeBlock", "use_globals", "globals"), graph.node_graph_index()))
+            globals_ = require_field(graph.globals, "NodeBlock", "use_globals", "globals")
+            parts.append((globals_, _node_graph_index(graph)))
         return graph.replace(nodes=call_model(self.model, parts))
 
 

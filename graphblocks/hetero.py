@@ -20,8 +20,8 @@ from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union
 
 from torch import Tensor, nn
 
-from .aggregation import REDUCERS, ReducerLike, aggregate, check_reducer, combine, reducer_needs_counts, segment_counts
-from .blocks import Model, require_field
+from .aggregation import REDUCERS, ReducerLike, check_reducer, combine, segment_counts
+from .blocks import Model, part_index, reduce_segments, require_field
 from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .mlp import Part, call_model
 
@@ -105,10 +105,9 @@ def _edges_to_nodes(graph: HeteroGraphsTuple, et: EdgeType, side: str, reducer: 
     node_type = et.dst if side == "receivers" else et.src
     index = getattr(graph, side)[et]
     rows = graph.num_nodes[node_type]
-    counts = None
-    if reducer_needs_counts(reducer):
-        counts = graph.cached((side, et, edges.dtype, edges.device), lambda: segment_counts(index, rows, edges.dtype))
-    return aggregate(edges, index, rows, reducer, counts=counts)
+    return reduce_segments(graph, (side, et), edges, index, rows, reducer,
+                           lambda: graph.cached((side, et, edges.dtype, edges.device),
+                                                lambda: segment_counts(index, rows, edges.dtype)))
 
 
 class HeteroEdgeBlock(nn.Module):
@@ -148,12 +147,15 @@ class HeteroEdgeBlock(nn.Module):
                 parts.append((require_field(graph.edges.get(et), name, "use_edges", f"edges[{et}]"), None))
             if self.use_receiver_nodes:
                 nodes = require_field(graph.nodes.get(et.dst), name, "use_receiver_nodes", f"nodes[{et.dst!r}]")
-                parts.append((nodes, graph.receivers[et]))
+                receivers = part_index(graph, ("receivers", et), graph.receivers[et], graph.num_nodes[et.dst])
+                parts.append((nodes, receivers))
             if self.use_sender_nodes:
                 nodes = require_field(graph.nodes.get(et.src), name, "use_sender_nodes", f"nodes[{et.src!r}]")
                 parts.append((nodes, graph.senders[et]))
             if self.use_globals:
-                parts.append((require_field(graph.globals, name, "use_globals", "globals"), graph.edge_graph_index(et)))
+                globals_ = require_field(graph.globals, name, "use_globals", "globals")
+                graph_of_edge = part_index(graph, ("edge_graph", et), graph.edge_graph_index(et), graph.num_graphs)
+                parts.append((globals_, graph_of_edge))
             edges[et] = call_model(self.models[key], parts)
         return graph.replace(edges=edges)
 
@@ -209,7 +211,8 @@ class HeteroNodeBlock(nn.Module):
                         for et in edge_types if et.src == t]
                 parts += [(a, None) for a in combine_types(sent, self.type_combine, f"sent edges of {t!r}")]
             if self.use_globals:
-                parts.append((require_field(graph.globals, name, "use_globals", "globals"), graph.node_graph_index(t)))
+                globals_ = require_field(graph.globals, name, "use_globals", "globals")
+                parts.append((globals_, part_index(graph, ("node_graph", t), graph.node_graph_index(t), graph.num_graphs)))
             if not parts:
                 raise GraphValidationError(
                     f"nodes[{t!r}]: HeteroNodeBlock got no input for this node type (no own features used and "
@@ -253,15 +256,15 @@ class HeteroGlobalBlock(nn.Module):
             aggs = []
             for t in sorted(graph.node_types):
                 x = require_field(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]")
-                counts = graph.n_node[t].to(x.dtype) if reducer_needs_counts(self.reducer) else None
-                aggs.append(aggregate(x, graph.node_graph_index(t), G, self.reducer, counts=counts))
+                aggs.append(reduce_segments(graph, ("node_graph", t), x, graph.node_graph_index(t), G, self.reducer,
+                                            lambda: graph.n_node[t].to(x.dtype)))
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "nodes per graph")]
         if self.use_edges:
             aggs = []
             for et in _sorted_edge_types(graph):
                 e = require_field(graph.edges.get(et), name, "use_edges", f"edges[{et}]")
-                counts = graph.n_edge[et].to(e.dtype) if reducer_needs_counts(self.reducer) else None
-                aggs.append(aggregate(e, graph.edge_graph_index(et), G, self.reducer, counts=counts))
+                aggs.append(reduce_segments(graph, ("edge_graph", et), e, graph.edge_graph_index(et), G, self.reducer,
+                                            lambda: graph.n_edge[et].to(e.dtype)))
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "edges per graph")]
         if self.use_globals:
             parts.append((require_field(graph.globals, name, "use_globals", "globals"), None))

@@ -10,11 +10,16 @@ then gathered. Blocks call ``model.forward_parts(parts)`` when the model has it 
 A *part* is a pair ``(values [R_k, F_k], index [rows] or None)``: the model input rows are
 ``values[index]`` (or ``values`` itself when ``index`` is ``None``), concatenated along features
 in the order of ``parts``.
+
+On a regular layout (see :mod:`graphblocks.layout`) the blocks give the index as a
+:class:`RepeatIndex` ``(index, times)``: row ``i`` of ``values`` repeated ``times`` times in order.
+Only models whose ``accepts_repeat_index`` attribute is true (``MLP``, ``ConcatLinear``) receive it;
+it is added as a broadcast, never gathered. Every other model gets the plain ``index`` tensor.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence, Union
+from typing import Callable, NamedTuple, Optional, Sequence, Union
 
 import torch
 import torch.nn.functional as F
@@ -22,9 +27,21 @@ from torch import Tensor, nn
 from torch.nn.modules.lazy import LazyModuleMixin
 from torch.nn.parameter import UninitializedParameter
 
-__all__ = ["ConcatLinear", "MLP", "Part", "concat_parts", "gather_part"]
+__all__ = ["ConcatLinear", "MLP", "Part", "RepeatIndex", "concat_parts", "gather_part"]
 
-Part = tuple[Tensor, Optional[Tensor]]
+
+class RepeatIndex(NamedTuple):
+    """A part index that repeats each row of the part's values ``times`` times, in order.
+
+    ``index [rows]`` is the same index as a tensor, ``arange(R).repeat_interleave(times)``, for
+    models that gather explicitly; ``rows = R * times``.
+    """
+
+    index: Tensor
+    times: int
+
+
+Part = tuple[Tensor, Union[Tensor, RepeatIndex, None]]
 
 _ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
     "relu": nn.ReLU,
@@ -43,7 +60,17 @@ class ModelInputError(ValueError):
 def gather_part(part: Part) -> Tensor:
     """The rows of one part: ``values[index]``, or ``values`` when ``index`` is ``None``."""
     values, index = part
-    return values if index is None else values.index_select(0, index)
+    if index is None:
+        return values
+    if isinstance(index, RepeatIndex):
+        return repeat_rows(values, index.times)
+    return values.index_select(0, index)
+
+
+def repeat_rows(values: Tensor, times: int) -> Tensor:
+    """``[R * times, F]``: every row of ``values [R, F]`` ``times`` times in a row (backward: a sum)."""
+    rows, width = values.shape
+    return values.unsqueeze(1).expand(rows, times, width).reshape(rows * times, width)
 
 
 def concat_parts(parts: Sequence[Part]) -> Tensor:
@@ -55,9 +82,12 @@ def concat_parts(parts: Sequence[Part]) -> Tensor:
 def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
     """Run ``model`` on ``parts``: ``forward_parts`` where the model has it, else on the concat."""
     forward_parts = getattr(model, "forward_parts", None)
-    if forward_parts is not None:
-        return forward_parts(parts)
-    return model(concat_parts(parts))
+    if forward_parts is None:
+        return model(concat_parts(parts))
+    if not getattr(model, "accepts_repeat_index", False):
+        # A forward_parts written against the plain protocol gets tensor indices only.
+        parts = [(v, i.index if isinstance(i, RepeatIndex) else i) for v, i in parts]
+    return forward_parts(parts)
 
 
 class ConcatLinear(nn.Linear):
@@ -68,6 +98,9 @@ class ConcatLinear(nn.Linear):
     float rounding, projecting each part on whichever is fewer, its own rows or the output rows.
     """
 
+    #: ``forward_parts`` takes :class:`RepeatIndex` parts (see the module docstring).
+    accepts_repeat_index = True
+
     def forward_parts(self, parts: Sequence[Part]) -> Tensor:
         width = sum(values.shape[-1] for values, _ in parts)
         expected = self.weight.shape[1]
@@ -76,21 +109,48 @@ class ConcatLinear(nn.Linear):
                 f"inputs: expected a total width of {expected} features, got {width} "
                 f"(parts of widths {[v.shape[-1] for v, _ in parts]})"
             )
-        out: Optional[Tensor] = None
+        assert parts, "parts must not be empty"
+        # One term per part: [rows, out] ("rows"), or [R, out] to broadcast over `times` ("repeated").
+        # The bias goes into the first projection (addmm): every term reaches every output row once.
+        bias = self.bias
+        rows_terms: list[Tensor] = []
+        repeated: list[tuple[Tensor, int]] = []
         offset = 0
         for values, index in parts:
             w = values.shape[-1]
             weight = self.weight[:, offset:offset + w]
             offset += w
-            if index is None:
-                projected = F.linear(values, weight)
+            if isinstance(index, RepeatIndex):
+                repeated.append((F.linear(values, weight, bias), index.times))
+            elif index is None:
+                rows_terms.append(F.linear(values, weight, bias))
             elif index.shape[0] < values.shape[0]:
-                projected = F.linear(values.index_select(0, index), weight)
+                rows_terms.append(F.linear(values.index_select(0, index), weight, bias))
             else:
-                projected = F.linear(values, weight).index_select(0, index)
-            out = projected if out is None else out + projected
-        assert out is not None, "parts must not be empty"
-        return out if self.bias is None else out + self.bias
+                rows_terms.append(F.linear(values, weight, bias).index_select(0, index))
+            bias = None
+        return _sum_terms(rows_terms, repeated)
+
+
+def _sum_terms(rows_terms: list[Tensor], repeated: list[tuple[Tensor, int]]) -> Tensor:
+    """``sum(rows_terms) + sum(repeat_rows(t, times) for t, times in repeated)``, with few passes.
+
+    The row terms are fresh outputs of ``F.linear``/``index_select`` that autograd does not save,
+    so they are summed in place. The repeated terms are added by broadcasting ``[R, 1, out]``
+    over ``[R, times, out]``, out of place (an in-place add through a view would make autograd
+    copy the whole output in the backward pass).
+    """
+    if rows_terms:
+        out = rows_terms[0]
+        for term in rows_terms[1:]:
+            out = out.add_(term)
+    else:
+        first, times = repeated[0]
+        out = repeat_rows(first, times)
+        repeated = repeated[1:]
+    for term, times in repeated:
+        out = torch.add(out.view(term.shape[0], times, term.shape[1]), term.unsqueeze(1)).view(out.shape)
+    return out
 
 
 class LazyConcatLinear(LazyModuleMixin, ConcatLinear):
@@ -177,6 +237,9 @@ class MLP(nn.Module):
     never build the concatenated edge input: only the first linear layer sees the parts, and
     every option acts after it, on the ``[rows, width]`` output rows.
     """
+
+    #: ``forward_parts`` takes :class:`RepeatIndex` parts (see the module docstring).
+    accepts_repeat_index = True
 
     def __init__(
         self,
