@@ -1,75 +1,129 @@
-"""Forward+backward time of a 2-hop GraphNetwork Stack against PyG MetaLayer and the bare-MLP floor.
+"""Forward+backward time of graphblocks stacks against PyG and the bare-MLP floor; batching time.
 
-Setup (the graphblocks issue): ``--graphs`` fully connected graphs (no self-loops) of
-``--nodes`` nodes, latent width ``--latent`` on nodes and edges, ``--hops`` residual hops, each
-hop an edge MLP ``[e, v_recv, v_send] -> latent`` and a node MLP ``[v, mean of in-edges] -> latent``,
-both with one hidden layer of width ``latent`` and ReLU.
+Workloads (``--workload``):
 
-Rows:
-- ``graphblocks (torch)`` / ``graphblocks (scatter)``: ``Stack`` of ``GraphNetwork`` with the two
-  aggregation backends (the scatter row only where torch_scatter is installed).
-- ``graphblocks, concat input``: the same modules wrapped so the blocks see plain callables and
-  build the concatenated input (what any non-``MLP`` model gets): isolates the ``forward_parts`` gain.
-- ``PyG MetaLayer``: torch_geometric's MetaLayer with MLPs of identical shapes (where installed).
-- ``bare-MLP floor``: the same MLPs on random inputs of the same sizes, no gather or scatter.
+- ``swarm`` (default): a residual ``Stack`` of 2 ``GraphNetwork`` hops on fully connected graphs
+  (no self-loops, edges sorted by receiver as the swarm observations), at two shapes: 256 graphs of
+  20 nodes at latent 64, and 1536 graphs of 10 nodes at latent 16 (one PPO batch of the thesis
+  PoC). Each hop: an edge MLP ``[e, v_recv, v_send] -> latent`` and a node MLP
+  ``[v, mean of in-edges] -> latent``, one hidden layer of width ``latent``, ReLU.
+- ``sparse``: the same hops, 3 of them, on 512 random graphs of 20-60 nodes with 4 edges per node
+  (random in-degrees, unsorted edges: no fast path applies), latent 64; also against PyG's
+  ``GINEConv`` (3 residual layers with an MLP of the same shape: a lighter layer, no edge update).
+- ``batching``: ``gb.batch`` of 10,000 small graphs against PyG's ``Batch.from_data_list``.
 
-Timings interleave the variants repetition by repetition and report medians, so the ratios of
-one run compare like with like on a noisy machine. Usage::
+Rows of the message-passing workloads:
 
-    python bench/bench_graphblocks.py                       # the issue's setting: 256 x 20, latent 64
-    python bench/bench_graphblocks.py --graphs 1536 --nodes 10 --latent 16   # one PPO batch of the thesis PoC
+- ``graphblocks eager, generic``: scatter/gather aggregation (``gb.fast_paths(False)``).
+- ``graphblocks eager, regular fast path``: the default; where every receiver has the same
+  in-degree and the edges are sorted by receiver, aggregations are a reshape and receiver gathers
+  a broadcast (see ``graphblocks/layout.py``).
+- ``graphblocks eager, scatter backend``: the torch_scatter aggregation backend (where installed).
+- ``graphblocks eager, model without forward_parts``: the MLPs wrapped in plain functions, so the
+  blocks build the concatenated ``[E, 3F]`` input, as MetaLayer does.
+- ``graphblocks compiled``: ``torch.compile`` (inductor) of the stack, with fast paths off / on;
+  compile time is excluded from the timing and printed below the table.
+- ``PyG MetaLayer`` / ``PyG GINEConv``: torch_geometric with MLPs of identical shapes.
+- ``bare-MLP floor``: the same MLPs on random inputs of the same sizes: no gather, no scatter,
+  no input gradients.
+
+Timings interleave the variants repetition by repetition and report medians (wall clock), so the
+ratios of one run compare like with like on a noisy machine. Before timing, every graphblocks row
+is checked against the generic eager path (outputs equal up to float rounding). Usage::
+
+    python bench/bench_graphblocks.py                      # swarm shapes, 1 and 2 threads
+    python bench/bench_graphblocks.py --workload sparse
+    python bench/bench_graphblocks.py --workload batching
+    python bench/bench_graphblocks.py --threads 1 --reps 9 --no-compile
+    python bench/bench_graphblocks.py --quick              # tiny sizes, for the smoke test
 """
 
 from __future__ import annotations
 
 import argparse
+import platform
 import statistics
+import sys
 import time
-from typing import Callable
+from pathlib import Path
+from typing import Callable, Optional
 
 import torch
 from torch import nn
 
-import graphblocks as gb
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # time this checkout's graphblocks, not an installed one
+
+import graphblocks as gb  # noqa: E402
+
+Variant = Callable[[], torch.Tensor]  # one forward pass, returning the scalar loss to backpropagate
+
+
+# ----------------------------------------------------------------------------- graphs
 
 
 def fully_connected(num_graphs: int, nodes: int, latent: int, generator: torch.Generator) -> gb.GraphsTuple:
+    """Every ``j -> i`` with ``i != j`` in each graph, sorted by receiver then sender."""
     idx = torch.arange(nodes)
-    s, r = torch.meshgrid(idx, idx, indexing="ij")
+    r, s = torch.meshgrid(idx, idx, indexing="ij")
     keep = s != r
     s, r = s[keep], r[keep]
     offsets = (torch.arange(num_graphs) * nodes).repeat_interleave(s.numel())
-    senders = s.repeat(num_graphs) + offsets
-    receivers = r.repeat(num_graphs) + offsets
     n_edge = torch.full((num_graphs,), s.numel(), dtype=torch.int64)
     return gb.GraphsTuple(
         nodes=torch.randn(num_graphs * nodes, latent, generator=generator),
-        edges=torch.randn(int(n_edge.sum()), latent, generator=generator),
-        senders=senders,
-        receivers=receivers,
+        edges=torch.randn(num_graphs * s.numel(), latent, generator=generator),
+        senders=s.repeat(num_graphs) + offsets,
+        receivers=r.repeat(num_graphs) + offsets,
         globals=None,
         n_node=torch.full((num_graphs,), nodes, dtype=torch.int64),
         n_edge=n_edge,
     )
 
 
+def random_sparse(num_graphs: int, min_nodes: int, max_nodes: int, edges_per_node: int, latent: int,
+                  generator: torch.Generator) -> gb.GraphsTuple:
+    """Graphs of random size with ``edges_per_node * n`` random edges each (no self-loops), unsorted."""
+    n_node = torch.randint(min_nodes, max_nodes + 1, (num_graphs,), generator=generator)
+    n_edge = n_node * edges_per_node
+    edge_graph = torch.repeat_interleave(torch.arange(num_graphs), n_edge)
+    size = n_node[edge_graph]
+    first = (torch.cumsum(n_node, 0) - n_node)[edge_graph]
+    receivers = (torch.rand(edge_graph.shape, generator=generator) * size).long()
+    step = 1 + (torch.rand(edge_graph.shape, generator=generator) * (size - 1)).long()  # never 0: no self-loop
+    senders = (receivers + step) % size
+    return gb.GraphsTuple(
+        nodes=torch.randn(int(n_node.sum()), latent, generator=generator),
+        edges=torch.randn(int(n_edge.sum()), latent, generator=generator),
+        senders=senders + first,
+        receivers=receivers + first,
+        globals=None,
+        n_node=n_node,
+        n_edge=n_edge,
+    )
+
+
+# ----------------------------------------------------------------------------- models
+
+
 def make_mlps(latent: int, hops: int) -> list[tuple[gb.MLP, gb.MLP]]:
+    """Per hop: the edge MLP ``3 latent -> latent -> latent`` and the node MLP ``2 latent -> latent -> latent``."""
     return [
         (gb.MLP([latent], latent, in_size=3 * latent), gb.MLP([latent], latent, in_size=2 * latent))
         for _ in range(hops)
     ]
 
 
-def graphblocks_stack(mlps, concat_input: bool) -> gb.Stack:
+def graphblocks_stack(mlps, concat_input: bool = False) -> gb.Stack:
     def wrap(m: nn.Module) -> Callable:
         # A plain function hides forward_parts: the block concatenates its inputs.
         return (lambda x: m(x)) if concat_input else m
 
-    hops = [gb.GraphNetwork(wrap(e), wrap(n), reducer="mean") for e, n in mlps]
-    return gb.Stack(hops, residual=True)
+    return gb.Stack([gb.GraphNetwork(wrap(e), wrap(n), reducer="mean") for e, n in mlps], residual=True)
 
 
-def pyg_stack(mlps):
+def pyg_metalayer(mlps) -> Callable:
     from torch_geometric.nn import MetaLayer
     from torch_geometric.utils import scatter
 
@@ -102,88 +156,223 @@ def pyg_stack(mlps):
     return run
 
 
-def timed(fn: Callable[[], torch.Tensor]) -> float:
+def pyg_gine(mlps) -> Callable:
+    """Residual GINEConv layers ``x + h((1 + eps) x_i + sum_j relu(x_j + e_ji))``, one per MLP ``latent -> latent``."""
+    from torch_geometric.nn import GINEConv
+
+    layers = nn.ModuleList(GINEConv(mlp) for mlp in mlps)
+
+    def run(x, edge_index, edge_attr):
+        for layer in layers:
+            x = x + layer(x, edge_index, edge_attr)
+        return x
+
+    return run
+
+
+# ----------------------------------------------------------------------------- timing
+
+
+def interleaved_medians(variants: dict[str, Variant], params: list[torch.Tensor], reps: int,
+                        warmup: int) -> dict[str, float]:
+    """Median seconds of forward+backward per variant, the variants taking turns every repetition."""
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for rep in range(warmup + reps):
+        for name, forward in variants.items():
+            for p in params:
+                p.grad = None
+            start = time.perf_counter()
+            forward().backward()
+            if rep >= warmup:
+                times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(ts) for name, ts in times.items()}
+
+
+def graph_loss(stack: Callable, graph: gb.GraphsTuple, fast: bool) -> Variant:
+    def forward() -> torch.Tensor:
+        with gb.fast_paths(fast):
+            out = stack(graph)
+        return out.nodes.sum() + out.edges.sum()
+
+    return forward
+
+
+def first_call_seconds(forward: Variant) -> float:
+    """Time of the first forward+backward: for a compiled variant, mostly compilation."""
     start = time.perf_counter()
-    loss = fn()
-    loss.backward()
+    forward().backward()
     return time.perf_counter() - start
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--graphs", type=int, default=256)
-    parser.add_argument("--nodes", type=int, default=20)
-    parser.add_argument("--latent", type=int, default=64)
-    parser.add_argument("--hops", type=int, default=2)
-    parser.add_argument("--reps", type=int, default=15)
-    parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+def check_same(name: str, forward: Variant, reference: Variant) -> None:
+    """The loss of ``forward`` equals that of ``reference`` up to float rounding."""
+    with torch.no_grad():
+        got, want = forward(), reference()
+    if not torch.allclose(got, want, rtol=1e-4, atol=1e-3):
+        raise AssertionError(f"{name}: loss {got.item()} differs from the generic path's {want.item()}")
 
-    gen = torch.Generator().manual_seed(0)
-    graph = fully_connected(args.graphs, args.nodes, args.latent, gen)
-    mlps = make_mlps(args.latent, args.hops)
-    E, N = graph.num_edges, graph.num_nodes
 
-    variants: dict[str, Callable[[], torch.Tensor]] = {}
-    ours = graphblocks_stack(mlps, concat_input=False)
-    ours_concat = graphblocks_stack(mlps, concat_input=True)
-
-    def run_ours(stack, backend):
-        def f():
-            with gb.aggregation_backend(backend):
-                out = stack(graph)
-            return out.nodes.sum() + out.edges.sum()
-        return f
-
-    variants["graphblocks (torch)"] = run_ours(ours, "torch")
+def message_passing_variants(graph: gb.GraphsTuple, mlps, args, pyg_rows: tuple[str, ...],
+                             notes: list[str]) -> tuple[dict[str, Variant], list[torch.Tensor]]:
+    """The rows of one shape: graphblocks variants, PyG variants, the floor."""
+    latent = graph.nodes.shape[1]
+    ours = graphblocks_stack(mlps)
+    variants: dict[str, Variant] = {
+        "graphblocks eager, generic": graph_loss(ours, graph, fast=False),
+        "graphblocks eager, regular fast path": graph_loss(ours, graph, fast=True),
+    }
     if gb.scatter_available():
-        variants["graphblocks (scatter)"] = run_ours(ours, "scatter")
-    variants["graphblocks, concat input"] = run_ours(ours_concat, "torch")
+        def scatter_backend() -> torch.Tensor:
+            with gb.aggregation_backend("scatter"):
+                return graph_loss(ours, graph, fast=False)()
+
+        variants["graphblocks eager, scatter backend"] = scatter_backend
+    variants["graphblocks eager, model without forward_parts"] = graph_loss(graphblocks_stack(mlps, True), graph, True)
+    if args.compile:
+        torch._dynamo.reset()
+        compiled = torch.compile(ours, dynamic=False)
+        for fast in (False, True):
+            name = f"graphblocks compiled, fast paths {'on' if fast else 'off'}"
+            variants[name] = graph_loss(compiled, graph, fast)
+            variants[name]()  # eager layout detection has run above; this call traces
+            notes.append(f"{name}: first forward+backward (compilation) {first_call_seconds(variants[name]):.1f} s")
+    reference = variants["graphblocks eager, generic"]
+    for name, forward in variants.items():
+        check_same(name, forward, reference)
+
+    params = [p for pair in mlps for m in pair for p in m.parameters()]
+    edge_index = torch.stack([graph.senders, graph.receivers])
     try:
-        pyg = pyg_stack(mlps)
-        edge_index = torch.stack([graph.senders, graph.receivers])
+        if "metalayer" in pyg_rows:
+            metalayer = pyg_metalayer(mlps)
 
-        def run_pyg():
-            x, e = pyg(graph.nodes, edge_index, graph.edges)
-            return x.sum() + e.sum()
+            def run_metalayer() -> torch.Tensor:
+                x, e = metalayer(graph.nodes, edge_index, graph.edges)
+                return x.sum() + e.sum()
 
-        variants["PyG MetaLayer"] = run_pyg
+            check_same("PyG MetaLayer", run_metalayer, reference)
+            variants["PyG MetaLayer"] = run_metalayer
+        if "gine" in pyg_rows:
+            gine_mlps = [gb.MLP([latent], latent, in_size=latent) for _ in mlps]
+            gine = pyg_gine(gine_mlps)
+
+            def run_gine() -> torch.Tensor:
+                return gine(graph.nodes, edge_index, graph.edges).sum()
+
+            variants["PyG GINEConv (lighter: no edge update)"] = run_gine
+            params += [p for m in gine_mlps for p in m.parameters()]
     except ImportError:
-        print("torch_geometric not installed: no MetaLayer row (pip install torch-geometric)")
+        notes.append("torch_geometric not installed: no PyG rows (pip install torch-geometric)")
 
-    edge_in = torch.randn(E, 3 * args.latent, generator=gen)
-    node_in = torch.randn(N, 2 * args.latent, generator=gen)
+    gen = torch.Generator().manual_seed(1)
+    edge_in = torch.randn(graph.num_edges, 3 * latent, generator=gen)
+    node_in = torch.randn(graph.num_nodes, 2 * latent, generator=gen)
 
-    def run_floor():
-        total = 0.0
+    def floor() -> torch.Tensor:
+        total = edge_in.new_zeros(())
         for e_mlp, n_mlp in mlps:
             total = total + e_mlp(edge_in).sum() + n_mlp(node_in).sum()
         return total
 
-    variants["bare-MLP floor"] = run_floor
+    variants["bare-MLP floor"] = floor
+    return variants, params
 
-    params = [p for pair in mlps for m in pair for p in m.parameters()]
-    times: dict[str, list[float]] = {k: [] for k in variants}
+
+# ----------------------------------------------------------------------------- tables
+
+
+def print_table(columns: list[str], medians: list[dict[str, float]], reference: Optional[str]) -> None:
+    """One row per variant; per column its ms and ratios to ``reference`` and to the floor."""
+    names = list(dict.fromkeys(name for m in medians for name in m))
+    header = "| variant |" + "".join(f" {c} | x {reference or '-'} | x floor |" for c in columns)
+    print(header)
+    print("|---|" + "---|---|---|" * len(columns))
+    for name in names:
+        cells = []
+        for m in medians:
+            if name not in m:
+                cells.append(" - | - | - |")
+                continue
+            ref = m.get(reference) if reference else None
+            vs_ref = f"{m[name] / ref:.2f}" if ref else "-"
+            cells.append(f" {m[name] * 1e3:.1f} ms | {vs_ref} | {m[name] / m['bare-MLP floor']:.2f} |")
+        print(f"| {name} |" + "".join(cells))
+
+
+def run_message_passing(args, shapes: list[tuple[int, int, int]], workload: str) -> None:
+    columns, medians, notes = [], [], []
+    for graphs, nodes, latent in shapes:
+        for threads in args.threads:
+            torch.set_num_threads(threads)
+            gen = torch.Generator().manual_seed(0)
+            torch.manual_seed(0)
+            if workload == "swarm":
+                graph = fully_connected(graphs, nodes, latent, gen)
+                mlps = make_mlps(latent, args.hops or 2)
+                variants, params = message_passing_variants(graph, mlps, args, ("metalayer",), notes)
+                label = f"{graphs} x {nodes}, latent {latent}, {threads} thr"
+            else:
+                graph = random_sparse(graphs, nodes, 3 * nodes, 4, latent, gen)
+                mlps = make_mlps(latent, args.hops or 3)
+                variants, params = message_passing_variants(graph, mlps, args, ("metalayer", "gine"), notes)
+                label = f"{graphs} graphs of {nodes}-{3 * nodes} nodes, latent {latent}, {threads} thr"
+            columns.append(label)
+            notes.append(f"{label}: E = {graph.num_edges}, N = {graph.num_nodes}")
+            medians.append(interleaved_medians(variants, params, args.reps, args.warmup))
+    print(f"forward+backward, {workload} workload, median of {args.reps} interleaved repetitions")
+    print_table(columns, medians, "PyG MetaLayer")
+    for note in notes:
+        print(f"- {note}")
+
+
+def run_batching(args, num_graphs: int) -> None:
+    torch.set_num_threads(args.threads[0])
+    one = random_sparse(num_graphs, 20, 60, 4, 16, torch.Generator().manual_seed(0))
+    ours = gb.unbatch(one)
+    variants: dict[str, Callable[[], object]] = {"gb.batch": lambda: gb.batch(ours)}
+    try:
+        from torch_geometric.data import Batch, Data
+
+        data = [Data(x=g.nodes, edge_index=torch.stack([g.senders, g.receivers]), edge_attr=g.edges) for g in ours]
+        variants["PyG Batch.from_data_list"] = lambda: Batch.from_data_list(data)
+    except ImportError:
+        print("torch_geometric not installed: no Batch.from_data_list row")
+    times: dict[str, list[float]] = {name: [] for name in variants}
     for rep in range(args.warmup + args.reps):
         for name, fn in variants.items():
-            for p in params:
-                p.grad = None
-            t = timed(fn)
+            start = time.perf_counter()
+            fn()
             if rep >= args.warmup:
-                times[name].append(t)
-
-    med = {k: statistics.median(v) for k, v in times.items()}
-    print(f"fwd+bwd, {args.hops} hops, {args.graphs} graphs x {args.nodes} nodes (E={E}, N={N}), latent {args.latent}, "
-          f"{args.threads} threads, median of {args.reps}")
-    ref_pyg = med.get("PyG MetaLayer")
-    ref_floor = med["bare-MLP floor"]
-    print(f"| {'variant':<28} | {'ms':>8} | {'x MetaLayer':>11} | {'x floor':>8} |")
-    print(f"|{'-' * 30}|{'-' * 10}|{'-' * 13}|{'-' * 10}|")
+                times[name].append(time.perf_counter() - start)
+    med = {name: statistics.median(ts) for name, ts in times.items()}
+    ref = med.get("PyG Batch.from_data_list")
+    print(f"batching {num_graphs} graphs of 20-60 nodes (4 edges per node, 16 features), "
+          f"{args.threads[0]} thread(s), median of {args.reps}")
+    print("| variant | ms | x from_data_list |\n|---|---|---|")
     for name, t in med.items():
-        vs_pyg = f"{t / ref_pyg:.2f}" if ref_pyg else "-"
-        print(f"| {name:<28} | {t * 1e3:8.1f} | {vs_pyg:>11} | {t / ref_floor:8.2f} |")
+        print(f"| {name} | {t * 1e3:.1f} | {f'{t / ref:.2f}' if ref else '-'} |")
+
+
+def main(argv: Optional[list[str]] = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--workload", choices=("swarm", "sparse", "batching"), default="swarm")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--hops", type=int, default=None, help="default: 2 (swarm), 3 (sparse)")
+    parser.add_argument("--reps", type=int, default=15)
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--no-compile", dest="compile", action="store_false", help="leave out the compiled rows")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes, 2 repetitions, no compile (smoke test)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.reps, args.warmup, args.compile, args.threads = 2, 1, False, args.threads[:1]
+    print(f"torch {torch.__version__}, python {platform.python_version()}, {sys.platform}")
+    if args.workload == "swarm":
+        shapes = [(4, 5, 8), (6, 4, 4)] if args.quick else [(256, 20, 64), (1536, 10, 16)]
+        run_message_passing(args, shapes, "swarm")
+    elif args.workload == "sparse":
+        run_message_passing(args, [(4, 5, 8)] if args.quick else [(512, 20, 64)], "sparse")
+    else:
+        run_batching(args, 50 if args.quick else 10_000)
 
 
 if __name__ == "__main__":

@@ -65,6 +65,11 @@ from .utils import (
     set_zero_node_features,
 )
 
+# speed: regular-layout fast paths
+from .aggregation import aggregate_repeated
+from .layout import fast_paths, fast_paths_enabled, repeat_count, set_fast_paths
+from .mlp import RepeatIndex
+
 __version__ = "0.1.0"
 
 __all__ = [
@@ -153,4 +158,11 @@ __all__ = [
     "set_zero_node_features",
     "to_networkx",
     "to_pyg",
+    # speed: regular-layout fast paths
+    "RepeatIndex",
+    "aggregate_repeated",
+    "fast_paths",
+    "fast_paths_enabled",
+    "repeat_count",
+    "set_fast_paths",
 ]

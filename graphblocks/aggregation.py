@@ -148,12 +148,19 @@ def _segment_mean(values: Tensor, index: Tensor, num_segments: int, counts: Opti
 
 
 def _segment_extreme(op: str) -> Callable[[Tensor, Tensor, int, Optional[Tensor]], Tensor]:
+    # Start from -inf (max) / +inf (min), not 0: the backward of scatter_reduce counts the initial
+    # value as one more tie wherever the extreme equals it (even with include_self=False), so a
+    # zero start lost part of the gradient of segments whose max was exactly 0.
+    fill = float("-inf") if op == "amax" else float("inf")
+
     def reduce(values: Tensor, index: Tensor, num_segments: int, counts: Optional[Tensor]) -> Tensor:
-        # Zeros where a segment is empty: include_self=False keeps the initial value only for
-        # segments that receive no row.
         expanded = index.view((-1,) + (1,) * (values.dim() - 1)).expand_as(values)
-        out = values.new_zeros((num_segments,) + tuple(values.shape[1:]))
-        return out.scatter_reduce(0, expanded, values, op, include_self=False)
+        out = values.new_full((num_segments,) + tuple(values.shape[1:]), fill)
+        out = out.scatter_reduce(0, expanded, values, op, include_self=False)
+        # Zeros where a segment is empty: include_self=False keeps the initial value only there.
+        if counts is None:
+            counts = segment_counts(index, num_segments, values.dtype)
+        return out.masked_fill((counts == 0).view((-1,) + (1,) * (values.dim() - 1)), 0)
 
     return reduce
 

@@ -109,7 +109,8 @@ class ConcatLinear(nn.Linear):
                 f"inputs: expected a total width of {expected} features, got {width} "
                 f"(parts of widths {[v.shape[-1] for v, _ in parts]})"
             )
-        assert parts, "parts must not be empty"
+        if len(parts) == 0:
+            raise ModelInputError("parts: expected at least one input part, got none")
         # One term per part: [rows, out] ("rows"), or [R, out] to broadcast over `times` ("repeated").
         # The bias goes into the first projection (addmm): every term reaches every output row once.
         bias = self.bias

@@ -1,0 +1,440 @@
+"""Regular-layout fast paths: the detection, and equality with the generic path (values and gradients)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from torch import nn
+
+import graphblocks as gb
+from graphblocks.testing import (
+    assert_batch_consistent,
+    assert_permutation_equivariant,
+    corner_case_batch,
+    graphs_tuples,
+    hetero_corner_case_batch,
+)
+
+SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+REDUCERS = gb.REDUCERS
+ET = gb.EdgeType("a", "a")
+BA = gb.EdgeType("b", "a")
+
+
+def regular_graph(num_graphs: int, nodes: int, k: int, seed: int = 0, dtype=torch.float64,
+                  integer_features: bool = False) -> gb.GraphsTuple:
+    """Every node receives ``k`` edges from random senders of its graph; edges sorted by receiver."""
+    gen = torch.Generator().manual_seed(seed)
+    receivers = torch.arange(num_graphs * nodes).repeat_interleave(k)
+    first = (receivers // nodes) * nodes
+    senders = first + torch.randint(0, nodes, receivers.shape, generator=gen)
+
+    def features(rows: int, width: int) -> torch.Tensor:
+        if integer_features:  # ties for max/min
+            return torch.randint(-2, 3, (rows, width), generator=gen).to(dtype)
+        return torch.randn(rows, width, generator=gen, dtype=dtype)
+
+    return gb.GraphsTuple(
+        nodes=features(num_graphs * nodes, 3), edges=features(receivers.shape[0], 2), senders=senders,
+        receivers=receivers, globals=features(num_graphs, 2),
+        n_node=torch.full((num_graphs,), nodes), n_edge=torch.full((num_graphs,), nodes * k),
+    )
+
+
+def permuted_edges(graph: gb.GraphsTuple, seed: int = 0) -> gb.GraphsTuple:
+    # Edges must stay graph after graph: shuffle within each graph by sorting on (graph, random key).
+    key = graph.edge_graph_index().double() + torch.rand(graph.num_edges, generator=torch.Generator().manual_seed(seed))
+    perm = torch.argsort(key)
+    return graph.replace(edges=graph.edges[perm], senders=graph.senders[perm], receivers=graph.receivers[perm])
+
+
+def network(graph: gb.GraphsTuple, reducer: str, seed: int = 0) -> gb.GraphNetwork:
+    torch.manual_seed(seed)
+    fn, fe, fg = graph.nodes.shape[1], graph.edges.shape[1], graph.globals.shape[1]
+    net = gb.GraphNetwork(
+        gb.MLP([8], 4, in_size=fe + 2 * fn + fg), gb.MLP([8], 5, in_size=fn + 4 + 4 + fg),
+        gb.MLP([8], 3, in_size=5 + 4 + fg), reducer=reducer, use_globals=True,
+        node_block_opt={"use_sent_edges": True},
+    )
+    return net.to(graph.nodes.dtype)
+
+
+def run_with_grads(module, graph: gb.GraphsTuple, fast: bool):
+    """Outputs and the gradients of a fixed scalar wrt the input features and the parameters."""
+    inputs = [graph.nodes.detach().requires_grad_(), graph.edges.detach().requires_grad_(),
+              graph.globals.detach().requires_grad_()]
+    fresh = graph.replace(nodes=inputs[0], edges=inputs[1], globals=inputs[2])
+    module.zero_grad()
+    with gb.fast_paths(fast):
+        out = module(fresh)
+    weights = [torch.linspace(-1, 1, t.numel(), dtype=t.dtype).view_as(t) for t in (out.nodes, out.edges, out.globals)]
+    loss = sum((w * t).sum() for w, t in zip(weights, (out.nodes, out.edges, out.globals)))
+    loss.backward()
+    grads = [t.grad for t in inputs] + [p.grad.clone() for p in module.parameters()]
+    return out, grads
+
+
+def assert_same_as_generic(module, graph: gb.GraphsTuple) -> None:
+    fast_out, fast_grads = run_with_grads(module, graph, fast=True)
+    slow_out, slow_grads = run_with_grads(module, graph, fast=False)
+    for field in ("nodes", "edges", "globals"):
+        torch.testing.assert_close(getattr(fast_out, field), getattr(slow_out, field), msg=field)
+    for i, (a, b) in enumerate(zip(fast_grads, slow_grads)):
+        torch.testing.assert_close(a, b, msg=f"gradient {i}")
+
+
+def layouts(graph) -> dict:
+    return {k[1]: v for k, v in graph._cache.items() if isinstance(k, tuple) and k[0] == "repeat_count"}
+
+
+# ----------------------------------------------------------------------------- detection
+
+
+@pytest.mark.parametrize("segments, k", [(1, 1), (1, 4), (3, 1), (4, 3)])
+def test_repeat_count_finds_regular_sorted_index(segments, k):
+    assert gb.repeat_count(torch.arange(segments).repeat_interleave(k), segments) == k
+
+
+@pytest.mark.parametrize("index, segments", [
+    ([0, 1, 0, 1], 2),        # the right counts, not sorted
+    ([1, 1, 0, 0], 2),        # sorted the wrong way
+    ([0, 0, 0, 1], 2),        # sorted, unequal counts
+    ([0, 0, 2, 2], 3),        # a segment without rows
+    ([0, 0, 1, 1], 3),        # too few segments covered, length not a multiple
+    ([0, 1, 2], 2),           # an index out of range
+    ([], 2),                  # no rows
+    ([], 0),                  # no segments
+])
+def test_repeat_count_rejects_everything_else(index, segments):
+    assert gb.repeat_count(torch.tensor(index, dtype=torch.int64), segments) is None
+
+
+@SETTINGS
+@given(segments=st.integers(0, 5), index=st.lists(st.integers(0, 5), max_size=15))
+def test_repeat_count_matches_definition(segments, index):
+    rows = len(index)
+    k = rows // segments if segments and rows % segments == 0 else 0
+    expected = k if k >= 1 and index == [s for s in range(segments) for _ in range(k)] else None
+    assert gb.repeat_count(torch.tensor(index, dtype=torch.int64), segments) == expected
+
+
+def test_layout_is_detected_once_and_shared_by_replace():
+    graph = regular_graph(3, 4, 2)
+    net = network(graph, "sum")
+    net(graph)
+    assert layouts(graph) == {"receivers": 2, "senders": None, "edge_graph": 8, "node_graph": 4}
+    calls = []
+    original = gb.layout.repeat_count
+    gb.layout.repeat_count = lambda *a: calls.append(a) or original(*a)
+    try:
+        net(graph.replace(nodes=graph.nodes + 1))
+    finally:
+        gb.layout.repeat_count = original
+    assert calls == []  # the hop after the first, and every hop of a Stack, reuse the cached layout
+
+
+def test_fast_paths_switch():
+    assert gb.fast_paths_enabled()
+    with gb.fast_paths(False):
+        assert not gb.fast_paths_enabled()
+        graph = regular_graph(2, 3, 2)
+        network(graph, "sum")(graph)
+        assert layouts(graph) == {}  # nothing detected while off
+    assert gb.fast_paths_enabled()
+    with pytest.raises(TypeError, match="enabled"):
+        gb.set_fast_paths("yes")
+
+
+# ----------------------------------------------------------------------------- equality with the generic path
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+def test_regular_graph_equals_generic_path(reducer):
+    graph = regular_graph(3, 4, 3)
+    assert_same_as_generic(network(graph, reducer), graph)
+    assert layouts(graph)["receivers"] == 3  # the fast path was taken
+
+
+@pytest.mark.parametrize("reducer", ["max", "min", "mean"])
+def test_ties_share_the_gradient_as_in_the_generic_path(reducer):
+    graph = regular_graph(2, 3, 4, integer_features=True)
+    net = gb.NodeBlock(lambda x: x, use_nodes=False, use_globals=False, reducer=reducer)
+    edges_fast = graph.edges.detach().requires_grad_()
+    edges_slow = graph.edges.detach().requires_grad_()
+    weights = torch.linspace(-1, 2, graph.num_nodes * 2, dtype=torch.float64).view(-1, 2)
+    with gb.fast_paths(True):
+        (weights * net(graph.replace(edges=edges_fast)).nodes).sum().backward()
+    with gb.fast_paths(False):
+        (weights * net(graph.replace(edges=edges_slow)).nodes).sum().backward()
+    torch.testing.assert_close(edges_fast.grad, edges_slow.grad)
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+def test_unsorted_and_irregular_graphs_take_the_generic_path(reducer):
+    unsorted = permuted_edges(regular_graph(3, 4, 3))
+    assert gb.repeat_count(unsorted.receivers, unsorted.num_nodes) is None
+    irregular = corner_case_batch(dtype=torch.float64)
+    for graph in (unsorted, irregular):
+        assert_same_as_generic(network(graph, reducer), graph)
+        assert layouts(graph)["receivers"] is None
+
+
+def test_unsorted_edges_give_the_permuted_result():
+    graph = regular_graph(3, 4, 3)
+    net = network(graph, "mean")
+    key = graph.edge_graph_index().double() + torch.rand(graph.num_edges, generator=torch.Generator().manual_seed(1))
+    perm = torch.argsort(key)  # a shuffle within each graph
+    shuffled = graph.replace(edges=graph.edges[perm], senders=graph.senders[perm], receivers=graph.receivers[perm])
+    out, out_shuffled = net(graph), net(shuffled)  # fast path, then generic path
+    assert layouts(graph)["receivers"] == 3 and layouts(shuffled)["receivers"] is None
+    torch.testing.assert_close(out_shuffled.edges, out.edges[perm])
+    torch.testing.assert_close(out_shuffled.nodes, out.nodes)
+    torch.testing.assert_close(out_shuffled.globals, out.globals)
+
+
+def test_sorted_but_irregular_receivers_take_the_generic_path():
+    graph = regular_graph(2, 3, 2)
+    # Node 0 of each graph gets one more edge, node 1 one fewer: sorted, degrees 3, 1, 2.
+    receivers = graph.receivers.clone()
+    receivers[2::6] -= 1
+    graph = graph.replace(receivers=receivers)
+    assert bool((receivers[1:] >= receivers[:-1]).all())
+    assert_same_as_generic(network(graph, "sum"), graph)
+    assert layouts(graph)["receivers"] is None
+
+
+def test_plain_models_and_forward_parts_without_the_flag_get_tensor_indices():
+    graph = regular_graph(2, 3, 2)
+    seen = []
+
+    class PartsModel(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.linear = nn.Linear(2 + 3 + 3 + 2, 4, dtype=torch.float64)
+
+        def forward_parts(self, parts):
+            seen.extend(type(index) for _, index in parts)
+            return self.linear(gb.concat_parts(parts))
+
+    linear = nn.Linear(10, 4, dtype=torch.float64)
+    parts_model = PartsModel()
+    parts_model.linear.load_state_dict(linear.state_dict())
+    for model in (linear, lambda x: linear(x), parts_model):
+        block = gb.EdgeBlock(model)
+        with gb.fast_paths(False):
+            expected = block(graph).edges
+        torch.testing.assert_close(block(graph).edges, expected)
+    assert layouts(graph)["receivers"] == 2
+    assert set(seen) <= {torch.Tensor, type(None)}
+
+
+def test_concat_linear_repeat_parts_equal_the_concatenation():
+    gen = torch.Generator().manual_seed(0)
+    nodes, edges, glob = (torch.randn(r, w, generator=gen, dtype=torch.float64) for r, w in ((4, 3), (12, 2), (2, 5)))
+    receivers = gb.RepeatIndex(torch.arange(4).repeat_interleave(3), 3)
+    graph_of_edge = gb.RepeatIndex(torch.arange(2).repeat_interleave(6), 6)
+    senders = torch.randint(0, 4, (12,), generator=gen)
+    for bias in (True, False):
+        layer = gb.ConcatLinear(13, 6, bias=bias).double()
+        for parts in ([(edges, None), (nodes, receivers), (nodes, senders), (glob, graph_of_edge)],
+                      [(nodes, receivers), (glob, graph_of_edge), (nodes, senders)],
+                      [(nodes, receivers), (nodes, receivers), (glob, graph_of_edge), (nodes[:, :2], receivers)]):
+            width = sum(v.shape[1] for v, _ in parts)
+            layer = gb.ConcatLinear(width, 6, bias=bias).double()
+            torch.testing.assert_close(layer.forward_parts(parts), layer(gb.concat_parts(parts)))
+            plain = [(v, i.index if isinstance(i, gb.RepeatIndex) else i) for v, i in parts]
+            torch.testing.assert_close(gb.concat_parts(parts), gb.concat_parts(plain))
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+def test_aggregate_repeated_equals_aggregate(reducer):
+    values = torch.randn(12, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    for times in (1, 2, 3, 12):
+        index = torch.arange(12 // times).repeat_interleave(times)
+        torch.testing.assert_close(gb.aggregate_repeated(values, times, reducer),
+                                   gb.aggregate(values, index, 12 // times, reducer))
+
+
+def test_aggregate_repeated_errors():
+    values = torch.zeros(6, 2)
+    with pytest.raises(gb.AggregationError, match="times"):
+        gb.aggregate_repeated(values, 4, "sum")
+    with pytest.raises(gb.AggregationError, match="times"):
+        gb.aggregate_repeated(values, 0, "sum")
+    with pytest.raises(gb.AggregationError, match="reduce"):
+        gb.aggregate_repeated(values, 2, "median")
+    with pytest.raises(gb.AggregationError, match="reduce"):
+        gb.aggregate_repeated(values, 2, lambda v, i, n: v)
+
+
+def test_user_reducer_callable_takes_the_generic_path():
+    graph = regular_graph(2, 3, 2)
+    calls = []
+
+    def my_sum(values, index, num_segments):
+        calls.append(index)
+        return torch.zeros(num_segments, values.shape[1], dtype=values.dtype).index_add_(0, index, values)
+
+    out = gb.NodeBlock(lambda x: x, use_nodes=False, use_globals=False, reducer=my_sum)(graph)
+    assert len(calls) == 1
+    torch.testing.assert_close(out.nodes, gb.aggregate_repeated(graph.edges, 2, "sum"))
+
+
+# ----------------------------------------------------------------------------- testing kit
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+def test_kit_on_regular_graphs(reducer):
+    # The kit's node and edge permutations unsort the edges: the permuted graph takes the generic
+    # path and must agree with the fast path on the original.
+    graph = regular_graph(3, 4, 2)
+    net = network(graph, reducer)
+    assert_permutation_equivariant(net, graph, trials=2)
+    assert_batch_consistent(net, graph)
+    assert layouts(graph)["receivers"] == 2
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+def test_kit_on_corner_cases(reducer):
+    graph = corner_case_batch(dtype=torch.float64)
+    net = network(graph, reducer)
+    assert_permutation_equivariant(net, graph, graphs=True)
+    assert_batch_consistent(net, graph)
+
+
+@st.composite
+def regular_graphs(draw):
+    graph = regular_graph(draw(st.integers(1, 3)), draw(st.integers(1, 4)), draw(st.integers(1, 3)),
+                          seed=draw(st.integers(0, 1000)))
+    return graph
+
+
+@SETTINGS
+@given(graph=regular_graphs(), reducer=st.sampled_from(REDUCERS))
+def test_drawn_regular_graphs(graph, reducer):
+    net = network(graph, reducer)
+    assert_same_as_generic(net, graph)
+    assert_permutation_equivariant(net, graph)
+    assert_batch_consistent(net, graph)
+
+
+@SETTINGS
+@given(graph=graphs_tuples(dtype=torch.float64, with_nodes=True, with_edges=True, with_globals=True),
+       reducer=st.sampled_from(REDUCERS))
+def test_drawn_graphs(graph, reducer):
+    net = network(graph, reducer)
+    assert_same_as_generic(net, graph)
+    assert_permutation_equivariant(net, graph)
+    assert_batch_consistent(net, graph)
+
+
+# ----------------------------------------------------------------------------- hetero
+
+
+def regular_hetero(seed: int = 0) -> gb.HeteroGraphsTuple:
+    """Two graphs of 3 ``a`` and 2 ``b`` nodes; each ``a`` receives 2 ``a->a`` and 1 ``b->a`` edge, sorted."""
+    gen = torch.Generator().manual_seed(seed)
+    aa_recv = torch.arange(6).repeat_interleave(2)
+    ba_recv = torch.arange(6)
+    return gb.HeteroGraphsTuple(
+        nodes={"a": torch.randn(6, 3, generator=gen, dtype=torch.float64),
+               "b": torch.randn(4, 3, generator=gen, dtype=torch.float64)},
+        n_node={"a": torch.tensor([3, 3]), "b": torch.tensor([2, 2])},
+        edges={ET: torch.randn(12, 2, generator=gen, dtype=torch.float64),
+               BA: torch.randn(6, 2, generator=gen, dtype=torch.float64)},
+        senders={ET: (aa_recv // 3) * 3 + torch.randint(0, 3, (12,), generator=gen),
+                 BA: (ba_recv // 3) * 2 + torch.randint(0, 2, (6,), generator=gen)},
+        receivers={ET: aa_recv, BA: ba_recv},
+        n_edge={ET: torch.tensor([6, 6]), BA: torch.tensor([3, 3])},
+        globals=torch.randn(2, 2, generator=gen, dtype=torch.float64),
+    )
+
+
+def hetero_network(reducer: str) -> gb.HeteroGraphNetwork:
+    torch.manual_seed(0)
+    net = gb.HeteroGraphNetwork(
+        {ET: gb.MLP([8], 2, in_size=2 + 3 + 3 + 2), BA: gb.MLP([8], 2, in_size=2 + 3 + 3 + 2)},
+        {"a": gb.MLP([8], 3, in_size=3 + 2 + 2 + 2)},
+        gb.MLP([8], 2, in_size=3 + 3 + 2 + 2 + 2), reducer=reducer, type_combine="concat", use_globals=True,
+    )
+    return net.double()
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+def test_hetero_regular_graph_equals_generic_path(reducer):
+    graph = regular_hetero()
+    net = hetero_network(reducer)
+    with gb.fast_paths(True):
+        fast = net(graph)
+    with gb.fast_paths(False):
+        slow = net(graph)
+    assert layouts(graph)[("receivers", ET)] == 2 and layouts(graph)[("receivers", BA)] == 1
+    gb.testing.assert_graphs_close(fast, slow)
+    assert_permutation_equivariant(net, graph)
+    assert_batch_consistent(net, graph)
+
+
+def test_hetero_gradients_equal_generic_path():
+    graph = regular_hetero()
+    net = hetero_network("mean")
+    grads = []
+    for fast in (True, False):
+        nodes = {t: x.detach().requires_grad_() for t, x in graph.nodes.items()}
+        net.zero_grad()
+        with gb.fast_paths(fast):
+            out = net(graph.replace(nodes=nodes))
+        (out.nodes["a"].sum() * 2 + out.edges[ET].pow(2).sum() + out.globals.sum()).backward()
+        grads.append([nodes["a"].grad, nodes["b"].grad] + [p.grad.clone() for p in net.parameters()])
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b)
+
+
+def test_hetero_kit_on_corner_cases():
+    graph = hetero_corner_case_batch()
+    widths = {t: graph.nodes[t].shape[1] for t in graph.node_types}
+    fe = {et: graph.edges[et].shape[1] for et in graph.edge_types}
+    torch.manual_seed(0)
+    received = {t: sum(fe[et] for et in graph.edge_types if et.dst == t) for t in graph.node_types}
+    net = gb.HeteroGraphNetwork(
+        {et: gb.MLP([4], fe[et], in_size=fe[et] + widths[et.dst] + widths[et.src]) for et in graph.edge_types},
+        {t: gb.MLP([4], widths[t], in_size=widths[t] + received[t]) for t in graph.node_types}, reducer="max",
+    )
+    assert_permutation_equivariant(net, graph)
+    assert_batch_consistent(net, graph)
+
+
+# ----------------------------------------------------------------------------- torch.compile
+
+
+def _traced_ops(fn, *args) -> set[str]:
+    """The ATen-level targets of the graph dynamo captures for ``fn(*args)`` (fullgraph: no breaks)."""
+    ops: set[str] = set()
+
+    def backend(gm, example_inputs):
+        ops.update(str(node.target) for node in gm.graph.nodes if node.op in ("call_function", "call_method"))
+        return gm.forward
+
+    torch._dynamo.reset()
+    torch.compile(fn, backend=backend, fullgraph=True)(*args)
+    return ops
+
+
+def test_compile_uses_a_cached_layout_and_never_detects():
+    block = gb.NodeBlock(lambda x: x, use_nodes=False, use_globals=False, reducer="sum")
+
+    def run(graph):
+        return block(graph).nodes
+
+    fresh = regular_graph(2, 3, 2)
+    fresh_ops = _traced_ops(run, fresh)
+    assert layouts(fresh) == {}  # no detection (a host sync) ran while tracing
+    assert any("index_add" in op for op in fresh_ops)  # the generic path
+
+    seen = regular_graph(2, 3, 2)
+    expected = run(seen)  # eager: detects and caches the layout
+    seen_ops = _traced_ops(run, seen)
+    assert not any("index_add" in op or "scatter" in op for op in seen_ops)  # the fast path
+    torch._dynamo.reset()
+    torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(seen), expected, atol=0, rtol=0)
