@@ -229,12 +229,14 @@ def message_passing_variants(graph: gb.GraphsTuple, mlps, args, pyg_rows: tuple[
         variants["graphblocks eager, scatter backend"] = scatter_backend
     variants["graphblocks eager, model without forward_parts"] = graph_loss(graphblocks_stack(mlps, True), graph, True)
     if args.compile:
+        # An eager call first: it detects and caches the layout, which the compiled code reads
+        # (nothing is detected while tracing).
+        variants["graphblocks eager, regular fast path"]()
         torch._dynamo.reset()
         compiled = torch.compile(ours, dynamic=False)
         for fast in (False, True):
             name = f"graphblocks compiled, fast paths {'on' if fast else 'off'}"
             variants[name] = graph_loss(compiled, graph, fast)
-            variants[name]()  # eager layout detection has run above; this call traces
             notes.append(f"{name}: first forward+backward (compilation) {first_call_seconds(variants[name]):.1f} s")
     reference = variants["graphblocks eager, generic"]
     for name, forward in variants.items():

@@ -111,41 +111,53 @@ class ConcatLinear(nn.Linear):
             )
         if len(parts) == 0:
             raise ModelInputError("parts: expected at least one input part, got none")
-        # One term per part: [rows, out] ("rows"), or [R, out] to broadcast over `times` ("repeated").
-        # The bias goes into the first projection (addmm): every term reaches every output row once.
+        # Three kinds of term, each part giving one:
+        # - gathered: projected on its own rows then gathered (or gathered, then projected, where
+        #   the index is shorter): a fresh [rows, out] that the output is accumulated into;
+        # - plain (index None): already on the output rows, added by an in-place addmm (no temporary);
+        # - repeated: [R, out], broadcast over `times` at the end.
+        # The bias goes into the first projection made: every term reaches every output row once.
         bias = self.bias
-        rows_terms: list[Tensor] = []
+        gathered: list[Tensor] = []
+        plain: list[tuple[Tensor, Tensor]] = []
         repeated: list[tuple[Tensor, int]] = []
         offset = 0
         for values, index in parts:
             w = values.shape[-1]
             weight = self.weight[:, offset:offset + w]
             offset += w
+            if index is None:
+                plain.append((values, weight))
+                continue
             if isinstance(index, RepeatIndex):
                 repeated.append((F.linear(values, weight, bias), index.times))
-            elif index is None:
-                rows_terms.append(F.linear(values, weight, bias))
             elif index.shape[0] < values.shape[0]:
-                rows_terms.append(F.linear(values.index_select(0, index), weight, bias))
+                gathered.append(F.linear(values.index_select(0, index), weight, bias))
             else:
-                rows_terms.append(F.linear(values, weight, bias).index_select(0, index))
+                gathered.append(F.linear(values, weight, bias).index_select(0, index))
             bias = None
-        return _sum_terms(rows_terms, repeated)
+        return _sum_terms(gathered, plain, repeated, bias)
 
 
-def _sum_terms(rows_terms: list[Tensor], repeated: list[tuple[Tensor, int]]) -> Tensor:
-    """``sum(rows_terms) + sum(repeat_rows(t, times) for t, times in repeated)``, with few passes.
+def _sum_terms(gathered: list[Tensor], plain: list[tuple[Tensor, Tensor]], repeated: list[tuple[Tensor, int]],
+               bias: Optional[Tensor]) -> Tensor:
+    """``sum(gathered) + sum(F.linear(v, w) for v, w in plain) + bias + repeated terms``, with few passes.
 
-    The row terms are fresh outputs of ``F.linear``/``index_select`` that autograd does not save,
-    so they are summed in place. The repeated terms are added by broadcasting ``[R, 1, out]``
-    over ``[R, times, out]``, out of place (an in-place add through a view would make autograd
-    copy the whole output in the backward pass).
+    The gathered terms are fresh outputs of ``index_select``/``F.linear`` that autograd does not
+    save, so they are summed in place, and the plain parts are multiplied into that sum by an
+    in-place ``addmm_``. The repeated terms are added by broadcasting ``[R, 1, out]`` over
+    ``[R, times, out]``, out of place (an in-place add through a view would make autograd copy the
+    whole output in the backward pass). ``bias`` is given where no term has it yet (all parts plain).
     """
-    if rows_terms:
-        out = rows_terms[0]
-        for term in rows_terms[1:]:
-            out = out.add_(term)
-    else:
+    out: Optional[Tensor] = None
+    for term in gathered:
+        out = term if out is None else out.add_(term)
+    for values, weight in plain:
+        if out is None:
+            out, bias = F.linear(values, weight, bias), None
+        else:
+            out = out.addmm_(values, weight.t())
+    if out is None:
         first, times = repeated[0]
         out = repeat_rows(first, times)
         repeated = repeated[1:]
