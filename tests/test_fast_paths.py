@@ -171,6 +171,19 @@ def test_ties_share_the_gradient_as_in_the_generic_path(reducer):
     torch.testing.assert_close(edges_fast.grad, edges_slow.grad)
 
 
+@pytest.mark.parametrize("reduce, extreme", [("max", 0.0), ("min", 0.0), ("max", -3.0)])
+def test_generic_extremes_pass_the_whole_gradient_to_their_ties(reduce, extreme):
+    # Regression: the generic max/min started from zeros, and scatter_reduce's backward counted
+    # that start as one more tie where the extreme was exactly 0 (two rows got 1/3 each, not 1/2).
+    other = extreme - 1.0 if reduce == "max" else extreme + 1.0
+    values = torch.tensor([[extreme], [extreme], [other], [5.0]], dtype=torch.float64, requires_grad=True)
+    index = torch.tensor([0, 0, 0, 2])
+    out = gb.aggregate(values, index, 3, reduce)
+    assert out[1].item() == 0.0  # an empty segment still gives 0
+    out.sum().backward()
+    assert values.grad.flatten().tolist() == [0.5, 0.5, 0.0, 1.0]
+
+
 @pytest.mark.parametrize("reducer", REDUCERS)
 def test_unsorted_and_irregular_graphs_take_the_generic_path(reducer):
     unsorted = permuted_edges(regular_graph(3, 4, 3))
