@@ -201,7 +201,8 @@ def aggregate(
             ``fn(values, index, num_segments) -> [num_segments, F...]`` (its output shape is checked).
         backend: ``"torch" | "scatter"`` for the built-in names; ``None`` uses
             :func:`get_aggregation_backend`.
-        counts: optional precomputed ``[num_segments]`` row counts (float), used by ``mean``.
+        counts: optional precomputed ``[num_segments]`` row counts (float), used by ``mean`` (and by
+            ``max``/``min`` to find the empty segments).
 
     Returns:
         ``[num_segments, F...]`` tensor of ``values.dtype``.

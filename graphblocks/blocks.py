@@ -92,8 +92,11 @@ def part_index(graph: AnyGraph, name: Any, index: Tensor, num_segments: int) -> 
 
 
 def reduce_segments(graph: AnyGraph, name: Any, values: Tensor, index: Tensor, num_segments: int,
-            reducer: ReducerLike, counts: Callable[[], Optional[Tensor]]) -> Tensor:
-    """``aggregate(values, index, ...)``; a reshape where ``index`` has a regular layout (built-in reducers)."""
+                    reducer: ReducerLike, counts: Callable[[], Optional[Tensor]]) -> Tensor:
+    """``aggregate(values, index, ...)``; a reshape where ``index`` has a regular layout (built-in reducers).
+
+    ``counts()`` gives the rows per segment for ``mean`` (called only where needed).
+    """
     times = graph_repeat_count(graph, name, index, num_segments) if isinstance(reducer, str) else None
     if times is not None:
         return aggregate_repeated(values, times, reducer)
@@ -136,28 +139,28 @@ def received_edges_to_nodes(graph: GraphsTuple, reducer: ReducerLike = "sum") ->
     """``[N, Fe]``: the ``reducer`` of each node's in-edge features (0 for no in-edges)."""
     edges = require_field(graph.edges, "NodeBlock", "use_received_edges", "edges")
     return reduce_segments(graph, "receivers", edges, graph.receivers, graph.num_nodes, reducer,
-                   lambda: _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges))
+                           lambda: _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges))
 
 
 def sent_edges_to_nodes(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's out-edge features (0 for no out-edges)."""
     edges = require_field(graph.edges, "NodeBlock", "use_sent_edges", "edges")
     return reduce_segments(graph, "senders", edges, graph.senders, graph.num_nodes, reducer,
-                   lambda: _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges))
+                           lambda: _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges))
 
 
 def nodes_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[G, Fn]``: the ``reducer`` of each graph's node features (0 for a graph without nodes)."""
     nodes = require_field(graph.nodes, "GlobalBlock", "use_nodes", "nodes")
     return reduce_segments(graph, "node_graph", nodes, graph.node_graph_index(), graph.num_graphs, reducer,
-                   lambda: graph.n_node.to(nodes.dtype))
+                           lambda: graph.n_node.to(nodes.dtype))
 
 
 def edges_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[G, Fe]``: the ``reducer`` of each graph's edge features (0 for a graph without edges)."""
     edges = require_field(graph.edges, "GlobalBlock", "use_edges", "edges")
     return reduce_segments(graph, "edge_graph", edges, graph.edge_graph_index(), graph.num_graphs, reducer,
-                   lambda: graph.n_edge.to(edges.dtype))
+                           lambda: graph.n_edge.to(edges.dtype))
 
 
 # ----------------------------------------------------------------------------- blocks
