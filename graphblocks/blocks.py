@@ -33,7 +33,7 @@ from .aggregation import (
     reducer_needs_counts,
     segment_counts,
 )
-from .graphs import GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import AnyGraph, GraphsTuple, GraphValidationError
 from .layout import graph_repeat_count
 from .mlp import Part, RepeatIndex, call_model, gather_part
 
@@ -51,8 +51,6 @@ __all__ = [
     "received_edges_to_nodes",
     "sent_edges_to_nodes",
 ]
-
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
 #: A block model: maps the concatenated block input ``[rows, width]`` to ``[rows, out]``.
 Model = Callable[[Tensor], Tensor]

@@ -353,6 +353,13 @@ class GraphsTuple(_Frozen):
             self._cache[key] = compute()
         return self._cache[key]
 
+    def peek_cached(self, key: Any, default: Any = None) -> Any:
+        """The cached value of ``key``, or ``default`` without computing anything.
+
+        For code that must not compute (a host sync) while ``torch.compile`` traces.
+        """
+        return self._cache.get(key, default)
+
     # ---- functional updates
     def replace(self, **fields: Any) -> "GraphsTuple":
         """A copy with the given fields replaced (like ``attrs.evolve`` / ``NamedTuple._replace``)."""
@@ -616,6 +623,10 @@ class HeteroGraphsTuple(_Frozen):
         if key not in self._cache:
             self._cache[key] = compute()
         return self._cache[key]
+
+    def peek_cached(self, key: Any, default: Any = None) -> Any:
+        """The cached value of ``key``, or ``default`` without computing anything (see :meth:`GraphsTuple.peek_cached`)."""
+        return self._cache.get(key, default)
 
     # ---- functional updates
     def replace(self, **fields: Any) -> "HeteroGraphsTuple":

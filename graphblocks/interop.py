@@ -37,16 +37,14 @@ Edge order is kept exactly both ways. Anything that does not fit raises a one-li
 from __future__ import annotations
 
 import importlib
-from typing import Any, Optional, Union
+from typing import Any, Optional
 
 import torch
 from torch import Tensor
 
-from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 
 __all__ = ["from_networkx", "from_pyg", "to_networkx", "to_pyg"]
-
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
 #: The graph-level PyG attribute that holds the globals (MetaLayer's name).
 GLOBALS_ATTR = "u"

@@ -28,6 +28,8 @@ from typing import Any, Iterator, Optional
 import torch
 from torch import Tensor
 
+from .graphs import is_tracing
+
 __all__ = ["fast_paths", "fast_paths_enabled", "graph_repeat_count", "repeat_count", "set_fast_paths"]
 
 _enabled: bool = True
@@ -79,8 +81,7 @@ def graph_repeat_count(graph: Any, name: Any, index: Tensor, num_segments: int) 
     if not _enabled:
         return None
     key = ("repeat_count", name)
-    if torch.compiler.is_compiling():
-        # Look the layout up without computing it: the detection is a host sync. graph.cached
-        # always computes a missing value, so read the cache dict itself.
-        return graph._cache.get(key)
+    if is_tracing(index):
+        # Look the layout up without computing it: the detection is a host sync.
+        return graph.peek_cached(key)
     return graph.cached(key, lambda: repeat_count(index, num_segments))
