@@ -56,7 +56,8 @@ class _Builtin(NamedTuple):
     """One row of the reducer table."""
 
     segment: Callable[[Tensor, Tensor, int, Optional[Tensor]], Tensor]  # native torch: (values, index, S, counts)
-    needs_counts: bool                     # mean divides by the rows per segment (cached by the blocks)
+    needs_counts: bool                     # uses the rows per segment (cached by the blocks): mean divides
+                                           # by them, max/min zero the empty segments with them
     combine: Callable[[Tensor], Tensor]    # elementwise over a stack ``[T, rows, F]`` (hetero type_combine)
 
 
@@ -117,7 +118,7 @@ def check_reducer(reducer: ReducerLike, argument: str = "reducer") -> ReducerLik
 
 
 def reducer_needs_counts(reducer: ReducerLike) -> bool:
-    """Whether a built-in reducer uses the rows per segment (``mean``); user callables count themselves."""
+    """Whether a built-in reducer uses the rows per segment (mean, max, min); user callables count themselves."""
     return isinstance(reducer, str) and _REDUCER_TABLE[check_reducer(reducer)].needs_counts
 
 
@@ -170,8 +171,8 @@ def _segment_extreme(op: str) -> Callable[[Tensor, Tensor, int, Optional[Tensor]
 _REDUCER_TABLE: dict[str, _Builtin] = {
     "sum": _Builtin(_segment_sum, False, lambda stacked: stacked.sum(0)),
     "mean": _Builtin(_segment_mean, True, lambda stacked: stacked.mean(0)),
-    "max": _Builtin(_segment_extreme("amax"), False, lambda stacked: stacked.amax(0)),
-    "min": _Builtin(_segment_extreme("amin"), False, lambda stacked: stacked.amin(0)),
+    "max": _Builtin(_segment_extreme("amax"), True, lambda stacked: stacked.amax(0)),
+    "min": _Builtin(_segment_extreme("amin"), True, lambda stacked: stacked.amin(0)),
 }
 REDUCERS: tuple[str, ...] = tuple(_REDUCER_TABLE)
 
