@@ -7,7 +7,8 @@ Read top to bottom like CleanRL:
 - :mod:`ppo.normalization`: running mean/std of observation features, reward scaling;
 - :mod:`ppo.algorithm`: rollout graph storage, GAE, the clipped PPO loss;
 - :mod:`ppo.train`: the training loop, checkpoints and resume;
-- :mod:`ppo.evaluate`: evaluation episodes; :mod:`ppo.plots`: PNGs; :mod:`ppo.cli`: ``python -m ppo``.
+- :mod:`ppo.evaluate`: evaluation episodes; :mod:`ppo.plots`: PNGs; :mod:`ppo.cli`: ``python -m ppo``;
+- :mod:`ppo.sweeps`: grids of runs (specs, backends, summaries, plots); :mod:`ppo.locks`: run-directory locks.
 """
 
 from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss

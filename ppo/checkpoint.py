@@ -13,7 +13,8 @@ from typing import Any, Union
 
 import torch
 
-__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "load_checkpoint", "save_checkpoint"]
+__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "load_checkpoint", "read_json",
+           "save_checkpoint"]
 
 
 def atomic_write_bytes(path: str, data: bytes) -> None:
@@ -32,6 +33,15 @@ def atomic_write_text(path: str, text: str) -> None:
 
 def atomic_write_json(path: str, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def read_json(path: str) -> Any:
+    """The JSON value in ``path``, or None when the file is missing or unreadable (e.g. being written)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
 
 
 def save_checkpoint(path: str, state: dict) -> None:

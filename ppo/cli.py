@@ -5,7 +5,7 @@
     python -m ppo train TASK [--config F.toml] [--set key=value ...] [--out DIR]
     python -m ppo evaluate RUN [--agents M] [--episodes K] [--start circle|random] [--sample] [--device D]
     python -m ppo defaults [TASK]          # every option with its default, as commented TOML
-    python -m ppo sweep SPEC.toml [--workers W] [--backend local|slurm]    # see ppo.sweep
+    python -m ppo sweep SPEC.toml [--workers W] [--backend local|slurm]    # see ppo.sweeps
     python -m ppo summarize SWEEP | evaluate-sweep SWEEP --agents 5,10,20 | plot SWEEP --y METRIC --group-by KEY
 
 ``train`` resumes when ``DIR`` already holds a checkpoint of the same configuration.
@@ -52,7 +52,7 @@ def _parser() -> argparse.ArgumentParser:
     d = sub.add_parser("defaults", help="print every option with its default and documentation")
     d.add_argument("task", nargs="?", help="apply this task's preset")
 
-    from .sweep import register_commands  # sweep, summarize, evaluate-sweep, plot
+    from .sweeps import register_commands  # sweep, summarize, evaluate-sweep, plot
 
     register_commands(sub)
     return p

@@ -5,10 +5,11 @@ from __future__ import annotations
 import os
 from typing import Any, Sequence
 
-__all__ = ["plot_learning_curve"]
+__all__ = ["plot_learning_curve", "pyplot", "save_figure"]
 
 
-def _pyplot():
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend (files only, no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -17,7 +18,8 @@ def _pyplot():
     return plt
 
 
-def _save(fig: Any, path: str) -> None:
+def save_figure(fig: Any, path: str) -> None:
+    """Save ``fig`` as a PNG at ``path`` atomically (a temporary file, then ``os.replace``)."""
     tmp = f"{path}.tmp{os.getpid()}.png"
     fig.savefig(tmp, dpi=110, bbox_inches="tight")
     os.replace(tmp, path)
@@ -26,7 +28,7 @@ def _save(fig: Any, path: str) -> None:
 def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
     """Episode return and final-step reward (training), the pursuit capture rate and time, and every
     ``eval_final_*`` metric."""
-    plt = _pyplot()
+    plt = pyplot()
     extra = [k for k in ("eval_capture_rate", "eval_mean_capture_time") if any(k in r for r in rows)]
     eval_keys = extra + sorted({k for r in rows for k in r if k.startswith("eval_final_") and k != "eval_final_reward"})
     panels = 2 + len(eval_keys)
@@ -61,5 +63,5 @@ def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)

@@ -1,4 +1,4 @@
-"""ppo.sweep: spec checks, run names, locks, an in-process sweep with resume/retry, summary, plots, CLI."""
+"""ppo.sweeps: spec checks, run names, locks, an in-process sweep with resume/retry, summary, plots, CLI."""
 
 from __future__ import annotations
 
@@ -10,21 +10,22 @@ import sys
 
 import pytest
 
-from ppo.sweep import (
+from ppo.locks import acquire_lock, lock_holder_alive, release_lock
+from ppo.sweeps import (
     DONE,
     ERROR,
     LOCK,
     SpecError,
-    acquire_lock,
+    evaluate_sweep,
     expand_spec,
+    find_runs,
     load_spec,
-    lock_holder_alive,
     main,
     register_commands,
-    release_lock,
     run_sweep,
+    summary_rows,
+    write_summary,
 )
-from ppo.summary import evaluate_sweep, find_runs, summary_rows, write_summary
 
 TINY_BASE = """
 task = "rendezvous"
@@ -200,13 +201,13 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
     assert header == columns
 
     # plots: mean +- standard error per group, and example episodes
-    from ppo.sweep_plots import aggregate_curves, plot_episodes, plot_sweep
+    from ppo.sweeps import aggregate_curves, plot_episodes, plot_sweep
     import numpy as np
 
     png = plot_sweep(out, y="eval_final_reward", group_by=["hops", "seed"], filters={"policy.num_hops": [1, 2]})
     assert os.path.getsize(png) > 1000 and png.endswith(".png")
     # --panel-by: one panel per hops value, each with the seed curves of that value's runs only
-    import ppo.sweep_plots as sweep_plots
+    import ppo.sweeps.plots as sweep_plots
 
     drawn, draw = [], sweep_plots._draw_groups
     sweep_plots._draw_groups = lambda ax, members, curves, key, shown: (
@@ -266,7 +267,7 @@ def test_cli_commands(tmp_path, capsys):
 
 def test_config_hash_names_only_what_differs_from_the_defaults():
     from ppo.config import Config
-    from ppo.sweep import config_hash
+    from ppo.sweeps import config_hash
 
     default = config_hash(Config())
     # An option spelled out at its default value does not change the name (nor would a new option

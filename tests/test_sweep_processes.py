@@ -1,4 +1,4 @@
-"""ppo.sweep in other processes: SIGKILL of a running sweep loses nothing; the submitit backend.
+"""ppo.sweeps in other processes: SIGKILL of a running sweep loses nothing; the submitit backend.
 
 Both tests start real Python processes (a few seconds each).
 """
@@ -15,8 +15,8 @@ import time
 import pytest
 
 from ppo.checkpoint import load_checkpoint
-from ppo.summary import read_metrics
-from ppo.sweep import DONE, LOCK, lock_holder_alive, run_sweep
+from ppo.locks import lock_holder_alive
+from ppo.sweeps import DONE, LOCK, read_metrics, run_sweep
 
 from test_sweep import TINY_BASE
 
@@ -39,7 +39,7 @@ def test_sigkill_then_rerun_loses_nothing(tmp_path):
     spec = tmp_path / "kill.toml"
     spec.write_text(body)
     out = tmp_path / "sweep"
-    code = f"from ppo.sweep import main; import sys; sys.exit(main(['sweep', {str(spec)!r}, '--out', {str(out)!r}, " \
+    code = f"from ppo.sweeps import main; import sys; sys.exit(main(['sweep', {str(spec)!r}, '--out', {str(out)!r}, " \
            "'--workers', '1', '--no-progress']))"
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -93,8 +93,8 @@ def test_submitit_backend_local_cluster(tmp_path, monkeypatch):
     pytest.importorskip("submitit")
     from submitit.helpers import DelayedSubmission
 
-    from ppo.sweep import acquire_lock
-    from ppo.sweep_slurm import SweepJob
+    from ppo.locks import acquire_lock
+    from ppo.sweeps.slurm import SweepJob
 
     monkeypatch.setenv("PYTHONPATH", ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     monkeypatch.setenv("OMP_NUM_THREADS", "1")

@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from ppo.sweep import expand_spec, load_spec
+from ppo.sweeps import expand_spec, load_spec
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SPECS = sorted(glob.glob(os.path.join(ROOT, "experiments", "*.toml")))

@@ -5,7 +5,7 @@
   standard error of the mean (``std(ddof=1) / sqrt(n)``); or, with ``panel_by``, one panel per value
   of that key, each with the curves of one ``group_by`` key;
 - :func:`plot_episodes`: one evaluation episode of each chosen run, side by side (thesis figure 6.7),
-  drawn with :meth:`ppo.train.Trainer.render_episode` (``swarm.render_episode``).
+  drawn with :meth:`ppo.Trainer.render_episode` (``swarm.render_episode``).
 """
 
 from __future__ import annotations
@@ -19,18 +19,13 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from .plots import _pyplot, _save
-from .summary import RunInfo, find_runs, read_metrics
+from ..plots import pyplot, save_figure
+from ..train import load_run
+from .layout import METRICS, RunInfo, find_runs, read_metrics
+from .spec import SpecError
 
 __all__ = ["aggregate_curves", "parse_filters", "plot_episodes", "plot_sweep", "select_runs"]
 
-
-
-
-def _error(message: str) -> Exception:
-    from .sweep import SpecError
-
-    return SpecError(message)
 
 
 def parse_filters(items: Sequence[str]) -> dict[str, list]:
@@ -38,7 +33,7 @@ def parse_filters(items: Sequence[str]) -> dict[str, list]:
     out: dict[str, list] = {}
     for item in items:
         if "=" not in item:
-            raise _error(f"--filter {item!r}: expected KEY=VALUE, e.g. policy.latent_size=8")
+            raise SpecError(f"--filter {item!r}: expected KEY=VALUE, e.g. policy.latent_size=8")
         key, text = (s.strip() for s in item.split("=", 1))
         try:
             value = tomllib.loads(f"v = {text}")["v"]
@@ -57,7 +52,7 @@ def _resolve_key(key: str, runs: Sequence[RunInfo]) -> str:
         for k, label in run.labels.items():
             keys.setdefault(label, k)
     if key not in keys:
-        raise _error(f"{key}: not a grid key of this sweep (keys: {sorted(set(keys.values()))}; "
+        raise SpecError(f"{key}: not a grid key of this sweep (keys: {sorted(set(keys.values()))}; "
                      f"labels: {sorted(k for k in keys if k not in keys.values())})")
     return keys[key]
 
@@ -117,7 +112,7 @@ def aggregate_curves(curves: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[n
 
 
 def _curve(run: RunInfo, x: str, y: str, columns: set) -> tuple[np.ndarray, np.ndarray]:
-    rows = read_metrics(os.path.join(run.run_dir, "metrics.csv"))
+    rows = read_metrics(os.path.join(run.run_dir, METRICS))
     for r in rows:
         columns.update(r)
     pts = [(r[x], r[y]) for r in rows if isinstance(r.get(x), float) and isinstance(r.get(y), float)
@@ -147,20 +142,20 @@ def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[
     """
     runs = find_runs(sweep_dir)
     if not runs:
-        raise _error(f"{sweep_dir}: no runs (run the sweep first)")
+        raise SpecError(f"{sweep_dir}: no runs (run the sweep first)")
     if not group_by:
-        raise _error("--group-by: give at least one grid key")
+        raise SpecError("--group-by: give at least one grid key")
     if panel_by is not None and len(group_by) != 1:
-        raise _error(f"--panel-by {panel_by}: give exactly one --group-by key (got {list(group_by)})")
+        raise SpecError(f"--panel-by {panel_by}: give exactly one --group-by key (got {list(group_by)})")
     keys = [_resolve_key(k, runs) for k in group_by]
     chosen = select_runs(runs, filters or {}, include_partial)
     if not chosen:
-        raise _error(f"{sweep_dir}: no {'' if include_partial else 'finished '}runs match the filters {filters or {}}")
+        raise SpecError(f"{sweep_dir}: no {'' if include_partial else 'finished '}runs match the filters {filters or {}}")
     columns: set = set()
     curves = {run.name: _curve(run, x, y, columns) for run in chosen}
     if y not in columns or x not in columns:
         missing = y if y not in columns else x
-        raise _error(f"{missing}: not a column of metrics.csv (columns: {sorted(columns)})")
+        raise SpecError(f"{missing}: not a column of metrics.csv (columns: {sorted(columns)})")
     # panels: (title, grid key of the curves, its shown name, the panel's runs)
     if panel_by is None:
         panels = [(f"by {shown}", key, shown, chosen) for key, shown in zip(keys, group_by)]
@@ -172,7 +167,7 @@ def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[
             values.setdefault(str(value), (value, []))[1].append(run)
         panels = [(f"{panel_by} = {value}", keys[0], group_by[0], members)
                   for value, members in sorted(values.values(), key=lambda vm: _sort_key(vm[0]))]
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.8), squeeze=False,
                              sharey=panel_by is None)
     for ax, (panel_title, key, shown, members_of_panel) in zip(axes[0], panels):
@@ -195,7 +190,7 @@ def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[
         suffix = "".join(f"_{k}={'+'.join(map(str, v))}" for k, v in (filters or {}).items())
         panels_name = f"-per-{panel_by}" if panel_by else ""
         out = os.path.join(sweep_dir, f"plot-{y}-by-{'-'.join(group_by)}{panels_name}{suffix}.png".replace("/", "_"))
-    _save(fig, out)
+    save_figure(fig, out)
     plt.close(fig)
     return out
 
@@ -224,18 +219,16 @@ def _find_run(runs: Sequence[RunInfo], sweep_dir: str, name: str) -> RunInfo:
     if len(matches) == 1:
         return matches[0]
     if not matches:
-        raise _error(f"{name}: no run of {sweep_dir} has this name, prefix or hash")
-    raise _error(f"{name}: ambiguous, matches {[r.name for r in matches][:5]}")
+        raise SpecError(f"{name}: no run of {sweep_dir} has this name, prefix or hash")
+    raise SpecError(f"{name}: ambiguous, matches {[r.name for r in matches][:5]}")
 
 
 def plot_episodes(sweep_dir: str, names: Sequence[str], out: Optional[str] = None,
                   num_agents: Optional[int] = None, start: Optional[str] = None) -> str:
     """One evaluation episode of each named run (name, prefix, hash or path), side by side in one PNG."""
-    from .train import load_run
-
     runs = find_runs(sweep_dir)
     chosen = [_find_run(runs, sweep_dir, n) for n in names]
-    plt = _pyplot()
+    plt = pyplot()
     images = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, run in enumerate(chosen):
@@ -252,6 +245,6 @@ def plot_episodes(sweep_dir: str, names: Sequence[str], out: Optional[str] = Non
         ax.axis("off")
     fig.tight_layout()
     out = out or os.path.join(sweep_dir, "episodes.png")
-    _save(fig, out)
+    save_figure(fig, out)
     plt.close(fig)
     return out
