@@ -111,7 +111,7 @@ def lock_holder_alive(path: str, stale_after: float = STALE_AFTER_S) -> bool:
     """Whether the lock file at ``path`` is held by a live process (False: missing or stale)."""
     try:
         mtime = os.stat(path).st_mtime
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):
         return False
     holder = read_lock(path)
     if holder is None:  # being written right now (or its writer died in between): stale once old

@@ -79,6 +79,39 @@ def test_bad_specs_name_the_key(tmp_path, body, key):
     assert isinstance(info.value, ValueError)
 
 
+def test_spec_file_names_with_underscores_name_the_sweep(tmp_path):
+    spec = load_spec(tiny_spec(tmp_path, name="my_sweep_v2"))
+    assert spec.name == "my_sweep_v2" and spec.default_out == str(tmp_path / "runs" / "my_sweep_v2")
+
+
+@pytest.mark.parametrize("file_name, named, match", [
+    ("my sweep", None, r"file name 'my sweep' is not a sweep name .*set name = "),  # a space: set name =
+    (".hidden", None, r"file name '\.hidden' is not a sweep name"),  # a hidden default sweep directory
+    ("ok", '"a/b"', r"^name: expected a sweep name"),
+    ("ok", '".."', r"^name: expected a sweep name"),  # would put the runs next to the spec
+    ("my sweep", '"named_ok"', None),  # name = makes any file name fine
+])
+def test_sweep_names_follow_one_documented_rule(tmp_path, file_name, named, match):
+    body = (f"name = {named}\n" if named else "") + "seeds = [0]\n" + TINY_BASE
+    path = write_spec(tmp_path, body, file_name)
+    if match is None:
+        assert load_spec(path).name == "named_ok"
+    else:
+        with pytest.raises(SpecError, match=match):
+            load_spec(path)
+
+
+@pytest.mark.parametrize("content, match", [(b"seeds = [0]\n\xff\xfe", "not a UTF-8 text file"), (None, "no such spec file")])
+def test_unreadable_specs_name_the_file(tmp_path, content, match):
+    path = tmp_path / "spec.toml"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(SpecError, match=match):
+        load_spec(str(path))
+    with pytest.raises(SpecError, match="cannot read the spec"):
+        load_spec(str(tmp_path))  # a directory
+
+
 @pytest.mark.parametrize("grid, key", [
     ("\"policy.num_hops\" = [1, -1]", "policy.num_hops"),  # ppo's own range check
     ("\"env.options.bogus_option\" = [1, 2]", "env.options.bogus_option"),  # not a swarm option
@@ -243,6 +276,71 @@ def test_a_run_locked_by_a_live_process_is_left_alone(tmp_path):
     assert not os.path.exists(os.path.join(plan.run_dir, DONE))
     release_lock(lock)
     assert run_sweep(path, workers=0, progress=False)["runs"][0]["status"] == "done"
+
+
+# A stand-in for another sweep: holds RUN/lock as its own pid until GO exists, then finishes the
+# run ("done": writes done.json), fails it ("fail": writes error.txt) or is killed by the test.
+HOLDER = """
+import json, os, socket, sys, time
+run_dir, action = sys.argv[1], sys.argv[2]
+lock = os.path.join(run_dir, "lock")
+with open(lock + ".tmp", "w") as f:
+    json.dump({"pid": os.getpid(), "host": socket.gethostname()}, f)
+os.replace(lock + ".tmp", lock)
+while not os.path.exists(os.path.join(run_dir, "GO")):
+    time.sleep(0.02)
+with open(os.path.join(run_dir, "sweep_run.json"), "w") as f:  # as a sweep writes it first
+    json.dump({"name": os.path.basename(run_dir), "params": {"seed": 0}, "labels": {}}, f)
+if action == "done":
+    with open(os.path.join(run_dir, "done.json"), "w") as f:
+        json.dump({"iteration": 2, "final": {}, "pid": os.getpid(), "host": socket.gethostname()}, f)
+else:
+    with open(os.path.join(run_dir, "error.txt"), "w") as f:
+        f.write("Traceback ...\\nRuntimeError: broke over there\\n")
+os.remove(lock)
+"""
+
+
+@pytest.mark.parametrize("holder_does", ["done", "fail", "killed"])
+def test_a_run_held_by_another_process_is_waited_for(tmp_path, holder_does):
+    path = tiny_spec(tmp_path, seeds="[0, 1]")
+    plans = expand_spec(load_spec(path))
+    held = plans[0]
+    os.makedirs(held.run_dir)
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, held.run_dir, holder_does])
+    try:
+        while not lock_holder_alive(os.path.join(held.run_dir, LOCK)):
+            assert holder.poll() is None
+        lines = []
+
+        def echo(text):  # the sweep says it waits: let the holder finish (or kill it)
+            lines.append(text)
+            if text.startswith("waiting for 1 run"):
+                if holder_does == "killed":
+                    holder.kill()
+                    holder.wait()
+                else:
+                    open(os.path.join(held.run_dir, "GO"), "w").close()
+
+        result = run_sweep(path, workers=0, progress=False, echo=echo)
+    finally:
+        holder.kill()
+        holder.wait()
+    status = {r["name"]: r for r in result["runs"]}
+    assert status[plans[1].name]["status"] == "done" and not status[plans[1].name]["skipped"]  # the free run
+    mine = status[held.name]
+    table = "\n".join(lines)
+    if holder_does == "done":  # reported done, not trained here
+        assert mine["status"] == "done" and mine["elsewhere"]
+        assert not os.path.exists(os.path.join(held.run_dir, "checkpoint.pt"))
+        row = next(line for line in table.splitlines() if line.startswith(held.name))
+        assert "done (elsewhere)" in row and f"finished by pid {holder.pid}" in row
+    elif holder_does == "fail":  # reported failed with the other process's error, not retried here
+        assert mine["status"] == "failed" and "broke over there" in mine["error"]
+        assert not os.path.exists(os.path.join(held.run_dir, "checkpoint.pt"))
+    else:  # the holder died without finishing: trained here
+        assert mine["status"] == "done" and mine["skipped"] is False and not mine.get("elsewhere")
+        assert json.load(open(os.path.join(held.run_dir, DONE)))["pid"] == os.getpid()
 
 
 def test_cli_commands(tmp_path, capsys):

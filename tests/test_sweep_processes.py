@@ -89,6 +89,60 @@ def test_sigkill_then_rerun_loses_nothing(tmp_path):
                                              "spec.toml", "summary.csv", "sweep.json"])
 
 
+def test_two_sweeps_on_one_spec_share_the_runs_and_both_report_all_done(tmp_path):
+    # Sweep A trains the first run in its own process (--workers 0) and is stopped (SIGSTOP: alive,
+    # holding the lock) until sweep B (a worker pool) has trained the other two and waits for it.
+    spec = tmp_path / "shared.toml"
+    spec.write_text("seeds = [0, 1, 2]\n" + TINY_BASE)
+    out = tmp_path / "sweep"
+
+    def sweep(workers: int) -> subprocess.Popen:
+        code = f"from ppo.sweeps import main; import sys; sys.exit(main(['sweep', {str(spec)!r}, '--out', " \
+               f"{str(out)!r}, '--workers', '{workers}', '--no-progress']))"
+        return subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+
+    def runs() -> list:
+        return [d for d in out.iterdir() if d.is_dir()] if out.exists() else []
+
+    def wait_for(condition, what: str) -> None:
+        deadline = time.time() + 120
+        while not condition():
+            assert time.time() < deadline, f"timed out waiting for {what}"
+            time.sleep(0.02)
+
+    a = sweep(0)
+    b = None
+    try:
+        wait_for(lambda: any(lock_holder_alive(str(d / LOCK)) for d in runs()), "A's lock")
+        first = next(d for d in runs() if lock_holder_alive(str(d / LOCK)))
+        a.send_signal(signal.SIGSTOP)
+        b = sweep(1)
+        others = lambda: [d for d in runs() if d != first]  # noqa: E731
+        wait_for(lambda: len(others()) == 2 and all((d / DONE).exists() for d in others()), "B's two runs")
+        a.send_signal(signal.SIGCONT)
+        a_out, _ = a.communicate(timeout=120)
+        b_out, _ = b.communicate(timeout=120)
+    finally:
+        for p in (a, b):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.kill()
+    assert (a.returncode, b.returncode) == (0, 0), a_out + b_out
+    trained_by = {d.name: json.load(open(d / DONE))["pid"] for d in runs()}
+    assert len(trained_by) == 3 and trained_by[first.name] == a.pid
+    assert a.pid not in [pid for name, pid in trained_by.items() if name != first.name]
+    for line in a_out.splitlines():  # A: the two runs B trained are done elsewhere
+        if line.startswith(tuple(n for n in trained_by if n != first.name)):
+            assert "done (elsewhere)" in line, a_out
+    assert "waiting for 1 run that other processes train" in b_out, b_out
+    b_first = next(line for line in b_out.splitlines() if line.startswith(first.name))
+    assert "done (elsewhere)" in b_first and f"finished by pid {a.pid}" in b_first, b_out
+    assert a_out.strip().splitlines()[-2] == b_out.strip().splitlines()[-2] == "3 done"
+    for d in runs():  # every run trained once: each iteration logged once
+        assert [int(r["iteration"]) for r in read_metrics(str(d / "metrics.csv"))] == [1, 2]
+
+
 def test_submitit_backend_local_cluster(tmp_path, monkeypatch):
     pytest.importorskip("submitit")
     from submitit.helpers import DelayedSubmission

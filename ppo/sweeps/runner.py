@@ -8,8 +8,9 @@ Sweeps cooperate: each run is trained by at most one process at a time (``RUN/lo
 :mod:`ppo.locks`), so several sweep commands on one spec and sweep directory (on one machine or
 several sharing it) take the free runs between them. A run that another process holds comes back
 ``busy`` from the backend; once its own runs are through, a sweep waits for those holders: a run
-they finished is reported ``done (elsewhere)``, one they left unfinished (killed, failed) is run
-here. So every sweep command ends with every run done (exit 0) unless some run failed.
+they finished is reported ``done (elsewhere)`` (so is a run finished elsewhere before this sweep
+got to it), one that failed there ``failed``, and one they left unfinished (killed) is run here.
+So every sweep command ends with every run done (exit 0) unless some run failed.
 """
 
 from __future__ import annotations
@@ -81,6 +82,9 @@ def run_sweep(spec_path: str, out: Optional[str] = None, workers: int = 1, backe
             _finish_runs_held_elsewhere(todo, results, backend, bar, started, echo)
     finally:
         bar.close()
+    for r in results.values():  # not done when this sweep started, yet done before it ran it: done elsewhere
+        if r["status"] == "done" and r.get("skipped"):
+            r["elsewhere"] = True
     rows = [results.get(job["name"]) or {"name": job["name"], "status": "done", "skipped": True} for job in jobs]
     summary_path = write_summary(sweep_dir)
     echo(format_table(sweep_dir, rows))
@@ -129,7 +133,7 @@ def _result_left_by_holder(job: dict, since: float) -> Optional[dict]:
     """What the process that held the run since ``since`` left: done, failed, or None (killed: run it again)."""
     run_dir, name = job["run_dir"], job["name"]
     if is_done(run_dir):
-        return {"name": name, "status": "done", "skipped": True, "elsewhere": True}
+        return {"name": name, "status": "done", "skipped": True}
     try:
         failed_there = os.stat(os.path.join(run_dir, ERROR)).st_mtime >= since
     except FileNotFoundError:
