@@ -34,6 +34,7 @@ from .config import (
     PursuitConfig,
     RendezvousConfig,
     SwarmConfig,
+    build_config,
 )
 from .culling import (
     CULLING_METHODS,
@@ -66,7 +67,7 @@ from .geometry import (
     wrap,
 )
 from .pursuit import AGENT, AGENT_TO_AGENT, EVADER, EVADER_TO_AGENT, PursuitEnv
-from .registry import ENVS, GYM_IDS, build_config, config_options, make, register_gym_envs
+from .registry import ENVS, GYM_IDS, config_options, make, register_gym_envs
 from .rewards import (
     dispersion_score,
     dispersion_score_from_distances,

@@ -31,6 +31,7 @@ Pass ``velocity_coef=1.0`` for the literal thesis formula.
 
 from __future__ import annotations
 
+import difflib
 import math
 from typing import Any, Optional
 
@@ -49,6 +50,7 @@ __all__ = [
     "RendezvousConfig",
     "START_MODES",
     "SwarmConfig",
+    "build_config",
 ]
 
 START_MODES = ("random", "circle")
@@ -281,3 +283,16 @@ class PursuitConfig(SwarmConfig):
         if self.velocity_coef is not None:
             return float(self.velocity_coef)
         return 0.01 if self.multi else 0.1
+
+
+def build_config(config_class: type[SwarmConfig], name: str, options: dict[str, Any]) -> SwarmConfig:
+    """Instantiate ``config_class(**options)``; unknown options raise :class:`ConfigError` listing the valid ones."""
+    valid = config_class.option_names()
+    unknown = [k for k in options if k not in valid]
+    if unknown:
+        hints = []
+        for k in unknown:
+            close = difflib.get_close_matches(k, valid, n=1)
+            hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise ConfigError(f"unknown option(s) for {name!r}: {', '.join(hints)}; valid options: {', '.join(sorted(valid))}")
+    return config_class(**options)

@@ -42,7 +42,7 @@ from torch import Tensor
 
 from graphblocks import GraphsTuple
 
-from .config import START_MODES, SwarmConfig
+from .config import START_MODES, SwarmConfig, build_config
 from .culling import (
     bipartite_edges_from_distances,
     edge_features,
@@ -87,8 +87,6 @@ class SwarmEnv:
 
     def __init__(self, config: Optional[SwarmConfig] = None, **options: Any) -> None:
         if config is None:
-            from .registry import build_config
-
             config = build_config(self.config_class, self.name, options)
         elif options:
             raise ConfigError(f"{type(self).__name__}: pass either a config or options, not both")

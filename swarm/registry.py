@@ -1,4 +1,4 @@
-"""Building environments by name: :func:`make`, :data:`ENVS`, :func:`build_config`.
+"""Building environments by name: :func:`make`, :data:`ENVS`.
 
 ``make(name, num_envs, num_agents, **options)`` looks ``name`` up in :data:`ENVS`, builds that task's
 attrs config class from the options (:mod:`swarm.config`) and returns the env. Unknown names and
@@ -8,18 +8,17 @@ naming the option and the allowed values.
 
 from __future__ import annotations
 
-import difflib
 from typing import Any
 
 import attrs
 
-from .config import SwarmConfig
+from .config import build_config
 from .env import SwarmEnv
 from .errors import ConfigError
 from .pursuit import PursuitEnv
 from .tasks import DispersionEnv, RendezvousEnv
 
-__all__ = ["ENVS", "GYM_IDS", "build_config", "make", "register_gym_envs"]
+__all__ = ["ENVS", "GYM_IDS", "make", "register_gym_envs"]
 
 #: Registered environments: name -> env class (its ``config_class`` holds the options).
 ENVS: dict[str, type[SwarmEnv]] = {
@@ -52,19 +51,6 @@ def register_gym_envs() -> bool:
         if env_id not in gymnasium.registry:
             gymnasium.register(id=env_id, entry_point="swarm.gym_env:SwarmGymEnv", kwargs=dict(kwargs))
     return True
-
-
-def build_config(config_class: type[SwarmConfig], name: str, options: dict[str, Any]) -> SwarmConfig:
-    """Instantiate ``config_class(**options)``; unknown options raise :class:`ConfigError` listing the valid ones."""
-    valid = config_class.option_names()
-    unknown = [k for k in options if k not in valid]
-    if unknown:
-        hints = []
-        for k in unknown:
-            close = difflib.get_close_matches(k, valid, n=1)
-            hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-        raise ConfigError(f"unknown option(s) for {name!r}: {', '.join(hints)}; valid options: {', '.join(sorted(valid))}")
-    return config_class(**options)
 
 
 def make(name: str, num_envs: int = 1, num_agents: int = 10, **options: Any) -> SwarmEnv:

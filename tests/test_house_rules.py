@@ -2,6 +2,8 @@
 
 - ``swarm`` and ``ppo`` use only names that ``graphblocks/__init__.py`` exports;
   ``ppo`` uses only names that ``swarm/__init__.py`` exports; ``graphblocks`` imports neither.
+- No import cycles between the modules of ``graphblocks``, ``swarm`` and ``ppo`` (imports inside
+  functions included): each module sits above the ones it imports.
 - ``.ci/run`` calls exactly the README's test command.
 """
 
@@ -10,6 +12,7 @@ from __future__ import annotations
 import ast
 import importlib
 from pathlib import Path
+from typing import Sequence
 
 import pytest
 
@@ -176,3 +179,149 @@ def test_every_public_name_of_graphblocks_is_in_the_docs_table(module: str) -> N
     table = (ROOT / "docs" / "graphblocks.md").read_text().split("## Public names", 1)[1]
     missing = [n for n in importlib.import_module(module).__all__ if f"| `{n}` |" not in table]
     assert not missing, f"docs/graphblocks.md 'Public names' lacks rows for {missing}"
+
+
+# ----------------------------------------------------------------------------- no import cycles
+
+CYCLE_PACKAGES = ("graphblocks", "swarm", "ppo")
+
+
+def module_files(root: Path, packages: Sequence[str]) -> dict[str, Path]:
+    """Dotted module name -> file, for every module of ``packages`` under ``root``."""
+    out = {}
+    for package in packages:
+        for path in sorted((root / package).rglob("*.py")):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            out[".".join(parts)] = path
+    return out
+
+
+def import_graph(root: Path, packages: Sequence[str] = CYCLE_PACKAGES) -> dict[str, dict[str, int]]:
+    """``module -> {imported module: line}`` over every ``import`` statement, at module level or inside
+    functions (``importlib`` calls are not seen).
+
+    Importing ``a.b.c`` runs ``a`` and ``a.b`` too, so those count, except the importer's own parent
+    packages (already being imported when it runs); ``from . import name`` of a package attribute
+    counts as importing that package's ``__init__``.
+    """
+    modules = module_files(root, packages)
+    graph: dict[str, dict[str, int]] = {}
+    for name, path in modules.items():
+        is_package = path.name == "__init__.py"
+        parents = {".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)}
+        if is_package:
+            parents.add(name)
+        edges: dict[str, int] = {}
+
+        def add(target: str, line: int, explicit: bool) -> None:
+            parts = target.split(".")
+            for i in range(1, len(parts) + 1):
+                module = ".".join(parts[:i])
+                if module not in modules or module == name:
+                    continue
+                if module in parents and not (explicit and i == len(parts)):
+                    continue
+                edges.setdefault(module, line)
+
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    add(a.name, node.lineno, explicit=True)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base_parts = name.split(".") if is_package else name.split(".")[:-1]
+                    base_parts = base_parts[: len(base_parts) - (node.level - 1)]
+                    base = ".".join(base_parts + ([node.module] if node.module else []))
+                else:
+                    base = node.module or ""
+                submodules = [f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in modules]
+                add(base, node.lineno, explicit=len(submodules) < len(node.names))  # names of base itself
+                for module in submodules:
+                    add(module, node.lineno, explicit=True)
+        graph[name] = edges
+    return graph
+
+
+def import_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """One cycle (``[a, b, ..., a]``) through every strongly connected group of modules (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    groups: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                groups.append(sorted(group))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    cycles = []
+    for group in groups:  # a shortest path from the group's first module back to itself
+        start, members = group[0], set(group)
+        paths = {start: [start]}
+        frontier = [start]
+        cycle = None
+        while frontier and cycle is None:
+            nxt = []
+            for v in frontier:
+                for w in sorted(graph[v]):
+                    if w == start:
+                        cycle = paths[v] + [start]
+                        break
+                    if w in members and w not in paths:
+                        paths[w] = paths[v] + [w]
+                        nxt.append(w)
+                if cycle:
+                    break
+            frontier = nxt
+        cycles.append(cycle)
+    return cycles
+
+
+def describe_cycle(cycle: list[str], graph: dict[str, dict[str, int]]) -> str:
+    return " -> ".join(f"{a} (line {graph[a][b]})" for a, b in zip(cycle, cycle[1:])) + f" -> {cycle[-1]}"
+
+
+def test_no_import_cycles_between_modules() -> None:
+    graph = import_graph(ROOT)
+    assert {"graphblocks", "swarm.env", "ppo.train"} <= set(graph)
+    cycles = import_cycles(graph)
+    assert not cycles, "import cycles (break them: move the shared part into a module both import):\n" + "\n".join(
+        describe_cycle(c, graph) for c in cycles)
+
+
+def test_cycle_checker_sees_function_level_and_package_imports(tmp_path: Path) -> None:
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("from .a import A\nfrom . import sub\n")
+    (pkg / "a.py").write_text("A = 1\ndef f():\n    from .b import B\n")  # inside a function
+    (pkg / "b.py").write_text("from pkg.a import A\nB = 2\n")
+    (pkg / "sub" / "__init__.py").write_text("from .c import C\n")
+    (pkg / "sub" / "c.py").write_text("C = 3\n")
+    (pkg / "d.py").write_text("import pkg.sub.c\n")  # runs pkg.sub's __init__ too
+    (pkg / "e.py").write_text("from .sub import C\n")
+    graph = import_graph(tmp_path, ["pkg"])
+    assert graph["pkg.sub.c"] == {} and graph["pkg.a"] == {"pkg.b": 3}  # a submodule does not import its parents
+    assert set(graph["pkg.d"]) == {"pkg.sub", "pkg.sub.c"} and set(graph["pkg.e"]) == {"pkg.sub"}
+    assert import_cycles(graph) == [["pkg.a", "pkg.b", "pkg.a"]]
+    (pkg / "sub" / "c.py").write_text("def g():\n    from pkg import A\n")  # the package's own __init__
+    assert sorted(import_cycles(import_graph(tmp_path, ["pkg"]))) == [["pkg", "pkg.sub", "pkg.sub.c", "pkg"],
+                                                                  ["pkg.a", "pkg.b", "pkg.a"]]
