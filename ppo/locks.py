@@ -65,7 +65,7 @@ def _proc_stat(pid: int) -> Optional[list[str]]:
     try:
         with open(f"/proc/{pid}/stat") as f:
             stat = f.read()
-        return stat[stat.rindex(")") + 2:].split()
+        return stat[stat.rindex(")") + 2 :].split()
     except (OSError, ValueError):
         return None
 
@@ -104,7 +104,7 @@ def describe_holder(holder: Optional[dict]) -> str:
 
 
 def held_by_this_process(holder: Optional[dict]) -> bool:
-    return bool(holder) and holder.get("pid") == os.getpid() and holder.get("host") == socket.gethostname()
+    return holder is not None and holder.get("pid") == os.getpid() and holder.get("host") == socket.gethostname()
 
 
 def lock_holder_alive(path: str, stale_after: float = STALE_AFTER_S) -> bool:
@@ -130,9 +130,8 @@ def lock_holder_alive(path: str, stale_after: float = STALE_AFTER_S) -> bool:
     if _proc_state(pid) == "Z":
         return False
     recorded, now = holder.get("start_time"), _proc_start_time(pid)
-    if recorded is not None and now is not None and recorded != now:
-        return False  # the pid was reused by another process
-    return True
+    reused = recorded is not None and now is not None and recorded != now  # the pid is another process now
+    return not reused
 
 
 def acquire_lock(path: str, owner: Optional[str] = None, stale_after: float = STALE_AFTER_S) -> bool:
@@ -141,8 +140,13 @@ def acquire_lock(path: str, owner: Optional[str] = None, stale_after: float = ST
     Returns False when a live process holds it. ``owner`` (a SLURM job id, :func:`slurm_owner`): a
     lock left by an earlier incarnation of the same job (requeued after its time limit) is taken over.
     """
-    me = {"pid": os.getpid(), "host": socket.gethostname(), "start_time": _proc_start_time(os.getpid()),
-          "owner": owner, "time": time.time()}
+    me = {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "start_time": _proc_start_time(os.getpid()),
+        "owner": owner,
+        "time": time.time(),
+    }
     for _ in range(5):
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)

@@ -207,41 +207,39 @@ def import_graph(root: Path, packages: Sequence[str] = CYCLE_PACKAGES) -> dict[s
     counts as importing that package's ``__init__``.
     """
     modules = module_files(root, packages)
-    graph: dict[str, dict[str, int]] = {}
-    for name, path in modules.items():
-        is_package = path.name == "__init__.py"
-        parents = {".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)}
-        if is_package:
-            parents.add(name)
-        edges: dict[str, int] = {}
+    return {name: imports_of(name, path, set(modules)) for name, path in modules.items()}
 
-        def add(target: str, line: int, explicit: bool) -> None:
-            parts = target.split(".")
-            for i in range(1, len(parts) + 1):
-                module = ".".join(parts[:i])
-                if module not in modules or module == name:
-                    continue
-                if module in parents and not (explicit and i == len(parts)):
-                    continue
+
+def imports_of(name: str, path: Path, modules: set[str]) -> dict[str, int]:
+    """The modules (of ``modules``) that module ``name`` in ``path`` imports, with the line of the first import."""
+    is_package = path.name == "__init__.py"
+    parents = {".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)} | ({name} if is_package else set())
+    edges: dict[str, int] = {}
+
+    def add(target: str, line: int, explicit: bool) -> None:
+        parts = target.split(".")
+        for i in range(1, len(parts) + 1):
+            module = ".".join(parts[:i])
+            implicit_parent = module in parents and not (explicit and i == len(parts))
+            if module in modules and module != name and not implicit_parent:
                 edges.setdefault(module, line)
 
-        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-            if isinstance(node, ast.Import):
-                for a in node.names:
-                    add(a.name, node.lineno, explicit=True)
-            elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base_parts = name.split(".") if is_package else name.split(".")[:-1]
-                    base_parts = base_parts[: len(base_parts) - (node.level - 1)]
-                    base = ".".join(base_parts + ([node.module] if node.module else []))
-                else:
-                    base = node.module or ""
-                submodules = [f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in modules]
-                add(base, node.lineno, explicit=len(submodules) < len(node.names))  # names of base itself
-                for module in submodules:
-                    add(module, node.lineno, explicit=True)
-        graph[name] = edges
-    return graph
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                add(a.name, node.lineno, explicit=True)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base_parts = name.split(".") if is_package else name.split(".")[:-1]
+                base_parts = base_parts[: len(base_parts) - (node.level - 1)]
+                base = ".".join(base_parts + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            submodules = [f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in modules]
+            add(base, node.lineno, explicit=len(submodules) < len(node.names))  # names of base itself
+            for module in submodules:
+                add(module, node.lineno, explicit=True)
+    return edges
 
 
 def import_cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:

@@ -101,7 +101,10 @@ def test_sweep_names_follow_one_documented_rule(tmp_path, file_name, named, matc
             load_spec(path)
 
 
-@pytest.mark.parametrize("content, match", [(b"seeds = [0]\n\xff\xfe", "not a UTF-8 text file"), (None, "no such spec file")])
+@pytest.mark.parametrize("content, match", [
+    (b"seeds = [0]\n\xff\xfe", "not a UTF-8 text file"),
+    (None, "no such spec file"),
+])
 def test_unreadable_specs_name_the_file(tmp_path, content, match):
     path = tmp_path / "spec.toml"
     if content is not None:

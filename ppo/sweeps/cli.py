@@ -47,6 +47,7 @@ def _guard(fn: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namesp
         except (ValueError, OSError) as e:  # SpecError and ConfigError are ValueErrors; OSError names its file
             print(f"error: {e}", file=sys.stderr)
             return 1
+
     wrapped.__name__ = fn.__name__
     return wrapped
 
@@ -60,14 +61,30 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             print(p.run_dir, "(done)" if is_done(p.run_dir) else "")
         print(f"{len(plans)} runs")
         return 0
-    slurm = {"partition": args.partition, "time_min": args.time_min, "cpus_per_task": args.cpus_per_task,
-             "mem_gb": args.mem_gb, "array_parallelism": args.array_parallelism, "cluster": args.cluster}
+    slurm = {
+        "partition": args.partition,
+        "time_min": args.time_min,
+        "cpus_per_task": args.cpus_per_task,
+        "mem_gb": args.mem_gb,
+        "array_parallelism": args.array_parallelism,
+        "cluster": args.cluster,
+    }
     try:
-        result = run_sweep(args.spec, out=args.out, workers=args.workers, backend=args.backend, slurm=slurm,
-                           wait=not args.no_wait, progress=not args.no_progress)
+        result = run_sweep(
+            args.spec,
+            out=args.out,
+            workers=args.workers,
+            backend=args.backend,
+            slurm=slurm,
+            wait=not args.no_wait,
+            progress=not args.no_progress,
+        )
     except KeyboardInterrupt:
-        print("interrupted: rerun the same command to resume (finished runs are kept, the others continue "
-              "from their last checkpoint)", file=sys.stderr)
+        print(
+            "interrupted: rerun the same command to resume (finished runs are kept, the others continue "
+            "from their last checkpoint)",
+            file=sys.stderr,
+        )
         return 130
     return 0 if all(r["status"] == "done" for r in result["runs"]) else 2
 
@@ -85,8 +102,10 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     counts = evaluate_sweep(args.sweep, args.agents, episodes=args.episodes, start=args.start)
     path = write_summary(args.sweep, agents=args.agents, episodes=args.episodes, start=args.start)
-    print(f"evaluated {counts['computed']} (cached {counts['cached']}, skipped unfinished {counts['unfinished']}); "
-          f"summary: {path}")
+    print(
+        f"evaluated {counts['computed']} (cached {counts['cached']}, skipped unfinished {counts['unfinished']}); "
+        f"summary: {path}"
+    )
     return 0
 
 
@@ -97,9 +116,16 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     else:
         if not args.y or not args.group_by:
             raise SpecError("plot: give --y METRIC and --group-by KEY (or --episodes RUN ...)")
-        path = plot_sweep(args.sweep, y=args.y, x=args.x, group_by=args.group_by,
-                          filters=parse_filters(args.filter), out=args.out, include_partial=args.include_partial,
-                          panel_by=args.panel_by)
+        path = plot_sweep(
+            args.sweep,
+            y=args.y,
+            x=args.x,
+            group_by=args.group_by,
+            filters=parse_filters(args.filter),
+            out=args.out,
+            include_partial=args.include_partial,
+            panel_by=args.panel_by,
+        )
     print(path)
     return 0
 
@@ -112,12 +138,20 @@ def register_commands(subparsers: Any) -> None:
     s = subparsers.add_parser("sweep", help="run (or resume) a sweep of configs x seeds from a spec TOML")
     s.add_argument("spec", help="sweep spec TOML (see docs/ppo.md#sweeps and experiments/)")
     s.add_argument("--out", help="sweep directory (default: runs/<spec name>/ next to the spec)")
-    s.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) // 2),
-                   help="runs at once, local backend (0: in this process; default: half the CPU cores)")
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=max(1, (os.cpu_count() or 2) // 2),
+        help="runs at once, local backend (0: in this process; default: half the CPU cores)",
+    )
     s.add_argument("--backend", choices=("local", "slurm"), default="local")
     s.add_argument("--partition", help="slurm: partition")
-    s.add_argument("--time-min", type=int, default=60, help="slurm: time limit per job in minutes "
-                   "(jobs at the limit are requeued and resume)")
+    s.add_argument(
+        "--time-min",
+        type=int,
+        default=60,
+        help="slurm: time limit per job in minutes (jobs at the limit are requeued and resume)",
+    )
     s.add_argument("--cpus-per-task", type=int, default=1, help="slurm: CPUs (and torch threads) per run")
     s.add_argument("--mem-gb", type=float, default=4, help="slurm: memory per run")
     s.add_argument("--array-parallelism", type=int, default=64, help="slurm: jobs of the array running at once")
@@ -128,8 +162,12 @@ def register_commands(subparsers: Any) -> None:
     s.set_defaults(func=_cmd_sweep)
 
     def eval_options(p: argparse.ArgumentParser, required: bool) -> None:
-        p.add_argument("--agents", type=_agents, required=required,
-                       help="evaluate every finished run on these agent counts, e.g. 5,10,20")
+        p.add_argument(
+            "--agents",
+            type=_agents,
+            required=required,
+            help="evaluate every finished run on these agent counts, e.g. 5,10,20",
+        )
         p.add_argument("--episodes", type=int, help="evaluation episodes (default: eval.episodes of each run)")
         p.add_argument("--start", choices=("circle", "random"), help="start formation (default: eval.start)")
 
@@ -148,12 +186,25 @@ def register_commands(subparsers: Any) -> None:
     p.add_argument("sweep", help="sweep directory")
     p.add_argument("--y", help="metric column of metrics.csv, e.g. eval_final_reward")
     p.add_argument("--x", default="iteration", help="x column (default: iteration)")
-    p.add_argument("--group-by", action="append", default=[], metavar="KEY",
-                   help="grid key (full or its label) whose values are the curves; repeat for side-by-side panels")
-    p.add_argument("--panel-by", metavar="KEY",
-                   help="one panel per value of this grid key, each with the curves of the one --group-by key")
-    p.add_argument("--filter", action="append", default=[], metavar="KEY=VALUE",
-                   help="keep runs with this grid value (repeatable; the same key twice: either value)")
+    p.add_argument(
+        "--group-by",
+        action="append",
+        default=[],
+        metavar="KEY",
+        help="grid key (full or its label) whose values are the curves; repeat for side-by-side panels",
+    )
+    p.add_argument(
+        "--panel-by",
+        metavar="KEY",
+        help="one panel per value of this grid key, each with the curves of the one --group-by key",
+    )
+    p.add_argument(
+        "--filter",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="keep runs with this grid value (repeatable; the same key twice: either value)",
+    )
     p.add_argument("--include-partial", action="store_true", help="also plot unfinished runs")
     p.add_argument("--episodes", nargs="+", metavar="RUN", help="draw one evaluation episode of each of these runs")
     p.add_argument("--agents", type=int, help="--episodes: number of agents (default: as trained)")

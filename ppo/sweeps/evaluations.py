@@ -17,8 +17,9 @@ from .layout import RunInfo, eval_path, find_runs, read_run_config
 __all__ = ["cached_evaluation", "evaluate_cached", "evaluate_sweep", "run_eval_defaults"]
 
 
-def evaluate_cached(trainer: Any, run_dir: str, num_agents: int, episodes: Optional[int] = None,
-                    start: Optional[str] = None) -> dict:
+def evaluate_cached(
+    trainer: Any, run_dir: str, num_agents: int, episodes: Optional[int] = None, start: Optional[str] = None
+) -> dict:
     """``trainer.evaluate`` on ``num_agents`` agents, cached in the run directory by checkpoint iteration."""
     e = trainer.config.eval
     episodes, start = episodes or e.episodes, start or e.start
@@ -39,8 +40,9 @@ def run_eval_defaults(run: RunInfo) -> tuple[int, str]:
     return int(ev.get("episodes", EvalConfig().episodes)), str(ev.get("start", EvalConfig().start))
 
 
-def cached_evaluation(run: RunInfo, num_agents: int, episodes: Optional[int] = None,
-                      start: Optional[str] = None) -> Optional[dict]:
+def cached_evaluation(
+    run: RunInfo, num_agents: int, episodes: Optional[int] = None, start: Optional[str] = None
+) -> Optional[dict]:
     """The cached evaluation of a finished run at its final checkpoint, else None."""
     default_episodes, default_start = run_eval_defaults(run)
     cached = read_json(eval_path(run.run_dir, num_agents, start or default_start, episodes or default_episodes))
@@ -49,8 +51,13 @@ def cached_evaluation(run: RunInfo, num_agents: int, episodes: Optional[int] = N
     return cached if cached.get("checkpoint_iteration") == run.done.get("iteration") else None
 
 
-def evaluate_sweep(sweep_dir: str, agents: Sequence[int], episodes: Optional[int] = None,
-                   start: Optional[str] = None, progress: bool = True) -> dict[str, int]:
+def evaluate_sweep(
+    sweep_dir: str,
+    agents: Sequence[int],
+    episodes: Optional[int] = None,
+    start: Optional[str] = None,
+    progress: bool = True,
+) -> dict[str, int]:
     """Evaluate every finished run on each agent count (cached); returns counts computed/cached/unfinished."""
     counts = {"computed": 0, "cached": 0, "unfinished": 0}
     runs = find_runs(sweep_dir)

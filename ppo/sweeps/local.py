@@ -91,8 +91,9 @@ class LocalBackend(Backend):
         """One process pool over ``jobs``; returns the jobs lost when the pool broke."""
         ctx = multiprocessing.get_context("spawn")
         broken: list[dict] = []
-        with cf.ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), mp_context=ctx,
-                                    initializer=_worker_init, initargs=(os.getpid(),)) as pool:
+        with cf.ProcessPoolExecutor(
+            max_workers=min(self.workers, len(jobs)), mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+        ) as pool:
             futures = {pool.submit(run_one, job): job for job in jobs}
             pending = set(futures)
             while pending:

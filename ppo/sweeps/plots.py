@@ -26,6 +26,8 @@ from .spec import SpecError
 
 __all__ = ["aggregate_curves", "parse_filters", "plot_episodes", "plot_sweep", "select_runs"]
 
+#: A learning curve: x values and y values, shapes [T] and [T].
+Curve = tuple[np.ndarray, np.ndarray]
 
 
 def parse_filters(items: Sequence[str]) -> dict[str, list]:
@@ -52,13 +54,18 @@ def _resolve_key(key: str, runs: Sequence[RunInfo]) -> str:
         for k, label in run.labels.items():
             keys.setdefault(label, k)
     if key not in keys:
-        raise SpecError(f"{key}: not a grid key of this sweep (keys: {sorted(set(keys.values()))}; "
-                     f"labels: {sorted(k for k in keys if k not in keys.values())})")
+        raise SpecError(
+            f"{key}: not a grid key of this sweep (keys: {sorted(set(keys.values()))}; "
+            f"labels: {sorted(k for k in keys if k not in keys.values())})"
+        )
     return keys[key]
 
 
 def _equal(a: Any, b: Any) -> bool:
-    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and not isinstance(b, bool):
+    def number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    if number(a) and number(b):
         return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
@@ -77,7 +84,7 @@ def select_runs(runs: Sequence[RunInfo], filters: dict[str, list], include_parti
     return out
 
 
-def aggregate_curves(curves: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def aggregate_curves(curves: Sequence[Curve]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Mean and standard error over curves ``(x, y)``: x values shared by the runs are aligned exactly;
     otherwise every curve is interpolated onto 100 points of the common x range. Returns x, mean, se, n.
     """
@@ -111,12 +118,15 @@ def aggregate_curves(curves: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[n
     return xs, mean, se, n
 
 
-def _curve(run: RunInfo, x: str, y: str, columns: set) -> tuple[np.ndarray, np.ndarray]:
+def _curve(run: RunInfo, x: str, y: str, columns: set) -> Curve:
     rows = read_metrics(os.path.join(run.run_dir, METRICS))
     for r in rows:
         columns.update(r)
-    pts = [(r[x], r[y]) for r in rows if isinstance(r.get(x), float) and isinstance(r.get(y), float)
-           and math.isfinite(r[x]) and math.isfinite(r[y])]
+    pts = [
+        (r[x], r[y])
+        for r in rows
+        if isinstance(r.get(x), float) and isinstance(r.get(y), float) and math.isfinite(r[x]) and math.isfinite(r[y])
+    ]
     if not pts:
         return np.array([]), np.array([])
     arr = np.array(pts, dtype=float)
@@ -130,10 +140,17 @@ def _sort_key(v: Any) -> tuple:
     return (0, float(v), "") if isinstance(v, (int, float)) and not isinstance(v, bool) else (1, 0.0, str(v))
 
 
-def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[str] = (),
-               filters: Optional[dict[str, list]] = None, out: Optional[str] = None,
-               include_partial: bool = False, title: Optional[str] = None,
-               panel_by: Optional[str] = None) -> str:
+def plot_sweep(
+    sweep_dir: str,
+    y: str,
+    x: str = "iteration",
+    group_by: Sequence[str] = (),
+    filters: Optional[dict[str, list]] = None,
+    out: Optional[str] = None,
+    include_partial: bool = False,
+    title: Optional[str] = None,
+    panel_by: Optional[str] = None,
+) -> str:
     """Mean learning curves with standard-error bands per group, one panel per ``group_by`` key.
 
     With ``panel_by`` (a grid key), one panel per value of that key instead, each with the curves of
@@ -150,7 +167,8 @@ def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[
     keys = [_resolve_key(k, runs) for k in group_by]
     chosen = select_runs(runs, filters or {}, include_partial)
     if not chosen:
-        raise SpecError(f"{sweep_dir}: no {'' if include_partial else 'finished '}runs match the filters {filters or {}}")
+        which = "" if include_partial else "finished "
+        raise SpecError(f"{sweep_dir}: no {which}runs match the filters {filters or {}}")
     columns: set = set()
     curves = {run.name: _curve(run, x, y, columns) for run in chosen}
     if y not in columns or x not in columns:
@@ -165,11 +183,12 @@ def plot_sweep(sweep_dir: str, y: str, x: str = "iteration", group_by: Sequence[
         for run in chosen:
             value = run.params.get(panel_key)
             values.setdefault(str(value), (value, []))[1].append(run)
-        panels = [(f"{panel_by} = {value}", keys[0], group_by[0], members)
-                  for value, members in sorted(values.values(), key=lambda vm: _sort_key(vm[0]))]
+        panels = [
+            (f"{panel_by} = {value}", keys[0], group_by[0], members)
+            for value, members in sorted(values.values(), key=lambda vm: _sort_key(vm[0]))
+        ]
     plt = pyplot()
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.8), squeeze=False,
-                             sharey=panel_by is None)
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.8), squeeze=False, sharey=panel_by is None)
     for ax, (panel_title, key, shown, members_of_panel) in zip(axes[0], panels):
         _draw_groups(ax, members_of_panel, curves, key, shown)
         if x in ("iteration", "global_step", "agent_steps"):
@@ -223,8 +242,13 @@ def _find_run(runs: Sequence[RunInfo], sweep_dir: str, name: str) -> RunInfo:
     raise SpecError(f"{name}: ambiguous, matches {[r.name for r in matches][:5]}")
 
 
-def plot_episodes(sweep_dir: str, names: Sequence[str], out: Optional[str] = None,
-                  num_agents: Optional[int] = None, start: Optional[str] = None) -> str:
+def plot_episodes(
+    sweep_dir: str,
+    names: Sequence[str],
+    out: Optional[str] = None,
+    num_agents: Optional[int] = None,
+    start: Optional[str] = None,
+) -> str:
     """One evaluation episode of each named run (name, prefix, hash or path), side by side in one PNG."""
     runs = find_runs(sweep_dir)
     chosen = [_find_run(runs, sweep_dir, n) for n in names]
@@ -236,8 +260,12 @@ def plot_episodes(sweep_dir: str, names: Sequence[str], out: Optional[str] = Non
             trainer.log = lambda text: None
             path = os.path.join(tmp, f"{i}.png")
             n = num_agents or trainer.config.env.num_agents
-            trainer.render_episode(path, num_agents=num_agents, start=start,
-                                   title=f"{run.name}\n{n} agents, {start or trainer.config.eval.start} start")
+            trainer.render_episode(
+                path,
+                num_agents=num_agents,
+                start=start,
+                title=f"{run.name}\n{n} agents, {start or trainer.config.eval.start} start",
+            )
             images.append(plt.imread(path))
     fig, axes = plt.subplots(1, len(images), figsize=(4.6 * len(images), 4.8), squeeze=False)
     for ax, image in zip(axes[0], images):

@@ -33,8 +33,9 @@ __all__ = ["make_backend", "run_sweep"]
 WAIT_POLL_S = 1.0
 
 
-def make_backend(name: str, sweep_dir: str, sweep_name: str, workers: int = 1, slurm: Optional[dict] = None,
-                 wait: bool = True) -> Backend:
+def make_backend(
+    name: str, sweep_dir: str, sweep_name: str, workers: int = 1, slurm: Optional[dict] = None, wait: bool = True
+) -> Backend:
     """The backend ``local`` (``workers`` processes) or ``slurm`` (submitit; ``slurm`` holds its options)."""
     if name == "local":
         return LocalBackend(workers)
@@ -47,9 +48,16 @@ def make_backend(name: str, sweep_dir: str, sweep_name: str, workers: int = 1, s
     raise SpecError(f"--backend: expected local or slurm, got {name!r}")
 
 
-def run_sweep(spec_path: str, out: Optional[str] = None, workers: int = 1, backend: Union[str, Backend] = "local",
-              slurm: Optional[dict] = None, wait: bool = True, progress: bool = True,
-              echo: Callable[[str], None] = print) -> dict[str, Any]:
+def run_sweep(
+    spec_path: str,
+    out: Optional[str] = None,
+    workers: int = 1,
+    backend: Union[str, Backend] = "local",
+    slurm: Optional[dict] = None,
+    wait: bool = True,
+    progress: bool = True,
+    echo: Callable[[str], None] = print,
+) -> dict[str, Any]:
     """Run (or resume) every run of a sweep; returns ``{"sweep_dir", "runs": [per-run result], "summary"}``.
 
     ``backend``: ``"local"`` (``workers`` runs at once), ``"slurm"`` (``slurm`` options, see
@@ -62,19 +70,29 @@ def run_sweep(spec_path: str, out: Optional[str] = None, workers: int = 1, backe
     if not isinstance(backend, Backend):
         backend = make_backend(backend, sweep_dir, spec.name, workers, slurm, wait)
     os.makedirs(sweep_dir, exist_ok=True)
-    write_sweep_meta(sweep_dir, spec.text, {
-        "name": spec.name, "spec": os.path.abspath(spec_path), "grid": {a.key: a.label for a in spec.axes},
-        "seeds": sorted({p.params["seed"] for p in plans}), "evaluate": spec.evaluate,
-        "runs": [p.name for p in plans]})
+    write_sweep_meta(
+        sweep_dir,
+        spec.text,
+        {
+            "name": spec.name,
+            "spec": os.path.abspath(spec_path),
+            "grid": {a.key: a.label for a in spec.axes},
+            "seeds": sorted({p.params["seed"] for p in plans}),
+            "evaluate": spec.evaluate,
+            "runs": [p.name for p in plans],
+        },
+    )
     jobs = [p.job(spec.evaluate, backend.threads_per_run) for p in plans]
     todo = [job for job in jobs if not is_done(job["run_dir"])]
     initial = len(jobs) - len(todo)
     echo(f"sweep {spec.name}: {len(jobs)} runs in {sweep_dir} ({initial} done, {len(todo)} to run)")
     orphans = _orphaned_runs(sweep_dir, plans)
     if orphans:
-        echo(f"note: {len(orphans)} run director{'y' if len(orphans) == 1 else 'ies'} in {sweep_dir} "
-             f"match a run's grid values but not its config hash (the spec's base or ppo's defaults changed), "
-             f"e.g. {orphans[0]}; they are kept and not reused")
+        echo(
+            f"note: {len(orphans)} run director{'y' if len(orphans) == 1 else 'ies'} in {sweep_dir} "
+            f"match a run's grid values but not its config hash (the spec's base or ppo's defaults changed), "
+            f"e.g. {orphans[0]}; they are kept and not reused"
+        )
     bar = Progress(len(jobs), initial, progress and bool(todo))
     try:
         results = backend.run(todo, bar)
@@ -92,8 +110,14 @@ def run_sweep(spec_path: str, out: Optional[str] = None, workers: int = 1, backe
     return {"sweep_dir": sweep_dir, "runs": rows, "summary": summary_path}
 
 
-def _finish_runs_held_elsewhere(jobs: list[dict], results: dict[str, dict], backend: Backend, progress: Progress,
-                                since: float, echo: Callable[[str], None]) -> None:
+def _finish_runs_held_elsewhere(
+    jobs: list[dict],
+    results: dict[str, dict],
+    backend: Backend,
+    progress: Progress,
+    since: float,
+    echo: Callable[[str], None],
+) -> None:
     """Wait for the holders of the ``busy`` runs, then update their results in place: done there
     (``elsewhere``), failed there (an ``error.txt`` written after ``since``, when this sweep started),
     or else (the holder was killed) run here.
@@ -104,14 +128,19 @@ def _finish_runs_held_elsewhere(jobs: list[dict], results: dict[str, dict], back
     by_name = {job["name"]: job for job in jobs}
     announced = False
     while True:
-        busy = [by_name[name] for name, r in results.items()
-                if r["status"] == "busy" and not held_by_this_process(r.get("holder"))]
+        busy = [
+            by_name[name]
+            for name, r in results.items()
+            if r["status"] == "busy" and not held_by_this_process(r.get("holder"))
+        ]
         if not busy:
             return
         if not announced:
             holders = sorted({describe_holder(results[job["name"]].get("holder")) for job in busy})
-            echo(f"waiting for {len(busy)} run{'s' if len(busy) > 1 else ''} that other processes train "
-                 f"({', '.join(holders[:3])}{', ...' if len(holders) > 3 else ''})")
+            echo(
+                f"waiting for {len(busy)} run{'s' if len(busy) > 1 else ''} that other processes train "
+                f"({', '.join(holders[:3])}{', ...' if len(holders) > 3 else ''})"
+            )
             announced = True
         free = [job for job in busy if not lock_holder_alive(os.path.join(job["run_dir"], LOCK))]
         progress.set_running(len(busy) - len(free))

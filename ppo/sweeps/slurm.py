@@ -34,7 +34,7 @@ class SweepJob(Checkpointable):
     def __call__(self, job: dict) -> dict:
         return run_one(job)
 
-    def checkpoint(self, job: dict) -> DelayedSubmission:  # type: ignore[override]
+    def checkpoint(self, job: dict) -> DelayedSubmission:
         """Called by submitit on timeout/preemption: free the run and requeue the same call."""
         release_lock(os.path.join(job["run_dir"], LOCK))
         return DelayedSubmission(self, job)
@@ -62,8 +62,14 @@ class SlurmBackend(Backend):
     ``mem_gb``, ``array_parallelism`` and submitit's ``cluster`` (None: SLURM; "local": processes).
     """
 
-    def __init__(self, sweep_dir: str, name: str, options: Optional[dict] = None, wait: bool = True,
-                 poll_s: Optional[float] = None) -> None:
+    def __init__(
+        self,
+        sweep_dir: str,
+        name: str,
+        options: Optional[dict] = None,
+        wait: bool = True,
+        poll_s: Optional[float] = None,
+    ) -> None:
         self.sweep_dir, self.name, self.options = sweep_dir, name, dict(options or {})
         self.waits = wait
         self.threads_per_run = int(self.options.get("cpus_per_task") or 1)
@@ -75,12 +81,18 @@ class SlurmBackend(Backend):
             return results
         executor = make_executor(self.sweep_dir, self.name, self.options)
         submitted = executor.map_array(SweepJob(), jobs)
-        atomic_write_json(os.path.join(self.sweep_dir, SUBMITIT, "jobs.json"),
-                          {"submitted": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                           "jobs": {job["name"]: s.job_id for job, s in zip(jobs, submitted)}})
+        atomic_write_json(
+            os.path.join(self.sweep_dir, SUBMITIT, "jobs.json"),
+            {
+                "submitted": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "jobs": {job["name"]: s.job_id for job, s in zip(jobs, submitted)},
+            },
+        )
         if not self.waits:
-            return {job["name"]: {"name": job["name"], "status": "submitted", "job_id": s.job_id}
-                    for job, s in zip(jobs, submitted)}
+            return {
+                job["name"]: {"name": job["name"], "status": "submitted", "job_id": s.job_id}
+                for job, s in zip(jobs, submitted)
+            }
         pending = {job["name"]: (job, s) for job, s in zip(jobs, submitted)}
         while pending:
             for name, (job, s) in list(pending.items()):

@@ -82,15 +82,16 @@ class Axis:
 
 @dataclass
 class SweepSpec:
-    """A checked spec (see the module docstring); ``text`` is the file's content, ``base`` dotted overrides."""
+    """A checked spec (see the module docstring); ``text`` is the file's content, ``base`` dotted overrides,
+    ``seeds`` None: the base config's seed."""
 
     path: str
     name: str
     task: Optional[str]
     config_path: Optional[str]
     base: dict
-    axes: list
-    seeds: list
+    axes: list[Axis]
+    seeds: Optional[list[int]]
     evaluate: Optional[dict]
     text: str = ""
 
@@ -112,8 +113,16 @@ class RunPlan:
 
     def job(self, evaluate: Optional[dict] = None, threads: int = 1) -> dict:
         """The picklable job handed to :func:`ppo.sweeps.worker.run_one` (by any backend)."""
-        return {"name": self.name, "hash": self.hash, "run_dir": self.run_dir, "config": self.config.to_dict(),
-                "params": self.params, "labels": self.labels, "evaluate": evaluate, "threads": threads}
+        return {
+            "name": self.name,
+            "hash": self.hash,
+            "run_dir": self.run_dir,
+            "config": self.config.to_dict(),
+            "params": self.params,
+            "labels": self.labels,
+            "evaluate": evaluate,
+            "threads": threads,
+        }
 
 
 def _config_keys() -> dict[str, set]:
@@ -187,8 +196,10 @@ def _sweep_name(data: dict, path: str) -> str:
         return name
     stem = os.path.splitext(os.path.basename(path))[0]
     if not _SWEEP_NAME_RE.fullmatch(stem):
-        raise SpecError(f"{path}: the file name {stem!r} is not a sweep name ({_SWEEP_NAME_RULE}); "
-                        f"rename the file or set name = \"...\" in the spec")
+        raise SpecError(
+            f"{path}: the file name {stem!r} is not a sweep name ({_SWEEP_NAME_RULE}); "
+            f'rename the file or set name = "..." in the spec'
+        )
     return stem
 
 
@@ -223,7 +234,7 @@ def load_spec(path: str) -> SweepSpec:
 
     labels = data.get("labels", {})
     if not isinstance(labels, dict) or not all(isinstance(v, str) and v for v in labels.values()):
-        raise SpecError(f"labels: expected a table of key = \"short name\", got {labels!r}")
+        raise SpecError(f'labels: expected a table of key = "short name", got {labels!r}')
 
     grid = data.get("grid", {})
     if not isinstance(grid, dict):
@@ -281,8 +292,11 @@ def load_spec(path: str) -> SweepSpec:
             if k not in EVALUATE_KEYS:
                 raise SpecError(f"evaluate.{k}: unknown key (keys are {list(EVALUATE_KEYS)})")
         agents = evaluate.get("agents")
-        if not isinstance(agents, list) or not agents or any(
-                isinstance(a, bool) or not isinstance(a, int) or a < 1 for a in agents):
+        if (
+            not isinstance(agents, list)
+            or not agents
+            or any(isinstance(a, bool) or not isinstance(a, int) or a < 1 for a in agents)
+        ):
             raise SpecError(f"evaluate.agents: expected a non-empty list of ints >= 1, got {agents!r}")
         episodes = evaluate.get("episodes")
         if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1):
@@ -290,8 +304,17 @@ def load_spec(path: str) -> SweepSpec:
         if evaluate.get("start", "circle") not in ("circle", "random"):
             raise SpecError(f"evaluate.start: expected 'circle' or 'random', got {evaluate['start']!r}")
         evaluate = dict(evaluate)
-    spec = SweepSpec(path=path, name=name, task=task, config_path=config_path, base=base, axes=axes,
-                     seeds=seeds, evaluate=evaluate, text=text)
+    spec = SweepSpec(
+        path=path,
+        name=name,
+        task=task,
+        config_path=config_path,
+        base=base,
+        axes=axes,
+        seeds=seeds,
+        evaluate=evaluate,
+        text=text,
+    )
     return spec
 
 
@@ -305,8 +328,10 @@ def config_hash(config: Config) -> str:
     """
     defaults = Config().to_dict()
     values = config.to_dict()
-    changed = {section: {k: v for k, v in options.items() if defaults[section].get(k) != v}
-               for section, options in values.items()}
+    changed = {
+        section: {k: v for k, v in options.items() if defaults[section].get(k) != v}
+        for section, options in values.items()
+    }
     text = json.dumps(changed, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:8]
 
@@ -340,12 +365,16 @@ def _check_env_options(config: Config, where: str) -> None:
     valid = swarm.config_options(task)
     for k in config.env.options:
         if k not in valid or k in ("num_envs", "num_agents"):
-            raise SpecError(f"{where}env.options.{k}: unknown option of {task!r} "
-                            f"(options are {sorted(set(valid) - {'num_envs', 'num_agents'})})")
+            raise SpecError(
+                f"{where}env.options.{k}: unknown option of {task!r} "
+                f"(options are {sorted(set(valid) - {'num_envs', 'num_agents'})})"
+            )
     try:
-        swarm.build_config(swarm.ENVS[task].config_class, task,
-                           {"num_envs": config.env.num_envs, "num_agents": config.env.num_agents,
-                            **config.env.options})
+        swarm.build_config(
+            swarm.ENVS[task].config_class,
+            task,
+            {"num_envs": config.env.num_envs, "num_agents": config.env.num_agents, **config.env.options},
+        )
     except ValueError as e:
         raise SpecError(f"{where}env.options: {e}") from None
 

@@ -38,8 +38,9 @@ def _final_metrics(run: RunInfo) -> tuple[dict, Optional[int], Optional[float]]:
     return final, int(final["iteration"]) if "iteration" in final else None, None
 
 
-def _cached_evaluations(run: RunInfo, agents: Optional[Sequence[int]], episodes: Optional[int],
-                        start: Optional[str]) -> dict[tuple[int, str], dict]:
+def _cached_evaluations(
+    run: RunInfo, agents: Optional[Sequence[int]], episodes: Optional[int], start: Optional[str]
+) -> dict[tuple[int, str], dict]:
     """``(num_agents, start) -> result`` of the run's cached evaluations at its final checkpoint that
     match the requested setting (None: any; of several episode counts the most episodes wins)."""
     found: dict[tuple[int, str], tuple[int, dict]] = {}
@@ -48,8 +49,11 @@ def _cached_evaluations(run: RunInfo, agents: Optional[Sequence[int]], episodes:
         if parsed is None:
             continue
         n, st, ep = parsed
-        if (agents is not None and n not in agents) or (start is not None and st != start) or (
-                episodes is not None and ep != episodes):
+        if (
+            (agents is not None and n not in agents)
+            or (start is not None and st != start)
+            or (episodes is not None and ep != episodes)
+        ):
             continue
         result = read_json(path)
         if not isinstance(result, dict):
@@ -61,8 +65,9 @@ def _cached_evaluations(run: RunInfo, agents: Optional[Sequence[int]], episodes:
     return {key: result for key, (_, result) in sorted(found.items())}
 
 
-def summary_rows(sweep_dir: str, agents: Optional[Sequence[int]] = None, episodes: Optional[int] = None,
-                 start: Optional[str] = None) -> tuple[list[dict], list[str]]:
+def summary_rows(
+    sweep_dir: str, agents: Optional[Sequence[int]] = None, episodes: Optional[int] = None, start: Optional[str] = None
+) -> tuple[list[dict], list[str]]:
     """The summary rows and their column order (see the module docstring)."""
     runs = find_runs(sweep_dir)
     grid_keys = list(read_sweep_meta(sweep_dir).get("grid", {}))
@@ -72,8 +77,13 @@ def summary_rows(sweep_dir: str, agents: Optional[Sequence[int]] = None, episode
     metric_keys: list[str] = []
     eval_keys: list[str] = []
     for run in runs:
-        row: dict[str, Any] = {"run": run.name, "run_dir": run.run_dir, "status": run.status,
-                               "hash": run.meta.get("hash", ""), "seed": run.params.get("seed")}
+        row: dict[str, Any] = {
+            "run": run.name,
+            "run_dir": run.run_dir,
+            "status": run.status,
+            "hash": run.meta.get("hash", ""),
+            "seed": run.params.get("seed"),
+        }
         for k in grid_keys:
             row[k] = _cell(run.params.get(k))
         final, row["iteration"], row["wall_s"] = _final_metrics(run)
@@ -95,13 +105,29 @@ def summary_rows(sweep_dir: str, agents: Optional[Sequence[int]] = None, episode
                 if prefix + k not in eval_keys:
                     eval_keys.append(prefix + k)
         rows.append(row)
-    columns = ["run", "status", "seed", *grid_keys, "iteration", "wall_s", *sorted(metric_keys), *eval_keys,
-               "hash", "run_dir", "error"]
+    columns = [
+        "run",
+        "status",
+        "seed",
+        *grid_keys,
+        "iteration",
+        "wall_s",
+        *sorted(metric_keys),
+        *eval_keys,
+        "hash",
+        "run_dir",
+        "error",
+    ]
     return rows, columns
 
 
-def write_summary(sweep_dir: str, out: Optional[str] = None, agents: Optional[Sequence[int]] = None,
-                  episodes: Optional[int] = None, start: Optional[str] = None) -> str:
+def write_summary(
+    sweep_dir: str,
+    out: Optional[str] = None,
+    agents: Optional[Sequence[int]] = None,
+    episodes: Optional[int] = None,
+    start: Optional[str] = None,
+) -> str:
     """Write the summary CSV (default ``SWEEP/summary.csv``) atomically; returns its path."""
     rows, columns = summary_rows(sweep_dir, agents, episodes, start)
     buffer = io.StringIO()
@@ -150,12 +176,22 @@ def format_table(sweep_dir: str, results: Sequence[dict]) -> str:
         done = (run.done or {}) if run is not None else {}
         final = done.get("final", {})
         status, note = _status_and_note(r, run)
-        table.append([r["name"], status, _fmt(done.get("iteration")), _fmt(final.get("eval_mean_return")),
-                      _fmt(final.get("eval_final_reward")), note])
+        table.append(
+            [
+                r["name"],
+                status,
+                _fmt(done.get("iteration")),
+                _fmt(final.get("eval_mean_return")),
+                _fmt(final.get("eval_final_reward")),
+                note,
+            ]
+        )
     widths = [max(len(str(x)) for x in col) for col in zip(header, *table)] if table else [len(h) for h in header]
     widths[-1] = 0
-    lines = ["  ".join(str(x).ljust(w) for x, w in zip(row, widths)).rstrip()
-             for row in [header, ["-" * w for w in widths[:-1]] + [""], *table]]
+    lines = [
+        "  ".join(str(x).ljust(w) for x, w in zip(row, widths)).rstrip()
+        for row in [header, ["-" * w for w in widths[:-1]] + [""], *table]
+    ]
     counts: dict[str, int] = {}
     for r in results:
         counts[r["status"]] = counts.get(r["status"], 0) + 1

@@ -19,7 +19,7 @@ import socket
 import sys
 import time
 import traceback
-from typing import Iterator, Optional, TextIO
+from typing import Any, Iterator, Optional, TextIO
 
 import torch
 
@@ -83,11 +83,22 @@ def _train_locked(job: dict) -> dict:
                 for m in ev["agents"]:
                     result = evaluate_cached(trainer, run_dir, m, ev.get("episodes"), ev.get("start"))
                     evaluations[f"n{m}"] = {k: v for k, v in result.items() if isinstance(v, (int, float))}
-        write_done(run_dir, {
-            "name": name, "hash": job["hash"], "status": "done", "iteration": trainer.iteration,
-            "resumed_from": resumed_from, "final": _json_metrics(row), "evaluations": evaluations,
-            "wall_s": round(time.time() - t0, 3), "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
-            "host": socket.gethostname(), "pid": os.getpid()})
+        write_done(
+            run_dir,
+            {
+                "name": name,
+                "hash": job["hash"],
+                "status": "done",
+                "iteration": trainer.iteration,
+                "resumed_from": resumed_from,
+                "final": _json_metrics(row),
+                "evaluations": evaluations,
+                "wall_s": round(time.time() - t0, 3),
+                "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                "host": socket.gethostname(),
+                "pid": os.getpid(),
+            },
+        )
         return {"name": name, "status": "done", "skipped": False, "resumed_from": resumed_from}
     except Exception as e:  # a failed run is reported and retried on the next invocation
         write_error(run_dir, traceback.format_exc())
@@ -96,7 +107,7 @@ def _train_locked(job: dict) -> dict:
 
 def _json_metrics(row: dict) -> dict:
     """The plain values of a metrics row, non-finite floats as null (JSON has no NaN)."""
-    out = {}
+    out: dict[str, Any] = {}
     for k, v in row.items():
         if isinstance(v, float) and not math.isfinite(v):
             out[k] = None
