@@ -31,12 +31,18 @@ import torch
 import ppo
 
 
-def measure(num_agents: int, num_envs: int, iterations: int, threads: int, extra: list[str]) -> dict[str, float]:
-    overrides = extra + [
+def timing_overrides(num_agents: int, num_envs: int, iterations: int, threads: int) -> list[str]:
+    """Config overrides of a timing run: this swarm size and world count, nothing written or shown during
+    training (no periodic evaluation, plots, TensorBoard, progress bar; one checkpoint at the end)."""
+    return [
         f"env.num_agents={num_agents}", f"env.num_envs={num_envs}", f"train.num_iterations={iterations}",
         "train.eval_every=0", "train.plots=false", "train.tensorboard=false", "train.progress=false",
         f"train.checkpoint_every={iterations}", f"train.num_threads={threads}",
     ]
+
+
+def measure(num_agents: int, num_envs: int, iterations: int, threads: int, extra: list[str]) -> dict[str, float]:
+    overrides = extra + timing_overrides(num_agents, num_envs, iterations, threads)
     config = ppo.make_config("rendezvous", overrides=overrides)
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = ppo.Trainer(config, run_dir, log=lambda _: None)

@@ -1,8 +1,10 @@
-"""Smoke test of bench/bench_graphblocks.py: every workload runs end to end at tiny sizes (--quick)."""
+"""Smoke tests of the bench/ scripts at tiny sizes (--quick): bench_graphblocks.py runs every workload end to
+end; bench_vs_benchmarl.py runs our side (BenchMARL's venv is not needed) and stops on a missing venv."""
 
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -10,12 +12,13 @@ import torch
 
 import graphblocks as gb
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "bench_graphblocks.py"
+BENCH_DIR = Path(__file__).resolve().parents[1] / "bench"
 
 
-def load_bench():
-    spec = importlib.util.spec_from_file_location("bench_graphblocks", BENCH)
+def load_bench(name: str = "bench_graphblocks"):
+    spec = importlib.util.spec_from_file_location(name, BENCH_DIR / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 
@@ -47,3 +50,40 @@ def test_fully_connected_graphs_are_sorted_by_receiver():
     graph = load_bench().fully_connected(3, 4, 2, torch.Generator().manual_seed(0)).validate()
     assert gb.repeat_count(graph.receivers, graph.num_nodes) == 3
     assert not bool((graph.senders == graph.receivers).any())
+
+
+def test_peer_benchmark_times_one_run_of_our_trainer():
+    bench = load_bench("bench_vs_benchmarl")
+    timers = bench.run_ours("rendezvous", bench.QUICK, iterations=3, seed=1)
+    assert len(timers["collection"]) == len(timers["update"]) == 2  # the warm-up iteration is dropped
+    assert all(t > 0 for t in timers["collection"] + timers["update"])
+    row = bench.Row("ours", "rendezvous", "PPO", "GNN")
+    row.add_round(timers, bench.QUICK.agent_steps)
+    mean_iteration = (sum(timers["collection"]) + sum(timers["update"])) / 2  # = the median of two
+    assert row.rates == [pytest.approx(bench.QUICK.agent_steps / mean_iteration)]
+    assert "| ours | rendezvous | PPO | GNN |" in bench.table([row])
+
+
+@pytest.mark.slow
+def test_peer_benchmark_quick_run_of_our_side_prints_its_table(capsys):
+    load_bench("bench_vs_benchmarl").main(["--quick", "--systems", "ours", "--iterations", "2"])
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| ours |")]
+    assert [row.split(" | ")[1] for row in rows] == ["rendezvous", "dispersion"], out
+    assert all(float(row.split(" | ")[4].replace(",", "")) > 0 for row in rows), out
+    assert "--set ppo.update_epochs=1 --set ppo.num_minibatches=2" in out  # the shape reached the trainer
+
+
+@pytest.mark.parametrize("python, problem", [
+    ("/nonexistent/venv/bin/python", "does not exist"),
+    (sys.executable, "cannot import benchmarl"),  # the project's env has no benchmarl
+])
+def test_peer_benchmark_without_benchmarl_venv_stops_with_one_line(python, problem, capsys):
+    if problem == "cannot import benchmarl" and importlib.util.find_spec("benchmarl") is not None:
+        pytest.skip("benchmarl is importable here")
+    with pytest.raises(SystemExit) as stop:
+        load_bench("bench_vs_benchmarl").main(["--quick", "--benchmarl-python", python])
+    message = str(stop.value.code)
+    assert message.startswith(f"error: --benchmarl-python: {python}") and problem in message, message
+    assert "\n" not in message and "pip install" in message
+    assert capsys.readouterr().out == ""  # stopped before any run
