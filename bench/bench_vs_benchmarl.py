@@ -50,10 +50,12 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_BENCHMARL_PYTHON = "/work/venvs/benchmarl/bin/python"
 RESULT_MARK = "BENCHMARL_RESULT "  # the child's last stdout line: this mark, then its timings as JSON
-VENV_RECIPE = ("python -m venv /work/venvs/benchmarl && /work/venvs/benchmarl/bin/pip install torch==2.13.0 && "
-               "echo torch==2.13.0 > /tmp/benchmarl-constraints.txt && /work/venvs/benchmarl/bin/pip install "
-               "-c /tmp/benchmarl-constraints.txt benchmarl==1.5.2 torchrl==0.11.1 tensordict==0.11.0 vmas "
-               "torch_geometric torchvision==0.28.0")
+VENV_RECIPE = (
+    "python -m venv /work/venvs/benchmarl && /work/venvs/benchmarl/bin/pip install torch==2.13.0 && "
+    "echo torch==2.13.0 > /tmp/benchmarl-constraints.txt && /work/venvs/benchmarl/bin/pip install "
+    "-c /tmp/benchmarl-constraints.txt benchmarl==1.5.2 torchrl==0.11.1 tensordict==0.11.0 vmas "
+    "torch_geometric torchvision==0.28.0"
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,9 +109,13 @@ def ours_overrides(shape: Shape, iterations: int, seed: int) -> list[str]:
     from bench.bench_ppo import timing_overrides  # the project's own timing settings, in one place
 
     return timing_overrides(shape.agents, shape.envs, iterations, threads=1) + [
-        f"ppo.num_steps={shape.steps}", f"env.options.max_steps={shape.steps}",
-        f"ppo.update_epochs={shape.epochs}", f"ppo.num_minibatches={shape.minibatches}",
-        f"policy.num_hops={shape.hops}", f"policy.latent_size={shape.latent}", f"train.seed={seed}",
+        f"ppo.num_steps={shape.steps}",
+        f"env.options.max_steps={shape.steps}",
+        f"ppo.update_epochs={shape.epochs}",
+        f"ppo.num_minibatches={shape.minibatches}",
+        f"policy.num_hops={shape.hops}",
+        f"policy.latent_size={shape.latent}",
+        f"train.seed={seed}",
     ]
 
 
@@ -121,8 +127,7 @@ def run_ours(task: str, shape: Shape, iterations: int, seed: int) -> dict[str, l
         command = [sys.executable, "-m", "ppo", "train", task, "--out", out]
         for override in ours_overrides(shape, iterations, seed):
             command += ["--set", override]
-        done = subprocess.run(command, cwd=REPO, env=one_thread_env(), capture_output=True, text=True,
-                              check=False)
+        done = subprocess.run(command, cwd=REPO, env=one_thread_env(), capture_output=True, text=True, check=False)
         if done.returncode != 0:
             fail(f"python -m ppo train {task} exited {done.returncode}: {last_line(done.stderr)}")
         with open(os.path.join(out, "metrics.csv"), newline="") as f:
@@ -137,29 +142,47 @@ def check_benchmarl_python(path: str | None) -> str:
     """The venv's python that imports benchmarl, or a one-line error that says how to build the venv."""
     python = path or DEFAULT_BENCHMARL_PYTHON
     if not os.path.isfile(python):
-        fail(f"--benchmarl-python: {python} does not exist; build BenchMARL's venv with: {VENV_RECIPE} "
-             "(see python -m bench.bench_vs_benchmarl --help), or pass --systems ours")
-    done = subprocess.run([python, "-c", "import benchmarl, torch_geometric, vmas"],
-                          capture_output=True, text=True, check=False)
+        fail(
+            f"--benchmarl-python: {python} does not exist; build BenchMARL's venv with: {VENV_RECIPE} "
+            "(see python -m bench.bench_vs_benchmarl --help), or pass --systems ours"
+        )
+    done = subprocess.run(
+        [python, "-c", "import benchmarl, torch_geometric, vmas"], capture_output=True, text=True, check=False
+    )
     if done.returncode != 0:
-        fail(f"--benchmarl-python: {python} cannot import benchmarl, torch_geometric and vmas "
-             f"({last_line(done.stderr)}); build the venv with: {VENV_RECIPE}")
+        fail(
+            f"--benchmarl-python: {python} cannot import benchmarl, torch_geometric and vmas "
+            f"({last_line(done.stderr)}); build the venv with: {VENV_RECIPE}"
+        )
     return python
 
 
-def run_benchmarl(python: str, algorithm: str, conv: str, shape: Shape, iterations: int,
-                  seed: int) -> dict[str, list[float]]:
+def run_benchmarl(
+    python: str, algorithm: str, conv: str, shape: Shape, iterations: int, seed: int
+) -> dict[str, list[float]]:
     """One BenchMARL experiment in the venv's python (this file's ``--benchmarl-child`` mode); its own
     per-iteration timers, the first (warm-up) iteration dropped."""
     with tempfile.TemporaryDirectory(prefix="bench_vs_benchmarl_") as tmp:
-        spec = {"algorithm": algorithm, "conv": conv, "shape": dataclasses.asdict(shape),
-                "iterations": iterations, "seed": seed, "save_folder": tmp}
-        done = subprocess.run([python, str(Path(__file__).resolve()), "--benchmarl-child", json.dumps(spec)],
-                              cwd=tmp, env=one_thread_env(), capture_output=True, text=True, check=False)
+        spec = {
+            "algorithm": algorithm,
+            "conv": conv,
+            "shape": dataclasses.asdict(shape),
+            "iterations": iterations,
+            "seed": seed,
+            "save_folder": tmp,
+        }
+        done = subprocess.run(
+            [python, str(Path(__file__).resolve()), "--benchmarl-child", json.dumps(spec)],
+            cwd=tmp,
+            env=one_thread_env(),
+            capture_output=True,
+            text=True,
+            check=False,
+        )
     lines = [line for line in done.stdout.splitlines() if line.startswith(RESULT_MARK)]
     if done.returncode != 0 or not lines:
         fail(f"BenchMARL {algorithm} + {conv} exited {done.returncode}: {last_line(done.stderr)}")
-    timers = json.loads(lines[-1][len(RESULT_MARK):])
+    timers = json.loads(lines[-1][len(RESULT_MARK) :])
     return {k: v[1:] for k, v in timers.items()}
 
 
@@ -180,40 +203,74 @@ def benchmarl_child(spec: dict) -> None:
     conv_kwargs = {"aggr": "mean"} if spec["conv"] == "GraphConv" else {}
 
     def gnn_layer() -> GnnConfig:  # one message-passing layer on the fully connected agent graph
-        return GnnConfig(topology="full", self_loops=False, gnn_class=conv, gnn_kwargs=dict(conv_kwargs),
-                         position_key=None, pos_features=0, velocity_key=None, vel_features=0,
-                         exclude_pos_from_node_features=False, edge_radius=None)
+        return GnnConfig(
+            topology="full",
+            self_loops=False,
+            gnn_class=conv,
+            gnn_kwargs=dict(conv_kwargs),
+            position_key=None,
+            pos_features=0,
+            velocity_key=None,
+            vel_features=0,
+            exclude_pos_from_node_features=False,
+            edge_radius=None,
+        )
 
     def mlp(hidden: list[int]) -> MlpConfig:
         return MlpConfig(num_cells=hidden, activation_class=nn.Tanh, layer_class=nn.Linear)
 
     # Like ours: linear encoder -> `hops` GNN layers of width `latent` -> head MLP with one hidden layer.
-    decentralised = SequenceModelConfig(model_configs=[mlp([])] + [gnn_layer() for _ in range(shape.hops)]
-                                        + [mlp([shape.latent])], intermediate_sizes=[shape.latent] * (shape.hops + 1))
+    decentralised = SequenceModelConfig(
+        model_configs=[mlp([])] + [gnn_layer() for _ in range(shape.hops)] + [mlp([shape.latent])],
+        intermediate_sizes=[shape.latent] * (shape.hops + 1),
+    )
     # MAPPO's centralised critic: a GNN must come first there and mean-pools the agents, so one GNN layer.
-    centralised = SequenceModelConfig(model_configs=[gnn_layer(), mlp([shape.latent])],
-                                      intermediate_sizes=[shape.latent])
+    centralised = SequenceModelConfig(
+        model_configs=[gnn_layer(), mlp([shape.latent])], intermediate_sizes=[shape.latent]
+    )
 
     config = ExperimentConfig.get_from_yaml()
     frames = shape.envs * shape.steps
     for key, value in {
-        "sampling_device": "cpu", "train_device": "cpu", "buffer_device": "cpu",
-        "share_policy_params": True, "prefer_continuous_actions": True, "collect_with_grad": False,
-        "parallel_collection": False, "gamma": 0.99, "lr": 1e-3, "adam_eps": 1e-5,
-        "clip_grad_norm": True, "clip_grad_val": 0.5, "max_n_iters": spec["iterations"], "max_n_frames": None,
-        "on_policy_collected_frames_per_batch": frames, "on_policy_n_envs_per_worker": shape.envs,
-        "on_policy_minibatch_size": frames // shape.minibatches, "on_policy_n_minibatch_iters": shape.epochs,
-        "evaluation": False, "render": False, "loggers": ["csv"], "create_json": False,
-        "checkpoint_interval": 0, "checkpoint_at_end": False, "save_folder": spec["save_folder"],
+        "sampling_device": "cpu",
+        "train_device": "cpu",
+        "buffer_device": "cpu",
+        "share_policy_params": True,
+        "prefer_continuous_actions": True,
+        "collect_with_grad": False,
+        "parallel_collection": False,
+        "gamma": 0.99,
+        "lr": 1e-3,
+        "adam_eps": 1e-5,
+        "clip_grad_norm": True,
+        "clip_grad_val": 0.5,
+        "max_n_iters": spec["iterations"],
+        "max_n_frames": None,
+        "on_policy_collected_frames_per_batch": frames,
+        "on_policy_n_envs_per_worker": shape.envs,
+        "on_policy_minibatch_size": frames // shape.minibatches,
+        "on_policy_n_minibatch_iters": shape.epochs,
+        "evaluation": False,
+        "render": False,
+        "loggers": ["csv"],
+        "create_json": False,
+        "checkpoint_interval": 0,
+        "checkpoint_at_end": False,
+        "save_folder": spec["save_folder"],
     }.items():
         setattr(config, key, value)
     algorithm = (IppoConfig if spec["algorithm"] == "ippo" else MappoConfig).get_from_yaml()
     algorithm.lmbda, algorithm.critic_coef, algorithm.clip_epsilon, algorithm.entropy_coef = 0.95, 0.5, 0.2, 0.0
     task = VmasTask.DISPERSION.get_from_yaml()
     task.config.update(n_agents=shape.agents, n_food=shape.agents, max_steps=shape.steps)
-    experiment = Experiment(task=task, algorithm_config=algorithm, model_config=decentralised,
-                            critic_model_config=centralised if spec["algorithm"] == "mappo" else decentralised,
-                            seed=spec["seed"], config=config)
+    experiment = Experiment(
+        task=task,
+        algorithm_config=algorithm,
+        model_config=decentralised,
+        critic_model_config=centralised if spec["algorithm"] == "mappo" else decentralised,
+        seed=spec["seed"],
+        config=config,
+    )
     experiment.run()
 
     def timer(name: str) -> list[float]:  # the CSV logger's scalars/<name>.csv: "iteration,value" lines
@@ -221,13 +278,23 @@ def benchmarl_child(spec: dict) -> None:
         with open(path, newline="") as f:
             return [float(value) for _, value in csv.reader(f)]
 
-    print(RESULT_MARK + json.dumps({"collection": timer("collection_time"), "update": timer("training_time"),
-                                    "iteration": timer("iteration_time")}))
+    print(
+        RESULT_MARK
+        + json.dumps(
+            {
+                "collection": timer("collection_time"),
+                "update": timer("training_time"),
+                "iteration": timer("iteration_time"),
+            }
+        )
+    )
 
 
 def benchmarl_versions(python: str) -> str:
-    code = ("import importlib.metadata as m; print(', '.join(f'{p} {m.version(p)}' for p in "
-            "('benchmarl', 'torchrl', 'tensordict', 'vmas', 'torch_geometric', 'torch')))")
+    code = (
+        "import importlib.metadata as m; print(', '.join(f'{p} {m.version(p)}' for p in "
+        "('benchmarl', 'torchrl', 'tensordict', 'vmas', 'torch_geometric', 'torch')))"
+    )
     return subprocess.run([python, "-c", code], capture_output=True, text=True, check=False).stdout.strip()
 
 
@@ -259,28 +326,38 @@ class Row:
 
 def table(rows: list[Row]) -> str:
     reference = next((r for r in rows if r.system == "BenchMARL"), None)
-    lines = [("| system | task | algorithm | model | agent-steps/s (median) | min-max over rounds "
-              "| collection s/it | update s/it | ratio to BenchMARL IPPO + GraphConv |"),
-             "|---|---|---|---|---:|---:|---:|---:|---:|"]
+    lines = [
+        (
+            "| system | task | algorithm | model | agent-steps/s (median) | min-max over rounds "
+            "| collection s/it | update s/it | ratio to BenchMARL IPPO + GraphConv |"
+        ),
+        "|---|---|---|---|---:|---:|---:|---:|---:|",
+    ]
     for r in rows:
         rate = statistics.median(r.rates)
         ratio = f"{rate / statistics.median(reference.rates):.2f}x" if reference else "-"
-        lines.append(f"| {r.system} | {r.task} | {r.algorithm} | {r.model} | {rate:,.0f} "
-                     f"| {min(r.rates):,.0f}-{max(r.rates):,.0f} | {statistics.median(r.collection):.3f} "
-                     f"| {statistics.median(r.update):.3f} | {ratio} |")
+        lines.append(
+            f"| {r.system} | {r.task} | {r.algorithm} | {r.model} | {rate:,.0f} "
+            f"| {min(r.rates):,.0f}-{max(r.rates):,.0f} | {statistics.median(r.collection):.3f} "
+            f"| {statistics.median(r.update):.3f} | {ratio} |"
+        )
     return "\n".join(lines)
 
 
 def settings(shape: Shape, iterations: int, rounds: int, versions: str) -> str:
     mb = shape.minibatch_graphs
     text = [
-        (f"Shape: {shape.agents} agents, {shape.envs} worlds x {shape.steps} steps per iteration "
-         f"({shape.agent_steps:,} agent-steps), {shape.epochs} epochs x {shape.minibatches} minibatches of {mb} "
-         f"graphs, {shape.hops} GNN layers of width {shape.latent}; {rounds} interleaved round(s), {iterations} "
-         "iterations per run (first dropped), 1 thread per run."),
-        (f"ours: python -m ppo train TASK --set {' --set '.join(ours_overrides(shape, iterations, seed=1))}; "
-         "actor and critic each: linear encoder, graphblocks GraphNetwork hops (edge MLP + node MLP, residual, "
-         f"mean), head MLP [{shape.latent}]; one value per world; time = rollout_s + update_s of metrics.csv."),
+        (
+            f"Shape: {shape.agents} agents, {shape.envs} worlds x {shape.steps} steps per iteration "
+            f"({shape.agent_steps:,} agent-steps), {shape.epochs} epochs x {shape.minibatches} minibatches of {mb} "
+            f"graphs, {shape.hops} GNN layers of width {shape.latent}; {rounds} interleaved round(s), {iterations} "
+            "iterations per run (first dropped), 1 thread per run."
+        ),
+        (
+            f"ours: python -m ppo train TASK --set {' --set '.join(ours_overrides(shape, iterations, seed=1))}; "
+            "actor and critic each: linear encoder, graphblocks GraphNetwork hops (edge MLP + node MLP, residual, "
+            f"mean), head MLP [{shape.latent}]; one value per world; time = rollout_s + update_s of metrics.csv."
+        ),
     ]
     if versions:
         text.append(
@@ -294,7 +371,8 @@ def settings(shape: Shape, iterations: int, rounds: int, versions: str) -> str:
             f"over agents) + Mlp [{shape.latent}] (a centralised critic allows one GNN layer, first); "
             "lr 1e-3, adam_eps 1e-5, clip_grad_norm 0.5, gamma 0.99, lmbda 0.95, clip_epsilon 0.2, "
             "critic_coef 0.5, entropy 0, TanhNormal (its default); evaluation, rendering, checkpoints off; "
-            "time = its timers/iteration_time (collection + training).")
+            "time = its timers/iteration_time (collection + training)."
+        )
     return "\n".join(text)
 
 
@@ -304,8 +382,9 @@ def settings(shape: Shape, iterations: int, rounds: int, versions: str) -> str:
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
-    parser.add_argument("--iterations", type=int, default=6,
-                        help="PPO iterations per run; the first (warm-up) is dropped (default 6)")
+    parser.add_argument(
+        "--iterations", type=int, default=6, help="PPO iterations per run; the first (warm-up) is dropped (default 6)"
+    )
     parser.add_argument("--systems", nargs="+", choices=("ours", "benchmarl"), default=["ours", "benchmarl"])
     parser.add_argument("--benchmarl-python", help=f"python of BenchMARL's venv (default {DEFAULT_BENCHMARL_PYTHON})")
     parser.add_argument("--seed", type=int, default=1)
@@ -329,7 +408,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     shape = QUICK if args.quick else PROOF_OF_CONCEPT
     python = check_benchmarl_python(args.benchmarl_python) if "benchmarl" in args.systems else None
     rows = ([Row("ours", task, "PPO", model) for task, model in OURS] if "ours" in args.systems else []) + (
-        [Row("BenchMARL", "VMAS dispersion", alg.upper(), conv) for alg, conv in BENCHMARL] if python else [])
+        [Row("BenchMARL", "VMAS dispersion", alg.upper(), conv) for alg, conv in BENCHMARL] if python else []
+    )
     load_before = os.getloadavg()[0]
     start = time.perf_counter()
     for round_index in range(args.rounds):
@@ -344,8 +424,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(table(rows))
     print()
     print(settings(shape, args.iterations, args.rounds, benchmarl_versions(python) if python else ""))
-    print(f"Wall time {time.perf_counter() - start:.0f} s; 1-minute load average {load_before:.1f} before, "
-          f"{os.getloadavg()[0]:.1f} after ({os.cpu_count()} cores).")
+    print(
+        f"Wall time {time.perf_counter() - start:.0f} s; 1-minute load average {load_before:.1f} before, "
+        f"{os.getloadavg()[0]:.1f} after ({os.cpu_count()} cores)."
+    )
 
 
 if __name__ == "__main__":
