@@ -34,6 +34,7 @@ from .blocks import (
     received_edges_to_nodes,
     sent_edges_to_nodes,
 )
+from .errors import InputError
 from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .hetero import (
     TYPE_COMBINES,
@@ -77,6 +78,7 @@ __all__ = [
     "AnyGraph",
     "EdgeType",
     "GraphValidationError",
+    "InputError",
     "GraphsTuple",
     "HeteroGraphsTuple",
     # batching and padding

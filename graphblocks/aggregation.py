@@ -25,6 +25,8 @@ from typing import Callable, Iterator, Literal, NamedTuple, Optional, Sequence, 
 import torch
 from torch import Tensor
 
+from .errors import InputError
+
 __all__ = [
     "AGGREGATION_BACKENDS",
     "AggregationError",
@@ -61,7 +63,7 @@ class _Builtin(NamedTuple):
     combine: Callable[[Tensor], Tensor]    # elementwise over a stack ``[T, rows, F]`` (hetero type_combine)
 
 
-class AggregationError(ValueError):
+class AggregationError(InputError):
     """Bad arguments to :func:`aggregate` (the message names the argument)."""
 
 

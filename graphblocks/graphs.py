@@ -35,6 +35,8 @@ import torch._subclasses.fake_tensor as _fake_tensor
 import torch.utils._pytree as _pytree
 from torch import Tensor
 
+from .errors import InputError
+
 __all__ = [
     "AnyGraph",
     "EdgeType",
@@ -51,7 +53,7 @@ _ALL_FIELDS = ("nodes", "edges", "senders", "receivers", "globals", "n_node", "n
 _HETERO_FIELDS = ("nodes", "n_node", "edges", "senders", "receivers", "n_edge", "globals")  # constructor order
 
 
-class GraphValidationError(ValueError):
+class GraphValidationError(InputError):
     """A graph container got a field of the wrong shape, dtype or value.
 
     The message names the field, what was expected and what was found.

@@ -27,6 +27,8 @@ from torch import Tensor, nn
 from torch.nn.modules.lazy import LazyModuleMixin
 from torch.nn.parameter import UninitializedParameter
 
+from .errors import InputError
+
 __all__ = ["ConcatLinear", "MLP", "Part", "RepeatIndex", "concat_parts", "gather_part"]
 
 
@@ -53,7 +55,7 @@ _ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
 }
 
 
-class ModelInputError(ValueError):
+class ModelInputError(InputError):
     """A model received inputs of the wrong total width."""
 
 

@@ -13,7 +13,8 @@ Step and autoreset rule (gymnasium vector envs, "same-step" autoreset)
 =====================================================================
 ``obs, reward, terminated, truncated, info = env.step(actions)``:
 
-1. actions ``[B, N, 2]`` are checked (shape, floating dtype, finite: else :class:`ActionError`) and clipped;
+1. actions ``[B, N, 2]`` are checked (shape, floating dtype, the env's device, not requiring grad, finite:
+   else :class:`ActionError`, raised before any state changed) and clipped;
 2. the task moves its non-learning parts (pursuit: evaders move first, from the agents' last positions);
 3. agents move; the task computes ``reward [B]``, ``terminated [B]`` (task success) and its metrics;
 4. ``elapsed += 1``; ``truncated = (elapsed >= max_steps) & ~terminated`` (never both true);
@@ -67,6 +68,16 @@ from .geometry import (
 __all__ = ["EDGE_FEATURE_SIZE", "SwarmEnv"]
 
 EDGE_FEATURE_SIZE = 3  # (dx, dy, d) / W
+
+
+def _same_device(a: torch.device, b: torch.device) -> bool:
+    """``cuda`` (the current CUDA device) and ``cuda:0`` are the same device when the current one is 0."""
+    if a.type != b.type:
+        return False
+    if a.index is None or b.index is None:
+        current = torch.cuda.current_device() if a.type == "cuda" else 0
+        return (a.index if a.index is not None else current) == (b.index if b.index is not None else current)
+    return a.index == b.index
 
 
 class SwarmEnv:
@@ -302,7 +313,15 @@ class SwarmEnv:
                               f"got {list(actions.shape)}")
         if not actions.is_floating_point():
             raise ActionError(f"actions: expected a floating point dtype, got {actions.dtype}")
-        actions = actions.to(device=self.device, dtype=self.dtype)
+        if not _same_device(actions.device, self.device):
+            raise ActionError(f"actions: expected a tensor on the env's device {self.device}, got one on "
+                              f"{actions.device} (move it with .to(env.device))")
+        if actions.requires_grad:
+            # The dynamics are not differentiable (in-place buffers, clipping): a graph through them
+            # would fail halfway through the step, after the state moved.
+            raise ActionError("actions: expected a tensor that does not require grad "
+                              "(pass actions.detach(), or act under torch.no_grad())")
+        actions = actions.to(dtype=self.dtype)
         finite = torch.isfinite(actions)
         if not bool(finite.all()):
             where = (~finite).nonzero()[0].tolist()

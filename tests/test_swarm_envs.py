@@ -117,6 +117,31 @@ def test_bad_actions_raise_clear_errors(actions, problem):
     assert isinstance(e.value, ValueError) and "actions" in str(e.value)
 
 
+@pytest.mark.parametrize("task", ["rendezvous", "pursuit"])
+@pytest.mark.parametrize("actions,problem", [
+    (torch.zeros(2, 3, 2, requires_grad=True), "require grad"),
+    (torch.zeros(2, 3, 2, device="meta"), "device"),
+    (torch.zeros(2, 3, 2, dtype=torch.int32), "dtype"),
+    (torch.full((2, 3, 2), float("nan")), "finite"),
+])
+def test_a_failed_step_leaves_the_env_as_it_was(task, actions, problem):
+    env = swarm.make(task, num_envs=2, num_agents=3)
+    env.reset(seed=0)
+    env.step(torch.full((2, 3, 2), 0.5))
+    before = env.get_state()
+    with pytest.raises(swarm.ActionError, match=problem):
+        env.step(actions)
+    after = env.get_state()
+    assert before.keys() == after.keys()
+    for key, value in before.items():
+        assert torch.equal(value, after[key]) if isinstance(value, torch.Tensor) else value == after[key], key
+    twin = swarm.make(task, num_envs=2, num_agents=3)
+    twin.load_state(before)
+    good = torch.full((2, 3, 2), -0.25)
+    assert torch.equal(env.step(good)[1], twin.step(good)[1])  # stepping still works, identically
+    env.reset(seed=1)
+
+
 def test_direct_dynamics_clip_and_wrap():
     env = swarm.make("rendezvous", num_envs=1, num_agents=2, world_size=10.0, max_speed=1.0, dtype="float64")
     env.reset(seed=0)
