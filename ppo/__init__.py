@@ -7,6 +7,7 @@ Read top to bottom like CleanRL:
 - :mod:`ppo.normalization`: running mean/std of observation features, reward scaling;
 - :mod:`ppo.algorithm`: rollout graph storage, GAE, the clipped PPO loss;
 - :mod:`ppo.train`: the training loop, checkpoints and resume;
+- :mod:`ppo.errors`: the errors (bad input is a ``graphblocks.InputError``);
 - :mod:`ppo.evaluate`: evaluation episodes; :mod:`ppo.plots`: PNGs; :mod:`ppo.cli`: ``python -m ppo``;
 - :mod:`ppo.sweeps`: grids of runs (specs, backends, summaries, plots); :mod:`ppo.locks`: run-directory locks.
 """
@@ -14,7 +15,6 @@ Read top to bottom like CleanRL:
 from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
 from .config import (
     Config,
-    ConfigError,
     EnvConfig,
     EvalConfig,
     PolicyConfig,
@@ -26,12 +26,14 @@ from .config import (
     make_config,
     save_config,
 )
+from .errors import CheckpointError, ConfigError, NonFiniteError, RunLockedError
 from .evaluate import evaluate_actions, evaluate_policy, policy_action_fn
 from .normalization import GraphNormalizer, RewardScaler, RunningMeanStd
 from .policy import GNNActorCritic
-from .train import NonFiniteError, Trainer, load_run  # the function ppo.train.train stays in its module
+from .train import Trainer, load_run  # the function ppo.train.train stays in its module
 
 __all__ = [
+    "CheckpointError",
     "Config",
     "ConfigError",
     "EnvConfig",
@@ -43,6 +45,7 @@ __all__ = [
     "PPOConfig",
     "PolicyConfig",
     "RewardScaler",
+    "RunLockedError",
     "RunningMeanStd",
     "TrainConfig",
     "Trainer",

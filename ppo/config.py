@@ -24,6 +24,7 @@ from typing import Any, Iterable, Mapping, Optional, Sequence
 import attrs
 
 from .checkpoint import atomic_write_text
+from .errors import ConfigError
 
 __all__ = [
     "Config",
@@ -41,10 +42,6 @@ __all__ = [
     "make_config",
     "save_config",
 ]
-
-
-class ConfigError(ValueError):
-    """A configuration value is unknown, of the wrong type or out of range (the key is named)."""
 
 
 # ----------------------------------------------------------------------------- field helper
@@ -65,8 +62,8 @@ def _check_value(key: str, kind: type, value: Any, meta: Mapping[str, Any]) -> A
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected a number, got {value!r}")
         value = float(value)
-        if math.isnan(value):
-            raise ConfigError(f"{key}: expected a number, got nan")
+        if not math.isfinite(value):  # inf passes every bound check below and then trains nothing
+            raise ConfigError(f"{key}: expected a finite number, got {value}")
     elif kind is str:
         if not isinstance(value, str):
             raise ConfigError(f"{key}: expected a string, got {value!r}")
@@ -342,10 +339,14 @@ def make_config(task: Optional[str] = None, path: Optional[str] = None, override
         data = _deep_update(data, {"env": {"task": task}})
     if path is not None:
         file_data = _read_toml(path)
-        if task is not None and file_data.get("env", {}).get("task", task) != task:
+        file_env = file_data.get("env")
+        if task is not None and isinstance(file_env, Mapping) and file_env.get("task", task) != task:
             raise ConfigError(f"env.task: the command line says {task!r} but {path} says {file_data['env']['task']!r}")
         data = _deep_update(data, file_data)
     data = apply_overrides(data, overrides)
+    if task is not None and isinstance(data.get("env"), Mapping) and data["env"].get("task", task) != task:
+        raise ConfigError(f"env.task: the command line says {task!r} but --set env.task={data['env']['task']!r}; "
+                          "give the task once, as the command's TASK")
     return Config.from_dict(data)
 
 
@@ -353,11 +354,18 @@ def make_config(task: Optional[str] = None, path: Optional[str] = None, override
 
 
 def _read_toml(path: str) -> dict:
+    """The parsed TOML file; a ConfigError naming the file when it cannot be read or parsed."""
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a UTF-8 text file (TOML is UTF-8): {e.reason} at byte {e.start}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, expected a TOML file") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot be read: {e.strerror}") from None
 
 
 def load_config(path: str) -> Config:

@@ -45,11 +45,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from graphblocks import GraphsTuple, HeteroGraphsTuple
+from graphblocks import GraphsTuple, HeteroGraphsTuple, InputError
 
 from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
-from .checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
-from .config import Config, ConfigError, config_diff, save_config
+from .checkpoint import atomic_write_text, read_checkpoint, remove_stale_temporaries, save_checkpoint
+from .config import Config, config_diff, save_config
+from .errors import CheckpointError, ConfigError, NonFiniteError
 from .evaluate import evaluate_policy, info_metrics, policy_action_fn
 from .normalization import GraphNormalizer, RewardScaler
 from .policy import GNNActorCritic
@@ -62,17 +63,15 @@ EnvFactory = Callable[..., Any]
 CHECKPOINT = "checkpoint.pt"
 CONFIG = "config.toml"
 METRICS = "metrics.csv"
+PLOTS = ("learning_curve.png", "eval_episode.png")  # written last, by write_plots
 
 #: Config keys that may change when a run is resumed (they do not affect the learning state; a new
-#: train.device or policy.compile changes the float rounding from there on, not what is learned).
+#: train.device, train.num_threads or policy.compile changes the float rounding from there on, not what
+#: is learned; a new train.num_iterations needs --extend, see Trainer.try_resume).
 RESUMABLE_CHANGES = {"train.num_iterations", "train.progress", "train.tensorboard", "train.plots",
                      "train.eval_every", "train.checkpoint_every", "train.stop_metric",
                      "train.stop_threshold", "train.stop_below", "eval.episodes", "eval.agent_counts",
-                     "train.device", "policy.compile"}
-
-
-class NonFiniteError(RuntimeError):
-    """A NaN or infinity in an observation, the loss or the gradients stopped training."""
+                     "train.device", "train.num_threads", "policy.compile"}
 
 
 def _swarm_make(*args: Any, **kwargs: Any) -> Any:
@@ -112,13 +111,24 @@ def make_env(config: Config, num_envs: Optional[int] = None, num_agents: Optiona
              factory: Optional[EnvFactory] = None, device: Optional[torch.device] = None) -> Any:
     """``swarm.make(task, num_envs=..., num_agents=..., **env.options, device=...)`` (or ``factory``).
 
-    ``device``: the env's device (default: :func:`resolve_device` of the config).
+    ``device``: the env's device (default: :func:`resolve_device` of the config). An invalid option
+    raises :class:`ConfigError` naming its config key (``env.options.world_size: ...``).
     """
     factory = factory or _swarm_make
     options = dict(config.env.options)
     options["device"] = str(device if device is not None else resolve_device(config))
-    return factory(config.env.task, num_envs=num_envs or config.env.num_envs,
-                   num_agents=num_agents or config.env.num_agents, **options)
+    try:
+        return factory(config.env.task, num_envs=num_envs or config.env.num_envs,
+                       num_agents=num_agents or config.env.num_agents, **options)
+    except InputError as e:  # swarm.ConfigError: the message starts with the env's own option name
+        field = str(e).split(":", 1)[0].strip()
+        if field in ("num_envs", "num_agents"):
+            given = num_envs if field == "num_envs" else num_agents
+            key = field if given is not None else f"env.{field}"  # an argument of the caller, or the config's
+            raise ConfigError(f"{key}{str(e)[len(field):]}") from None
+        if field in options:
+            raise ConfigError(f"env.options.{e}") from None
+        raise ConfigError(f"env.options: {e}") from None
 
 
 def reset_seed(seed: int, iteration: int) -> int:
@@ -198,7 +208,9 @@ def _with_generator_of(env_state: dict[str, Any], env: Any, seed: int) -> dict[s
 class Trainer:
     """State and loop of one training run in ``run_dir`` (see the module docstring).
 
-    ``env_factory`` replaces ``swarm.make`` (tests use small fake envs).
+    ``env_factory`` replaces ``swarm.make`` (tests use small fake envs). The constructor checks the
+    whole config (the device, the env options, ``eval.agent_counts``, the rollout length) and raises
+    :class:`ConfigError` naming the key before it creates ``run_dir``; it writes nothing else.
     """
 
     def __init__(self, config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None,
@@ -207,9 +219,15 @@ class Trainer:
         self.run_dir = run_dir
         self.env_factory = env_factory
         self.log = log
-        self.device = resolve_device(config)  # first: a bad device must not leave a run directory behind
-        os.makedirs(run_dir, exist_ok=True)
+        # Everything is validated before the run directory is created (at the end), the env options
+        # and the evaluation swarm sizes included.
+        self.device = resolve_device(config)
         c = config
+        for m in c.eval.agent_counts:
+            try:
+                make_env(c, num_envs=c.eval.episodes, num_agents=m, factory=env_factory, device=self.device)
+            except ConfigError as e:
+                raise ConfigError(f"eval.agent_counts: {m} agents: {e}") from None
         if c.train.num_threads:
             torch.set_num_threads(c.train.num_threads)
 
@@ -248,6 +266,7 @@ class Trainer:
         self.rows: list[dict[str, Any]] = []
         self.episode_returns = torch.zeros(self.num_envs, dtype=torch.float64, device=self.device)  # raw, for logging
         self.resumed = False
+        os.makedirs(run_dir, exist_ok=True)
 
     # ------------------------------------------------------------------ paths
     def path(self, name: str) -> str:
@@ -271,6 +290,7 @@ class Trainer:
                     "numpy": np.random.get_state(), "python": random.getstate()},
             "policy_meta": {"action_size": self.action_size, "agent_type": self.env.agent_type,
                             "num_agents": self.num_agents},
+            "num_threads": torch.get_num_threads(),  # another count rounds differently (not bit-identical)
         }
         if not self.config.train.reset_each_iteration:
             # Episodes run across iterations: the env state is part of the learning state.
@@ -316,25 +336,76 @@ class Trainer:
             restore_env_state(self.env, env_state)
             self.next_obs = state["next_obs"].to(self.device)
 
-    def try_resume(self) -> bool:
-        """Resume from ``run_dir/checkpoint.pt`` if there is one; returns whether it did."""
-        if not os.path.exists(self.path(CHECKPOINT)):
+    def try_resume(self, extend: bool = False) -> bool:
+        """Resume from ``run_dir/checkpoint.pt`` (or the previous checkpoint, with a warning, when it is
+        damaged) if there is one; returns whether it did.
+
+        A changed config is refused (:class:`ConfigError` naming the key) except the run-control keys
+        of :data:`RESUMABLE_CHANGES`. A new ``train.num_iterations`` changes the learning-rate schedule
+        (with ``ppo.anneal_lr``), so it needs ``extend=True`` (``--extend``): the remaining iterations
+        then take the rates of a run of the new length (:meth:`learning_rate`). Warns when this process has
+        another torch thread count than the one that wrote the checkpoint, and when ``metrics.csv``
+        lacks rows of the iterations done (deleted or truncated by hand).
+        """
+        if self.resumed:  # already done (ppo.sweep resumes, then runs)
+            return True
+        try:
+            state, path = read_checkpoint(self.path(CHECKPOINT), map_location=self.device)
+        except FileNotFoundError:
             return False
-        state = load_checkpoint(self.path(CHECKPOINT), map_location=self.device)
         saved = Config.from_dict(state["config"])
         changed = [k for k in config_diff(saved, self.config) if k not in RESUMABLE_CHANGES]
         if changed:
             raise ConfigError(
                 f"{changed[0]}: the run in {self.run_dir} was trained with a different value "
                 f"({len(changed)} key(s) differ: {changed}); use a new --out directory")
+        self._check_new_length(saved.train.num_iterations, int(state["iteration"]), extend)
         self.load_state_dict(state)
-        self.rows = [r for r in _read_csv(self.path(METRICS)) if int(r["iteration"]) <= self.iteration]
+        threads = state.get("num_threads")
+        if threads is not None and threads != torch.get_num_threads():
+            warnings.warn(f"{path} was written with {threads} torch threads and this process has "
+                          f"{torch.get_num_threads()}: the run continues, but not bit-identically to an "
+                          f"uninterrupted one (set train.num_threads={threads} to keep that)", stacklevel=2)
+        self.rows = self._resumed_rows()
         self.resumed = True
         return True
 
+    def _check_new_length(self, saved_iterations: int, done: int, extend: bool) -> None:
+        """Refuse a new ``train.num_iterations`` on resume at iteration ``done`` unless ``extend``
+        (see :meth:`try_resume`)."""
+        new = self.config.train.num_iterations
+        if new == saved_iterations or new <= done:  # unchanged, or the run is complete either way
+            return
+        change = f"{self.run_dir}: train.num_iterations {saved_iterations} -> {new} at iteration {done}"
+        if not self.config.ppo.anneal_lr:
+            self.log(f"{change} (constant learning rate)")
+            return
+        rate = self.learning_rate(done + 1)  # of the new schedule
+        if not extend:
+            raise ConfigError(
+                f"train.num_iterations: the run in {self.run_dir} is at iteration {done} of {saved_iterations} "
+                f"and anneals its learning rate to 0 over them; to go on to {new}, rerun with --extend (the rate "
+                f"then follows a {new}-iteration schedule, {rate:.4g} at iteration {done + 1}), or keep "
+                f"train.num_iterations = {saved_iterations}")
+        self.log(f"{change} (--extend): the learning rate follows the {new}-iteration schedule from here, "
+                 f"{rate:.4g} at iteration {done + 1}")
+
+    def _resumed_rows(self) -> list[dict[str, Any]]:
+        """The metrics rows of the iterations done; warns about the ones metrics.csv has lost."""
+        path = self.path(METRICS)
+        rows, problem = _read_csv(path)
+        rows = [r for r in rows if r["iteration"] <= self.iteration]
+        missing = sorted(set(range(1, self.iteration + 1)) - {r["iteration"] for r in rows})
+        if self.iteration and (problem or missing):
+            lost = f"; the rows of {len(missing)} iteration(s) ({_ranges(missing)}) are lost" if missing else ""
+            warnings.warn(f"{path}: {problem or 'rows are missing'}{lost}: the run goes on from iteration "
+                          f"{self.iteration + 1} and rewrites the file with the rows it has", stacklevel=3)
+        return rows
+
     # ------------------------------------------------------------------ rollout
     def learning_rate(self, iteration: int) -> float:
-        """Learning rate of iteration ``iteration`` (1-based): linear annealing to 0 (CleanRL)."""
+        """Learning rate of iteration ``iteration`` (1-based): linear annealing to 0 (CleanRL), from
+        ``learning_rate`` at iteration 1 to ``learning_rate / num_iterations`` at the last."""
         c = self.config
         if not c.ppo.anneal_lr:
             return c.ppo.learning_rate
@@ -490,6 +561,9 @@ class Trainer:
                  start: Optional[str] = None) -> dict[str, Any]:
         """The metrics of :func:`ppo.evaluate.evaluate_policy` (``eval.*`` settings unless given)."""
         e = self.config.eval
+        for name, value in (("num_agents", num_agents), ("episodes", episodes)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ConfigError(f"{name}: expected an int >= 1, got {value!r}")
         env = make_env(self.config, num_envs=episodes or e.episodes, num_agents=num_agents,
                        factory=self.env_factory, device=self.device)
         return evaluate_policy(self.policy, self.obs_normalizer, env, start=start or e.start,
@@ -510,13 +584,26 @@ class Trainer:
         return str(render_episode(env, path, act, start=start, seed=e.seed, title=title))
 
     # ------------------------------------------------------------------ loop
-    def run(self) -> dict[str, Any]:
-        """Train until ``num_iterations`` (resuming from a checkpoint if present); returns the last row."""
+    def run(self, extend: bool = False) -> dict[str, Any]:
+        """Train until ``num_iterations`` (resuming from a checkpoint if present); returns the last row.
+
+        A complete run writes the outputs it lacks (plots of a run killed while drawing them) and
+        returns. ``extend``: see :meth:`try_resume`. Locking the directory
+        against a second process is the caller's part (``python -m ppo train`` and sweeps do).
+        """
         c = self.config
-        self.try_resume()
+        removed = remove_stale_temporaries(self.run_dir)
+        if removed:
+            self.log(f"removed {len(removed)} temporary file(s) of killed processes from {self.run_dir}: "
+                     + ", ".join(removed))
+        self.try_resume(extend)
         save_config(c, self.path(CONFIG))
         if self.iteration >= c.train.num_iterations:
-            self.log(f"run {self.run_dir} is already complete ({self.iteration} iterations)")
+            if c.train.plots and not all(os.path.exists(self.path(name)) for name in PLOTS):
+                self.write_plots()
+                self.log(f"run {self.run_dir} was complete ({self.iteration} iterations); wrote its missing plots")
+            else:
+                self.log(f"run {self.run_dir} is already complete ({self.iteration} iterations)")
             return self.rows[-1] if self.rows else {}
         writer = self._tensorboard()
         progress = None
@@ -599,7 +686,9 @@ class Trainer:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:  # tensorboard is optional
             return None
-        return SummaryWriter(log_dir=self.path("tensorboard"), purge_step=self.iteration + 1 if self.resumed else None)
+        # purge_step: TensorBoard drops the events at and after it that an earlier, killed session wrote
+        # (after the checkpoint resumed from, or before the first checkpoint: then from step 1).
+        return SummaryWriter(log_dir=self.path("tensorboard"), purge_step=self.iteration + 1)
 
     def _write_metrics(self) -> None:
         keys: list[str] = []
@@ -616,27 +705,51 @@ class Trainer:
         """``learning_curve.png`` from the metrics, ``eval_episode.png`` of one evaluation episode."""
         from .plots import plot_learning_curve
 
-        plot_learning_curve(self.rows, self.path("learning_curve.png"))
-        self.render_episode(self.path("eval_episode.png"))
+        curve, episode = (self.path(name) for name in PLOTS)
+        plot_learning_curve(self.rows, curve)
+        self.render_episode(episode)
 
 
-def _read_csv(path: str) -> list[dict[str, Any]]:
+def _read_csv(path: str) -> tuple[list[dict[str, Any]], str]:
+    """The rows of a metrics CSV (numbers parsed) and what is wrong with the file ('' when nothing):
+    missing, not a CSV, or rows cut short (those are left out)."""
     if not os.path.exists(path):
-        return []
-    with open(path, newline="") as f:
-        rows = []
-        for raw in csv.DictReader(f):
-            row: dict[str, Any] = {}
-            for k, v in raw.items():
-                if v is None or v == "":
+        return [], "is missing"
+    rows, cut = [], 0
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            for raw in reader:
+                if None in raw or None in raw.values() or "iteration" not in raw:  # fewer or more fields
+                    cut += 1
                     continue
-                try:
-                    number = float(v)
-                    row[k] = int(number) if k in ("iteration", "global_step", "agent_steps") else number
-                except ValueError:
-                    row[k] = v
-            rows.append(row)
-        return rows
+                row: dict[str, Any] = {}
+                for k, v in raw.items():
+                    if v == "":
+                        continue
+                    try:
+                        number = float(v)
+                        row[k] = int(number) if k in ("iteration", "global_step", "agent_steps") else number
+                    except ValueError:
+                        row[k] = v
+                if not isinstance(row.get("iteration"), int):
+                    cut += 1
+                    continue
+                rows.append(row)
+    except (csv.Error, UnicodeDecodeError) as e:
+        return rows, f"is damaged ({e})"
+    return rows, f"has {cut} row(s) cut short" if cut else ""
+
+
+def _ranges(numbers: list[int]) -> str:
+    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    parts: list[str] = []
+    for n in numbers:
+        if parts and int(parts[-1].split("-")[-1]) == n - 1:
+            parts[-1] = f"{parts[-1].split('-')[0]}-{n}"
+        else:
+            parts.append(str(n))
+    return ", ".join(parts)
 
 
 def train(config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None) -> dict[str, Any]:
@@ -651,9 +764,13 @@ def load_run(run_dir: str, env_factory: Optional[EnvFactory] = None, device: Opt
     evaluates on a machine without one with ``device="cpu"``.
     """
     path = os.path.join(run_dir, CHECKPOINT)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path}: no checkpoint (train first: python -m ppo train TASK --out {run_dir})")
-    state = load_checkpoint(path)  # on the CPU: the device to load onto comes from the config inside
+    try:
+        # on the CPU: the device to load onto comes from the config inside; the previous checkpoint
+        # (with a warning) when this one is damaged
+        state, _ = read_checkpoint(path)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: no checkpoint (train first: python -m ppo train TASK --out {run_dir})") \
+            from None
     config = Config.from_dict(state["config"])
     if device is not None:
         config.train.device = device  # validated like any option

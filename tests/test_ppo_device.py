@@ -20,6 +20,7 @@ import torch
 
 import ppo.algorithm as ppo_algorithm
 import ppo.train as ppo_train
+import ppo.checkpoint as ppo_checkpoint
 from ppo.checkpoint import load_checkpoint, save_checkpoint
 from ppo.cli import main as cli_main
 from ppo.config import ConfigError, PolicyConfig, make_config
@@ -187,7 +188,7 @@ def test_checkpoints_honour_map_location(tmp_path, monkeypatch) -> None:
         calls.append(map_location)
         return load_checkpoint(path, map_location)
 
-    monkeypatch.setattr(ppo_train, "load_checkpoint", recording_load)
+    monkeypatch.setattr(ppo_checkpoint, "load_checkpoint", recording_load)
     resumed = Trainer(config, str(tmp_path), env_factory=fake_make)
     assert resumed.try_resume() and calls == [torch.device("cpu")]
     assert_same_learning_state(trainer, resumed)
