@@ -149,10 +149,13 @@ def test_every_bad_input_error_is_a_graphblocks_input_error() -> None:
     assert not issubclass(ppo.NonFiniteError, ValueError)  # not the input's fault: exit status 3
 
 
-@pytest.mark.parametrize("section", sorted(SECTIONS))
-def test_every_float_option_rejects_non_finite_values(section) -> None:
-    keys = [f"{section}.{f.name}" for f in attrs.fields(SECTIONS[section]) if f.metadata["kind"] is float]
-    for key in keys:
+FLOAT_KEYS = [f"{name}.{f.name}" for name, section in SECTIONS.items() for f in attrs.fields(section)
+              if f.metadata["kind"] is float]
+
+
+def test_every_float_option_rejects_non_finite_values() -> None:
+    assert len(FLOAT_KEYS) > 10
+    for key in FLOAT_KEYS:
         for value in ("inf", "-inf", "nan"):
             with pytest.raises(ppo.ConfigError, match=f"^{key}: expected a finite number"):
                 make_config("rendezvous", overrides=[f"{key}={value}"])
