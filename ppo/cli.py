@@ -69,8 +69,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="override one option, e.g. --set ppo.learning_rate=1e-3 (repeatable)")
     t.add_argument("--out", help="run directory (default: runs/TASK-YYYYmmdd-HHMMSS); resumes if it has a checkpoint")
     t.add_argument("--extend", action="store_true",
-                   help="resume with a new train.num_iterations: the learning rate anneals from its current "
-                        "value to 0 at the new last iteration (without --extend such a change is refused)")
+                   help="resume with a new train.num_iterations: the remaining iterations take the learning rates "
+                        "of a run of the new length (without --extend such a change is refused)")
 
     e = sub.add_parser("evaluate", help="evaluate a trained run; writes RUN/eval-*.json")
     e.add_argument("run", help="run directory (holds checkpoint.pt)")
@@ -108,7 +108,9 @@ def _lock(run_dir: str, stack: contextlib.ExitStack) -> None:
 
 
 def _checkpoint_kept(trainer: Any) -> str:
-    path = trainer.path("checkpoint.pt")
+    from .train import CHECKPOINT
+
+    path = trainer.path(CHECKPOINT)
     if os.path.exists(path):
         return f"the last good checkpoint ({path}) is kept; nothing after it was saved"
     return "no checkpoint was written yet (it stopped before the first one)"
@@ -193,3 +195,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         except OSError as e:
             print(f"error: {_os_error(e)}", file=sys.stderr)
             return 1
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            return 130

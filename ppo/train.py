@@ -17,8 +17,9 @@ One iteration::
 
 Reliability: checkpoints are written atomically at iteration boundaries and hold everything the
 next iteration depends on (model, optimizer, normalizers, return accumulators, counters, RNG
-states, the env state when episodes run across iterations, the config). Rerunning on the same
-run directory resumes; a resumed run ends bit-identical to an uninterrupted one on the CPU.
+states, the env state when episodes run across iterations, the config); the previous one is kept
+(``checkpoint.prev.pt``) and resumed from, with a warning, when the latest is damaged. Rerunning on
+the same run directory resumes; a resumed run ends bit-identical to an uninterrupted one on the CPU.
 A non-finite observation, action, loss or gradient raises :class:`NonFiniteError`; nothing is saved
 after it, so the last good checkpoint stays.
 
@@ -209,7 +210,8 @@ class Trainer:
     """State and loop of one training run in ``run_dir`` (see the module docstring).
 
     ``env_factory`` replaces ``swarm.make`` (tests use small fake envs). The constructor checks the
-    whole config (the device, the env options, ``eval.agent_counts``, the rollout length) and raises
+    whole config (the device, the env options, ``eval.agent_counts``, ``train.stop_metric``, the rollout
+    length) and raises
     :class:`ConfigError` naming the key before it creates ``run_dir``; it writes nothing else.
     """
 
@@ -266,6 +268,8 @@ class Trainer:
         self.rows: list[dict[str, Any]] = []
         self.episode_returns = torch.zeros(self.num_envs, dtype=torch.float64, device=self.device)  # raw, for logging
         self.resumed = False
+        if c.train.stop_metric:  # the metric names come from an evaluation: one episode of the initial policy
+            self._should_stop(self.evaluate(episodes=1))
         os.makedirs(run_dir, exist_ok=True)
 
     # ------------------------------------------------------------------ paths
@@ -588,8 +592,8 @@ class Trainer:
         """Train until ``num_iterations`` (resuming from a checkpoint if present); returns the last row.
 
         A complete run writes the outputs it lacks (plots of a run killed while drawing them) and
-        returns. ``extend``: see :meth:`try_resume`. Locking the directory
-        against a second process is the caller's part (``python -m ppo train`` and sweeps do).
+        returns. ``extend``: see :meth:`try_resume`. Locking the directory against a second process
+        is the caller's part (``python -m ppo train`` and sweeps do).
         """
         c = self.config
         removed = remove_stale_temporaries(self.run_dir)
@@ -742,14 +746,14 @@ def _read_csv(path: str) -> tuple[list[dict[str, Any]], str]:
 
 
 def _ranges(numbers: list[int]) -> str:
-    """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
-    parts: list[str] = []
+    """Sorted ints as ranges: ``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
+    runs: list[list[int]] = []
     for n in numbers:
-        if parts and int(parts[-1].split("-")[-1]) == n - 1:
-            parts[-1] = f"{parts[-1].split('-')[0]}-{n}"
+        if runs and runs[-1][-1] == n - 1:
+            runs[-1].append(n)
         else:
-            parts.append(str(n))
-    return ", ".join(parts)
+            runs.append([n])
+    return ", ".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
 
 
 def train(config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None) -> dict[str, Any]:

@@ -87,6 +87,8 @@ CASES = [
     ("gamma nan", lambda t, r: _train(t / "o", ["ppo.gamma=nan"]), "ppo.gamma"),
     ("stop_threshold -inf", lambda t, r: _train(t / "o", ["train.stop_threshold=-inf"]), "train.stop_threshold"),
     ("env option inf", lambda t, r: _train(t / "o", ["env.options.max_speed=inf"]), "env.options.max_speed"),
+    ("unknown stop_metric", lambda t, r: _train(t / "o", ["train.stop_metric=final_mean_distance"]),
+     "train.stop_metric"),
     ("env.task against TASK", lambda t, r: _train(t / "o", ["env.task=pursuit"]), "env.task"),
     ("rollout not whole episodes", lambda t, r: _train(t / "o", ["ppo.num_steps=5"]), "ppo.num_steps"),
     ("unknown section", lambda t, r: _train(t / "o", ["bogus.key=1"]), "bogus"),
