@@ -166,7 +166,7 @@ def _process_alive(pid: int) -> bool:
 def remove_stale_temporaries(directory: str) -> list[str]:
     """Remove the temporary files (``*.tmp<pid>``) that processes no longer alive left in ``directory``;
     returns their names. Files of live processes (an evaluation writing its JSON) are left alone."""
-    removed = []
+    removed: list[str] = []
     try:
         names = sorted(os.listdir(directory))
     except FileNotFoundError:

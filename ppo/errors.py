@@ -2,7 +2,7 @@
 
 Bad input (exit status 1 from ``python -m ppo``) is a :class:`graphblocks.InputError`, the base of
 the bad-input errors of graphblocks, swarm and ppo: :class:`ConfigError` (a configuration value;
-``ppo.sweep.SpecError`` for sweep specs), :class:`CheckpointError` (a checkpoint file that cannot
+``ppo.sweeps.SpecError`` for sweep specs), :class:`CheckpointError` (a checkpoint file that cannot
 be read) and :class:`RunLockedError` (another process trains the run). :class:`NonFiniteError`
 (exit status 3) is not about the input: training produced a NaN or infinity.
 """

@@ -87,25 +87,40 @@ CASES = [
     ("gamma nan", lambda t, r: _train(t / "o", ["ppo.gamma=nan"]), "ppo.gamma"),
     ("stop_threshold -inf", lambda t, r: _train(t / "o", ["train.stop_threshold=-inf"]), "train.stop_threshold"),
     ("env option inf", lambda t, r: _train(t / "o", ["env.options.max_speed=inf"]), "env.options.max_speed"),
-    ("unknown stop_metric", lambda t, r: _train(t / "o", ["train.stop_metric=final_mean_distance"]),
-     "train.stop_metric"),
+    (
+        "unknown stop_metric",
+        lambda t, r: _train(t / "o", ["train.stop_metric=final_mean_distance"]),
+        "train.stop_metric",
+    ),
     ("env.task against TASK", lambda t, r: _train(t / "o", ["env.task=pursuit"]), "env.task"),
     ("rollout not whole episodes", lambda t, r: _train(t / "o", ["ppo.num_steps=5"]), "ppo.num_steps"),
     ("unknown section", lambda t, r: _train(t / "o", ["bogus.key=1"]), "bogus"),
     ("unknown task", lambda t, r: ["train", "swarming", "--out", str(t / "o")], "swarming"),
     ("unknown argument", lambda t, r: _train(t / "o", [], "--bogus"), "--bogus"),
-    ("--config a directory", lambda t, r: ["train", "rendezvous", "--config", str(t), "--out", str(t / "o")],
-     "is a directory"),
-    ("--config not UTF-8", lambda t, r: ["train", "rendezvous", "--config", str(t / "latin1.toml"), "--out",
-                                         str(t / "o")], "latin1.toml: not a UTF-8"),
+    (
+        "--config a directory",
+        lambda t, r: ["train", "rendezvous", "--config", str(t), "--out", str(t / "o")],
+        "is a directory",
+    ),
+    (
+        "--config not UTF-8",
+        lambda t, r: ["train", "rendezvous", "--config", str(t / "latin1.toml"), "--out", str(t / "o")],
+        "latin1.toml: not a UTF-8",
+    ),
     ("--config missing", lambda t, r: ["train", "rendezvous", "--config", str(t / "nope.toml")], "nope.toml"),
     ("--config not TOML", lambda t, r: ["train", "rendezvous", "--config", str(t / "broken.toml")], "broken.toml"),
     ("--out a file", lambda t, r: _train(t / "afile"), "--out"),
     ("--out below a file", lambda t, r: _train(t / "afile" / "run"), "--out"),
-    ("more iterations without --extend", lambda t, r: _train(r, ["train.num_iterations=4", "train.checkpoint_every=1"]),
-     "--extend"),
-    ("changed config on resume", lambda t, r: _train(r, ["train.num_iterations=2", "train.checkpoint_every=1",
-                                                        "ppo.gamma=0.9"]), "ppo.gamma"),
+    (
+        "more iterations without --extend",
+        lambda t, r: _train(r, ["train.num_iterations=4", "train.checkpoint_every=1"]),
+        "--extend",
+    ),
+    (
+        "changed config on resume",
+        lambda t, r: _train(r, ["train.num_iterations=2", "train.checkpoint_every=1", "ppo.gamma=0.9"]),
+        "ppo.gamma",
+    ),
     ("evaluate --agents 0", lambda t, r: ["evaluate", str(r), "--agents", "0"], "--agents"),
     ("evaluate --agents -3", lambda t, r: ["evaluate", str(r), "--agents", "-3"], "--agents"),
     ("evaluate --agents x", lambda t, r: ["evaluate", str(r), "--agents", "x"], "--agents"),
@@ -113,8 +128,11 @@ CASES = [
     ("evaluate --episodes -1", lambda t, r: ["evaluate", str(r), "--episodes", "-1"], "--episodes"),
     ("evaluate 1 agent", lambda t, r: ["evaluate", str(r), "--agents", "1"], "--agents 1"),
     ("evaluate without a run", lambda t, r: ["evaluate", str(t / "nothing")], "checkpoint.pt"),
-    ("evaluate --output below a file", lambda t, r: ["evaluate", str(r), "--output", str(t / "afile" / "x.json")],
-     "afile"),
+    (
+        "evaluate --output below a file",
+        lambda t, r: ["evaluate", str(r), "--output", str(t / "afile" / "x.json")],
+        "afile",
+    ),
     ("defaults of an unknown task", lambda t, r: ["defaults", "swarming"], "swarming"),
 ]
 
@@ -136,23 +154,40 @@ def test_bad_input_is_one_line_naming_it_and_writes_nothing(tmp_path, trained, c
 
 def test_a_bad_input_in_a_real_process_exits_1_with_one_line(tmp_path) -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "ppo", *_train(tmp_path / "o", ["env.options.world_size=-5"])],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "ppo", *_train(tmp_path / "o", ["env.options.world_size=-5"])],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 1
-    assert proc.stderr.strip().splitlines() == [
-        "error: env.options.world_size: expected a finite number > 0, got -5"]
+    assert proc.stderr.strip().splitlines() == ["error: env.options.world_size: expected a finite number > 0, got -5"]
     assert not (tmp_path / "o").exists()
 
 
 def test_every_bad_input_error_is_a_graphblocks_input_error() -> None:
-    for error in (graphblocks.GraphValidationError, graphblocks.AggregationError, swarm.ConfigError,
-                  swarm.ActionError, ppo.ConfigError, ppo.CheckpointError, ppo.RunLockedError):
+    for error in (
+        graphblocks.GraphValidationError,
+        graphblocks.AggregationError,
+        swarm.ConfigError,
+        swarm.ActionError,
+        ppo.ConfigError,
+        ppo.CheckpointError,
+        ppo.RunLockedError,
+    ):
         assert issubclass(error, graphblocks.InputError) and issubclass(error, ValueError), error
     assert not issubclass(ppo.NonFiniteError, ValueError)  # not the input's fault: exit status 3
 
 
-FLOAT_KEYS = [f"{name}.{f.name}" for name, section in SECTIONS.items() for f in attrs.fields(section)
-              if f.metadata["kind"] is float]
+FLOAT_KEYS = [
+    f"{name}.{f.name}"
+    for name, section in SECTIONS.items()
+    for f in attrs.fields(section)
+    if f.metadata["kind"] is float
+]
 
 
 def test_every_float_option_rejects_non_finite_values() -> None:
@@ -208,8 +243,12 @@ def test_a_complete_run_writes_the_plots_it_lacks(tmp_path, capsys, monkeypatch)
 def test_evaluate_falls_back_to_the_previous_checkpoint(tmp_path, trained, capsys, damage) -> None:
     run = _copy(trained, tmp_path)
     latest = run / "checkpoint.pt"
-    {"truncated": _truncate, "empty": lambda p: p.write_bytes(b""), "garbage": lambda p: p.write_text("{}\n"),
-     "deleted": os.remove}[damage](latest)
+    {
+        "truncated": _truncate,
+        "empty": lambda p: p.write_bytes(b""),
+        "garbage": lambda p: p.write_text("{}\n"),
+        "deleted": os.remove,
+    }[damage](latest)
     code, out, err = _cli(["evaluate", str(run), "--output", str(tmp_path / "e.json")], capsys)
     assert code == 0
     assert err.startswith("warning: ") and len(err.strip().splitlines()) == 1
@@ -296,7 +335,11 @@ def test_train_removes_temporaries_of_dead_processes_only(tmp_path, trained, cap
     dead = subprocess.Popen(["true"])
     dead.wait()
     alive = os.getppid()
-    stale = [f"checkpoint.pt.tmp{dead.pid}", f"learning_curve.png.tmp{dead.pid}.png", f".eval_episode.tmp{dead.pid}.png"]
+    stale = [
+        f"checkpoint.pt.tmp{dead.pid}",
+        f"learning_curve.png.tmp{dead.pid}.png",
+        f".eval_episode.tmp{dead.pid}.png",
+    ]
     kept = [f"eval-circle-3agents.json.tmp{alive}", "notes.tmp12.txt"]
     for name in stale + kept:
         (run / name).write_text("x")
@@ -305,8 +348,9 @@ def test_train_removes_temporaries_of_dead_processes_only(tmp_path, trained, cap
     assert not any((run / name).exists() for name in stale) and all((run / name).exists() for name in kept)
 
 
-def test_tensorboard_has_no_duplicate_steps_after_a_kill_before_the_first_checkpoint(tmp_path, capsys,
-                                                                                       monkeypatch) -> None:
+def test_tensorboard_has_no_duplicate_steps_after_a_kill_before_the_first_checkpoint(
+    tmp_path, capsys, monkeypatch
+) -> None:
     event_accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
     out = tmp_path / "run"
     extra = ["train.num_iterations=3", "train.checkpoint_every=3", "train.tensorboard=true"]
@@ -348,5 +392,7 @@ def test_a_run_directory_that_cannot_be_created_is_one_line(tmp_path, capsys, mo
 
     monkeypatch.setattr(ppo_train.os, "makedirs", read_only)
     code, _, err = _cli(_train(tmp_path / "ro" / "run"), capsys)
-    assert code == 1 and err.strip() == f"error: --out {tmp_path / 'ro' / 'run'}: cannot create the run directory: " \
-                                        "Permission denied"
+    assert (
+        code == 1
+        and err.strip() == f"error: --out {tmp_path / 'ro' / 'run'}: cannot create the run directory: Permission denied"
+    )
