@@ -31,13 +31,14 @@ from typing import Any, Optional, Sequence
 
 from graphblocks import InputError
 
+from .arguments import positive_int
 from .checkpoint import atomic_write_json
 from .config import ConfigError, config_to_toml, make_config
 from .errors import RunLockedError
 from .locks import LockHeldError, describe_holder, holding_lock, lock_holder_alive, read_lock
 from .sweeps import LOCK
 
-__all__ = ["main", "positive_int"]
+__all__ = ["main"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -45,17 +46,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> Any:
         self.exit(1, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def positive_int(text: str) -> int:
-    """An argparse ``type``: an int >= 1 (0 or a negative number is an error, never "the default")."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an int >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an int >= 1, got {value}")
-    return value
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -126,6 +126,14 @@ CASES = [
     ("evaluate --agents x", lambda t, r: ["evaluate", str(r), "--agents", "x"], "--agents"),
     ("evaluate --episodes 0", lambda t, r: ["evaluate", str(r), "--episodes", "0"], "--episodes"),
     ("evaluate --episodes -1", lambda t, r: ["evaluate", str(r), "--episodes", "-1"], "--episodes"),
+    (
+        "evaluate-sweep --episodes 0",
+        lambda t, r: ["evaluate-sweep", str(t), "--agents", "5", "--episodes", "0"],
+        "--episodes",
+    ),
+    ("summarize --episodes -2", lambda t, r: ["summarize", str(t), "--agents", "5", "--episodes", "-2"], "--episodes"),
+    ("sweep --workers -1", lambda t, r: ["sweep", str(t / "spec.toml"), "--workers", "-1"], "--workers"),
+    ("sweep --mem-gb inf", lambda t, r: ["sweep", str(t / "spec.toml"), "--mem-gb", "inf"], "--mem-gb"),
     ("evaluate 1 agent", lambda t, r: ["evaluate", str(r), "--agents", "1"], "--agents 1"),
     ("evaluate without a run", lambda t, r: ["evaluate", str(t / "nothing")], "checkpoint.pt"),
     (

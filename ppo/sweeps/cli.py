@@ -20,6 +20,7 @@ import os
 import sys
 from typing import Any, Callable, Optional, Sequence
 
+from ..arguments import non_negative_int, positive_float, positive_int
 from .evaluations import evaluate_sweep
 from .layout import is_done
 from .plots import parse_filters, plot_episodes, plot_sweep
@@ -140,7 +141,7 @@ def register_commands(subparsers: Any) -> None:
     s.add_argument("--out", help="sweep directory (default: runs/<spec name>/ next to the spec)")
     s.add_argument(
         "--workers",
-        type=int,
+        type=non_negative_int,
         default=max(1, (os.cpu_count() or 2) // 2),
         help="runs at once, local backend (0: in this process; default: half the CPU cores)",
     )
@@ -148,13 +149,13 @@ def register_commands(subparsers: Any) -> None:
     s.add_argument("--partition", help="slurm: partition")
     s.add_argument(
         "--time-min",
-        type=int,
+        type=positive_int,
         default=60,
         help="slurm: time limit per job in minutes (jobs at the limit are requeued and resume)",
     )
-    s.add_argument("--cpus-per-task", type=int, default=1, help="slurm: CPUs (and torch threads) per run")
-    s.add_argument("--mem-gb", type=float, default=4, help="slurm: memory per run")
-    s.add_argument("--array-parallelism", type=int, default=64, help="slurm: jobs of the array running at once")
+    s.add_argument("--cpus-per-task", type=positive_int, default=1, help="slurm: CPUs (and torch threads) per run")
+    s.add_argument("--mem-gb", type=positive_float, default=4, help="slurm: memory per run")
+    s.add_argument("--array-parallelism", type=positive_int, default=64, help="slurm: jobs of the array running at once")
     s.add_argument("--cluster", default=None, help=argparse.SUPPRESS)  # submitit cluster (tests: local)
     s.add_argument("--no-wait", action="store_true", help="slurm: submit and return")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -168,7 +169,7 @@ def register_commands(subparsers: Any) -> None:
             required=required,
             help="evaluate every finished run on these agent counts, e.g. 5,10,20",
         )
-        p.add_argument("--episodes", type=int, help="evaluation episodes (default: eval.episodes of each run)")
+        p.add_argument("--episodes", type=positive_int, help="evaluation episodes (default: eval.episodes of each run)")
         p.add_argument("--start", choices=("circle", "random"), help="start formation (default: eval.start)")
 
     m = subparsers.add_parser("summarize", help="write SWEEP/summary.csv: grid values and final metrics per run")
@@ -207,7 +208,7 @@ def register_commands(subparsers: Any) -> None:
     )
     p.add_argument("--include-partial", action="store_true", help="also plot unfinished runs")
     p.add_argument("--episodes", nargs="+", metavar="RUN", help="draw one evaluation episode of each of these runs")
-    p.add_argument("--agents", type=int, help="--episodes: number of agents (default: as trained)")
+    p.add_argument("--agents", type=positive_int, help="--episodes: number of agents (default: as trained)")
     p.add_argument("--start", choices=("circle", "random"), help="--episodes: start formation")
     p.add_argument("--out", help="PNG path (default: in SWEEP)")
     p.set_defaults(func=_cmd_plot)
