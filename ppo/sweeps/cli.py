@@ -155,7 +155,9 @@ def register_commands(subparsers: Any) -> None:
     )
     s.add_argument("--cpus-per-task", type=positive_int, default=1, help="slurm: CPUs (and torch threads) per run")
     s.add_argument("--mem-gb", type=positive_float, default=4, help="slurm: memory per run")
-    s.add_argument("--array-parallelism", type=positive_int, default=64, help="slurm: jobs of the array running at once")
+    s.add_argument(
+        "--array-parallelism", type=positive_int, default=64, help="slurm: jobs of the array running at once"
+    )
     s.add_argument("--cluster", default=None, help=argparse.SUPPRESS)  # submitit cluster (tests: local)
     s.add_argument("--no-wait", action="store_true", help="slurm: submit and return")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
