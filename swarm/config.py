@@ -228,7 +228,8 @@ class PursuitConfig(SwarmConfig):
       or ``"mean"`` (thesis formula) agent-evader distance / W.
     - ``respawn`` (multi): caught evaders respawn uniformly (default); if False they are removed from
       play (no edges, no moves) and the episode terminates once all are caught.
-    - ``voronoi_grid`` G: the voronoi evader samples its cell on a G x G grid.
+    - ``voronoi_grid``: ``None`` (default): the voronoi evader uses its exact Voronoi cell; ``G``: the cell
+      sampled on a ``G x G`` grid (the behaviour before the exact cell; 32 was the default then).
     """
 
     world_size: float = 100.0
@@ -242,7 +243,7 @@ class PursuitConfig(SwarmConfig):
     catch_radius: Optional[float] = None
     distance_penalty: str = "min"
     respawn: bool = True
-    voronoi_grid: int = 32
+    voronoi_grid: Optional[int] = None
 
     def _check(self) -> None:
         super()._check()
@@ -259,7 +260,8 @@ class PursuitConfig(SwarmConfig):
              "None or a finite number > 0 (world units)")
         need(self.distance_penalty in PURSUIT_DISTANCES, "distance_penalty", f"one of {PURSUIT_DISTANCES}")
         need(isinstance(self.respawn, bool), "respawn", "a bool")
-        need(_is_int(self.voronoi_grid) and self.voronoi_grid >= 2, "voronoi_grid", "an int >= 2")
+        need(self.voronoi_grid is None or (_is_int(self.voronoi_grid) and self.voronoi_grid >= 2), "voronoi_grid",
+             "None (the exact cell) or an int >= 2 (a sampled G x G grid)")
 
     @property
     def multi(self) -> bool:

@@ -28,6 +28,7 @@ Both are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N,
 
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import torch
@@ -35,7 +36,7 @@ from torch import Tensor
 
 from .geometry import minimum_image, relative_vectors, vector_norm, wrap
 
-__all__ = ["linear_step", "voronoi_directions", "voronoi_grid"]
+__all__ = ["halfplane_polygon", "linear_step", "voronoi_cell_centroids", "voronoi_directions", "voronoi_grid"]
 
 _VORONOI_CHUNK_ELEMENTS = 1 << 20
 
@@ -62,25 +63,245 @@ def voronoi_grid(grid: int, world_size: float, device: torch.device, dtype: torc
     return (torch.arange(grid, device=device, dtype=dtype) + 0.5) * (world_size / grid)
 
 
+# The exact cell is built in levels: first from the nearest _CELL_AGENTS agents with one image each (their
+# minimum images); rows where that is not provably the whole cell are redone with twice the agents and
+# more periodic images per agent (1 -> 2 -> 4 -> 9), until every image is used (see voronoi_cell_centroids).
+_CELL_AGENTS = 12
+_IMAGE_LEVELS = (1, 2, 4, 9)
+# Per-agent image shifts (units of W, times the signs of the agent's offset) nearest first, for |p_x| >= |p_y|:
+# the minimum image, across the x border, across the y border, across both, then the 5 farther ones.
+_IMAGE_SHIFTS_X = [0.0, -1.0, 0.0, -1.0, 1.0, 0.0, 1.0, -1.0, 1.0]
+_IMAGE_SHIFTS_Y = [0.0, 0.0, -1.0, -1.0, 0.0, 1.0, -1.0, 1.0, 1.0]
+_CELL_CHUNK_ELEMENTS = 1 << 21  # L^2 x rows per halfplane_polygon call, to bound its temporaries
+
+
+def voronoi_cell_centroids(evader_positions: Tensor, agent_offsets: Tensor, world_size: float,
+                           torus: bool) -> tuple[Tensor, Tensor]:
+    """Exact Voronoi cells of the evaders against the agents: centroid offsets ``[B, M, 2]``, ``[B, M]`` non-empty.
+
+    ``evader_positions [B, M, 2]``; ``agent_offsets [B, M, N, 2]``: minimum-image vectors from each
+    evader to each agent. The cell of an evader (the points closer to it than to every agent) is the
+    convex polygon ``{q : q . p <= |p|^2 / 2}`` over the agents' offsets ``p`` (on a torus, their 9
+    periodic images: a point of the evader's square ``[-W/2, W/2]^2`` is nearest to one of them), cut to
+    that square (torus) or to the world (bordered: the walls bound it). Its area centroid is computed in
+    closed form by :func:`halfplane_polygon`, in the dtype of the offsets.
+
+    Levels keep the work small: the polygon of the nearest ``a`` agents with ``i`` images each (first
+    ``a = _CELL_AGENTS``, ``i = 1``) is the cell when every unused image is at least twice as far from the
+    evader as the polygon's farthest vertex, or cuts none of its vertices; rows where neither holds are
+    redone with ``2 a`` agents and the next image count of ``_IMAGE_LEVELS``, up to all. Empty cell (an
+    agent exactly on the evader): non-empty False, centroid 0.
+    """
+    B, M, _ = evader_positions.shape
+    N = agent_offsets.shape[2]
+    R = B * M
+    p = agent_offsets.reshape(R, N, 2)
+    d2 = p[..., 0] * p[..., 0] + p[..., 1] * p[..., 1]  # [R, N]
+    empty = d2.amin(-1) <= 0
+    if torus:
+        images = _torus_images(p, world_size)  # [R, N, 9, 2], nearest first per agent
+        box = p.new_full((R, 4), 0.5 * world_size)
+        image_levels = _IMAGE_LEVELS
+    else:
+        images = p[:, :, None, :]
+        e = evader_positions.reshape(R, 2)
+        box = torch.stack([world_size - e[:, 0], e[:, 0], world_size - e[:, 1], e[:, 1]], dim=1)
+        image_levels = (1,)
+    centroid = p.new_zeros(R, 2)
+    area = p.new_zeros(R)
+    rows = (~empty).nonzero().squeeze(1)
+    agents, level = min(N, _CELL_AGENTS), 0
+    while rows.numel() > 0:
+        n_images = image_levels[level]
+        final = agents == N and level == len(image_levels) - 1
+        c, a, exact = _cells_at_level(images[rows], d2[rows], box[rows], agents, n_images, final, world_size)
+        centroid.index_copy_(0, rows, c)
+        area.index_copy_(0, rows, a)
+        rows = rows[~exact]
+        agents, level = min(N, 2 * agents), min(level + 1, len(image_levels) - 1)
+    nonempty = ~empty & (area > 0)
+    return centroid.reshape(B, M, 2), nonempty.reshape(B, M)
+
+
+def _torus_images(p: Tensor, world_size: float) -> Tensor:
+    """``[R, N, 9, 2]`` periodic images of the minimum-image offsets ``p [R, N, 2]``, each agent's nearest first.
+
+    Ranks 0-3 (minimum image, across the nearer border, across the other, across both) are the 4 nearest
+    images, in order; the image across the x border is nearer than the one across the y border iff
+    ``|p_x| >= |p_y|``. Images of rank >= 1 are at least ``W / 2`` away, of rank >= 2 (and 3) at least
+    ``W / sqrt(2)``, of rank >= 4 at least ``W``.
+    """
+    px, py = p[..., 0:1], p[..., 1:2]  # [R, N, 1]
+    sx = torch.copysign(torch.ones_like(px), px) * world_size
+    sy = torch.copysign(torch.ones_like(py), py) * world_size
+    kx = torch.tensor(_IMAGE_SHIFTS_X, dtype=p.dtype, device=p.device)
+    ky = torch.tensor(_IMAGE_SHIFTS_Y, dtype=p.dtype, device=p.device)
+    # where |p_y| > |p_x| ranks 1 and 2 swap: blend the two shift tables with a 0/1 weight (no bool ops)
+    swap = (py.abs() - px.abs()).sign_().clamp_(min=0.0)  # [R, N, 1]
+    order = [0, 2, 1] + list(range(3, 9))
+    kx_swapped, ky_swapped = kx[order], ky[order]
+    ix = torch.addcmul(kx, swap, kx_swapped - kx)  # [R, N, 9]
+    iy = torch.addcmul(ky, swap, ky_swapped - ky)
+    return torch.stack([torch.addcmul(px, ix, sx), torch.addcmul(py, iy, sy)], dim=-1)
+
+
+def _image_bound(rank: int, world_size: float) -> float:
+    """Lower bound on the distance of an agent's images of rank >= ``rank`` (see :func:`_torus_images`)."""
+    return {0: 0.0, 1: 0.5 * world_size, 2: world_size / math.sqrt(2.0), 3: world_size / math.sqrt(2.0),
+            4: world_size}.get(rank, math.inf)
+
+
+def _cells_at_level(images: Tensor, d2: Tensor, box: Tensor, agents: int, n_images: int, final: bool,
+                    world_size: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Centroids ``[R, 2]``, areas ``[R]`` of the cells bounded by ``n_images`` images of the ``agents`` nearest
+    agents (``images [R, N, I, 2]``, ``d2 [R, N]`` their squared minimum-image distances) and the
+    ``box [R, 4]``, and ``[R]`` whether that is provably the cell of all images (always when ``final``).
+
+    An unused image cannot cut the polygon when it is at least twice as far as the farthest vertex:
+    the other agents' images are at least as far as the next agent, the used agents' images of rank
+    ``>= 4`` at least ``W`` (:func:`_image_bound`); their images of rank ``n_images .. 3`` are tested
+    against the vertices where their bound is not enough.
+    """
+    R, N, I, _ = images.shape
+    if agents < N:
+        near_d2, near = torch.topk(d2, agents + 1, dim=-1, largest=False, sorted=True)
+        images = torch.gather(images, 1, near[:, :agents, None, None].expand(R, agents, I, 2))
+        far_enough = near_d2[:, agents]
+    else:
+        far_enough = d2.new_full((R,), math.inf)
+    sites = images[:, :, :n_images].reshape(R, agents * n_images, 2)
+    L = sites.shape[1] + 4
+    chunk = max(1, _CELL_CHUNK_ELEMENTS // (L * L))
+    parts = [_cell_polygon(sites[lo:lo + chunk], box[lo:lo + chunk], world_size) for lo in range(0, R, chunk)]
+    centroid, area, vx, vy = (torch.cat(t, dim=int(k >= 2)) for k, t in enumerate(zip(*parts)))
+    if final:
+        return centroid, area, torch.ones(R, dtype=torch.bool, device=images.device)
+    reach = 4.0 * (vx * vx + vy * vy).amax(0)  # [R] (twice the farthest vertex)^2
+    far_enough = torch.minimum(far_enough, far_enough.new_full((), _image_bound(max(n_images, 4), world_size) ** 2))
+    exact = far_enough >= reach
+    near_ranks = slice(n_images, max(n_images, min(I, 4)))
+    if near_ranks.stop > near_ranks.start:
+        rows = (exact & (reach > _image_bound(n_images, world_size) ** 2)).nonzero().squeeze(1)
+        if rows.numel() > 0:  # test these images of these rows against their vertices: [L, S, rows]
+            test = images[rows, :, near_ranks].reshape(rows.numel(), -1, 2)
+            length = torch.sqrt(test[..., 0] * test[..., 0] + test[..., 1] * test[..., 1]).T  # [S, rows]
+            ux, uy = test[..., 0].T / length, test[..., 1].T / length
+            cut = torch.mul(vx[:, None, rows], ux[None]).addcmul_(vy[:, None, rows], uy[None]).sub_(0.5 * length)
+            exact[rows] = cut.flatten(0, 1).amax(0) <= _tolerance(world_size, images.dtype)
+    return centroid, area, exact
+
+
+def _tolerance(world_size: float, dtype: torch.dtype) -> float:
+    """Slack of the vertex tests (world units): a few hundred roundings of W."""
+    return 256.0 * torch.finfo(dtype).eps * world_size
+
+
+def _cell_polygon(sites: Tensor, box: Tensor, world_size: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`halfplane_polygon` of the bisectors of ``sites [R, S, 2]`` (offsets from the evader, non-zero) and
+    the box ``q_x <= b0, -q_x <= b1, q_y <= b2, -q_y <= b3`` (``box [R, 4]``)."""
+    # A box side at distance b is the bisector of the point 2 b n; b = 0 (an evader on a wall) would make
+    # that point the origin: keep it a hair (1e-6 W) outside.
+    b = 2.0 * box.clamp(min=1e-6 * world_size).T  # [4, R]
+    zeros = torch.zeros_like(b[0])
+    px = torch.cat([sites[..., 0].T, torch.stack([b[0], -b[1], zeros, zeros])])
+    py = torch.cat([sites[..., 1].T, torch.stack([zeros, zeros, b[2], -b[3]])])
+    return halfplane_polygon(px, py, 2.0 * world_size)
+
+
+def halfplane_polygon(px: Tensor, py: Tensor, bound: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Area centroid ``[R, 2]``, area ``[R]`` and vertices ``vx, vy [L, R]`` of the R polygons ``{q : q . p_k <= |p_k|^2 / 2}``.
+
+    Polygon ``r`` is column ``r`` of the non-zero points ``(px, py) [L, R]``: the points closer to the
+    origin than to every ``p_k``, which must be bounded and within ``bound`` of the origin. Closed form, no
+    sort: the bisector of ``p_k`` carries the segment ``p_k / 2 + t tau_k`` (``tau_k`` = ``p_k`` turned by +90
+    degrees) for the ``t`` that the other constraints leave, ``t (p_j . tau_k) <= (|p_j|^2 - p_j . p_k) / 2``;
+    the polygon is the union of the triangles (origin, segment), of area ``|p_k|^2 (t_hi - t_lo) / 4`` and
+    centroid ``(A_k + B_k) / 3``. Identical points give exactly ``p_j . tau_k = 0`` and a zero right-hand
+    side; exactly parallel bisectors get ``p_j . tau_k = +-tiny`` (antisymmetric in ``j, k``), so the inner one
+    of two hides the outer and identical ones split their segment. ``(vx, vy)[k]``: the end point of
+    bisector ``k``'s segment (every vertex ends one), the origin where it has none.
+
+    Only arithmetic and reductions over the line axis, with the rows contiguous: on CPU, comparisons,
+    masked writes and reductions over short inner axes are several times slower.
+    """
+    L, R = px.shape
+    dtype, device = px.dtype, px.device
+    tiny = torch.finfo(dtype).tiny
+    d2 = px * px + py * py  # [L, R]
+    # [j, k, R]: constraint j along bisector k, t (2 p_j . tau_k) <= |p_j|^2 - p_j . p_k. Separate multiplies
+    # and adds (no fused multiply-add), so that identical points give exactly 0 on both sides. The
+    # diagonal gets a right-hand side of 1 (and p_k . tau_k ~ 0): a huge ratio, clamped, that bounds nothing.
+    diagonal = torch.eye(L, dtype=dtype, device=device)[:, :, None]
+    rhs = (d2[:, None] + diagonal).sub_(torch.mul(px[:, None], px[None]).add_(torch.mul(py[:, None], py[None])))
+    px2, py2 = 2.0 * px, 2.0 * py
+    cross = torch.mul(py[:, None], px2[None]).sub_(torch.mul(px[:, None], py2[None]))  # 2 p_j . tau_k
+    antisymmetric = torch.ones(L, L, dtype=dtype, device=device).triu(1).sub_(
+        torch.ones(L, L, dtype=dtype, device=device).tril(-1)).mul_(tiny)
+    cross.add_(antisymmetric[:, :, None])
+    limit = bound / d2.sqrt()  # |t| of a point within `bound`, per bisector [L, R]
+    ratio = rhs.div_(cross)
+    ratio = torch.maximum(torch.minimum(ratio, limit[None]), -limit[None])
+    side = torch.sign(cross)  # +1: an upper bound on t, -1: a lower bound, 0: none (the diagonal)
+    big = 4.0 * limit[None]
+    upper = torch.addcmul(ratio, 1.0 - side, big).amin(0)  # [k, R]
+    lower = torch.addcmul(ratio, 1.0 + side, big, value=-1.0).amax(0)
+    length = (upper - lower).clamp_(min=0.0)
+    tx, ty = -py, px
+    triangle = 0.25 * d2 * length
+    area = triangle.sum(0)
+    mid = lower + upper  # start + end = p + (t_lo + t_hi) tau
+    scale = 1.0 / (3.0 * area.clamp(min=tiny))
+    centroid = torch.stack([(triangle * (px + mid * tx)).sum(0) * scale,
+                            (triangle * (py + mid * ty)).sum(0) * scale], dim=-1)
+    present = torch.sign(length)
+    vx = (0.5 * px + upper * tx) * present
+    vy = (0.5 * py + upper * ty) * present
+    return centroid, area, vx, vy
+
+
 def voronoi_directions(
     evader_positions: Tensor,
     agent_positions: Tensor,
     world_size: float,
     torus: bool,
-    grid: int = 32,
+    grid: Optional[int] = None,
     axis: Optional[Tensor] = None,
+    agent_offsets: Optional[Tensor] = None,
 ) -> Tensor:
-    """``[B, M, 2]`` displacement toward each evader's sampled Voronoi-cell centroid (see module docstring).
+    """``[B, M, 2]`` displacement toward each evader's Voronoi-cell centroid (see the module docstring).
 
-    ``evader_positions [B, M, 2]``, ``agent_positions [B, N, 2]``. Returns the vector from the
-    evader to its cell centroid (world units), or, for an empty sampled cell, a unit vector away
-    from the nearest agent scaled by ``W`` (so the caller's step cap makes it a full-speed flight).
-    ``axis``: precomputed :func:`voronoi_grid` values.
+    ``evader_positions [B, M, 2]``, ``agent_positions [B, N, 2]``. ``grid=None`` (and no ``axis``): the
+    exact cell (:func:`voronoi_cell_centroids`); ``grid=G`` or ``axis`` (precomputed :func:`voronoi_grid`
+    values): the cell sampled on a ``G x G`` grid. Returns the vector from the evader to its cell
+    centroid (world units), or, for an empty cell, a unit vector away from the nearest agent scaled by
+    ``W`` (so the caller's step cap makes it a full-speed flight). ``agent_offsets [B, M, N, 2]``:
+    the minimum-image vectors from each evader to each agent, when the caller has them already.
     """
     B, M, _ = evader_positions.shape
-    if axis is None:
-        axis = voronoi_grid(grid, world_size, evader_positions.device, evader_positions.dtype)
+    if agent_offsets is None:
+        agent_offsets = relative_vectors(agent_positions[:, None, :, :], evader_positions[:, :, None, :],
+                                         world_size, torus)
+    if grid is None and axis is None:
+        centroid, nonempty = voronoi_cell_centroids(evader_positions, agent_offsets, world_size, torus)
+    else:
+        centroid, nonempty = _grid_centroids(evader_positions, agent_positions, world_size, torus,
+                                             axis if axis is not None else voronoi_grid(
+                                                 grid, world_size, evader_positions.device, evader_positions.dtype))
+    # Fallback: flee from the nearest agent (minimum_image is odd, so -offset is exactly evader - agent).
+    away = -agent_offsets
+    nearest = vector_norm(away).argmin(dim=-1)  # [B, M]
+    flee = torch.gather(away, 2, nearest[..., None, None].expand(B, M, 1, 2)).squeeze(2)
+    flee = flee / flee.norm(dim=-1, keepdim=True).clamp(min=1e-12) * world_size
+    return torch.where(nonempty[..., None], centroid, flee)
+
+
+def _grid_centroids(evader_positions: Tensor, agent_positions: Tensor, world_size: float, torus: bool,
+                    axis: Tensor) -> tuple[Tensor, Tensor]:
+    """Centroid offsets ``[B, M, 2]`` of the cells sampled on the ``axis x axis`` grid, and ``[B, M]`` whether
+    any grid point fell in the cell."""
+    B, M, _ = evader_positions.shape
     G = axis.shape[0]
+
     # Per-axis offsets, separable: [B, K, G] for K points (agents or evaders), K = N or M.
     def axis_offsets(points: Tensor) -> tuple[Tensor, Tensor]:
         ox = minimum_image(axis[None, None, :] - points[..., 0:1], world_size, torus)
@@ -117,10 +338,4 @@ def voronoi_directions(
         sum_x[lo:hi] = (cols * ex[lo:hi]).sum(-1)
         sum_y[lo:hi] = (rows * ey[lo:hi]).sum(-1)
     centroid = torch.stack([sum_x, sum_y], dim=-1) / count.clamp(min=1.0)[..., None]  # offset [B, M, 2]
-    # Fallback: flee from the nearest agent.
-    away = relative_vectors(evader_positions[:, :, None, :], agent_positions[:, None, :, :], world_size, torus)
-    dist = vector_norm(away)  # [B, M, N]
-    nearest = dist.argmin(dim=-1)  # [B, M]
-    flee = torch.gather(away, 2, nearest[..., None, None].expand(B, M, 1, 2)).squeeze(2)
-    flee = flee / flee.norm(dim=-1, keepdim=True).clamp(min=1e-12) * world_size
-    return torch.where((count > 0)[..., None], centroid, flee)
+    return centroid, count > 0

@@ -87,7 +87,8 @@ class PursuitEnv(SwarmEnv):
         self.evader_velocities = torch.zeros_like(self.evader_positions)
         self.evader_active = torch.ones(B, M, dtype=torch.bool, device=self.device)
         self._catches = torch.zeros(B, dtype=torch.int64, device=self.device)
-        self._grid_axis = voronoi_grid(cfg.voronoi_grid, self.world_size, self.device, self.dtype)
+        self._grid_axis = (None if cfg.voronoi_grid is None
+                           else voronoi_grid(cfg.voronoi_grid, self.world_size, self.device, self.dtype))
         self._n_evader_nodes = torch.full((B,), M, dtype=torch.int64, device=self.device)
 
     @property
@@ -141,7 +142,10 @@ class PursuitEnv(SwarmEnv):
         if cfg.evader_policy == "linear":
             new, head = linear_step(old, self.evader_headings, self.evader_speed, self.world_size, self.torus)
         else:
-            offset = voronoi_directions(old, self.positions, self.world_size, self.torus, axis=self._grid_axis)
+            # the evader -> agent vectors of the last observation (memoized): v [B, N, M, 2] = evader - agent
+            agent_offsets = -self._source_planes(old)[0].transpose(1, 2)
+            offset = voronoi_directions(old, self.positions, self.world_size, self.torus, axis=self._grid_axis,
+                                        agent_offsets=agent_offsets)
             length = offset.norm(dim=-1, keepdim=True)
             step = offset * (torch.clamp(length, max=self.evader_speed) / length.clamp(min=1e-12))
             new = wrap(old + step, self.world_size, self.torus)
