@@ -9,7 +9,7 @@ observations. ``agent-steps/s = B N / (seconds per step)``.
 
 Rows per (B, N): swarm ``dispersion`` with each culling mode (``none``: everyone sees everyone,
 ``radius`` with ``r`` chosen so that an agent has about 8 neighbours on average, ``knn`` with ``k = 8``),
-swarm ``pursuit`` (1 voronoi evader, no culling) and VMAS. The variants of one (B, N) are built
+swarm ``pursuit`` (1 voronoi evader, no culling; exact cell, and ``grid32``: the sampled 32 x 32 cell) and VMAS. The variants of one (B, N) are built
 together and timed interleaved (repetition by repetition), and medians are reported, so the ratios
 compare like with like on a noisy machine. ``--compare-with DIR`` adds the rows of another copy
 of the ``swarm`` package (e.g. a ``git worktree`` of an older commit) for before/after numbers.
@@ -82,9 +82,10 @@ class Variant:
         self.skipped: Optional[str] = None
 
 
-def swarm_variant(module: Any, label: str, task: str, B: int, N: int, culling: str, seed: int) -> Variant:
+def swarm_variant(module: Any, label: str, task: str, B: int, N: int, culling: str, seed: int,
+                  **options: Any) -> Variant:
     world = 100.0 if task == "pursuit" else 12.0
-    env = module.make(task, num_envs=B, num_agents=N, seed=seed, **culling_options(culling, N, world))
+    env = module.make(task, num_envs=B, num_agents=N, seed=seed, **culling_options(culling, N, world), **options)
     env.reset(seed=seed)
     g = torch.Generator().manual_seed(seed)
     actions = [torch.rand(B, N, 2, generator=g) * 2 - 1 for _ in range(4)]
@@ -177,6 +178,8 @@ def main(argv: Optional[list[str]] = None) -> None:
                                               args.seed))
         if not args.no_pursuit and N <= 100:
             variants.append(swarm_variant(swarm, "swarm pursuit none", "pursuit", B, N, "none", args.seed))
+            variants.append(swarm_variant(swarm, "swarm pursuit grid32", "pursuit", B, N, "none", args.seed,
+                                          voronoi_grid=32))
             if baseline is not None:
                 variants.append(swarm_variant(baseline, "  before: pursuit none", "pursuit", B, N, "none",
                                               args.seed))

@@ -8,22 +8,31 @@ Both are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N,
     heading component normal to it flips). See :func:`linear_step`.
 
 ``voronoi`` (after Zhou et al. 2016, "Cooperative pursuit with Voronoi partitions")
-    The evader wants its Voronoi cell (the points closer to it than to any agent) to stay large.
-    Exact Voronoi diagrams do not vectorize well, so the cell is *sampled*: a fixed ``G x G`` grid
-    of points (cell centres of a G x G partition of the world) is labelled with its nearest agent;
-    the evader's cell is the set of grid points closer to the evader than to every agent (torus
-    metric on a torus; in a bordered world the grid covers only the world, so the walls bound the
-    cell, as ma_envs' mirrored points do). The evader moves toward its cell's centroid (on a torus:
-    the evader position plus the mean minimum-image offset of its cell points), at full speed, or
-    exactly onto the centroid when it is closer than one step (no jitter around it).
+    The evader wants its Voronoi cell (the points closer to it than to any agent) to stay large: it
+    moves toward its cell's centroid (on a torus: the evader position plus the centroid's minimum-image
+    offset), at full speed, or exactly onto the centroid when it is closer than one step (no jitter).
+    The cell uses the torus metric on a torus; in a bordered world the walls bound it (as ma_envs'
+    mirrored points do). Two ways to get the centroid:
+
+    * exact (``grid=None``, the env default ``voronoi_grid=None``): the cell is the convex polygon cut
+      by the agents' bisectors (on a torus, those of their periodic images) from the evader's square /
+      the world, and its area centroid is computed in closed form (:func:`voronoi_cell_centroids`,
+      :func:`halfplane_polygon`): vectorized over worlds and evaders, ``O(B M (N + L^2))`` with about
+      ``L = 14`` lines for 10 agents.
+    * sampled (``grid=G``, the env's ``voronoi_grid=G``; ``G = 32`` was the only way before): a fixed
+      ``G x G`` grid of points (cell centres of a G x G partition of the world) is labelled with its
+      nearest agent and the centroid is the mean offset of the grid points closer to the evader than to
+      every agent. Cost ``O(B G^2 (N + M))``. It estimates the exact centroid: for 10 random agents the
+      median difference is 0.25 (G = 32) and 0.007 (G = 256) world units at W = 100.
 
     Why the centroid: it is the Lloyd / coverage step that Zhou et al.'s analysis builds on; moving
     there pushes the evader away from close agents (whose side of the cell is short) and toward open
     space, and it is smooth in the agents' positions. ma_envs uses the ridge with the nearest pursuer
     only; the centroid uses the whole cell, so it also reacts to pursuers coming from several sides.
-    Fallback: when no grid point falls in the cell (an agent is within about one grid spacing), the
-    evader flees straight away from its nearest agent. Agents only (not other evaders) define the
-    cell, and the evader sees every agent (no observation radius). Cost ``O(B G^2 (N + M))``.
+    Fallback: when the cell is empty (exact: an agent exactly on the evader; sampled: no grid point in
+    the cell, an agent within about one grid spacing) the evader flees straight away from its nearest
+    agent. Agents only (not other evaders) define the cell, and the evader sees every agent (no
+    observation radius).
 """
 
 from __future__ import annotations
