@@ -171,10 +171,10 @@ def _cells_at_level(images: Tensor, d2: Tensor, box: Tensor, agents: int, n_imag
     ``>= 4`` at least ``W`` (:func:`_image_bound`); their images of rank ``n_images .. 3`` are tested
     against the vertices where their bound is not enough.
     """
-    R, N, I, _ = images.shape
+    R, N, ranks, _ = images.shape
     if agents < N:
         near_d2, near = torch.topk(d2, agents + 1, dim=-1, largest=False, sorted=True)
-        images = torch.gather(images, 1, near[:, :agents, None, None].expand(R, agents, I, 2))
+        images = torch.gather(images, 1, near[:, :agents, None, None].expand(R, agents, ranks, 2))
         far_enough = near_d2[:, agents]
     else:
         far_enough = d2.new_full((R,), math.inf)
@@ -188,7 +188,7 @@ def _cells_at_level(images: Tensor, d2: Tensor, box: Tensor, agents: int, n_imag
     reach = 4.0 * (vx * vx + vy * vy).amax(0)  # [R] (twice the farthest vertex)^2
     far_enough = torch.minimum(far_enough, far_enough.new_full((), _image_bound(max(n_images, 4), world_size) ** 2))
     exact = far_enough >= reach
-    near_ranks = slice(n_images, max(n_images, min(I, 4)))
+    near_ranks = slice(n_images, max(n_images, min(ranks, 4)))
     if near_ranks.stop > near_ranks.start:
         rows = (exact & (reach > _image_bound(n_images, world_size) ** 2)).nonzero().squeeze(1)
         if rows.numel() > 0:  # test these images of these rows against their vertices: [L, S, rows]
@@ -218,7 +218,7 @@ def _cell_polygon(sites: Tensor, box: Tensor, world_size: float) -> tuple[Tensor
 
 
 def halfplane_polygon(px: Tensor, py: Tensor, bound: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Area centroid ``[R, 2]``, area ``[R]`` and vertices ``vx, vy [L, R]`` of the R polygons ``{q : q . p_k <= |p_k|^2 / 2}``.
+    """Centroid ``[R, 2]``, area ``[R]``, vertices ``vx, vy [L, R]`` of R polygons ``{q : q . p_k <= |p_k|^2 / 2}``.
 
     Polygon ``r`` is column ``r`` of the non-zero points ``(px, py) [L, R]``: the points closer to the
     origin than to every ``p_k``, which must be bounded and within ``bound`` of the origin. Closed form, no

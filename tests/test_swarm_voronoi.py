@@ -1,9 +1,8 @@
-"""The voronoi evader's exact cell (closed-form polygon) against a per-world reference, the sampled grid, and the env."""
+"""The voronoi evader's exact cell (closed-form polygon) against a per-world reference, the sampled grid, the env."""
 
 from __future__ import annotations
 
 import itertools
-import math
 
 import pytest
 import torch
