@@ -9,7 +9,8 @@ observations. ``agent-steps/s = B N / (seconds per step)``.
 
 Rows per (B, N): swarm ``dispersion`` with each culling mode (``none``: everyone sees everyone,
 ``radius`` with ``r`` chosen so that an agent has about 8 neighbours on average, ``knn`` with ``k = 8``),
-swarm ``pursuit`` (1 voronoi evader, no culling; exact cell, and ``grid32``: the sampled 32 x 32 cell) and VMAS. The variants of one (B, N) are built
+swarm ``pursuit`` (1 voronoi evader, no culling; its default sampled 32 x 32 cell, and ``exact cell``:
+``voronoi_grid=None``) and VMAS. The variants of one (B, N) are built
 together and timed interleaved (repetition by repetition), and medians are reported, so the ratios
 compare like with like on a noisy machine. ``--compare-with DIR`` adds the rows of another copy
 of the ``swarm`` package (e.g. a ``git worktree`` of an older commit) for before/after numbers.
@@ -178,8 +179,8 @@ def main(argv: Optional[list[str]] = None) -> None:
                                               args.seed))
         if not args.no_pursuit and N <= 100:
             variants.append(swarm_variant(swarm, "swarm pursuit none", "pursuit", B, N, "none", args.seed))
-            variants.append(swarm_variant(swarm, "swarm pursuit grid32", "pursuit", B, N, "none", args.seed,
-                                          voronoi_grid=32))
+            variants.append(swarm_variant(swarm, "swarm pursuit exact cell", "pursuit", B, N, "none", args.seed,
+                                          voronoi_grid=None))
             if baseline is not None:
                 variants.append(swarm_variant(baseline, "  before: pursuit none", "pursuit", B, N, "none",
                                               args.seed))

@@ -228,8 +228,8 @@ class PursuitConfig(SwarmConfig):
       or ``"mean"`` (thesis formula) agent-evader distance / W.
     - ``respawn`` (multi): caught evaders respawn uniformly (default); if False they are removed from
       play (no edges, no moves) and the episode terminates once all are caught.
-    - ``voronoi_grid``: ``None`` (default): the voronoi evader uses its exact Voronoi cell; ``G``: the cell
-      sampled on a ``G x G`` grid (the behaviour before the exact cell; 32 was the default then).
+    - ``voronoi_grid``: ``G`` (default 32): the voronoi evader samples its Voronoi cell on a ``G x G`` grid;
+      ``None``: it uses the exact cell (closed form; see :mod:`swarm.evaders`).
     """
 
     world_size: float = 100.0
@@ -243,7 +243,7 @@ class PursuitConfig(SwarmConfig):
     catch_radius: Optional[float] = None
     distance_penalty: str = "min"
     respawn: bool = True
-    voronoi_grid: Optional[int] = None
+    voronoi_grid: Optional[int] = 32
 
     def _check(self) -> None:
         super()._check()
@@ -261,7 +261,7 @@ class PursuitConfig(SwarmConfig):
         need(self.distance_penalty in PURSUIT_DISTANCES, "distance_penalty", f"one of {PURSUIT_DISTANCES}")
         need(isinstance(self.respawn, bool), "respawn", "a bool")
         need(self.voronoi_grid is None or (_is_int(self.voronoi_grid) and self.voronoi_grid >= 2), "voronoi_grid",
-             "None (the exact cell) or an int >= 2 (a sampled G x G grid)")
+             "an int >= 2 (a sampled G x G grid) or None (the exact cell)")
 
     @property
     def multi(self) -> bool:

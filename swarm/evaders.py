@@ -14,12 +14,12 @@ Both are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N,
     The cell uses the torus metric on a torus; in a bordered world the walls bound it (as ma_envs'
     mirrored points do). Two ways to get the centroid:
 
-    * exact (``grid=None``, the env default ``voronoi_grid=None``): the cell is the convex polygon cut
+    * exact (``grid=None``, the env's ``voronoi_grid=None``): the cell is the convex polygon cut
       by the agents' bisectors (on a torus, those of their periodic images) from the evader's square /
       the world, and its area centroid is computed in closed form (:func:`voronoi_cell_centroids`,
       :func:`halfplane_polygon`): vectorized over worlds and evaders, ``O(B M (N + L^2))`` with about
       ``L = 14`` lines for 10 agents.
-    * sampled (``grid=G``, the env's ``voronoi_grid=G``; ``G = 32`` was the only way before): a fixed
+    * sampled (``grid=G``, the env's ``voronoi_grid=G``, default 32): a fixed
       ``G x G`` grid of points (cell centres of a G x G partition of the world) is labelled with its
       nearest agent and the centroid is the mean offset of the grid points closer to the evader than to
       every agent. Cost ``O(B G^2 (N + M))``. It estimates the exact centroid: for 10 random agents the
@@ -273,15 +273,15 @@ def voronoi_directions(
     agent_positions: Tensor,
     world_size: float,
     torus: bool,
-    grid: Optional[int] = None,
+    grid: Optional[int] = 32,
     axis: Optional[Tensor] = None,
     agent_offsets: Optional[Tensor] = None,
 ) -> Tensor:
     """``[B, M, 2]`` displacement toward each evader's Voronoi-cell centroid (see the module docstring).
 
-    ``evader_positions [B, M, 2]``, ``agent_positions [B, N, 2]``. ``grid=None`` (and no ``axis``): the
-    exact cell (:func:`voronoi_cell_centroids`); ``grid=G`` or ``axis`` (precomputed :func:`voronoi_grid`
-    values): the cell sampled on a ``G x G`` grid. Returns the vector from the evader to its cell
+    ``evader_positions [B, M, 2]``, ``agent_positions [B, N, 2]``. ``grid=G`` (default 32) or ``axis``
+    (precomputed :func:`voronoi_grid` values): the cell sampled on a ``G x G`` grid; ``grid=None`` and no
+    ``axis``: the exact cell (:func:`voronoi_cell_centroids`). Returns the vector from the evader to its cell
     centroid (world units), or, for an empty cell, a unit vector away from the nearest agent scaled by
     ``W`` (so the caller's step cap makes it a full-speed flight). ``agent_offsets [B, M, N, 2]``:
     the minimum-image vectors from each evader to each agent, when the caller has them already.

@@ -144,8 +144,8 @@ class PursuitEnv(SwarmEnv):
         else:
             # the evader -> agent vectors of the last observation (memoized): v [B, N, M, 2] = evader - agent
             agent_offsets = -self._source_planes(old)[0].transpose(1, 2)
-            offset = voronoi_directions(old, self.positions, self.world_size, self.torus, axis=self._grid_axis,
-                                        agent_offsets=agent_offsets)
+            offset = voronoi_directions(old, self.positions, self.world_size, self.torus, grid=cfg.voronoi_grid,
+                                        axis=self._grid_axis, agent_offsets=agent_offsets)
             length = offset.norm(dim=-1, keepdim=True)
             step = offset * (torch.clamp(length, max=self.evader_speed) / length.clamp(min=1e-12))
             new = wrap(old + step, self.world_size, self.torus)

@@ -91,7 +91,7 @@ def test_sampled_grid_converges_to_exact_cell():
     # the old G x G grid estimates the same centroid: its error shrinks with G
     g = torch.Generator().manual_seed(5)
     evaders, agents = torch.rand(200, 1, 2, generator=g) * 100, torch.rand(200, 10, 2, generator=g) * 100
-    exact = swarm.voronoi_directions(evaders, agents, 100.0, True)
+    exact = swarm.voronoi_directions(evaders, agents, 100.0, True, grid=None)
     err = {G: (swarm.voronoi_directions(evaders, agents, 100.0, True, grid=G) - exact).norm(dim=-1) for G in (32, 256)}
     assert err[32].median() < 0.5 and err[32].max() < 3.0
     assert err[256].median() < err[32].median() / 10 and err[256].max() < 0.3
@@ -99,7 +99,7 @@ def test_sampled_grid_converges_to_exact_cell():
 
 def test_exact_cell_of_one_agent_is_a_strip():
     # one agent 10 left of the evader on a torus: the cell is the strip -5 < q_x < 45, centroid offset (20, 0)
-    d = swarm.voronoi_directions(torch.tensor([[[50.0, 50.0]]]), torch.tensor([[[40.0, 50.0]]]), 100.0, True)
+    d = swarm.voronoi_directions(torch.tensor([[[50.0, 50.0]]]), torch.tensor([[[40.0, 50.0]]]), 100.0, True, grid=None)
     assert d[0, 0].tolist() == pytest.approx([20.0, 0.0], abs=1e-4)
 
 
@@ -108,10 +108,11 @@ def test_agent_on_the_evader_means_an_empty_cell():
     agents = torch.tensor([[[50.0, 50.0], [40.0, 50.0]]])
     _, nonempty = exact_centroids(evaders, agents, 100.0, True)
     assert not nonempty.any()
-    assert torch.equal(swarm.voronoi_directions(evaders, agents, 100.0, True), torch.zeros(1, 1, 2))  # flee: no way
+    flee = swarm.voronoi_directions(evaders, agents, 100.0, True, grid=None)
+    assert torch.equal(flee, torch.zeros(1, 1, 2))  # flee from an agent at distance 0: no way
 
 
-def test_env_default_is_the_exact_cell_and_grid_option_keeps_the_sampled_one():
+def test_env_uses_the_sampled_cell_by_default_and_the_exact_one_on_request():
     def run(**options):
         env = swarm.make("pursuit", num_envs=8, num_agents=6, seed=0, **options)
         env.reset(seed=0)
@@ -119,14 +120,14 @@ def test_env_default_is_the_exact_cell_and_grid_option_keeps_the_sampled_one():
         for _ in range(5):
             before_e, before_a = env.evader_positions.clone(), env.positions.clone()
             env.step(torch.rand(8, 6, 2, generator=g) * 2 - 1)
-            step = swarm.voronoi_directions(before_e, before_a, 100.0, True, grid=options.get("voronoi_grid"))
+            step = swarm.voronoi_directions(before_e, before_a, 100.0, True, grid=options.get("voronoi_grid", 32))
             length = step.norm(dim=-1, keepdim=True)
             expected = swarm.wrap(before_e + step * (length.clamp(max=2.0) / length.clamp(min=1e-12)), 100.0, True)
             moved = env.elapsed > 0  # worlds that were reset this step start anew
             assert torch.equal(env.evader_positions[moved], expected[moved])
         return env.evader_positions
 
-    assert not torch.equal(run(), run(voronoi_grid=32))
-    assert swarm.make("pursuit").config.voronoi_grid is None
+    assert not torch.equal(run(), run(voronoi_grid=None))
+    assert swarm.make("pursuit").config.voronoi_grid == 32
     with pytest.raises(swarm.ConfigError, match="voronoi_grid"):
         swarm.make("pursuit", voronoi_grid=1)
