@@ -68,8 +68,8 @@ from .utils import (
 
 # speed: regular-layout fast paths
 from .aggregation import aggregate_repeated
-from .layout import fast_paths, fast_paths_enabled, repeat_count, set_fast_paths
-from .mlp import RepeatIndex
+from .layout import BlockLayout, block_layout, fast_paths, fast_paths_enabled, repeat_count, set_fast_paths
+from .mlp import BlockIndex, RepeatIndex
 
 __version__ = "0.1.0"
 
@@ -162,6 +162,9 @@ __all__ = [
     "to_pyg",
     # speed: regular-layout fast paths
     "RepeatIndex",
+    "BlockIndex",
+    "BlockLayout",
+    "block_layout",
     "aggregate_repeated",
     "fast_paths",
     "fast_paths_enabled",

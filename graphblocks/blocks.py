@@ -34,8 +34,8 @@ from .aggregation import (
     segment_counts,
 )
 from .graphs import AnyGraph, GraphsTuple, GraphValidationError
-from .layout import graph_repeat_count
-from .mlp import Part, RepeatIndex, call_model, gather_part
+from .layout import graph_block_layout, graph_repeat_count
+from .mlp import BlockIndex, Part, RepeatIndex, call_model, gather_part
 
 __all__ = [
     "EdgeBlock",
@@ -71,6 +71,19 @@ def require_field(graph_field: Optional[Tensor], block: str, flag: str, field: s
 def _receivers_index(graph: GraphsTuple) -> Union[Tensor, RepeatIndex]:
     """``graph.receivers``, as a :class:`RepeatIndex` where every node receives the same number of edges in order."""
     return part_index(graph, "receivers", graph.receivers, graph.num_nodes)
+
+
+def _edge_node_indices(graph: GraphsTuple) -> tuple[Union[Tensor, RepeatIndex, BlockIndex],
+                                                      Union[Tensor, BlockIndex]]:
+    """The receiver and sender part indices: :class:`BlockIndex` es where the graphs are copies of one
+    structure (see :mod:`graphblocks.layout`), else ``_receivers_index`` and ``graph.senders``."""
+    receivers = _receivers_index(graph)
+    layout = graph_block_layout(graph)
+    if layout is None:
+        return receivers, graph.senders
+    times = receivers.times if isinstance(receivers, RepeatIndex) else None
+    return (BlockIndex(graph.receivers, layout.receivers, layout.nodes, times),
+            BlockIndex(graph.senders, layout.senders, layout.nodes))
 
 
 def _edge_graph_index(graph: GraphsTuple) -> Union[Tensor, RepeatIndex]:
@@ -112,7 +125,8 @@ def broadcast_receiver_nodes_to_edges(graph: GraphsTuple) -> Tensor:
 
 def broadcast_sender_nodes_to_edges(graph: GraphsTuple) -> Tensor:
     """``[E, Fn]``: the features of each edge's sender node."""
-    return require_field(graph.nodes, "broadcast", "use_sender_nodes", "nodes").index_select(0, graph.senders)
+    nodes = require_field(graph.nodes, "broadcast", "use_sender_nodes", "nodes")
+    return gather_part((nodes, _edge_node_indices(graph)[1]))
 
 
 def broadcast_globals_to_edges(graph: GraphsTuple) -> Tensor:
@@ -195,11 +209,13 @@ class EdgeBlock(nn.Module):
         parts: list[Part] = []
         if self.use_edges:
             parts.append((require_field(graph.edges, "EdgeBlock", "use_edges", "edges"), None))
+        if self.use_receiver_nodes or self.use_sender_nodes:
+            receivers, senders = _edge_node_indices(graph)
         if self.use_receiver_nodes:
             nodes = require_field(graph.nodes, "EdgeBlock", "use_receiver_nodes", "nodes")
-            parts.append((nodes, _receivers_index(graph)))
+            parts.append((nodes, receivers))
         if self.use_sender_nodes:
-            parts.append((require_field(graph.nodes, "EdgeBlock", "use_sender_nodes", "nodes"), graph.senders))
+            parts.append((require_field(graph.nodes, "EdgeBlock", "use_sender_nodes", "nodes"), senders))
         if self.use_globals:
             globals_ = require_field(graph.globals, "EdgeBlock", "use_globals", "globals")
             parts.append((globals_, _edge_graph_index(graph)))

@@ -12,6 +12,14 @@ has it for the graph of each node and edge. On such an index
 
 so their backward passes are a sum and a broadcast instead of a scatter and a gather.
 
+A batch has a *block layout* when its ``G`` graphs are copies of one structure: every graph has
+``n`` nodes and ``m`` edges, and ``senders - n g`` (``receivers - n g``) is the same local index
+``[m]`` in every graph ``g`` (a batch of fully connected worlds, of identical kNN patterns...). A
+gather of node rows is then a gather within ``[G, n, F]`` by the small local index, which
+:class:`~graphblocks.ConcatLinear` turns into one multiplication by an ``[m, n]`` one-hot matrix
+per graph (see :class:`~graphblocks.BlockIndex`): receivers and senders together, and their
+backward pass a batched matmul instead of a scatter-add over all ``E`` rows.
+
 The blocks detect the layout once per graph structure (:func:`repeat_count`, one host sync),
 cache it with ``graph.cached`` (every hop of a ``Stack`` reuses it) and take the generic path for any
 other index. Under ``torch.compile`` nothing is detected (no host sync in the compiled region): a
@@ -23,14 +31,23 @@ the fast paths off, for example to time the generic path.
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Iterator, Optional
+from typing import Any, Iterator, NamedTuple, Optional
 
 import torch
 from torch import Tensor
 
 from .graphs import is_tracing
 
-__all__ = ["fast_paths", "fast_paths_enabled", "graph_repeat_count", "repeat_count", "set_fast_paths"]
+__all__ = [
+    "BlockLayout",
+    "block_layout",
+    "fast_paths",
+    "fast_paths_enabled",
+    "graph_block_layout",
+    "graph_repeat_count",
+    "repeat_count",
+    "set_fast_paths",
+]
 
 _enabled: bool = True
 
@@ -85,3 +102,51 @@ def graph_repeat_count(graph: Any, name: Any, index: Tensor, num_segments: int) 
         # Look the layout up without computing it: the detection is a host sync.
         return graph.peek_cached(key)
     return graph.cached(key, lambda: repeat_count(index, num_segments))
+
+
+class BlockLayout(NamedTuple):
+    """The shared structure of a batch of identical graphs (see the module docstring).
+
+    ``nodes``: nodes per graph ``n``; ``receivers``, ``senders``: ``[m]`` int64 local node (in
+    ``[0, n)``) of each of a graph's ``m`` edges, the same in every graph.
+    """
+
+    nodes: int
+    receivers: Tensor
+    senders: Tensor
+
+
+def block_layout(senders: Tensor, receivers: Tensor, n_node: Tensor, n_edge: Tensor,
+                 num_nodes: int) -> Optional[BlockLayout]:
+    """The :class:`BlockLayout` of a batch whose graphs are copies of one structure, else ``None``.
+
+    ``senders, receivers [E]`` global node rows, ``n_node, n_edge [G]``, ``num_nodes = n_node.sum()``.
+    One host sync (a ``bool``); none when the sizes already rule it out.
+    """
+    graphs, edges = n_node.shape[0], senders.shape[0]
+    if graphs == 0 or edges == 0 or num_nodes % graphs or edges % graphs:
+        return None
+    nodes, per_graph = num_nodes // graphs, edges // graphs
+    offsets = (torch.arange(graphs, device=senders.device) * nodes).unsqueeze(1)
+    local_receivers = receivers.reshape(graphs, per_graph) - offsets
+    local_senders = senders.reshape(graphs, per_graph) - offsets
+    same = (n_node == nodes).all() & (n_edge == per_graph).all()
+    for local in (local_receivers, local_senders):
+        # The same row in every graph, inside the graph: then each edge's nodes are its graph's own.
+        same &= (local == local[0]).all() & (local[0] >= 0).all() & (local[0] < nodes).all()
+    return BlockLayout(nodes, local_receivers[0].clone(), local_senders[0].clone()) if bool(same) else None
+
+
+def graph_block_layout(graph: Any) -> Optional[BlockLayout]:
+    """:func:`block_layout` of ``graph``, cached on its structure under ``("block_layout",)``.
+
+    ``None`` when the fast paths are off, and under ``torch.compile`` unless an eager call already
+    cached the layout.
+    """
+    if not _enabled:
+        return None
+    key = ("block_layout",)
+    if is_tracing(graph.senders):
+        return graph.peek_cached(key)
+    return graph.cached(key, lambda: block_layout(graph.senders, graph.receivers, graph.n_node, graph.n_edge,
+                                                    graph.num_nodes))

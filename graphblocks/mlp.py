@@ -15,6 +15,14 @@ On a regular layout (see :mod:`graphblocks.layout`) the blocks give the index as
 :class:`RepeatIndex` ``(index, times)``: row ``i`` of ``values`` repeated ``times`` times in order.
 Only models whose ``accepts_repeat_index`` attribute is true (``MLP``, ``ConcatLinear``) receive it;
 it is added as a broadcast, never gathered. Every other model gets the plain ``index`` tensor.
+
+On a block layout (a batch of identical graphs) the receiver and sender node parts come as a
+:class:`BlockIndex` ``(index, local, size, times)``: the values are ``G`` groups of ``size`` rows
+and output row ``j`` of group ``g`` reads ``values[g * size + local[j]]``. ``ConcatLinear``
+projects such parts on their own rows, stacks them per graph and multiplies by one ``[m, K]``
+one-hot matrix (``K`` the stacked rows per graph; up to :data:`ONE_HOT_MAX_COLUMNS`), so all the
+gathers are one batched matmul, and so is their backward pass (a scatter-add otherwise). Only
+models whose ``accepts_block_index`` attribute is true receive it; others get the plain index.
 """
 
 from __future__ import annotations
@@ -29,7 +37,8 @@ from torch.nn.parameter import UninitializedParameter
 
 from .errors import InputError
 
-__all__ = ["ConcatLinear", "MLP", "Part", "RepeatIndex", "concat_parts", "gather_part"]
+__all__ = ["BlockIndex", "ConcatLinear", "MLP", "ONE_HOT_MAX_COLUMNS", "Part", "RepeatIndex", "concat_parts",
+           "gather_part"]
 
 
 class RepeatIndex(NamedTuple):
@@ -43,7 +52,26 @@ class RepeatIndex(NamedTuple):
     times: int
 
 
-Part = tuple[Tensor, Union[Tensor, RepeatIndex, None]]
+class BlockIndex(NamedTuple):
+    """A part index within equal groups: row ``j`` of group ``g`` is ``values[g * size + local[j]]``.
+
+    ``values [G * size, F]`` holds ``G`` groups (graphs) of ``size`` rows (nodes); ``local [m]``
+    int64 in ``[0, size)`` is the same in every group; the part has ``G * m`` rows. ``index``
+    ``[G * m]`` is the same index as a global tensor, for models that gather explicitly; ``times``
+    is set where that index is also a :class:`RepeatIndex` (``local = arange(size).repeat_interleave(times)``).
+    """
+
+    index: Tensor
+    local: Tensor
+    size: int
+    times: Optional[int] = None
+
+
+Part = tuple[Tensor, Union[Tensor, RepeatIndex, BlockIndex, None]]
+
+#: ``ConcatLinear`` gathers its :class:`BlockIndex` parts by one one-hot matmul when their group
+#: sizes add up to at most this many columns (its cost grows with them), else one by one.
+ONE_HOT_MAX_COLUMNS = 32
 
 _ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
     "relu": nn.ReLU,
@@ -66,7 +94,16 @@ def gather_part(part: Part) -> Tensor:
         return values
     if isinstance(index, RepeatIndex):
         return repeat_rows(values, index.times)
+    if isinstance(index, BlockIndex):
+        return gather_block(values, index)
     return values.index_select(0, index)
+
+
+def gather_block(values: Tensor, index: BlockIndex) -> Tensor:
+    """``[G * m, F]``: ``values [G * size, F]`` gathered within each group by ``index.local [m]``."""
+    width = values.shape[-1]
+    groups = values.view(-1, index.size, width)
+    return groups.index_select(1, index.local).view(-1, width)
 
 
 def repeat_rows(values: Tensor, times: int) -> Tensor:
@@ -86,10 +123,22 @@ def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
     forward_parts = getattr(model, "forward_parts", None)
     if forward_parts is None:
         return model(concat_parts(parts))
-    if not getattr(model, "accepts_repeat_index", False):
-        # A forward_parts written against the plain protocol gets tensor indices only.
-        parts = [(v, i.index if isinstance(i, RepeatIndex) else i) for v, i in parts]
+    # A forward_parts written against the plain protocol gets tensor indices only.
+    repeat = getattr(model, "accepts_repeat_index", False)
+    block = getattr(model, "accepts_block_index", False)
+    parts = [(v, _plain_index(i, repeat, block)) for v, i in parts]
     return forward_parts(parts)
+
+
+def _plain_index(index: Union[Tensor, RepeatIndex, BlockIndex, None], repeat: bool,
+                 block: bool) -> Union[Tensor, RepeatIndex, BlockIndex, None]:
+    """``index`` as the kinds a model accepts: a :class:`BlockIndex` falls back to a :class:`RepeatIndex`
+    (where it is one) or a tensor, a :class:`RepeatIndex` to a tensor."""
+    if isinstance(index, BlockIndex) and not block:
+        index = RepeatIndex(index.index, index.times) if index.times is not None else index.index
+    if isinstance(index, RepeatIndex) and not repeat:
+        index = index.index
+    return index
 
 
 class ConcatLinear(nn.Linear):
@@ -100,8 +149,9 @@ class ConcatLinear(nn.Linear):
     float rounding, projecting each part on whichever is fewer, its own rows or the output rows.
     """
 
-    #: ``forward_parts`` takes :class:`RepeatIndex` parts (see the module docstring).
+    #: ``forward_parts`` takes :class:`RepeatIndex` and :class:`BlockIndex` parts (see the module docstring).
     accepts_repeat_index = True
+    accepts_block_index = True
 
     def forward_parts(self, parts: Sequence[Part]) -> Tensor:
         width = sum(values.shape[-1] for values, _ in parts)
@@ -117,12 +167,19 @@ class ConcatLinear(nn.Linear):
         # - gathered: projected on its own rows then gathered (or gathered, then projected, where
         #   the index is shorter): a fresh [rows, out] that the output is accumulated into;
         # - plain (index None): already on the output rows, added by an in-place addmm (no temporary);
-        # - repeated: [R, out], broadcast over `times` at the end.
+        # - repeated: [R, out], broadcast over `times` at the end;
+        # - block: [G * size, out], gathered with the other block parts by one one-hot matmul
+        #   (a gathered term), or one by one where they have too many rows per group.
         # The bias goes into the first projection made: every term reaches every output row once.
+        blocks = [(v, i) for v, i in parts if isinstance(i, BlockIndex)]
+        if blocks and sum(i.size for _, i in blocks) > ONE_HOT_MAX_COLUMNS:
+            parts = [(v, _plain_index(i, True, False)) for v, i in parts]
+            blocks = []
         bias = self.bias
         gathered: list[Tensor] = []
         plain: list[tuple[Tensor, Tensor]] = []
         repeated: list[tuple[Tensor, int]] = []
+        projected_blocks: list[tuple[Tensor, BlockIndex]] = []
         offset = 0
         for values, index in parts:
             w = values.shape[-1]
@@ -131,14 +188,72 @@ class ConcatLinear(nn.Linear):
             if index is None:
                 plain.append((values, weight))
                 continue
-            if isinstance(index, RepeatIndex):
+            if isinstance(index, BlockIndex):
+                projected_blocks.append((F.linear(values, weight, bias), index))
+            elif isinstance(index, RepeatIndex):
                 repeated.append((F.linear(values, weight, bias), index.times))
             elif index.shape[0] < values.shape[0]:
                 gathered.append(F.linear(values.index_select(0, index), weight, bias))
             else:
                 gathered.append(F.linear(values, weight, bias).index_select(0, index))
             bias = None
+        if projected_blocks:
+            # Plain parts go into the same buffer; the other terms are added by _sum_terms.
+            gathered.insert(0, _gather_blocks(projected_blocks, plain))
+            plain = []
         return _sum_terms(gathered, plain, repeated, bias)
+
+
+def _gather_blocks(projected: list[tuple[Tensor, BlockIndex]], plain: list[tuple[Tensor, Tensor]]) -> Tensor:
+    """``[G * m, out]``: the sum of the gathered block terms and of the plain parts' projections.
+
+    The block projections ``[G * size_k, out]`` are stacked per group to ``[G, K, out]`` and
+    multiplied by the ``[m, K]`` matrix whose row ``j`` has a one in column ``offset_k + local_k[j]``
+    of each part ``k``: the forward gathers and sums, the backward (``one_hot^T @ grad``) reduces the
+    gradient onto the ``G * K`` rows without a scatter.
+    """
+    first = projected[0][0]
+    out = first.shape[-1]
+    groups = [term.view(-1, index.size, out) for term, index in projected]
+    stacked = groups[0] if len(groups) == 1 else torch.cat(groups, dim=1)
+    columns = [index.local.unsqueeze(1) == torch.arange(index.size, device=index.local.device)
+               for _, index in projected]
+    one_hot = (columns[0] if len(columns) == 1 else torch.cat(columns, dim=1)).to(first.dtype)
+    return _OneHotGather.apply(one_hot, stacked, *[t for pair in plain for t in pair])
+
+
+class _OneHotGather(torch.autograd.Function):
+    """``(one_hot [m, K] @ stacked [G, K, out]).view(G * m, out) + sum_k values_k @ weight_k^T``.
+
+    One output buffer, written by a batched matmul and accumulated into by ``addmm_``: as plain
+    autograd ops the in-place ``addmm_`` on the view of the matmul output would make autograd copy
+    the whole output in the backward pass. The backward is three matmuls per term, all
+    differentiable ops, so double backward works.
+    """
+
+    @staticmethod
+    def forward(ctx, one_hot: Tensor, stacked: Tensor, *plain: Tensor) -> Tensor:
+        groups, _, width = stacked.shape
+        rows = one_hot.shape[0]
+        out = stacked.new_empty((groups * rows, width))
+        torch.matmul(one_hot, stacked, out=out.view(groups, rows, width))
+        for values, weight in zip(plain[::2], plain[1::2]):
+            out.addmm_(values, weight.t())
+        ctx.save_for_backward(one_hot, *plain)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        one_hot, *plain = ctx.saved_tensors
+        rows = one_hot.shape[0]
+        grad_stacked = None
+        if ctx.needs_input_grad[1]:
+            grad_stacked = torch.matmul(one_hot.t(), grad.view(-1, rows, grad.shape[-1]))
+        grads: list[Optional[Tensor]] = []
+        for k, (values, weight) in enumerate(zip(plain[::2], plain[1::2])):
+            grads.append(grad.mm(weight) if ctx.needs_input_grad[2 + 2 * k] else None)
+            grads.append(grad.t().mm(values) if ctx.needs_input_grad[3 + 2 * k] else None)
+        return (None, grad_stacked, *grads)
 
 
 def _sum_terms(gathered: list[Tensor], plain: list[tuple[Tensor, Tensor]], repeated: list[tuple[Tensor, int]],
@@ -253,8 +368,9 @@ class MLP(nn.Module):
     every option acts after it, on the ``[rows, width]`` output rows.
     """
 
-    #: ``forward_parts`` takes :class:`RepeatIndex` parts (see the module docstring).
+    #: ``forward_parts`` takes :class:`RepeatIndex` and :class:`BlockIndex` parts (see the module docstring).
     accepts_repeat_index = True
+    accepts_block_index = True
 
     def __init__(
         self,
