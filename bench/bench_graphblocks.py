@@ -6,7 +6,9 @@ Workloads (``--workload``):
   (no self-loops, edges sorted by receiver as the swarm observations), at two shapes: 256 graphs of
   20 nodes at latent 64, and 1536 graphs of 10 nodes at latent 16 (one PPO batch of the thesis
   PoC). Each hop: an edge MLP ``[e, v_recv, v_send] -> latent`` and a node MLP
-  ``[v, mean of in-edges] -> latent``, one hidden layer of width ``latent``, ReLU.
+  ``[v, mean of in-edges] -> latent``, one hidden layer of width ``latent``, ReLU. A third shape is
+  one PPO minibatch as ``ppo/policy.py`` trains it: 384 graphs of 10 nodes, latent 16, tanh, the
+  input features with gradients (they come from the encoder) and the loss on the nodes only.
 - ``sparse``: the same hops, 3 of them, on 512 random graphs of 20-60 nodes with 4 edges per node
   (random in-degrees, unsorted edges: no fast path applies), latent 64; also against PyG's
   ``GINEConv`` (3 residual layers with an MLP of the same shape: a lighter layer, no edge update).
@@ -17,7 +19,10 @@ Rows of the message-passing workloads:
 - ``graphblocks eager, generic``: scatter/gather aggregation (``gb.fast_paths(False)``).
 - ``graphblocks eager, regular fast path``: the default; where every receiver has the same
   in-degree and the edges are sorted by receiver, aggregations are a reshape and receiver gathers
-  a broadcast (see ``graphblocks/layout.py``).
+  a broadcast; where all graphs are copies of one structure (block layout), the receiver and
+  sender gathers are one one-hot batched matmul (see ``graphblocks/layout.py``).
+- ``graphblocks eager, regular fast path without block layout``: the same with the block layout
+  hidden from the blocks (the fast paths before it existed), for the before/after in one run.
 - ``graphblocks eager, scatter backend``: the torch_scatter aggregation backend (where installed).
 - ``graphblocks eager, model without forward_parts``: the MLPs wrapped in plain functions, so the
   blocks build the concatenated ``[E, 3F]`` input, as MetaLayer does.
@@ -35,18 +40,20 @@ is checked against the generic eager path (outputs equal up to float rounding). 
     python bench/bench_graphblocks.py --workload sparse
     python bench/bench_graphblocks.py --workload batching
     python bench/bench_graphblocks.py --threads 1 --reps 9 --no-compile
+    python bench/bench_graphblocks.py --shapes ppo         # only the PPO minibatch shape
     python bench/bench_graphblocks.py --quick              # tiny sizes, for the smoke test
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import platform
 import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Iterator, NamedTuple, Optional
 
 import torch
 from torch import nn
@@ -58,6 +65,25 @@ if str(ROOT) not in sys.path:
 import graphblocks as gb  # noqa: E402
 
 Variant = Callable[[], torch.Tensor]  # one forward pass, returning the scalar loss to backpropagate
+
+
+class Shape(NamedTuple):
+    """One column group of the message-passing tables."""
+
+    graphs: int
+    nodes: int
+    latent: int
+    activation: str = "relu"
+    ppo: bool = False  # as a PPO update: inputs with gradients (the encoder's output), loss on the nodes only
+
+    @property
+    def label(self) -> str:
+        return f"{self.graphs} x {self.nodes}, latent {self.latent}" + (", PPO (tanh, loss on nodes)" if self.ppo else "")
+
+
+SWARM_SHAPES = {"latent64": Shape(256, 20, 64), "latent16": Shape(1536, 10, 16),
+                "ppo": Shape(384, 10, 16, "tanh", ppo=True)}
+QUICK_SHAPES = {"latent64": Shape(4, 5, 8), "latent16": Shape(6, 4, 4), "ppo": Shape(3, 4, 4, "tanh", ppo=True)}
 
 
 # ----------------------------------------------------------------------------- graphs
@@ -107,10 +133,11 @@ def random_sparse(num_graphs: int, min_nodes: int, max_nodes: int, edges_per_nod
 # ----------------------------------------------------------------------------- models
 
 
-def make_mlps(latent: int, hops: int) -> list[tuple[gb.MLP, gb.MLP]]:
+def make_mlps(latent: int, hops: int, activation: str = "relu") -> list[tuple[gb.MLP, gb.MLP]]:
     """Per hop: the edge MLP ``3 latent -> latent -> latent`` and the node MLP ``2 latent -> latent -> latent``."""
     return [
-        (gb.MLP([latent], latent, in_size=3 * latent), gb.MLP([latent], latent, in_size=2 * latent))
+        (gb.MLP([latent], latent, in_size=3 * latent, activation=activation),
+         gb.MLP([latent], latent, in_size=2 * latent, activation=activation))
         for _ in range(hops)
     ]
 
@@ -188,13 +215,26 @@ def interleaved_medians(variants: dict[str, Variant], params: list[torch.Tensor]
     return {name: statistics.median(ts) for name, ts in times.items()}
 
 
-def graph_loss(stack: Callable, graph: gb.GraphsTuple, fast: bool) -> Variant:
+def graph_loss(stack: Callable, graph: gb.GraphsTuple, fast: bool, edges_in_loss: bool = True) -> Variant:
     def forward() -> torch.Tensor:
         with gb.fast_paths(fast):
             out = stack(graph)
-        return out.nodes.sum() + out.edges.sum()
+        return out.nodes.sum() + out.edges.sum() if edges_in_loss else out.nodes.sum()
 
     return forward
+
+
+@contextlib.contextmanager
+def hidden_block_layout() -> Iterator[None]:
+    """The blocks see no block layout inside (a benchmark-only switch: it patches the blocks' lookup)."""
+    import graphblocks.blocks as blocks
+
+    lookup = blocks.graph_block_layout
+    blocks.graph_block_layout = lambda graph: None
+    try:
+        yield
+    finally:
+        blocks.graph_block_layout = lookup
 
 
 def first_call_seconds(forward: Variant) -> float:
@@ -213,21 +253,35 @@ def check_same(name: str, forward: Variant, reference: Variant) -> None:
 
 
 def message_passing_variants(graph: gb.GraphsTuple, mlps, args, pyg_rows: tuple[str, ...],
-                             notes: list[str]) -> tuple[dict[str, Variant], list[torch.Tensor]]:
-    """The rows of one shape: graphblocks variants, PyG variants, the floor."""
+                             notes: list[str], ppo: bool = False) -> tuple[dict[str, Variant], list[torch.Tensor]]:
+    """The rows of one shape: graphblocks variants, PyG variants, the floor.
+
+    ``ppo``: the input features get gradients and the loss reads the nodes only (a PPO update).
+    """
     latent = graph.nodes.shape[1]
+    inputs: list[torch.Tensor] = []
+    if ppo:
+        inputs = [graph.nodes.detach().requires_grad_(), graph.edges.detach().requires_grad_()]
+        graph = graph.replace(nodes=inputs[0], edges=inputs[1])
+    with_edges = not ppo
     ours = graphblocks_stack(mlps)
     variants: dict[str, Variant] = {
-        "graphblocks eager, generic": graph_loss(ours, graph, fast=False),
-        "graphblocks eager, regular fast path": graph_loss(ours, graph, fast=True),
+        "graphblocks eager, generic": graph_loss(ours, graph, False, with_edges),
+        "graphblocks eager, regular fast path": graph_loss(ours, graph, True, with_edges),
     }
+    def without_block_layout() -> torch.Tensor:
+        with hidden_block_layout():
+            return graph_loss(ours, graph, True, with_edges)()
+
+    variants["graphblocks eager, regular fast path without block layout"] = without_block_layout
     if gb.scatter_available():
         def scatter_backend() -> torch.Tensor:
             with gb.aggregation_backend("scatter"):
-                return graph_loss(ours, graph, fast=False)()
+                return graph_loss(ours, graph, False, with_edges)()
 
         variants["graphblocks eager, scatter backend"] = scatter_backend
-    variants["graphblocks eager, model without forward_parts"] = graph_loss(graphblocks_stack(mlps, True), graph, True)
+    variants["graphblocks eager, model without forward_parts"] = graph_loss(graphblocks_stack(mlps, True), graph, True,
+                                                                            with_edges)
     if args.compile:
         # An eager call first: it detects and caches the layout, which the compiled code reads
         # (nothing is detected while tracing).
@@ -236,13 +290,13 @@ def message_passing_variants(graph: gb.GraphsTuple, mlps, args, pyg_rows: tuple[
         compiled = torch.compile(ours, dynamic=False)
         for fast in (False, True):
             name = f"graphblocks compiled, fast paths {'on' if fast else 'off'}"
-            variants[name] = graph_loss(compiled, graph, fast)
+            variants[name] = graph_loss(compiled, graph, fast, with_edges)
             notes.append(f"{name}: first forward+backward (compilation) {first_call_seconds(variants[name]):.1f} s")
     reference = variants["graphblocks eager, generic"]
     for name, forward in variants.items():
         check_same(name, forward, reference)
 
-    params = [p for pair in mlps for m in pair for p in m.parameters()]
+    params = [p for pair in mlps for m in pair for p in m.parameters()] + inputs
     edge_index = torch.stack([graph.senders, graph.receivers])
     try:
         if "metalayer" in pyg_rows:
@@ -250,7 +304,7 @@ def message_passing_variants(graph: gb.GraphsTuple, mlps, args, pyg_rows: tuple[
 
             def run_metalayer() -> torch.Tensor:
                 x, e = metalayer(graph.nodes, edge_index, graph.edges)
-                return x.sum() + e.sum()
+                return x.sum() + e.sum() if with_edges else x.sum()
 
             check_same("PyG MetaLayer", run_metalayer, reference)
             variants["PyG MetaLayer"] = run_metalayer
@@ -301,18 +355,19 @@ def print_table(columns: list[str], medians: list[dict[str, float]], reference: 
         print(f"| {name} |" + "".join(cells))
 
 
-def run_message_passing(args, shapes: list[tuple[int, int, int]], workload: str) -> None:
+def run_message_passing(args, shapes: list[Shape], workload: str) -> None:
     columns, medians, notes = [], [], []
-    for graphs, nodes, latent in shapes:
+    for shape in shapes:
+        graphs, nodes, latent = shape.graphs, shape.nodes, shape.latent
         for threads in args.threads:
             torch.set_num_threads(threads)
             gen = torch.Generator().manual_seed(0)
             torch.manual_seed(0)
             if workload == "swarm":
                 graph = fully_connected(graphs, nodes, latent, gen)
-                mlps = make_mlps(latent, args.hops or 2)
-                variants, params = message_passing_variants(graph, mlps, args, ("metalayer",), notes)
-                label = f"{graphs} x {nodes}, latent {latent}, {threads} thr"
+                mlps = make_mlps(latent, args.hops or 2, shape.activation)
+                variants, params = message_passing_variants(graph, mlps, args, ("metalayer",), notes, shape.ppo)
+                label = f"{shape.label}, {threads} thr"
             else:
                 graph = random_sparse(graphs, nodes, 3 * nodes, 4, latent, gen)
                 mlps = make_mlps(latent, args.hops or 3)
@@ -360,6 +415,8 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--workload", choices=("swarm", "sparse", "batching"), default="swarm")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--hops", type=int, default=None, help="default: 2 (swarm), 3 (sparse)")
+    parser.add_argument("--shapes", nargs="+", choices=tuple(SWARM_SHAPES), default=list(SWARM_SHAPES),
+                        help="swarm workload shapes (default: all)")
     parser.add_argument("--reps", type=int, default=15)
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--no-compile", dest="compile", action="store_false", help="leave out the compiled rows")
@@ -369,10 +426,10 @@ def main(argv: Optional[list[str]] = None) -> None:
         args.reps, args.warmup, args.compile, args.threads = 2, 1, False, args.threads[:1]
     print(f"torch {torch.__version__}, python {platform.python_version()}, {sys.platform}")
     if args.workload == "swarm":
-        shapes = [(4, 5, 8), (6, 4, 4)] if args.quick else [(256, 20, 64), (1536, 10, 16)]
-        run_message_passing(args, shapes, "swarm")
+        table = QUICK_SHAPES if args.quick else SWARM_SHAPES
+        run_message_passing(args, [table[name] for name in args.shapes], "swarm")
     elif args.workload == "sparse":
-        run_message_passing(args, [(4, 5, 8)] if args.quick else [(512, 20, 64)], "sparse")
+        run_message_passing(args, [Shape(4, 5, 8)] if args.quick else [Shape(512, 20, 64)], "sparse")
     else:
         run_batching(args, 50 if args.quick else 10_000)
 
