@@ -451,3 +451,200 @@ def test_compile_uses_a_cached_layout_and_never_detects():
     assert not any("index_add" in op or "scatter" in op for op in seen_ops)  # the fast path
     torch._dynamo.reset()
     torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(seen), expected, atol=0, rtol=0)
+
+
+# ----------------------------------------------------------------------------- block layout (identical graphs)
+
+
+def block_graph(num_graphs: int, nodes: int, edges: int, seed: int = 0, sort: bool = True) -> gb.GraphsTuple:
+    """``num_graphs`` copies of one random structure (``edges`` random edges between ``nodes`` nodes)."""
+    gen = torch.Generator().manual_seed(seed)
+    local_receivers = torch.randint(0, nodes, (edges,), generator=gen)
+    local_senders = torch.randint(0, nodes, (edges,), generator=gen)
+    if sort:
+        order = torch.argsort(local_receivers * nodes + local_senders)
+        local_receivers, local_senders = local_receivers[order], local_senders[order]
+    offsets = (torch.arange(num_graphs) * nodes).repeat_interleave(edges)
+    return gb.GraphsTuple(
+        nodes=torch.randn(num_graphs * nodes, 3, generator=gen, dtype=torch.float64),
+        edges=torch.randn(num_graphs * edges, 2, generator=gen, dtype=torch.float64),
+        senders=local_senders.repeat(num_graphs) + offsets, receivers=local_receivers.repeat(num_graphs) + offsets,
+        globals=torch.randn(num_graphs, 2, generator=gen, dtype=torch.float64),
+        n_node=torch.full((num_graphs,), nodes), n_edge=torch.full((num_graphs,), edges),
+    )
+
+
+def fully_connected_graph(num_graphs: int, nodes: int) -> gb.GraphsTuple:
+    """Every ``j -> i``, ``i != j``, sorted by receiver: a regular and a block layout."""
+    r, s = torch.meshgrid(torch.arange(nodes), torch.arange(nodes), indexing="ij")
+    keep = r != s
+    graph = block_graph(num_graphs, nodes, int(keep.sum()))
+    offsets = (torch.arange(num_graphs) * nodes).repeat_interleave(int(keep.sum()))
+    return graph.replace(senders=s[keep].repeat(num_graphs) + offsets, receivers=r[keep].repeat(num_graphs) + offsets)
+
+
+def block_of(graph):
+    return graph._cache.get(("block_layout",), "not detected")
+
+
+def test_block_layout_finds_copies_of_one_structure():
+    graph = fully_connected_graph(3, 4)
+    layout = gb.block_layout(graph.senders, graph.receivers, graph.n_node, graph.n_edge, graph.num_nodes)
+    assert layout.nodes == 4
+    assert layout.receivers.tolist() == [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3]
+    assert layout.senders.tolist() == [1, 2, 3, 0, 2, 3, 0, 1, 3, 0, 1, 2]
+    unsorted = block_graph(2, 5, 7, sort=False)
+    assert gb.block_layout(unsorted.senders, unsorted.receivers, unsorted.n_node, unsorted.n_edge, 10) is not None
+
+
+def _block_layout_of(graph):
+    return gb.block_layout(graph.senders, graph.receivers, graph.n_node, graph.n_edge, graph.num_nodes)
+
+
+def test_block_layout_rejects_everything_else():
+    assert _block_layout_of(regular_graph(3, 4, 2)) is None  # a different random pattern in each graph
+    assert _block_layout_of(corner_case_batch(dtype=torch.float64)) is None  # graphs of different sizes
+    graph = fully_connected_graph(2, 3)
+    moved = graph.senders.clone()
+    moved[-1] -= 1  # one edge of the last graph from another node
+    assert _block_layout_of(graph.replace(senders=moved)) is None
+    # Equal sizes but graph 1 holds 4 edges and graph 0 none (same total): not copies.
+    assert _block_layout_of(graph.replace(n_edge=torch.tensor([0, 12]))) is None
+    # The same local pattern in every graph, but into the next graph (an invalid batch): not taken.
+    crossing = block_graph(2, 3, 4)
+    assert _block_layout_of(crossing.replace(senders=crossing.senders + 3)) is None
+    assert _block_layout_of(crossing.replace(receivers=crossing.receivers - 3)) is None
+    no_edges = block_graph(2, 3, 0)
+    assert _block_layout_of(no_edges) is None
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+@pytest.mark.parametrize("make", [lambda: fully_connected_graph(3, 4), lambda: block_graph(3, 5, 9, sort=False),
+                                  lambda: block_graph(1, 4, 6), lambda: block_graph(4, 2, 6, seed=3)])
+def test_block_layout_equals_generic_path(make, reducer):
+    graph = make()
+    assert_same_as_generic(network(graph, reducer), graph)
+    assert block_of(graph) is not None  # the block path was taken
+
+
+def test_block_layout_on_more_columns_than_one_hot_falls_back(monkeypatch):
+    # Above ONE_HOT_MAX_COLUMNS the parts are gathered one by one (receivers as a broadcast where regular).
+    monkeypatch.setattr(gb.mlp, "ONE_HOT_MAX_COLUMNS", 4)
+    for graph in (fully_connected_graph(3, 4), block_graph(2, 5, 8, sort=False)):
+        assert_same_as_generic(network(graph, "mean"), graph)
+
+
+def test_one_hot_gather_is_taken_and_has_no_scatter():
+    graph = fully_connected_graph(3, 4)
+    net = gb.EdgeBlock(gb.MLP([8], 4, in_size=2 + 3 + 3 + 2)).double()
+    net(graph)
+    with torch.profiler.profile() as prof:
+        inputs = graph.nodes.detach().requires_grad_()
+        net(graph.replace(nodes=inputs)).edges.sum().backward()
+    names = {event.name for event in prof.events()}
+    assert "_OneHotGather" in names
+    assert not any("index_add" in n or "scatter" in n or "index_select" in n for n in names)
+
+
+def test_concat_linear_block_parts_equal_the_concatenation():
+    graph = block_graph(3, 4, 5, sort=False)
+    layout = _block_layout_of(graph)
+    receivers = gb.BlockIndex(graph.receivers, layout.receivers, layout.nodes)
+    senders = gb.BlockIndex(graph.senders, layout.senders, layout.nodes)
+    graph_of_edge = gb.RepeatIndex(graph.edge_graph_index(), 5)
+    nodes, edges, glob = graph.nodes, graph.edges, graph.globals
+    for parts in ([(edges, None), (nodes, receivers), (nodes, senders), (glob, graph_of_edge)],
+                  [(nodes, senders)],
+                  [(nodes, receivers), (edges, None), (nodes[:, :1], senders), (edges, None)],
+                  [(glob, graph_of_edge), (nodes, senders), (nodes, graph.receivers)]):
+        width = sum(v.shape[1] for v, _ in parts)
+        for bias in (True, False):
+            layer = gb.ConcatLinear(width, 6, bias=bias).double()
+            torch.testing.assert_close(layer.forward_parts(parts), layer(gb.concat_parts(parts)))
+        plain = [(v, i.index if isinstance(i, (gb.RepeatIndex, gb.BlockIndex)) else i) for v, i in parts]
+        torch.testing.assert_close(gb.concat_parts(parts), gb.concat_parts(plain))
+
+
+def test_block_gather_double_backward_equals_generic_path():
+    graph = fully_connected_graph(2, 4)
+    net = network(graph, "mean")
+
+    def second_order(fast: bool):
+        nodes = graph.nodes.detach().requires_grad_()
+        with gb.fast_paths(fast):
+            out = net(graph.replace(nodes=nodes))
+        weights = torch.linspace(-1, 1, out.edges.numel(), dtype=torch.float64).view_as(out.edges)
+        params = [nodes] + list(net.parameters())
+        loss = (weights * out.edges).sum() + out.nodes.pow(2).sum()  # the global model is not used
+        grads = torch.autograd.grad(loss, params, create_graph=True, allow_unused=True)
+        second = torch.autograd.grad(sum(g.pow(2).sum() for g in grads if g is not None), params, allow_unused=True)
+        return [torch.zeros_like(p) if g is None else g for p, g in zip(params, second)]
+
+    fast, slow = second_order(True), second_order(False)
+    assert block_of(graph) is not None
+    for a, b in zip(fast, slow):
+        torch.testing.assert_close(a, b)
+
+
+def test_models_without_the_block_flag_get_repeat_or_tensor_indices():
+    graph = fully_connected_graph(2, 3)
+    seen = []
+
+    class RepeatOnly(nn.Module):
+        accepts_repeat_index = True
+
+        def __init__(self):
+            super().__init__()
+            self.linear = gb.ConcatLinear(2 + 3 + 3 + 2, 4).double()
+
+        def forward_parts(self, parts):
+            seen.extend(type(index) for _, index in parts)
+            return self.linear.forward_parts(parts)
+
+    model = RepeatOnly()
+    with gb.fast_paths(False):
+        expected = gb.EdgeBlock(model)(graph).edges
+    seen.clear()
+    torch.testing.assert_close(gb.EdgeBlock(model)(graph).edges, expected)
+    assert block_of(graph) is not None
+    assert seen == [type(None), gb.RepeatIndex, torch.Tensor, gb.RepeatIndex]
+
+
+def test_broadcast_sender_nodes_on_a_block_layout():
+    graph = block_graph(3, 4, 6, sort=False)
+    torch.testing.assert_close(gb.broadcast_sender_nodes_to_edges(graph), graph.nodes[graph.senders])
+    assert block_of(graph) is not None
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+def test_kit_on_block_graphs(reducer):
+    # The kit's permutations break the block layout: the permuted graphs take the other paths.
+    graph = fully_connected_graph(3, 4)
+    net = network(graph, reducer)
+    assert_permutation_equivariant(net, graph, trials=2)
+    assert_batch_consistent(net, graph)
+    assert block_of(graph) is not None
+
+
+@SETTINGS
+@given(graphs=st.integers(1, 4), nodes=st.integers(1, 5), edges=st.integers(1, 8), seed=st.integers(0, 1000),
+       sort=st.booleans(), reducer=st.sampled_from(REDUCERS))
+def test_drawn_block_graphs(graphs, nodes, edges, seed, sort, reducer):
+    graph = block_graph(graphs, nodes, edges, seed, sort)
+    net = network(graph, reducer)
+    assert_same_as_generic(net, graph)
+    assert_batch_consistent(net, graph)
+
+
+def test_compile_uses_a_cached_block_layout():
+    graph = fully_connected_graph(2, 3)
+    net = gb.GraphNetwork(gb.MLP([8], 4, in_size=2 + 3 + 3), gb.MLP([8], 5, in_size=3 + 4)).double()
+
+    def run(graph):
+        return net(graph).nodes
+
+    expected = run(graph)  # eager: detects and caches the layouts
+    ops = _traced_ops(run, graph)
+    assert not any("index_add" in op or "index_select" in op or "scatter" in op for op in ops)
+    torch._dynamo.reset()
+    torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(graph), expected)
