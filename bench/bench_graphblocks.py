@@ -227,7 +227,7 @@ def graph_loss(stack: Callable, graph: gb.GraphsTuple, fast: bool, edges_in_loss
 @contextlib.contextmanager
 def hidden_block_layout() -> Iterator[None]:
     """The blocks see no block layout inside (a benchmark-only switch: it patches the blocks' lookup)."""
-    import graphblocks.blocks as blocks
+    from graphblocks import blocks
 
     lookup = blocks.graph_block_layout
     blocks.graph_block_layout = lambda graph: None
