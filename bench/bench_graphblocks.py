@@ -41,6 +41,7 @@ is checked against the generic eager path (outputs equal up to float rounding). 
     python bench/bench_graphblocks.py --workload batching
     python bench/bench_graphblocks.py --threads 1 --reps 9 --no-compile
     python bench/bench_graphblocks.py --shapes ppo         # only the PPO minibatch shape
+    python bench/bench_graphblocks.py --clock cpu          # CPU time instead of wall time (loaded machine)
     python bench/bench_graphblocks.py --quick              # tiny sizes, for the smoke test
 """
 
@@ -200,18 +201,23 @@ def pyg_gine(mlps) -> Callable:
 # ----------------------------------------------------------------------------- timing
 
 
+#: ``--clock``: wall time, or the CPU time of the process (all its threads): on a machine shared with
+#: other jobs the CPU time leaves out the time the process waits for a core.
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
 def interleaved_medians(variants: dict[str, Variant], params: list[torch.Tensor], reps: int,
-                        warmup: int) -> dict[str, float]:
+                        warmup: int, clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
     """Median seconds of forward+backward per variant, the variants taking turns every repetition."""
     times: dict[str, list[float]] = {name: [] for name in variants}
     for rep in range(warmup + reps):
         for name, forward in variants.items():
             for p in params:
                 p.grad = None
-            start = time.perf_counter()
+            start = clock()
             forward().backward()
             if rep >= warmup:
-                times[name].append(time.perf_counter() - start)
+                times[name].append(clock() - start)
     return {name: statistics.median(ts) for name, ts in times.items()}
 
 
@@ -375,8 +381,9 @@ def run_message_passing(args, shapes: list[Shape], workload: str) -> None:
                 label = f"{graphs} graphs of {nodes}-{3 * nodes} nodes, latent {latent}, {threads} thr"
             columns.append(label)
             notes.append(f"{label}: E = {graph.num_edges}, N = {graph.num_nodes}")
-            medians.append(interleaved_medians(variants, params, args.reps, args.warmup))
-    print(f"forward+backward, {workload} workload, median of {args.reps} interleaved repetitions")
+            medians.append(interleaved_medians(variants, params, args.reps, args.warmup, CLOCKS[args.clock]))
+    print(f"forward+backward, {workload} workload, median of {args.reps} interleaved repetitions, "
+          f"{args.clock} clock")
     print_table(columns, medians, "PyG MetaLayer")
     for note in notes:
         print(f"- {note}")
@@ -419,6 +426,8 @@ def main(argv: Optional[list[str]] = None) -> None:
                         help="swarm workload shapes (default: all)")
     parser.add_argument("--reps", type=int, default=15)
     parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
+                        help="wall time, or the process's CPU time (for a loaded machine; all threads summed)")
     parser.add_argument("--no-compile", dest="compile", action="store_false", help="leave out the compiled rows")
     parser.add_argument("--quick", action="store_true", help="tiny sizes, 2 repetitions, no compile (smoke test)")
     args = parser.parse_args(argv)
