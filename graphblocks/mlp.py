@@ -70,8 +70,9 @@ class BlockIndex(NamedTuple):
 Part = tuple[Tensor, Union[Tensor, RepeatIndex, BlockIndex, None]]
 
 #: ``ConcatLinear`` gathers its :class:`BlockIndex` parts by one one-hot matmul when their group
-#: sizes add up to at most this many columns (its cost grows with them), else one by one.
-ONE_HOT_MAX_COLUMNS = 32
+#: sizes add up to at most this many columns (its cost grows with them; 64: receivers and senders
+#: of graphs up to 32 nodes), else as plain or repeated indices.
+ONE_HOT_MAX_COLUMNS = 64
 
 _ACTIVATIONS: dict[str, Callable[[], nn.Module]] = {
     "relu": nn.ReLU,
@@ -95,15 +96,8 @@ def gather_part(part: Part) -> Tensor:
     if isinstance(index, RepeatIndex):
         return repeat_rows(values, index.times)
     if isinstance(index, BlockIndex):
-        return gather_block(values, index)
+        return values.index_select(0, index.index)
     return values.index_select(0, index)
-
-
-def gather_block(values: Tensor, index: BlockIndex) -> Tensor:
-    """``[G * m, F]``: ``values [G * size, F]`` gathered within each group by ``index.local [m]``."""
-    width = values.shape[-1]
-    groups = values.view(-1, index.size, width)
-    return groups.index_select(1, index.local).view(-1, width)
 
 
 def repeat_rows(values: Tensor, times: int) -> Tensor:
@@ -169,12 +163,11 @@ class ConcatLinear(nn.Linear):
         # - plain (index None): already on the output rows, added by an in-place addmm (no temporary);
         # - repeated: [R, out], broadcast over `times` at the end;
         # - block: [G * size, out], gathered with the other block parts by one one-hot matmul
-        #   (a gathered term), or one by one where they have too many rows per group.
+        #   (a gathered term); where they have too many rows per group, as the index they are
+        #   besides (a repeated or a gathered term).
         # The bias goes into the first projection made: every term reaches every output row once.
-        blocks = [(v, i) for v, i in parts if isinstance(i, BlockIndex)]
-        if blocks and sum(i.size for _, i in blocks) > ONE_HOT_MAX_COLUMNS:
+        if sum(i.size for _, i in parts if isinstance(i, BlockIndex)) > ONE_HOT_MAX_COLUMNS:
             parts = [(v, _plain_index(i, True, False)) for v, i in parts]
-            blocks = []
         bias = self.bias
         gathered: list[Tensor] = []
         plain: list[tuple[Tensor, Tensor]] = []
