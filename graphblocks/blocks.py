@@ -75,7 +75,7 @@ def _receivers_index(graph: GraphsTuple) -> Union[Tensor, RepeatIndex]:
 
 def _edge_node_indices(graph: GraphsTuple) -> tuple[Union[Tensor, RepeatIndex, BlockIndex],
                                                       Union[Tensor, BlockIndex]]:
-    """The receiver and sender part indices: :class:`BlockIndex` es where the graphs are copies of one
+    """The receiver and sender part indices: two :class:`BlockIndex` where the graphs are copies of one
     structure (see :mod:`graphblocks.layout`), else ``_receivers_index`` and ``graph.senders``."""
     receivers = _receivers_index(graph)
     layout = graph_block_layout(graph)
@@ -125,8 +125,7 @@ def broadcast_receiver_nodes_to_edges(graph: GraphsTuple) -> Tensor:
 
 def broadcast_sender_nodes_to_edges(graph: GraphsTuple) -> Tensor:
     """``[E, Fn]``: the features of each edge's sender node."""
-    nodes = require_field(graph.nodes, "broadcast", "use_sender_nodes", "nodes")
-    return gather_part((nodes, _edge_node_indices(graph)[1]))
+    return require_field(graph.nodes, "broadcast", "use_sender_nodes", "nodes").index_select(0, graph.senders)
 
 
 def broadcast_globals_to_edges(graph: GraphsTuple) -> Tensor:

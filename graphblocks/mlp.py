@@ -96,7 +96,7 @@ def gather_part(part: Part) -> Tensor:
     if isinstance(index, RepeatIndex):
         return repeat_rows(values, index.times)
     if isinstance(index, BlockIndex):
-        return values.index_select(0, index.index)
+        return repeat_rows(values, index.times) if index.times is not None else values.index_select(0, index.index)
     return values.index_select(0, index)
 
 

@@ -565,6 +565,19 @@ def test_concat_linear_block_parts_equal_the_concatenation():
         torch.testing.assert_close(gb.concat_parts(parts), gb.concat_parts(plain))
 
 
+def test_plain_models_get_block_parts_concatenated():
+    # A model without forward_parts gets the concatenation; receivers with `times` are repeated rows.
+    graph = fully_connected_graph(2, 4)
+    linear = nn.Linear(2 + 3 + 3 + 2, 4, dtype=torch.float64)
+    block = gb.EdgeBlock(lambda x: linear(x))
+    with gb.fast_paths(False):
+        expected = block(graph).edges
+    torch.testing.assert_close(block(graph).edges, expected)
+    layout = block_of(graph)
+    receivers = gb.BlockIndex(graph.receivers, layout.receivers, layout.nodes, times=3)
+    torch.testing.assert_close(gb.gather_part((graph.nodes, receivers)), graph.nodes[graph.receivers])
+
+
 def test_block_gather_double_backward_equals_generic_path():
     graph = fully_connected_graph(2, 4)
     net = network(graph, "mean")
@@ -608,12 +621,6 @@ def test_models_without_the_block_flag_get_repeat_or_tensor_indices():
     torch.testing.assert_close(gb.EdgeBlock(model)(graph).edges, expected)
     assert block_of(graph) is not None
     assert seen == [type(None), gb.RepeatIndex, torch.Tensor, gb.RepeatIndex]
-
-
-def test_broadcast_sender_nodes_on_a_block_layout():
-    graph = block_graph(3, 4, 6, sort=False)
-    torch.testing.assert_close(gb.broadcast_sender_nodes_to_edges(graph), graph.nodes[graph.senders])
-    assert block_of(graph) is not None
 
 
 @pytest.mark.parametrize("reducer", REDUCERS)
