@@ -575,7 +575,7 @@ def test_plain_models_get_block_parts_concatenated():
     torch.testing.assert_close(block(graph).edges, expected)
     layout = block_of(graph)
     receivers = gb.BlockIndex(graph.receivers, layout.receivers, layout.nodes, times=3)
-    torch.testing.assert_close(gb.gather_part((graph.nodes, receivers)), graph.nodes[graph.receivers])
+    torch.testing.assert_close(gb.mlp.gather_part((graph.nodes, receivers)), graph.nodes[graph.receivers])
 
 
 def test_block_gather_double_backward_equals_generic_path():
