@@ -38,10 +38,12 @@ from typing import Any, Optional
 import attrs
 import torch
 
-from .culling import RADIUS_METHODS
+from .culling import KNN_METHODS, RADIUS_METHODS
 from .errors import ConfigError
+from .rewards import PAIRWISE_METHODS
 
 __all__ = [
+    "AllPairsConfig",
     "DISPERSION_FUNCTIONS",
     "DispersionConfig",
     "EVADER_POLICIES",
@@ -80,8 +82,8 @@ class SwarmConfig:
     - ``max_speed``: world units per step at ``|a_x| = 1``; ``None``: the task's fraction of W.
     - ``spawn_margin``: random starts are uniform in ``[m W, (1 - m) W]^2`` (ma_envs: 0.05).
     - ``culling``: ``None`` | ``"radius"`` (needs ``radius`` in world units) | ``"knn"`` (needs ``k``).
-    - ``radius_method``: ``"auto"`` | ``"dense"`` | ``"cells"``; ``cell_min_agents``: N from which
-      ``"auto"`` uses the cell list.
+    - ``radius_method``, ``knn_method``: ``"auto"`` | ``"dense"`` | ``"cells"``; ``cell_min_agents``: N from
+      which ``"auto"`` uses the cell list (radius: fixed cells of side >= radius; kNN: a ring search).
     - ``obs_positions``: add the own position / W (2 columns) to node features (off: it trivializes tasks).
     - ``obs_velocity``: add the own last velocity / max_speed (2 columns; evaders: / the agents' max_speed).
     - ``velocity_coef``, ``distance_coef``: weights of the penalty terms (``None``: task default).
@@ -99,6 +101,7 @@ class SwarmConfig:
     radius: Optional[float] = None
     k: Optional[int] = None
     radius_method: str = "auto"
+    knn_method: str = "auto"
     cell_min_agents: int = 256
     obs_positions: bool = False
     obs_velocity: bool = False
@@ -141,6 +144,7 @@ class SwarmConfig:
         elif self.k is not None:
             raise ConfigError(f"k: only used with culling='knn' (culling is {self.culling!r})")
         need(self.radius_method in RADIUS_METHODS, "radius_method", f"one of {RADIUS_METHODS}")
+        need(self.knn_method in KNN_METHODS, "knn_method", f"one of {KNN_METHODS}")
         need(_is_int(self.cell_min_agents) and self.cell_min_agents >= 1, "cell_min_agents", "an int >= 1")
         need(isinstance(self.obs_positions, bool), "obs_positions", "a bool")
         need(isinstance(self.obs_velocity, bool), "obs_velocity", "a bool")
@@ -176,7 +180,40 @@ class SwarmConfig:
 
 
 @attrs.frozen(kw_only=True)
-class RendezvousConfig(SwarmConfig):
+class AllPairsConfig(SwarmConfig):
+    """Options of the tasks whose rewards and metrics use all agent pairs (rendezvous, dispersion).
+
+    - ``pairwise_method``: how the all-pairs terms (mean pairwise distance, dispersion ``"x"``, ``"x^2"``,
+      ``"sqrt"``, ``"max"``) are computed: ``"dense"`` (the ``[B, N, N]`` distances), ``"chunked"``
+      (exact, rows streamed: ``O(N^2)`` time, ``O(N)`` memory), ``"sampled"`` (a fixed balanced sample
+      of ``pairwise_partners * N`` pairs, ``O(N)``) or ``"auto"`` (default): dense where the observation
+      builds the distances anyway (no culling, or the dense culling path below ``cell_min_agents``),
+      else chunked up to ``pairwise_exact_max_agents`` agents and sampled above (chunked for ``"max"``).
+      Nearest-neighbour terms and rendezvous success are exact in every mode.
+    - ``pairwise_exact_max_agents``: the largest N that ``"auto"`` computes exactly (default 2048).
+    - ``pairwise_partners``: pairs per agent of the sampled form (default 32).
+    """
+
+    pairwise_method: str = "auto"
+    pairwise_exact_max_agents: int = 2048
+    pairwise_partners: int = 32
+
+    def _check(self) -> None:
+        super()._check()
+        if self.pairwise_method not in PAIRWISE_METHODS:
+            raise ConfigError(f"pairwise_method: expected one of {PAIRWISE_METHODS}, got {self.pairwise_method!r}")
+        if not (_is_int(self.pairwise_exact_max_agents) and self.pairwise_exact_max_agents >= 2):
+            raise ConfigError(f"pairwise_exact_max_agents: expected an int >= 2, got {self.pairwise_exact_max_agents!r}")
+        half = (self.num_agents - 1) // 2
+        if not (_is_int(self.pairwise_partners) and self.pairwise_partners >= 1):
+            raise ConfigError(f"pairwise_partners: expected an int >= 1, got {self.pairwise_partners!r}")
+        if self.pairwise_method == "sampled" and self.pairwise_partners > half:
+            raise ConfigError(f"pairwise_partners: expected at most (num_agents - 1) // 2 = {half} with "
+                              f"pairwise_method='sampled', got {self.pairwise_partners}")
+
+
+@attrs.frozen(kw_only=True)
+class RendezvousConfig(AllPairsConfig):
     """Rendezvous: the swarm should gather at one point (thesis 5.2.1).
 
     ``success_distance``: ``None`` (default: episodes only end at ``max_steps``) or a distance in
@@ -197,7 +234,7 @@ def _canonical_dispersion(value: Any) -> Any:
 
 
 @attrs.frozen(kw_only=True)
-class DispersionConfig(SwarmConfig):
+class DispersionConfig(AllPairsConfig):
     """Dispersion: the swarm should spread out (thesis 5.2.2).
 
     ``dispersion_fn``: ``"x"`` | ``"x^2"`` | ``"sqrt"`` (mean over pairs of ``f(d_ij / W)``), ``"min"``
@@ -213,6 +250,9 @@ class DispersionConfig(SwarmConfig):
         if self.dispersion_fn not in DISPERSION_FUNCTIONS:
             raise ConfigError(f"dispersion_fn: expected one of {DISPERSION_FUNCTIONS} "
                               f"(aliases {sorted(_DISPERSION_ALIASES)}), got {self.dispersion_fn!r}")
+        if self.dispersion_fn == "max" and self.pairwise_method == "sampled":
+            raise ConfigError("pairwise_method: 'sampled' cannot estimate dispersion_fn='max' (a maximum over "
+                              "all partners); use 'chunked' or 'auto'")
 
 
 @attrs.frozen(kw_only=True)

@@ -34,7 +34,7 @@ sources only (so evaders never push agents out of an agent's kNN list, and vice 
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import torch
 from torch import Tensor
@@ -43,6 +43,7 @@ from .geometry import minimum_image, pairwise_distances, relative_vectors, vecto
 
 __all__ = [
     "CULLING_METHODS",
+    "KNN_METHODS",
     "RADIUS_METHODS",
     "bipartite_edges",
     "bipartite_edges_from_distances",
@@ -50,6 +51,9 @@ __all__ = [
     "full_edges",
     "knn_edges",
     "knn_edges_from_distances",
+    "knn_edges_from_neighbors",
+    "knn_neighbors",
+    "knn_uses_cell_list",
     "radius_edges",
     "radius_edges_from_distances",
     "uses_cell_list",
@@ -57,6 +61,7 @@ __all__ = [
 
 CULLING_METHODS = (None, "radius", "knn")
 RADIUS_METHODS = ("auto", "dense", "cells")
+KNN_METHODS = ("auto", "dense", "cells")
 
 EdgeList = tuple[Tensor, Tensor, Tensor]
 
@@ -125,59 +130,249 @@ def _num_cells(radius: float, world_size: float, num_agents: int) -> int:
     return max(1, min(n, int(math.isqrt(max(num_agents, 1)))))
 
 
-_OFFSETS = [(dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+# ------------------------------------------------------------------ cell lists
+# Candidate pairs handled at once: bounds the memory where agents crowd into few cells (a cell list
+# then tests many pairs; the work grows, the memory does not).
+_MAX_CANDIDATES = 1 << 21
+
+
+class _CellGrid(NamedTuple):
+    """The agents of ``B`` worlds sorted into ``n x n`` cells of side ``W / n`` (one grid per world).
+
+    Cell ``(cx, cy)`` of world ``w`` has id ``w n^2 + cy n + cx``. Dense grids count every cell
+    (``counts [B n^2]``); hashed grids only the occupied ones (``keys [U]`` sorted ids, ``counts [U]``),
+    so ``n`` may be large (crowded agents) without memory for empty cells.
+    """
+
+    flat: Tensor  # [BN, 2] positions
+    world: Tensor  # [BN] world of each row
+    cell: Tensor  # [BN, 2] int64 cell coordinates (x, y)
+    order: Tensor  # [BN] rows sorted by cell id; increasing rows within a cell
+    keys: Optional[Tensor]  # hashed: [U] sorted occupied cell ids; dense: None
+    counts: Tensor  # agents per cell: [B n^2] dense, [U] hashed
+    starts: Tensor  # where each cell's agents start in ``order`` (same shape as counts)
+    n: int
+
+
+def _cell_grid(positions: Tensor, world_size: float, n: int, hashed: bool = False) -> _CellGrid:
+    B, N, _ = positions.shape
+    flat = positions.reshape(B * N, 2)
+    world = torch.arange(B * N, device=positions.device) // N
+    cell = torch.floor(flat / (world_size / n)).to(torch.int64).clamp_(0, n - 1)
+    cell_id = world * (n * n) + cell[:, 1] * n + cell[:, 0]
+    order = torch.argsort(cell_id, stable=True)
+    if hashed:
+        keys, counts = torch.unique_consecutive(cell_id[order], return_counts=True)
+    else:
+        keys, counts = None, torch.bincount(cell_id, minlength=B * n * n)
+    return _CellGrid(flat, world, cell, order, keys, counts, torch.cumsum(counts, 0) - counts, n)
+
+
+def _cell_lookup(grid: _CellGrid, cell_ids: Tensor) -> tuple[Tensor, Tensor]:
+    """Agent counts and start positions in ``grid.order`` of the cells ``cell_ids`` (any shape)."""
+    if grid.keys is None:
+        return grid.counts[cell_ids], grid.starts[cell_ids]
+    idx = torch.searchsorted(grid.keys, cell_ids).clamp_(max=grid.keys.shape[0] - 1)
+    return grid.counts[idx] * (grid.keys[idx] == cell_ids), grid.starts[idx]
+
+
+def _block_offsets(reach: int) -> list[tuple[int, int]]:
+    """``(dx, dy)`` offsets of the ``(2 reach + 1)^2`` cells around a cell (distinct cells on a torus iff ``2 reach + 1 <= n``)."""
+    axis = range(-reach, reach + 1)
+    return [(dx, dy) for dy in axis for dx in axis]
+
+
+def _row_chunks(per_row: Tensor) -> list[tuple[int, int]]:
+    """Consecutive ``[a, b)`` ranges of rows whose ``per_row`` candidate counts sum to at most ``_MAX_CANDIDATES``
+    (a row with more gets a range of its own)."""
+    R = per_row.shape[0]
+    cum = torch.cumsum(per_row, 0)
+    if R == 0 or int(cum[-1]) <= _MAX_CANDIDATES:
+        return [(0, R)]
+    bounds = [0]
+    while bounds[-1] < R:
+        a = bounds[-1]
+        base = int(cum[a - 1]) if a > 0 else 0
+        b = int(torch.searchsorted(cum, base + _MAX_CANDIDATES, right=True))
+        bounds.append(min(R, max(b, a + 1)))
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def _block_candidates(grid: _CellGrid, rows: Tensor, offsets: list[tuple[int, int]], torus: bool):
+    """Every agent in the cells at ``offsets`` around each agent of ``rows [R]``, in chunks of rows.
+
+    Yields ``(a, b, pos, cand)``: the chunk holds ``rows[a:b]``; ``cand [M]`` are candidate sender rows
+    and ``pos [M]`` (non-decreasing, in ``[a, b)``) says whose: ``rows[pos]``.
+    """
+    n, device = grid.n, rows.device
+    off = torch.tensor(offsets, device=device, dtype=torch.int64)  # [K, 2]
+    nc = grid.cell[rows][:, None, :] + off[None, :, :]  # [R, K, 2]
+    if torus:
+        nc = torch.remainder(nc, n)
+        valid = None
+    else:
+        valid = ((nc >= 0) & (nc < n)).all(-1)
+        nc = nc.clamp(0, n - 1)
+    ncid = grid.world[rows][:, None] * (n * n) + nc[..., 1] * n + nc[..., 0]  # [R, K]
+    cnt, start = _cell_lookup(grid, ncid)
+    if valid is not None:
+        cnt = cnt * valid
+    K = ncid.shape[1]
+    for a, b in _row_chunks(cnt.sum(1)):
+        c = cnt[a:b].reshape(-1)
+        total = int(c.sum())
+        slot = torch.repeat_interleave(torch.arange(c.shape[0], device=device), c, output_size=total)
+        slot_start = torch.cumsum(c, 0) - c
+        within = torch.arange(total, device=device) - slot_start[slot]
+        cand = grid.order[start[a:b].reshape(-1)[slot] + within]
+        yield a, b, a + slot // K, cand
+
+
+def _world_candidates(rows: Tensor, num_agents: int):
+    """Every agent of each row's own world as a candidate; chunks as :func:`_block_candidates` yields them."""
+    N, device = num_agents, rows.device
+    for a, b in _row_chunks(torch.full((rows.shape[0],), N, dtype=torch.int64, device=device)):
+        pos = torch.arange(a, b, device=device).repeat_interleave(N)
+        cand = (rows[pos] // N) * N + torch.arange(N, device=device).repeat(b - a)
+        yield a, b, pos, cand
 
 
 def _radius_edges_cells(positions: Tensor, radius: float, world_size: float, torus: bool, n: int) -> EdgeList:
     B, N, _ = positions.shape
-    device = positions.device
-    flat = positions.reshape(B * N, 2)
-    rows = torch.arange(B * N, device=device)
-    world = rows // N
-    cell_side = world_size / n
-    c = torch.floor(flat / cell_side).to(torch.int64).clamp_(0, n - 1)  # [BN, 2]
-    cells_per_world = n * n
-    cell_id = world * cells_per_world + c[:, 1] * n + c[:, 0]
-    order = torch.argsort(cell_id, stable=True)
-    counts = torch.bincount(cell_id, minlength=B * cells_per_world)
-    starts = torch.cumsum(counts, 0) - counts
-
-    off = torch.tensor(_OFFSETS, device=device, dtype=torch.int64)  # [9, 2]
-    nc = c[:, None, :] + off[None, :, :]  # [BN, 9, 2]
-    if torus:
-        nc = torch.remainder(nc, n)
-        valid = torch.ones(nc.shape[:2], dtype=torch.bool, device=device)
-    else:
-        valid = ((nc >= 0) & (nc < n)).all(-1)
-        nc = nc.clamp(0, n - 1)
-    ncid = world[:, None] * cells_per_world + nc[..., 1] * n + nc[..., 0]  # [BN, 9]
-    cnt = (counts[ncid] * valid).reshape(-1)  # [BN * 9]
-    total = int(cnt.sum())
-    slot = torch.repeat_interleave(torch.arange(cnt.shape[0], device=device), cnt, output_size=total)
-    slot_start = torch.cumsum(cnt, 0) - cnt
-    within = torch.arange(total, device=device) - slot_start[slot]
-    cand = order[starts[ncid.reshape(-1)][slot] + within]  # sender rows
-    recv = slot // len(_OFFSETS)  # receiver rows
-
-    v = minimum_image(flat[cand] - flat[recv], world_size, torus)
-    d = vector_norm(v)
-    keep = (d > 0) & (d < radius)
-    cand, recv = cand[keep], recv[keep]
-    key = recv * (B * N) + cand
-    key, _ = torch.sort(key)
+    grid = _cell_grid(positions, world_size, n)
+    rows = torch.arange(B * N, device=positions.device)
+    keys = []
+    for _, _, recv, cand in _block_candidates(grid, rows, _block_offsets(1), torus):
+        d = vector_norm(minimum_image(grid.flat[cand] - grid.flat[recv], world_size, torus))
+        keep = (d > 0) & (d < radius)
+        keys.append(recv[keep] * (B * N) + cand[keep])
+    key, _ = torch.sort(torch.cat(keys))
     receivers, senders = key // (B * N), key % (B * N)
     n_edge = torch.bincount(receivers // N, minlength=B).to(torch.int64)
     return senders, receivers, n_edge
 
 
-def knn_edges(positions: Tensor, k: int, world_size: float, torus: bool) -> EdgeList:
+_MAX_KNN_CELLS = 1 << 14  # cells per axis: keeps the side well above the rounding margin of the search
+_KNN_CELL_AGENTS = 3.0  # agents per cell the kNN grid aims at (measured fastest for k = 8, see docs/swarm.md)
+
+
+def _knn_grid(positions: Tensor, world_size: float) -> _CellGrid:
+    """A hashed grid with about ``_KNN_CELL_AGENTS`` agents per cell, refined where the agents crowd."""
+    B, N, _ = positions.shape
+    n = max(1, math.isqrt(max(1, int(N / _KNN_CELL_AGENTS))))  # for agents spread uniformly
+    grid = _cell_grid(positions, world_size, n, hashed=True)
+    for _ in range(3):
+        # mean number of agents in an agent's own cell, itself included (uniform spread: 1 + agents per cell)
+        crowding = float((grid.counts * grid.counts).sum()) / (B * N)
+        target = 1.0 + _KNN_CELL_AGENTS
+        if crowding <= 2.0 * target or n >= _MAX_KNN_CELLS:
+            break
+        n = min(_MAX_KNN_CELLS, int(n * math.sqrt(crowding / target)) + 1)
+        grid = _cell_grid(positions, world_size, n, hashed=True)
+    return grid
+
+
+def _nearest_in_rows(local: Tensor, cand: Tensor, d: Tensor, num_rows: int, kk: int) -> tuple[Tensor, Tensor]:
+    """The ``kk`` smallest ``(d, cand)`` of each row of a flat candidate list (``local [M]``: the row), by ``kk``
+    rounds of segment minima: ``cand [R, kk]`` and ``d [R, kk]``, nearest first (rows with fewer: filled with inf)."""
+    big = torch.iinfo(torch.int64).max
+    out_c = torch.full((num_rows, kk), big, dtype=torch.int64, device=d.device)
+    out_d = torch.full((num_rows, kk), float("inf"), dtype=d.dtype, device=d.device)
+    d = d.clone()
+    for j in range(kk):
+        dmin = torch.full((num_rows,), float("inf"), dtype=d.dtype, device=d.device)
+        dmin.scatter_reduce_(0, local, d, "amin")
+        at_min = d == dmin[local]
+        cmin = torch.full((num_rows,), big, dtype=torch.int64, device=d.device)
+        cmin.scatter_reduce_(0, local, torch.where(at_min, cand, big), "amin")
+        out_d[:, j], out_c[:, j] = dmin, cmin
+        d.masked_fill_(at_min & (cand == cmin[local]), float("inf"))
+    return out_c, out_d
+
+
+def knn_neighbors(positions: Tensor, k: int, world_size: float, torus: bool) -> tuple[Tensor, Tensor]:
+    """Each agent's ``kk = min(k, N - 1)`` nearest other agents by a cell-list ring search, for positions ``[B, N, 2]``.
+
+    Returns ``index [B, N, kk]`` (agent indices within the world, nearest first; equal distances:
+    lower index first) and ``distance [B, N, kk]`` (world units, minimum image; the numbers of
+    :func:`swarm.pairwise_distances`, bit for bit). Coincident agents count (distance 0); an agent
+    never lists itself. Exact: the result of sorting every row of the ``[N, N]`` distance matrix by
+    (distance, index), found in ``O(N k)`` work for spread-out agents (see the module docstring).
+    """
+    B, N, _ = positions.shape
+    kk = min(int(k), N - 1)
+    device = positions.device
+    if kk <= 0:
+        return torch.zeros(B, N, 0, dtype=torch.int64, device=device), positions.new_zeros(B, N, 0)
+    grid = _knn_grid(positions, world_size)
+    n, side = grid.n, world_size / grid.n
+    flat = grid.flat
+    # How far each agent is inside its cell: an agent outside the block of cells `reach` around it is
+    # at least reach * side + inside away. Cell assignment and distances round to a few ulps of W; the
+    # margin covers that (at worst the search goes one ring further).
+    low = flat - grid.cell.to(flat.dtype) * side
+    inside = torch.minimum(low, side - low).amin(-1) - 64 * torch.finfo(flat.dtype).eps * world_size
+    senders = torch.empty(B * N, kk, dtype=torch.int64, device=device)
+    distances = positions.new_empty(B * N, kk)
+    rows = torch.arange(B * N, device=device)
+    reach = 1
+    while rows.numel() > 0:
+        # The whole world instead of a block once the block would cover the grid or hold more cells than agents.
+        whole = (2 * reach + 1) ** 2 >= N or (2 * reach + 1 >= n if torus else reach >= n - 1)
+        chunks = _world_candidates(rows, N) if whole else _block_candidates(grid, rows, _block_offsets(reach), torus)
+        pending = []
+        for a, b, pos, cand in chunks:
+            recv = rows[pos]
+            d = vector_norm(minimum_image(flat[cand] - flat[recv], world_size, torus))
+            keep = cand != recv
+            if not whole:  # only candidates nearer than anything outside the block can be certain neighbours
+                keep &= d < (reach * side + inside[recv])
+            local, cand, d = pos[keep] - a, cand[keep], d[keep]
+            found = torch.bincount(local, minlength=b - a) >= kk
+            c, dk = _nearest_in_rows(local, cand, d, b - a, kk)
+            chunk_rows = rows[a:b]
+            senders[chunk_rows[found]] = c[found]
+            distances[chunk_rows[found]] = dk[found]
+            pending.append(chunk_rows[~found])
+        rows = torch.cat(pending)
+        reach += max(1, reach // 2)
+    local = senders - (torch.arange(B * N, device=device) // N * N)[:, None]
+    return local.view(B, N, kk), distances.view(B, N, kk)
+
+
+def knn_uses_cell_list(num_agents: int, method: str = "auto", cell_min_agents: int = 256) -> bool:
+    """Whether :func:`knn_edges` takes the cell-list path for these settings (else the dense one)."""
+    if method not in KNN_METHODS:
+        raise ValueError(f"knn method: expected one of {KNN_METHODS}, got {method!r}")
+    return method == "cells" or (method == "auto" and num_agents >= cell_min_agents)
+
+
+def knn_edges(positions: Tensor, k: int, world_size: float, torus: bool, method: str = "auto",
+              cell_min_agents: int = 256) -> EdgeList:
     """kNN graph for positions ``[B, N, 2]``: each agent receives from its ``min(k, N - 1)`` nearest others.
 
     Directed (``j`` may see ``i`` without ``i`` seeing ``j``). Edges are grouped by receiver,
     senders ordered nearest first. Returns ``senders [E]``, ``receivers [E]``, ``n_edge [B]``
     with ``E = B N min(k, N - 1)``.
+
+    ``method``: ``"dense"`` (all ``N^2`` distances, ``torch.topk``: equal distances in any order),
+    ``"cells"`` (:func:`knn_neighbors`, a ring search on a cell list: equal distances by sender index)
+    or ``"auto"`` (cells for ``N >= cell_min_agents``). Both give the same neighbours up to the order
+    of (and, at the k-th place, the choice among) exactly equal distances.
     """
-    return knn_edges_from_distances(pairwise_distances(positions, world_size, torus), k, inplace=True)
+    if not knn_uses_cell_list(positions.shape[1], method, cell_min_agents):
+        return knn_edges_from_distances(pairwise_distances(positions, world_size, torus), k, inplace=True)
+    return knn_edges_from_neighbors(knn_neighbors(positions, k, world_size, torus)[0])
+
+
+def knn_edges_from_neighbors(index: Tensor) -> EdgeList:
+    """:func:`knn_edges` from a neighbour table ``index [B, N, kk]`` (agent indices within each world, as
+    :func:`knn_neighbors` returns): edge ``index[b, i, m] -> i``, grouped by receiver in the table's order."""
+    B, N, kk = index.shape
+    base = (torch.arange(B, device=index.device) * N)[:, None, None]
+    senders = (index + base).reshape(-1)
+    receivers = (torch.arange(N, device=index.device)[None, :, None] + base).expand(B, N, kk).reshape(-1)
+    return senders, receivers, torch.full((B,), N * kk, dtype=torch.int64, device=index.device)
 
 
 def knn_edges_from_distances(distances: Tensor, k: int, inplace: bool = False) -> EdgeList:

@@ -49,6 +49,9 @@ from .culling import (
     edge_features,
     full_edges,
     knn_edges_from_distances,
+    knn_edges_from_neighbors,
+    knn_neighbors,
+    knn_uses_cell_list,
     radius_edges,
     radius_edges_from_distances,
     uses_cell_list,
@@ -387,18 +390,35 @@ class SwarmEnv:
             cols.append(self.velocities.reshape(B * N, 2))
         return torch.cat(cols, dim=1)
 
+    def _uses_pair_planes(self) -> bool:
+        """Whether the observation builds the agent-agent ``[B, N, N]`` planes (no culling, or a dense culling path)."""
+        cfg, N = self.config, self.num_agents
+        if cfg.culling == "radius":
+            return not uses_cell_list(N, cfg.radius, self.world_size, self.torus, cfg.radius_method, cfg.cell_min_agents)
+        if cfg.culling == "knn":
+            return not knn_uses_cell_list(N, cfg.knn_method, cfg.cell_min_agents)
+        return True
+
+    def _knn(self, k: int) -> tuple[Tensor, Tensor]:
+        """:func:`swarm.knn_neighbors` of the current positions (``index, distance [B, N, min(k, N-1)]``), memoized."""
+        return self._memo(f"knn{k}", (self.positions,),
+                          lambda: knn_neighbors(self.positions, k, self.world_size, self.torus))
+
     def _agent_edges(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Agent -> agent edges by the configured culling: ``senders, receivers [E]``, ``n_edge [B]``, features ``[E, 3]``.
 
         Features come from the memoized pairwise planes (the same numbers :func:`swarm.edge_features`
-        gives, bit for bit), except on the cell-list radius path, which never builds the N^2 planes.
+        gives, bit for bit), except on the cell-list paths, which never build the N^2 planes.
         """
         cfg = self.config
         N, W = self.num_agents, self.world_size
-        if cfg.culling == "radius" and uses_cell_list(N, cfg.radius, W, self.torus, cfg.radius_method,
-                                                      cfg.cell_min_agents):
-            s, r, n = radius_edges(self.positions, cfg.radius, W, self.torus, cfg.radius_method, cfg.cell_min_agents)
+        if not self._uses_pair_planes():
             flat = self.positions.reshape(-1, 2)
+            if cfg.culling == "radius":
+                s, r, n = radius_edges(self.positions, cfg.radius, W, self.torus, cfg.radius_method,
+                                       cfg.cell_min_agents)
+            else:
+                s, r, n = knn_edges_from_neighbors(self._knn(cfg.k)[0])
             return s, r, n, edge_features(flat, flat, s, r, W, self.torus)
         dx, dy, d = self._pair_planes()
         if cfg.culling is None:

@@ -20,34 +20,89 @@ Info metrics ``[B]``: ``mean_pairwise_distance`` and ``nearest_neighbor_distance
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Optional
 
 import torch
 from torch import Tensor
 
 from .config import DispersionConfig, RendezvousConfig
 from .env import SwarmEnv
+from .errors import ConfigError
 from .geometry import off_diagonal
-from .rewards import dispersion_score_from_distances, velocity_penalty
+from .rewards import (
+    all_pairs_closer,
+    dispersion_score_from_distances,
+    pair_means_chunked,
+    pair_means_sampled,
+    sample_pairs,
+    velocity_penalty,
+)
 
-__all__ = ["DispersionEnv", "RendezvousEnv"]
+__all__ = ["AllPairsEnv", "DispersionEnv", "RendezvousEnv"]
 
 
-def _distance_metrics(env: SwarmEnv) -> tuple[Tensor, Tensor, Tensor]:
-    """Pairwise distances ``[B, N, N]`` (world units), mean over pairs / W ``[B]``, mean nearest-neighbour / W ``[B]``.
+class AllPairsEnv(SwarmEnv):
+    """Base of rendezvous and dispersion: the all-pairs reward terms and the distance metrics.
 
-    Uses the env's memoized pairwise planes, which the observation's edge features reuse. Minima are
-    taken before dividing by W (division by a positive constant keeps the order, so the values equal
-    ``min(d / W)`` exactly) to skip a pass over the ``[B, N, N]`` plane.
+    ``pairwise_method`` (resolved from the config's ``"auto"``: ``"dense"``, ``"chunked"`` or
+    ``"sampled"``, see :class:`swarm.AllPairsConfig`) says how the all-pairs terms are computed.
     """
-    N, W = env.num_agents, env.world_size
-    d = env._pair_planes()[2]
-    mean = d.sum(dim=(1, 2)) / (N * (N - 1) * W)  # as swarm.mean_pairwise_distance
-    nn = (off_diagonal(d).amin(-1) / W).mean(-1)
-    return d, mean, nn
+
+    def __init__(self, config=None, **options: Any) -> None:
+        super().__init__(config, **options)
+        cfg = self.config
+        method = cfg.pairwise_method
+        if method == "auto":
+            if self._uses_pair_planes():
+                method = "dense"
+            elif cfg.num_agents <= cfg.pairwise_exact_max_agents or self._needs_exact_pairs():
+                method = "chunked"
+            else:
+                method = "sampled"
+        if method == "sampled" and cfg.pairwise_partners > (cfg.num_agents - 1) // 2:
+            raise ConfigError(f"pairwise_partners: expected at most (num_agents - 1) // 2 = "
+                              f"{(cfg.num_agents - 1) // 2} for the sampled pair terms, got {cfg.pairwise_partners}")
+        self.pairwise_method: str = method
+        self._pairs = (sample_pairs(cfg.num_agents, cfg.pairwise_partners, seed=0, device=self.device)
+                       if method == "sampled" else None)
+
+    def _needs_exact_pairs(self) -> bool:
+        """Whether a pair term of this task has no sampled form (dispersion "max")."""
+        return False
+
+    def _distance_metrics(self, fn: Optional[str] = None) -> tuple[Tensor, Tensor, Optional[Tensor]]:
+        """``[B]`` mean over pairs / W, mean nearest-neighbour distance / W, and the dispersion score of ``fn``.
+
+        Dense: from the env's memoized pairwise planes, which the observation's edge features reuse;
+        minima are taken before dividing by W (division by a positive constant keeps the order, so the
+        values equal ``min(d / W)`` exactly) to skip a pass over the ``[B, N, N]`` plane. Else the
+        nearest neighbours come from a cell list (the kNN culling's own table when there is one) and
+        the pair means from :func:`swarm.pair_means_chunked` / :func:`swarm.pair_means_sampled`.
+        """
+        N, W = self.num_agents, self.world_size
+        if self.pairwise_method == "dense":
+            d = self._pair_planes()[2]
+            mean = d.sum(dim=(1, 2)) / (N * (N - 1) * W)  # as swarm.mean_pairwise_distance
+            nn = (off_diagonal(d).amin(-1) / W).mean(-1)
+            if fn is None:
+                score = None
+            elif fn == "min":  # the mean nearest-neighbour distance, already computed
+                score = nn
+            else:
+                score = dispersion_score_from_distances(d / W, fn)
+            return mean, nn, score
+        k = self.config.k if self.config.culling == "knn" and not self._uses_pair_planes() else 1
+        nn = (self._knn(k)[1][..., 0] / W).mean(-1)
+        fns = ("x",) if fn in (None, "min", "x") else ("x", fn)
+        if self.pairwise_method == "chunked":
+            means = pair_means_chunked(self.positions, W, self.torus, fns)
+        else:
+            means = pair_means_sampled(self.positions, W, self.torus, fns, self._pairs)
+        score = None if fn is None else nn if fn == "min" else means[fn]
+        return means["x"], nn, score
 
 
-class RendezvousEnv(SwarmEnv):
+class RendezvousEnv(AllPairsEnv):
     """Rendezvous: N agents should meet at one point. Observation: ``GraphsTuple`` of B graphs.
 
     ``reward [B] = -(velocity_coef * mean_i |a_i|^2 + distance_coef * mean_{i<j} d_ij / W)``.
@@ -58,12 +113,14 @@ class RendezvousEnv(SwarmEnv):
 
     def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
         cfg = self.config
-        d, mean, nn = _distance_metrics(self)
+        mean, nn, _ = self._distance_metrics()
         vp = velocity_penalty(actions)
         dp = mean
         reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
-        if cfg.success_distance is not None:
-            terminated = d.amax(dim=(1, 2)) / self.world_size < cfg.success_distance
+        if cfg.success_distance is not None and self.pairwise_method == "dense":
+            terminated = self._pair_planes()[2].amax(dim=(1, 2)) / self.world_size < cfg.success_distance
+        elif cfg.success_distance is not None:
+            terminated = all_pairs_closer(self.positions, self.world_size, self.torus, cfg.success_distance)
         else:
             terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         info = {"mean_pairwise_distance": mean, "nearest_neighbor_distance": nn,
@@ -71,7 +128,7 @@ class RendezvousEnv(SwarmEnv):
         return reward, terminated, info
 
 
-class DispersionEnv(SwarmEnv):
+class DispersionEnv(AllPairsEnv):
     """Dispersion: N agents should spread out. Observation: ``GraphsTuple`` of B graphs.
 
     ``reward [B] = distance_coef * S - velocity_coef * mean_i |a_i|^2`` with the spread score ``S``
@@ -81,14 +138,12 @@ class DispersionEnv(SwarmEnv):
     name = "dispersion"
     config_class = DispersionConfig
 
+    def _needs_exact_pairs(self) -> bool:
+        return self.config.dispersion_fn == "max"
+
     def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
         cfg = self.config
-        d, mean, nn = _distance_metrics(self)
-        # "min" is the mean nearest-neighbour distance, already computed (same values as the generic path)
-        if cfg.dispersion_fn == "min":
-            score = nn
-        else:
-            score = dispersion_score_from_distances(d / self.world_size, cfg.dispersion_fn)
+        mean, nn, score = self._distance_metrics(cfg.dispersion_fn)
         vp = velocity_penalty(actions)
         dp = -score
         reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
