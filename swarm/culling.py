@@ -206,26 +206,27 @@ def _block_candidates(grid: _CellGrid, rows: Tensor, offsets: list[tuple[int, in
     """
     n, device = grid.n, rows.device
     off = torch.tensor(offsets, device=device, dtype=torch.int64)  # [K, 2]
-    nc = grid.cell[rows][:, None, :] + off[None, :, :]  # [R, K, 2]
-    if torus:
-        nc = torch.remainder(nc, n)
+    nc = grid.cell.index_select(0, rows)[:, None, :] + off[None, :, :]  # [R, K, 2]
+    if torus:  # offsets are below n: one wrap at most (cheaper than remainder)
+        nc = torch.where(nc < 0, nc + n, torch.where(nc >= n, nc - n, nc))
         valid = None
     else:
         valid = ((nc >= 0) & (nc < n)).all(-1)
         nc = nc.clamp(0, n - 1)
-    ncid = grid.world[rows][:, None] * (n * n) + nc[..., 1] * n + nc[..., 0]  # [R, K]
+    ncid = grid.world.index_select(0, rows)[:, None] * (n * n) + nc[..., 1] * n + nc[..., 0]  # [R, K]
     cnt, start = _cell_lookup(grid, ncid)
     if valid is not None:
         cnt = cnt * valid
-    K = ncid.shape[1]
-    for a, b in _row_chunks(cnt.sum(1)):
+    per_row = cnt.sum(1)
+    for a, b in _row_chunks(per_row):
         c = cnt[a:b].reshape(-1)
         total = int(c.sum())
+        # candidate m of slot s sits at order[start[s] + (m - first candidate of s)]
+        shift = start[a:b].reshape(-1) - (torch.cumsum(c, 0) - c)
         slot = torch.repeat_interleave(torch.arange(c.shape[0], device=device), c, output_size=total)
-        slot_start = torch.cumsum(c, 0) - c
-        within = torch.arange(total, device=device) - slot_start[slot]
-        cand = grid.order[start[a:b].reshape(-1)[slot] + within]
-        yield a, b, a + slot // K, cand
+        cand = grid.order.index_select(0, torch.arange(total, device=device) + shift.index_select(0, slot))
+        pos = torch.repeat_interleave(torch.arange(a, b, device=device), per_row[a:b], output_size=total)
+        yield a, b, pos, cand
 
 
 def _world_candidates(rows: Tensor, num_agents: int):
@@ -253,37 +254,56 @@ def _radius_edges_cells(positions: Tensor, radius: float, world_size: float, tor
 
 
 _MAX_KNN_CELLS = 1 << 14  # cells per axis: keeps the side well above the rounding margin of the search
-_KNN_CELL_AGENTS = 3.0  # agents per cell the kNN grid aims at (measured fastest for k = 8, see docs/swarm.md)
+_KNN_CELL_AGENTS_PER_K = 0.375  # agents per cell per neighbour wanted (measured fastest, see docs/swarm.md)
 
 
-def _knn_grid(positions: Tensor, world_size: float) -> _CellGrid:
-    """A hashed grid with about ``_KNN_CELL_AGENTS`` agents per cell, refined where the agents crowd."""
+def _knn_grid(positions: Tensor, k: int, world_size: float) -> _CellGrid:
+    """A grid with about ``max(1, 0.375 k)`` agents per cell, refined (and hashed) where the agents crowd."""
     B, N, _ = positions.shape
-    n = max(1, math.isqrt(max(1, int(N / _KNN_CELL_AGENTS))))  # for agents spread uniformly
-    grid = _cell_grid(positions, world_size, n, hashed=True)
+    per_cell = max(1.0, _KNN_CELL_AGENTS_PER_K * k)
+    n = max(1, math.isqrt(max(1, int(N / per_cell))))  # for agents spread uniformly
+    grid = _cell_grid(positions, world_size, n)
     for _ in range(3):
         # mean number of agents in an agent's own cell, itself included (uniform spread: 1 + agents per cell)
         crowding = float((grid.counts * grid.counts).sum()) / (B * N)
-        target = 1.0 + _KNN_CELL_AGENTS
-        if crowding <= 2.0 * target or n >= _MAX_KNN_CELLS:
+        if crowding <= 2.0 * (1.0 + per_cell) or n >= _MAX_KNN_CELLS:
             break
-        n = min(_MAX_KNN_CELLS, int(n * math.sqrt(crowding / target)) + 1)
+        n = min(_MAX_KNN_CELLS, int(n * math.sqrt(crowding / (1.0 + per_cell))) + 1)
         grid = _cell_grid(positions, world_size, n, hashed=True)
     return grid
 
 
+_MAX_PADDING = 4  # padded [rows, widest row] selection while it is at most this many times the candidates
+
+
 def _nearest_in_rows(local: Tensor, cand: Tensor, d: Tensor, num_rows: int, kk: int) -> tuple[Tensor, Tensor]:
-    """The ``kk`` smallest ``(d, cand)`` of each row of a flat candidate list (``local [M]``: the row), by ``kk``
-    rounds of segment minima: ``cand [R, kk]`` and ``d [R, kk]``, nearest first (rows with fewer: filled with inf)."""
+    """The ``kk`` smallest ``(d, cand)`` pairs of each row of a flat candidate list: ``cand [R, kk]``, ``d [R, kk]``,
+    nearest first (rows with fewer than ``kk``: filled with inf). ``local [M]`` (non-decreasing) is the row.
+
+    Rows padded to the widest one and sorted (by sender, then stably by distance); where a few crowded
+    rows would make the padding large, ``kk`` rounds of segment minima instead (the same result).
+    """
     big = torch.iinfo(torch.int64).max
-    out_c = torch.full((num_rows, kk), big, dtype=torch.int64, device=d.device)
-    out_d = torch.full((num_rows, kk), float("inf"), dtype=d.dtype, device=d.device)
+    device, M = d.device, d.shape[0]
+    size = torch.bincount(local, minlength=num_rows)
+    width = max(kk, int(size.max())) if num_rows else kk
+    if num_rows * width <= _MAX_PADDING * M + 64 * kk:
+        col = torch.arange(M, device=device) - (torch.cumsum(size, 0) - size)[local]
+        pc = torch.full((num_rows, width), big, dtype=torch.int64, device=device)
+        pd = torch.full((num_rows, width), float("inf"), dtype=d.dtype, device=device)
+        pc[local, col] = cand
+        pd[local, col] = d
+        pc, o = torch.sort(pc, dim=1)
+        pd, o2 = torch.sort(pd.gather(1, o), dim=1, stable=True)
+        return pc.gather(1, o2)[:, :kk], pd[:, :kk]
+    out_c = torch.full((num_rows, kk), big, dtype=torch.int64, device=device)
+    out_d = torch.full((num_rows, kk), float("inf"), dtype=d.dtype, device=device)
     d = d.clone()
     for j in range(kk):
-        dmin = torch.full((num_rows,), float("inf"), dtype=d.dtype, device=d.device)
+        dmin = torch.full((num_rows,), float("inf"), dtype=d.dtype, device=device)
         dmin.scatter_reduce_(0, local, d, "amin")
         at_min = d == dmin[local]
-        cmin = torch.full((num_rows,), big, dtype=torch.int64, device=d.device)
+        cmin = torch.full((num_rows,), big, dtype=torch.int64, device=device)
         cmin.scatter_reduce_(0, local, torch.where(at_min, cand, big), "amin")
         out_d[:, j], out_c[:, j] = dmin, cmin
         d.masked_fill_(at_min & (cand == cmin[local]), float("inf"))
@@ -304,7 +324,7 @@ def knn_neighbors(positions: Tensor, k: int, world_size: float, torus: bool) -> 
     device = positions.device
     if kk <= 0:
         return torch.zeros(B, N, 0, dtype=torch.int64, device=device), positions.new_zeros(B, N, 0)
-    grid = _knn_grid(positions, world_size)
+    grid = _knn_grid(positions, kk, world_size)
     n, side = grid.n, world_size / grid.n
     flat = grid.flat
     # How far each agent is inside its cell: an agent outside the block of cells `reach` around it is
@@ -322,8 +342,8 @@ def knn_neighbors(positions: Tensor, k: int, world_size: float, torus: bool) -> 
         chunks = _world_candidates(rows, N) if whole else _block_candidates(grid, rows, _block_offsets(reach), torus)
         pending = []
         for a, b, pos, cand in chunks:
-            recv = rows[pos]
-            d = vector_norm(minimum_image(flat[cand] - flat[recv], world_size, torus))
+            recv = rows.index_select(0, pos)
+            d = vector_norm(minimum_image(flat.index_select(0, cand) - flat.index_select(0, recv), world_size, torus))
             keep = cand != recv
             if not whole:  # only candidates nearer than anything outside the block can be certain neighbours
                 keep &= d < (reach * side + inside[recv])

@@ -177,3 +177,133 @@ def test_radius_paths_agree_property(N, r, torus, seed):
         assert torch.equal(x, y)
     s, rc, _ = dense
     assert edge_set(s, rc) == {(b, a) for a, b in edge_set(s, rc)}
+
+
+# ---------------------------------------------------------------- kNN on a cell list (ring search)
+
+def brute_force_knn(pos: torch.Tensor, k: int, W: float, torus: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Each row of the dense distance matrix sorted by (distance, index), self excluded: ``index, distance [B, N, kk]``."""
+    d = swarm.pairwise_distances(pos, W, torus).numpy()
+    B, N, _ = d.shape
+    kk = min(k, N - 1)
+    masked = d.copy()
+    masked[:, np.arange(N), np.arange(N)] = np.inf  # never itself
+    j = np.broadcast_to(np.arange(N), d.shape)
+    index = np.lexsort((j, masked), axis=-1)[..., :kk]  # by distance, then by index
+    return index, np.take_along_axis(d, index, axis=2)
+
+
+def assert_knn_exact(pos, k, W, torus):
+    index, dist = culling_module.knn_neighbors(pos, k, W, torus)
+    ref_index, ref_dist = brute_force_knn(pos, k, W, torus)
+    assert index.dtype == torch.int64 and index.shape == ref_index.shape
+    assert np.array_equal(index.numpy(), ref_index)
+    assert np.array_equal(dist.numpy(), ref_dist)  # the dense numbers, bit for bit
+
+
+@pytest.mark.parametrize("torus", [True, False])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("N,k", [(2, 1), (3, 8), (9, 8), (40, 1), (60, 8), (150, 5)])
+def test_knn_cells_equal_brute_force(torus, dtype, N, k):
+    pos = random_positions(2, N, 10.0, seed=N + k, dtype=dtype)
+    assert_knn_exact(pos, k, 10.0, torus)
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_knn_cells_ties_lattice_and_coincident_agents(torus):
+    # integer lattice: many exactly equal distances; ties go to the lower index, as in the reference
+    g = torch.Generator().manual_seed(3)
+    pos = torch.floor(torch.rand(2, 80, 2, generator=g) * 6.0)  # 80 agents on 36 points: coincident agents
+    assert_knn_exact(pos, 6, 6.0, torus)
+    index, dist = culling_module.knn_neighbors(pos, 6, 6.0, torus)
+    assert bool((index != torch.arange(80)[None, :, None]).all())  # never itself, even at distance 0
+    assert float(dist[..., 0].min()) == 0.0  # a coincident agent is a neighbour at distance 0
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_knn_cells_across_the_seam_and_far_outlier(torus):
+    # a cluster in one corner, an outlier in the opposite one: its search grows ring after ring (empty cells)
+    W = 100.0
+    pos = torch.cat([0.5 + 2.0 * random_positions(1, 200, 1.0, seed=4), torch.tensor([[[60.0, 60.0]]])], dim=1)
+    assert_knn_exact(pos, 8, W, torus)
+    index, _ = culling_module.knn_neighbors(pos, 1, W, torus)
+    seam = torch.tensor([[[0.2, 5.0], [9.9, 5.0], [5.0, 5.0]]], dtype=torch.float64)
+    index, dist = culling_module.knn_neighbors(seam, 1, 10.0, torus)
+    assert index[0, 0, 0].item() == (1 if torus else 2)  # 0.3 apart through the seam
+
+
+def test_knn_cells_crowded_agents_refine_the_grid():
+    W = 100.0
+    spread = random_positions(1, 400, W, seed=5)
+    crowded = 50.0 + 0.5 * random_positions(1, 400, 1.0, seed=5)  # all 400 in a 0.5 x 0.5 square
+    assert culling_module._knn_grid(crowded, 8, W).n > culling_module._knn_grid(spread, 8, W).n
+    assert_knn_exact(crowded, 8, W, True)
+
+
+def test_knn_cells_on_a_circle_start():
+    env = swarm.make("rendezvous", num_envs=1, num_agents=300, world_size=60.0, culling="knn", k=8)
+    env.reset(seed=0, start="circle")
+    assert_knn_exact(env.positions, 8, 60.0, True)
+
+
+def test_knn_cells_in_chunks_equal_one_pass(monkeypatch):
+    pos = random_positions(2, 200, 16.0, seed=6, dtype=torch.float32)
+    whole = culling_module.knn_neighbors(pos, 8, 20.0, True)
+    radius_whole = swarm.radius_edges(pos, 1.5, 20.0, True, method="cells")
+    monkeypatch.setattr(culling_module, "_MAX_CANDIDATES", 1000)  # many chunks of a few rows
+    for x, y in zip(whole, culling_module.knn_neighbors(pos, 8, 20.0, True)):
+        assert torch.equal(x, y)
+    for x, y in zip(radius_whole, swarm.radius_edges(pos, 1.5, 20.0, True, method="cells")):
+        assert torch.equal(x, y)
+
+
+def test_knn_cells_never_build_all_pairs(monkeypatch):
+    pos = random_positions(1, 1000, 100.0, seed=7)
+    expected = brute_force_knn(pos, 8, 100.0, True)[0]
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the cell-list kNN materialized all pairs")
+    monkeypatch.setattr(culling_module, "pairwise_distances", forbidden)
+    s, r, n = swarm.knn_edges(pos, 8, 100.0, True, method="auto")
+    assert np.array_equal((s.view(1, 1000, 8)).numpy(), expected)
+    assert torch.equal(r, torch.arange(1000).repeat_interleave(8)) and n.tolist() == [8000]
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_knn_edges_cells_and_dense_agree(torus):
+    # random float positions have no exactly equal distances: both paths give the same edges in the same order
+    pos = random_positions(3, 120, 15.0, seed=8, dtype=torch.float32)
+    for k in (1, 4, 8):
+        dense = swarm.knn_edges(pos, k, 15.0, torus, method="dense")
+        cells = swarm.knn_edges(pos, k, 15.0, torus, method="cells")
+        for x, y in zip(dense, cells):
+            assert torch.equal(x, y)
+    with pytest.raises(ValueError, match="knn method"):
+        swarm.knn_edges(pos, 3, 15.0, torus, method="grid")
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_radius_cells_radius_beyond_half_the_world(torus):
+    # r > W/2: one cell per axis (a torus falls back to the dense path); still exactly the brute force
+    pos = random_positions(2, 30, 10.0, seed=9)
+    for r in (5.5, 8.0):
+        s, rc, _ = swarm.radius_edges(pos, r, 10.0, torus, method="cells")
+        assert edge_set(s, rc) == brute_force_radius(pos.numpy(), r, 10.0, torus)
+
+
+def test_radius_cells_empty_cells_and_crowd():
+    # most cells empty, one crowded cell
+    pos = torch.cat([50.0 + 0.1 * random_positions(1, 300, 1.0, seed=10), random_positions(1, 20, 100.0, seed=11)], 1)
+    for torus in (True, False):
+        s, rc, _ = swarm.radius_edges(pos, 3.0, 100.0, torus, method="cells")
+        assert edge_set(s, rc) == numpy_radius(pos.numpy(), 3.0, 100.0, torus)
+
+
+def test_knn_cells_selection_fallback_for_crowded_rows(monkeypatch):
+    # the segment-minimum selection (used where padding rows would cost too much) gives the same neighbours
+    g = torch.Generator().manual_seed(12)
+    pos = torch.floor(torch.rand(2, 70, 2, generator=g, dtype=torch.float64) * 5.0)  # ties and coincident agents
+    padded = culling_module.knn_neighbors(pos, 5, 5.0, True)
+    monkeypatch.setattr(culling_module, "_MAX_PADDING", 0)
+    for x, y in zip(padded, culling_module.knn_neighbors(pos, 5, 5.0, True)):
+        assert torch.equal(x, y)
+    assert_knn_exact(pos, 5, 5.0, False)
