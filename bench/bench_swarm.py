@@ -7,6 +7,11 @@ observation graph (``GraphsTuple`` / ``HeteroGraphsTuple`` with edge features) f
 scenario that takes ``n_agents``: N agents and N food landmarks, no collisions) returns its flat
 observations. ``agent-steps/s = B N / (seconds per step)``.
 
+Large swarms (``--scale``, default N = 1000 and 10,000 in the full run): one world of rendezvous at the
+thesis proof of concept's density (``W = 12 sqrt(N / 10)``: 10 agents on a 12 x 12 torus), with radius
+culling (``r = 2``) and with kNN culling (``k = 8``), on the cell-list paths and the sampled or chunked
+all-pairs reward (``pairwise_method="auto"``).
+
 Rows per (B, N): swarm ``dispersion`` with each culling mode (``none``: everyone sees everyone,
 ``radius`` with ``r`` chosen so that an agent has about 8 neighbours on average, ``knn`` with ``k = 8``),
 swarm ``pursuit`` (1 voronoi evader, no culling; its default sampled 32 x 32 cell, and ``exact cell``:
@@ -20,6 +25,7 @@ Usage::
     python bench/bench_swarm.py            # B in {64, 1024} x N in {10, 20, 100}, plus N = 1000 (radius, B = 4)
     python bench/bench_swarm.py --quick    # B = 64, N in {10, 20}; a few seconds
     python bench/bench_swarm.py --no-vmas --threads 2
+    python bench/bench_swarm.py --scale 1000 10000 --no-vmas --batch --agents   # only the large-swarm rows
 
 VMAS is skipped where it is not installed; its per-step cost grows with N^2 Python-level operations,
 so rows whose single VMAS step exceeds ``--vmas-max-seconds`` are reported as ``skipped``, and N above
@@ -93,6 +99,16 @@ def swarm_variant(module: Any, label: str, task: str, B: int, N: int, culling: s
     return Variant(label, lambda i: env.step(actions[i % 4]))
 
 
+def poc_density_variant(module: Any, label: str, N: int, culling: str, seed: int) -> Variant:
+    """One world of rendezvous at the proof of concept's density (W = 12 sqrt(N / 10)), radius 2 or kNN 8."""
+    options = {"culling": "radius", "radius": 2.0} if culling == "radius" else {"culling": "knn", "k": NEIGHBOURS}
+    env = module.make("rendezvous", num_envs=1, num_agents=N, seed=seed, world_size=12.0 * math.sqrt(N / 10), **options)
+    env.reset(seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    actions = [torch.rand(1, N, 2, generator=g) * 2 - 1 for _ in range(4)]
+    return Variant(label, lambda i: env.step(actions[i % 4]))
+
+
 def vmas_variant(B: int, N: int, seed: int, max_seconds: float) -> Optional[Variant]:
     try:
         import vmas
@@ -140,7 +156,9 @@ def main(argv: Optional[list[str]] = None) -> None:
     p.add_argument("--agents", type=int, nargs="*", default=None, help="numbers of agents N (default 10 20 100)")
     p.add_argument("--cullings", nargs="*", default=["none", "radius", "knn"], choices=["none", "radius", "knn"])
     p.add_argument("--no-pursuit", action="store_true", help="leave out the pursuit rows")
-    p.add_argument("--no-large", action="store_true", help="leave out the N = 1000 radius rows")
+    p.add_argument("--no-large", action="store_true", help="leave out the N = 1000 radius rows and the --scale rows")
+    p.add_argument("--scale", type=int, nargs="*", default=None,
+                   help="N of the one-world rendezvous rows at the PoC density (default 1000 10000 in the full run)")
     p.add_argument("--no-vmas", action="store_true")
     p.add_argument("--vmas-max-seconds", type=float, default=10.0,
                    help="report VMAS as skipped where its first step takes longer")
@@ -154,15 +172,17 @@ def main(argv: Optional[list[str]] = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    batches = args.batch or ([64] if args.quick else [64, 1024])
-    agents = args.agents or ([10, 20] if args.quick else [10, 20, 100])
+    batches = args.batch if args.batch is not None else ([64] if args.quick else [64, 1024])
+    agents = args.agents if args.agents is not None else ([10, 20] if args.quick else [10, 20, 100])
     reps = args.reps or (3 if args.quick else 7)
     baseline = load_package_copy(args.compare_with) if args.compare_with else None
 
     grid = [(B, N, list(args.cullings)) for B in batches for N in agents]
-    if not (args.quick or args.no_large or args.agents):
+    full = not (args.quick or args.no_large or args.agents is not None or args.batch is not None)
+    if full:
         grid.append((4, 1000, ["radius"]))
         grid.append((16, 1000, ["radius"]))
+    scale = args.scale if args.scale is not None else ([1000, 10000] if full else [])
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); seconds per step are medians of "
           f"{reps} interleaved repetitions")
@@ -204,6 +224,22 @@ def main(argv: Optional[list[str]] = None) -> None:
                 if before and before[0].times:
                     base = f"{statistics.median(before[0].times) / sec:7.2f}"
             print(f"{B:>5} {N:>5}  {v.label:<28} {sec * 1e3:9.2f} {B * N / sec:14,.0f} {ratio} {base}")
+        print()
+
+    for N in scale:  # one world at the proof of concept's density
+        variants = []
+        for c in ("radius", "knn"):
+            variants.append(poc_density_variant(swarm, f"swarm rendezvous {c} PoC dens.", N, c, args.seed))
+            if baseline is not None:
+                variants.append(poc_density_variant(baseline, f"  before: rendezvous {c} PoC dens.", N, c, args.seed))
+        time_variants(variants, reps, args.steps)
+        for v in variants:
+            sec = statistics.median(v.times)
+            base = "      -"
+            if baseline is not None and v.label.startswith("swarm "):
+                before = [w for w in variants if w.label == "  before: " + v.label[len("swarm "):]]
+                base = f"{statistics.median(before[0].times) / sec:7.2f}"
+            print(f"{1:>5} {N:>5}  {v.label:<28} {sec * 1e3:9.2f} {N / sec:14,.0f}       - {base}")
         print()
 
     # growth with N at fixed B: time per step relative to the smallest N

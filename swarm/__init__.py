@@ -26,6 +26,7 @@ GIFs), :mod:`swarm.gym_env` (gymnasium ids ``swarm/Rendezvous-v0``, ``swarm/Disp
 """
 
 from .config import (
+    AllPairsConfig,
     DISPERSION_FUNCTIONS,
     EVADER_POLICIES,
     PURSUIT_DISTANCES,
@@ -38,6 +39,7 @@ from .config import (
 )
 from .culling import (
     CULLING_METHODS,
+    KNN_METHODS,
     RADIUS_METHODS,
     bipartite_edges,
     bipartite_edges_from_distances,
@@ -45,6 +47,9 @@ from .culling import (
     full_edges,
     knn_edges,
     knn_edges_from_distances,
+    knn_edges_from_neighbors,
+    knn_neighbors,
+    knn_uses_cell_list,
     radius_edges,
     radius_edges_from_distances,
     uses_cell_list,
@@ -69,14 +74,19 @@ from .geometry import (
 from .pursuit import AGENT, AGENT_TO_AGENT, EVADER, EVADER_TO_AGENT, PursuitEnv
 from .registry import ENVS, GYM_IDS, config_options, make, register_gym_envs
 from .rewards import (
+    PAIRWISE_METHODS,
+    all_pairs_closer,
     dispersion_score,
     dispersion_score_from_distances,
     evader_distances,
     mean_pairwise_distance,
     nearest_neighbor_distance,
+    pair_means_chunked,
+    pair_means_sampled,
+    sample_pairs,
     velocity_penalty,
 )
-from .tasks import DispersionEnv, RendezvousEnv
+from .tasks import AllPairsEnv, DispersionEnv, RendezvousEnv
 from . import render
 from .render import Trajectory, render_animation, render_episode, rollout
 
@@ -110,14 +120,17 @@ __all__ = [
     "config_options",
     "make",
     # envs
+    "AllPairsEnv",
     "DispersionEnv",
     "PursuitEnv",
     "RendezvousEnv",
     "SwarmEnv",
     # configs and option values
+    "AllPairsConfig",
     "DISPERSION_FUNCTIONS",
     "DispersionConfig",
     "EVADER_POLICIES",
+    "PAIRWISE_METHODS",
     "PURSUIT_DISTANCES",
     "PursuitConfig",
     "RendezvousConfig",
@@ -134,11 +147,13 @@ __all__ = [
     "EVADER_TO_AGENT",
     # culling
     "CULLING_METHODS",
+    "KNN_METHODS",
     "RADIUS_METHODS",
     "bipartite_edges",
     "edge_features",
     "full_edges",
     "knn_edges",
+    "knn_neighbors",
     "radius_edges",
     # geometry
     "circle_positions",
@@ -150,17 +165,23 @@ __all__ = [
     "vector_norm",
     "wrap",
     # rewards and evaders
+    "all_pairs_closer",
     "dispersion_score",
     "dispersion_score_from_distances",
     "evader_distances",
     "linear_step",
     "mean_pairwise_distance",
     "nearest_neighbor_distance",
+    "pair_means_chunked",
+    "pair_means_sampled",
+    "sample_pairs",
     "velocity_penalty",
     "voronoi_directions",
     # pairwise geometry building blocks (the envs' per-step fast paths)
     "bipartite_edges_from_distances",
     "knn_edges_from_distances",
+    "knn_edges_from_neighbors",
+    "knn_uses_cell_list",
     "off_diagonal",
     "off_diagonal_view",
     "pairwise_planes",

@@ -186,30 +186,32 @@ class AllPairsConfig(SwarmConfig):
     - ``pairwise_method``: how the all-pairs terms (mean pairwise distance, dispersion ``"x"``, ``"x^2"``,
       ``"sqrt"``, ``"max"``) are computed: ``"dense"`` (the ``[B, N, N]`` distances), ``"chunked"``
       (exact, rows streamed: ``O(N^2)`` time, ``O(N)`` memory), ``"sampled"`` (a fixed balanced sample
-      of ``pairwise_partners * N`` pairs, ``O(N)``) or ``"auto"`` (default): dense where the observation
-      builds the distances anyway (no culling, or the dense culling path below ``cell_min_agents``),
-      else chunked up to ``pairwise_exact_max_agents`` agents and sampled above (chunked for ``"max"``).
+      of about ``pairwise_pairs`` pairs, see :func:`swarm.sample_pairs`) or ``"auto"`` (default): dense
+      where the observation builds the distances anyway (no culling, or the dense culling path below
+      ``cell_min_agents``), else chunked while all ``N (N - 1) / 2`` pairs fit in ``pairwise_pairs``
+      (N <= 1448 by default) and sampled beyond (chunked for ``"max"``, which has no sampled form).
       Nearest-neighbour terms and rendezvous success are exact in every mode.
-    - ``pairwise_exact_max_agents``: the largest N that ``"auto"`` computes exactly (default 2048).
-    - ``pairwise_partners``: pairs per agent of the sampled form (default 32).
+    - ``pairwise_pairs``: the pair distances per world and step of ``"auto"`` and ``"sampled"``
+      (default 2^20: about 10 ms per world-step on one core).
     """
 
     pairwise_method: str = "auto"
-    pairwise_exact_max_agents: int = 2048
-    pairwise_partners: int = 32
+    pairwise_pairs: int = 1 << 20
 
     def _check(self) -> None:
         super()._check()
         if self.pairwise_method not in PAIRWISE_METHODS:
             raise ConfigError(f"pairwise_method: expected one of {PAIRWISE_METHODS}, got {self.pairwise_method!r}")
-        if not (_is_int(self.pairwise_exact_max_agents) and self.pairwise_exact_max_agents >= 2):
-            raise ConfigError(f"pairwise_exact_max_agents: expected an int >= 2, got {self.pairwise_exact_max_agents!r}")
-        half = (self.num_agents - 1) // 2
-        if not (_is_int(self.pairwise_partners) and self.pairwise_partners >= 1):
-            raise ConfigError(f"pairwise_partners: expected an int >= 1, got {self.pairwise_partners!r}")
-        if self.pairwise_method == "sampled" and self.pairwise_partners > half:
-            raise ConfigError(f"pairwise_partners: expected at most (num_agents - 1) // 2 = {half} with "
-                              f"pairwise_method='sampled', got {self.pairwise_partners}")
+        if not (_is_int(self.pairwise_pairs) and self.pairwise_pairs >= 1):
+            raise ConfigError(f"pairwise_pairs: expected an int >= 1, got {self.pairwise_pairs!r}")
+        if self.pairwise_method == "sampled" and self.num_agents < 3:
+            raise ConfigError(f"pairwise_method: 'sampled' needs num_agents >= 3, got {self.num_agents}")
+
+    @property
+    def pairwise_partners(self) -> int:
+        """Pairs per agent of the sampled form: about ``pairwise_pairs / N``, at most ``(N - 1) // 2``."""
+        N = self.num_agents
+        return max(1, min((N - 1) // 2, round(self.pairwise_pairs / N)))
 
 
 @attrs.frozen(kw_only=True)

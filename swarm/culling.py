@@ -23,7 +23,18 @@ Culling methods
     dense path is used.
   * ``"auto"`` (default): cells when ``N >= cell_min_agents`` (default 256), else dense.
 - kNN ``k`` (:func:`knn_edges`): directed; each agent receives from its ``min(k, N - 1)`` nearest
-  other agents (ties broken by ``torch.topk``). Dense ``O(N^2)`` per world.
+  other agents, nearest first. Two paths:
+
+  * ``"dense"``: ``torch.topk`` on all ``N^2`` distances (equal distances in any order);
+  * ``"cells"`` (:func:`knn_neighbors`): a ring search on a cell list. Cells hold about
+    ``0.375 k`` agents; each agent takes the agents of the ``(2 R + 1)^2`` cells around it
+    (``R = 1, 2, 3, 4, 6, 9, ...``) until its ``k`` nearest are certain: nearer than
+    ``R * side + (its distance to its own cell's border)``, below which nothing outside the block
+    can be. Where agents crowd, the grid is refined (and hashed: only occupied cells are stored).
+    Work ``O(N k)`` for spread agents; the candidates are handled in chunks, so memory stays
+    bounded even when agents pile up. Equal distances are ordered by index: the result is exactly
+    the dense distance matrix's rows sorted by (distance, index);
+  * ``"auto"`` (default): cells when ``N >= cell_min_agents``, else dense.
 
 Bipartite edges (:func:`bipartite_edges`, e.g. evader -> agent) follow the same method: ``None``:
 every (active) source to every receiver; radius: ``d < r`` (no self pair to exclude, so ``d = 0``

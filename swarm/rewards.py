@@ -35,11 +35,10 @@ a cell list (:func:`nearest_neighbor_distance` with ``method="cells"``), bit for
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import Tensor
-
-import math
-from typing import Optional
 
 from .culling import knn_neighbors
 from .geometry import minimum_image, pairwise_distances, relative_vectors, vector_norm
@@ -93,7 +92,7 @@ def nearest_neighbor_distance(positions: Tensor, world_size: float, torus: bool,
     with ``k = 1``, ``O(N)`` for spread-out agents); both give the same numbers bit for bit.
     """
     if method == "cells":
-        return (knn_neighbors(positions, 1, world_size, torus)[1][..., 0] / world_size).mean(-1)
+        return knn_neighbors(positions, 1, world_size, torus)[1][..., 0].mean(-1) / world_size
     if method != "dense":
         raise ValueError(f"nearest_neighbor_distance method: expected 'dense' or 'cells', got {method!r}")
     N = positions.shape[1]
@@ -113,8 +112,8 @@ def dispersion_score(positions: Tensor, world_size: float, torus: bool, fn: str,
     """
     if method == "dense":
         return dispersion_score_from_distances(pairwise_distances(positions, world_size, torus) / world_size, fn)
-    if fn == "min":
-        return nearest_neighbor_distance(positions, world_size, torus, method="cells")
+    if fn == "min":  # the dense formula: mean of min(d / W) (= min(d) / W exactly)
+        return (knn_neighbors(positions, 1, world_size, torus)[1][..., 0] / world_size).mean(-1)
     return _pair_means(positions, world_size, torus, (fn,), method, pairs)[fn]
 
 
@@ -143,7 +142,10 @@ _CHUNK_ELEMENTS = 1 << 18  # pair entries per chunk: the temporaries stay in cac
 
 
 def _pair_fn(x: Tensor, fn: str) -> Tensor:
-    return {"x": lambda: x, "x^2": lambda: x * x, "sqrt": lambda: torch.sqrt(x)}[fn]()
+    """``f(x)`` of a pair term: ``"x"``, ``"x^2"`` or ``"sqrt"``."""
+    if fn == "x^2":
+        return x * x
+    return torch.sqrt(x) if fn == "sqrt" else x
 
 
 def _check_fns(fns: tuple[str, ...]) -> None:

@@ -25,9 +25,8 @@ from typing import Any, Optional
 import torch
 from torch import Tensor
 
-from .config import DispersionConfig, RendezvousConfig
+from .config import AllPairsConfig, DispersionConfig, RendezvousConfig
 from .env import SwarmEnv
-from .errors import ConfigError
 from .geometry import off_diagonal
 from .rewards import (
     all_pairs_closer,
@@ -48,20 +47,18 @@ class AllPairsEnv(SwarmEnv):
     ``"sampled"``, see :class:`swarm.AllPairsConfig`) says how the all-pairs terms are computed.
     """
 
-    def __init__(self, config=None, **options: Any) -> None:
+    def __init__(self, config: Optional[AllPairsConfig] = None, **options: Any) -> None:
         super().__init__(config, **options)
         cfg = self.config
         method = cfg.pairwise_method
         if method == "auto":
+            N = cfg.num_agents
             if self._uses_pair_planes():
                 method = "dense"
-            elif cfg.num_agents <= cfg.pairwise_exact_max_agents or self._needs_exact_pairs():
+            elif N * (N - 1) // 2 <= cfg.pairwise_pairs or self._needs_exact_pairs():
                 method = "chunked"
             else:
                 method = "sampled"
-        if method == "sampled" and cfg.pairwise_partners > (cfg.num_agents - 1) // 2:
-            raise ConfigError(f"pairwise_partners: expected at most (num_agents - 1) // 2 = "
-                              f"{(cfg.num_agents - 1) // 2} for the sampled pair terms, got {cfg.pairwise_partners}")
         self.pairwise_method: str = method
         self._pairs = (sample_pairs(cfg.num_agents, cfg.pairwise_partners, seed=0, device=self.device)
                        if method == "sampled" else None)

@@ -17,13 +17,14 @@ def reference_agent_edges(env):
         s, r, n = swarm.radius_edges(env.positions, cfg.radius, env.world_size, env.torus, cfg.radius_method,
                                      cfg.cell_min_agents)
     else:
-        s, r, n = swarm.knn_edges(env.positions, cfg.k, env.world_size, env.torus)
+        s, r, n = swarm.knn_edges(env.positions, cfg.k, env.world_size, env.torus, cfg.knn_method, cfg.cell_min_agents)
     return s, r, n, swarm.edge_features(flat, flat, s, r, env.world_size, env.torus)
 
 
 @pytest.mark.parametrize("options", [
     dict(), dict(torus=False), dict(culling="radius", radius=3.0), dict(culling="knn", k=3),
     dict(culling="radius", radius=2.0, radius_method="cells", num_agents=30),
+    dict(culling="knn", k=3, knn_method="cells", num_agents=30), dict(culling="knn", k=4, num_agents=300),
 ])
 def test_homogeneous_observation_equals_reference_bit_for_bit(options):
     options = dict(dict(num_agents=9), **options)

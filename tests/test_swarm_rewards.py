@@ -141,3 +141,83 @@ def test_multi_pursuit_reward_counts_catches_minus_velocity():
     assert info["caught"].item() == 2  # d(agent0, ev0) = 0 < 2, d(agent1, ev1) = 1 < 2
     assert reward.item() == pytest.approx(2 - 0.5 * (0.25 / 2))
     assert not terminated.item()
+
+
+# ---------------------------------------------------------------- all-pairs terms of large swarms
+
+import swarm.rewards as rewards_module  # noqa: E402
+
+
+def positions(B, N, W, seed, dtype=torch.float64):
+    return torch.rand(B, N, 2, generator=torch.Generator().manual_seed(seed), dtype=dtype) * W
+
+
+@pytest.mark.parametrize("torus", [True, False])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_chunked_pair_means_equal_dense(torus, dtype, monkeypatch):
+    monkeypatch.setattr(rewards_module, "_CHUNK_ELEMENTS", 64)  # many chunks of a few rows
+    p = positions(3, 37, 10.0, seed=1, dtype=dtype)
+    got = swarm.pair_means_chunked(p, 10.0, torus, ("x", "x^2", "sqrt", "max"))
+    rtol = 1e-6 if dtype == torch.float32 else 1e-12
+    for fn in ("x", "x^2", "sqrt"):
+        dense = swarm.dispersion_score(p, 10.0, torus, fn)
+        assert torch.allclose(got[fn], dense, rtol=rtol, atol=0), fn
+        assert got[fn].dtype == dtype
+    assert torch.equal(got["max"], swarm.dispersion_score(p, 10.0, torus, "max"))  # a maximum: bit for bit
+    assert torch.allclose(swarm.mean_pairwise_distance(p, 10.0, torus, method="chunked"),
+                          swarm.mean_pairwise_distance(p, 10.0, torus), rtol=rtol, atol=0)
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_nearest_neighbor_distance_cells_equal_dense_bit_for_bit(torus):
+    for dtype in (torch.float32, torch.float64):
+        p = positions(2, 300, 30.0, seed=2, dtype=dtype)
+        assert torch.equal(swarm.nearest_neighbor_distance(p, 30.0, torus, method="cells"),
+                           swarm.nearest_neighbor_distance(p, 30.0, torus))
+        assert torch.equal(swarm.dispersion_score(p, 30.0, torus, "min", method="chunked"),
+                           swarm.dispersion_score(p, 30.0, torus, "min"))
+
+
+def test_sample_pairs_balanced_distinct_pairs():
+    N, m = 101, 7
+    i, j = swarm.sample_pairs(N, m)
+    assert i.shape == j.shape == (N * m,)
+    assert bool((i != j).all())
+    pairs = {(min(a, b), max(a, b)) for a, b in zip(i.tolist(), j.tolist())}
+    assert len(pairs) == N * m  # distinct unordered pairs
+    assert torch.bincount(torch.cat([i, j]), minlength=N).tolist() == [2 * m] * N  # every agent 2m times
+    assert torch.equal(swarm.sample_pairs(N, m)[0], i)  # a fixed function of (N, partners, seed)
+    with pytest.raises(ValueError, match="partners"):
+        swarm.sample_pairs(10, 5)
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_sampled_pair_means_with_every_pair_equal_exact(torus):
+    # odd N and partners = (N - 1) / 2: the sample holds every unordered pair once
+    N = 31
+    p = positions(2, N, 10.0, seed=3)
+    pairs = swarm.sample_pairs(N, (N - 1) // 2)
+    got = swarm.pair_means_sampled(p, 10.0, torus, ("x", "x^2", "sqrt"), pairs)
+    for fn in ("x", "x^2", "sqrt"):
+        assert torch.allclose(got[fn], swarm.dispersion_score(p, 10.0, torus, fn), rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="max"):
+        swarm.pair_means_sampled(p, 10.0, torus, ("max",), pairs)
+
+
+def test_sampled_mean_pairwise_distance_is_accurate_for_spread_agents():
+    p = positions(4, 3000, 100.0, seed=4)
+    exact = swarm.mean_pairwise_distance(p, 100.0, True, method="chunked")
+    sampled = swarm.mean_pairwise_distance(p, 100.0, True, method="sampled", pairs=swarm.sample_pairs(3000, 32))
+    assert float(((sampled - exact).abs() / exact).max()) < 5e-3  # about 0.3 / sqrt(96000) ~ 1e-3 expected
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_all_pairs_closer_equals_dense(torus):
+    W = 10.0
+    g = torch.Generator().manual_seed(5)
+    centre = torch.rand(40, 1, 2, generator=g, dtype=torch.float64) * W
+    spread = torch.rand(40, 1, 1, generator=g, dtype=torch.float64) * 3.0
+    p = swarm.wrap(centre + spread * (torch.rand(40, 25, 2, generator=g, dtype=torch.float64) - 0.5), W, torus)
+    dense_max = swarm.pairwise_distances(p, W, torus).amax(dim=(1, 2)) / W
+    for limit in (0.05, 0.1, 0.2, float(dense_max[0]), float(dense_max[1]) * (1 + 1e-12)):
+        assert torch.equal(swarm.all_pairs_closer(p, W, torus, limit), dense_max < limit)
