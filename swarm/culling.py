@@ -269,9 +269,9 @@ _KNN_CELL_AGENTS_PER_K = 0.375  # agents per cell per neighbour wanted (measured
 
 
 def _knn_grid(positions: Tensor, k: int, world_size: float) -> _CellGrid:
-    """A grid with about ``max(1, 0.375 k)`` agents per cell, refined (and hashed) where the agents crowd."""
+    """A grid with about ``max(0.5, 0.375 k)`` agents per cell, refined (and hashed) where the agents crowd."""
     B, N, _ = positions.shape
-    per_cell = max(1.0, _KNN_CELL_AGENTS_PER_K * k)
+    per_cell = max(0.5, _KNN_CELL_AGENTS_PER_K * k)
     n = max(1, math.isqrt(max(1, int(N / per_cell))))  # for agents spread uniformly
     grid = _cell_grid(positions, world_size, n)
     for _ in range(3):
