@@ -7,7 +7,7 @@ observation graph (``GraphsTuple`` / ``HeteroGraphsTuple`` with edge features) f
 scenario that takes ``n_agents``: N agents and N food landmarks, no collisions) returns its flat
 observations. ``agent-steps/s = B N / (seconds per step)``.
 
-Large swarms (``--scale``, default N = 1000 and 10,000 in the full run): one world of rendezvous at the
+Large swarms (``--scale``, default N = 1000 and 10,000 in the full run): one world of rendezvous ("rdv") at the
 thesis proof of concept's density (``W = 12 sqrt(N / 10)``: 10 agents on a 12 x 12 torus), with radius
 culling (``r = 2``) and with kNN culling (``k = 8``), on the cell-list paths and the sampled or chunked
 all-pairs reward (``pairwise_method="auto"``).
@@ -229,9 +229,9 @@ def main(argv: Optional[list[str]] = None) -> None:
     for N in scale:  # one world at the proof of concept's density
         variants = []
         for c in ("radius", "knn"):
-            variants.append(poc_density_variant(swarm, f"swarm rendezvous {c} PoC dens.", N, c, args.seed))
+            variants.append(poc_density_variant(swarm, f"swarm rdv {c} PoC dens.", N, c, args.seed))
             if baseline is not None:
-                variants.append(poc_density_variant(baseline, f"  before: rendezvous {c} PoC dens.", N, c, args.seed))
+                variants.append(poc_density_variant(baseline, f"  before: rdv {c} PoC dens.", N, c, args.seed))
         time_variants(variants, reps, args.steps)
         for v in variants:
             sec = statistics.median(v.times)
