@@ -26,6 +26,7 @@ Usage::
     python bench/bench_swarm.py --quick    # B = 64, N in {10, 20}; a few seconds
     python bench/bench_swarm.py --no-vmas --threads 2
     python bench/bench_swarm.py --scale 1000 10000 --no-vmas --batch --agents   # only the large-swarm rows
+    python bench/bench_swarm.py --pair-accuracy   # error of the sampled all-pairs reward (docs/swarm.md)
 
 VMAS is skipped where it is not installed; its per-step cost grows with N^2 Python-level operations,
 so rows whose single VMAS step exceeds ``--vmas-max-seconds`` are reported as ``skipped``, and N above
@@ -109,6 +110,38 @@ def poc_density_variant(module: Any, label: str, N: int, culling: str, seed: int
     return Variant(label, lambda i: env.step(actions[i % 4]))
 
 
+def pair_accuracy(sizes: tuple[int, ...] = (2000, 10000), partners: tuple[int, ...] = (8, 32, 128)) -> None:
+    """Relative error of the sampled mean pairwise distance against the exact one, on three states and along
+    a 24-step trajectory (agents at full speed, half toward the centre, half at random; W = 12 sqrt(N / 10))."""
+    print("| N | partners (pairs) | uniform | circle | blob (std 0.05 W) | per-step change: median / max error |")
+    print("|---|---|---|---|---|---|")
+    for N in sizes:
+        W = 12.0 * math.sqrt(N / 10)
+        g = torch.Generator().manual_seed(0)
+        states = [torch.rand(1, N, 2, generator=g) * W,
+                  swarm.circle_positions(N, W, W / 2, torch.device("cpu"), torch.float32)[None],
+                  swarm.wrap(W / 2 + 0.05 * W * torch.randn(1, N, 2, generator=g), W, True)]
+        moves = [0.5 * (torch.rand(1, N, 2, generator=g) * 2 - 1) for _ in range(24)]
+        default = swarm.make("rendezvous", num_agents=N, pairwise_method="sampled").config.pairwise_partners
+        for m in sorted(set(partners) | {default}):
+            pairs = swarm.sample_pairs(N, m)
+
+            def both(p: torch.Tensor) -> tuple[float, float]:
+                exact = swarm.pair_means_chunked(p, W, True, ("x",))["x"]
+                return float(exact), float(swarm.pair_means_sampled(p, W, True, ("x",), pairs)["x"])
+
+            errors = [f"{s / e - 1:+.1e}" for e, s in map(both, states)]
+            p, (e0, s0), changes = states[0], both(states[0]), []
+            for move in moves:
+                p = swarm.wrap(p + 0.24 * (move + 0.5 * torch.sign(W / 2 - p)), W, True)
+                e1, s1 = both(p)
+                changes.append(abs((s1 - s0) - (e1 - e0)) / abs(e1 - e0))
+                e0, s0 = e1, s1
+            label = f"{m} ({m * N:,})" + (", default" if m == default else "")
+            print(f"| {N} | {label} | {' | '.join(errors)} | "
+                  f"{100 * statistics.median(changes):.1f} % / {100 * max(changes):.0f} % |")
+
+
 def vmas_variant(B: int, N: int, seed: int, max_seconds: float) -> Optional[Variant]:
     try:
         import vmas
@@ -170,8 +203,13 @@ def main(argv: Optional[list[str]] = None) -> None:
     p.add_argument("--reps", type=int, default=None, help="repetitions (default 7, --quick 3)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pair-accuracy", action="store_true",
+                   help="only print the error of the sampled all-pairs reward against the exact one")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.pair_accuracy:
+        pair_accuracy()
+        return
     batches = args.batch if args.batch is not None else ([64] if args.quick else [64, 1024])
     agents = args.agents if args.agents is not None else ([10, 20] if args.quick else [10, 20, 100])
     reps = args.reps or (3 if args.quick else 7)

@@ -246,8 +246,20 @@ def pair_means_sampled(positions: Tensor, world_size: float, torus: bool, fns: t
         raise ValueError("pair_means_sampled: 'max' (a maximum over all partners) cannot be estimated from "
                          "sampled pairs; use pair_means_chunked")
     i, j = pairs
-    x = vector_norm(minimum_image(positions[:, j] - positions[:, i], world_size, torus)) / world_size
-    return {f: _pair_fn(x, f).mean(-1) for f in fns}
+    B, P = positions.shape[0], i.shape[0]
+    x, y = positions[..., 0].contiguous(), positions[..., 1].contiguous()
+    sums = {f: torch.zeros(B, dtype=torch.float64, device=positions.device) for f in fns}
+    step = max(1, _CHUNK_ELEMENTS // B)  # blocks of pairs that stay in cache
+    for lo in range(0, P, step):
+        ii, jj = i[lo:lo + step], j[lo:lo + step]
+        # axis by axis on contiguous planes: the operations of swarm.pairwise_distances
+        dx = minimum_image(x.index_select(1, jj) - x.index_select(1, ii), world_size, torus)
+        dy = minimum_image(y.index_select(1, jj) - y.index_select(1, ii), world_size, torus)
+        dx.mul_(dx).add_(dy * dy)
+        d = dx.sqrt_().div_(world_size)
+        for f in fns:
+            sums[f] += _pair_fn(d, f).sum(-1, dtype=torch.float64)
+    return {f: (s / P).to(positions.dtype) for f, s in sums.items()}
 
 
 def all_pairs_closer(positions: Tensor, world_size: float, torus: bool, limit: float) -> Tensor:
