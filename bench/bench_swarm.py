@@ -126,7 +126,7 @@ def pair_accuracy(sizes: tuple[int, ...] = (2000, 10000), partners: tuple[int, .
         for m in sorted(set(partners) | {default}):
             pairs = swarm.sample_pairs(N, m)
 
-            def both(p: torch.Tensor) -> tuple[float, float]:
+            def both(p: torch.Tensor, W: float = W, pairs: tuple = pairs) -> tuple[float, float]:
                 exact = swarm.pair_means_chunked(p, W, True, ("x",))["x"]
                 return float(exact), float(swarm.pair_means_sampled(p, W, True, ("x",), pairs)["x"])
 

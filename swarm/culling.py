@@ -188,7 +188,8 @@ def _cell_lookup(grid: _CellGrid, cell_ids: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def _block_offsets(reach: int) -> list[tuple[int, int]]:
-    """``(dx, dy)`` offsets of the ``(2 reach + 1)^2`` cells around a cell (distinct cells on a torus iff ``2 reach + 1 <= n``)."""
+    """``(dx, dy)`` offsets of the ``(2 reach + 1)^2`` cells around a cell (on a torus: distinct cells while
+    ``2 reach + 1 <= n``)."""
     axis = range(-reach, reach + 1)
     return [(dx, dy) for dy in axis for dx in axis]
 

@@ -391,10 +391,11 @@ class SwarmEnv:
         return torch.cat(cols, dim=1)
 
     def _uses_pair_planes(self) -> bool:
-        """Whether the observation builds the agent-agent ``[B, N, N]`` planes (no culling, or a dense culling path)."""
+        """Whether the observation builds the agent-agent ``[B, N, N]`` planes (no culling or a dense culling path)."""
         cfg, N = self.config, self.num_agents
         if cfg.culling == "radius":
-            return not uses_cell_list(N, cfg.radius, self.world_size, self.torus, cfg.radius_method, cfg.cell_min_agents)
+            return not uses_cell_list(N, cfg.radius, self.world_size, self.torus, cfg.radius_method,
+                                      cfg.cell_min_agents)
         if cfg.culling == "knn":
             return not knn_uses_cell_list(N, cfg.knn_method, cfg.cell_min_agents)
         return True

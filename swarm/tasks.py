@@ -55,7 +55,7 @@ class AllPairsEnv(SwarmEnv):
             N = cfg.num_agents
             if self._uses_pair_planes():
                 method = "dense"
-            elif N * (N - 1) // 2 <= cfg.pairwise_pairs or self._needs_exact_pairs():
+            elif cfg.pairwise_pairs >= N * (N - 1) // 2 or self._needs_exact_pairs():  # every pair fits the budget
                 method = "chunked"
             else:
                 method = "sampled"

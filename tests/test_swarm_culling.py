@@ -182,7 +182,7 @@ def test_radius_paths_agree_property(N, r, torus, seed):
 # ---------------------------------------------------------------- kNN on a cell list (ring search)
 
 def brute_force_knn(pos: torch.Tensor, k: int, W: float, torus: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Each row of the dense distance matrix sorted by (distance, index), self excluded: ``index, distance [B, N, kk]``."""
+    """Each row of the dense distance matrix sorted by (distance, index), self excluded: ``index, distance``."""
     d = swarm.pairwise_distances(pos, W, torus).numpy()
     B, N, _ = d.shape
     kk = min(k, N - 1)
