@@ -1,34 +1,84 @@
-"""Agent-steps per second of whole PPO iterations, split into rollout and update.
+"""The cost of a PPO iteration lever by lever, and what the levers that change learning cost in time-to-solve.
 
-For each swarm size N (default 10, 20, 100) this trains ``--iterations`` iterations of the
-rendezvous preset (the thesis proof of concept: torus of side 12, 24-step episodes, no culling,
-2 hops, latent 16, separate actor and critic GNNs) with N agents and ``--envs`` worlds, and prints
-the median over the iterations after the first (warm-up) of:
+Each row is a *lever*: config overrides on top of the rendezvous preset (the thesis' proof of concept:
+10 agents, torus of side 12, 24-step episodes, no culling, 2 hops, latent 16). ``thesis`` is the
+thesis reproduction's settings (``experiments/configs/rendezvous-thesis.toml``: separate actor and
+critic GNNs, 64 worlds, 4 epochs x 4 minibatches), the other lever rows change one thing of it, and
+``preset`` is the preset as it is (``python -m ppo train rendezvous``). Every measurement runs in a fresh
+process (so peak memory and compile caches belong to one row), and the rows take turns round by
+round, so the ratios of one run compare like with like on a busy machine.
 
-- rollout: stepping the env, normalizing the observation graphs, sampling actions;
-- update: GAE and ``update_epochs x num_minibatches`` minibatch steps of the PPO loss;
-- agent-steps/s of the whole iteration = num_steps * worlds * N / iteration time.
+Speed table (default): ``--iterations`` iterations of each row (rollout and update as in
+``Trainer.run``, no evaluations or checkpoints); per round the median over the iterations after the
+first (the warm-up, which also compiles), then the median over ``--rounds`` rounds of:
 
-``--compile`` adds a row per N with ``policy.compile = true`` (the trunks under ``torch.compile``);
-its first iteration, which compiles, is dropped like the warm-up, and the compile time is printed.
+- rollout s: stepping the env, normalizing observations, sampling actions, values;
+- update s: GAE and the ``update_epochs x num_minibatches`` PPO minibatch steps;
+- bare s: the floor of the update: forward + backward + Adam step of the same networks on as many
+  minibatches of the same size from the same rollout, with a plain loss (no PPO loss, statistics,
+  checks or minibatch gathering: those are selected before the clock starts);
+- update / bare: the update's overhead over the networks it trains;
+- iteration agent-steps/s = num_steps * worlds * N / (rollout + update), and its ratio to ``thesis``;
+- peak RSS of the process (``resource.getrusage``; on CUDA also ``torch.cuda.max_memory_allocated``);
+- 1st iteration extra s: the warm-up's surplus over a later iteration (compiling, with ``compile``).
 
-Nothing is written except a temporary run directory. Usage::
+Solve table (``--solve``): each row trains the proof of concept from scratch for every ``--seeds``
+seed, until the deterministic evaluation from the circle start reaches a final mean pairwise distance
+<= 0.02 W (``train.stop_metric``; the row's ``train.eval_every`` sets how often it looks), and prints per
+seed the iteration and the training time (rollout + update, the ``time`` column of metrics.csv) of the
+first solved evaluation, the median over the seeds and the wall time of the whole run.
 
-    python bench/bench_ppo.py                       # N = 10, 20, 100; 64 worlds; 1 thread
-    python bench/bench_ppo.py --agents 10 --iterations 5 --threads 2
-    python bench/bench_ppo.py --envs 16 --set env.options.culling='"knn"' --set env.options.k=8
-    python bench/bench_ppo.py --agents 10 20 --envs 16 --iterations 5 --compile   # eager vs compiled
+Usage::
+
+    python -m bench.bench_ppo                                   # speed table, N = 10, every lever, 3 rounds
+    python -m bench.bench_ppo --rows thesis share_gnn preset --agents 10 20 --rounds 5
+    python -m bench.bench_ppo --solve --seeds 1 2 3 --threads 2 # time-to-solve table
+    python -m bench.bench_ppo --rows preset --agents 1000 --envs 1 --set 'env.options.culling="knn"' --set env.options.k=8
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import copy
+import multiprocessing
+import resource
 import statistics
+import sys
 import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable, Optional
 
 import torch
 
-import ppo
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import ppo  # noqa: E402
+from ppo.algorithm import GraphStore  # noqa: E402
+
+THESIS = str(ROOT / "experiments" / "configs" / "rendezvous-thesis.toml")
+SOLVED_METRIC = "final_mean_pairwise_distance"
+
+#: lever name -> (config file or None for the preset alone, overrides)
+ROWS: dict[str, tuple[Optional[str], list[str]]] = {
+    "thesis": (THESIS, []),
+    "share_gnn": (THESIS, ["policy.share_gnn=true"]),
+    "compile": (THESIS, ["policy.compile=true"]),
+    "share_gnn + compile": (THESIS, ["policy.share_gnn=true", "policy.compile=true"]),
+    "epochs 2 x minibatches 4": (THESIS, ["ppo.update_epochs=2"]),
+    "epochs 4 x minibatches 2": (THESIS, ["ppo.num_minibatches=2"]),
+    "epochs 2 x minibatches 2": (THESIS, ["ppo.update_epochs=2", "ppo.num_minibatches=2"]),
+    "preset": (None, []),
+}
+QUIET = ["train.plots=false", "train.tensorboard=false", "train.progress=false"]
+
+
+def make_row_config(row: str, extra: list[str]) -> ppo.Config:
+    path, overrides = ROWS[row]
+    return ppo.make_config("rendezvous", path, overrides=overrides + extra + QUIET)
 
 
 def timing_overrides(num_agents: int, num_envs: int, iterations: int, threads: int) -> list[str]:
@@ -36,52 +86,225 @@ def timing_overrides(num_agents: int, num_envs: int, iterations: int, threads: i
     training (no periodic evaluation, plots, TensorBoard, progress bar; one checkpoint at the end)."""
     return [
         f"env.num_agents={num_agents}", f"env.num_envs={num_envs}", f"train.num_iterations={iterations}",
-        "train.eval_every=0", "train.plots=false", "train.tensorboard=false", "train.progress=false",
-        f"train.checkpoint_every={iterations}", f"train.num_threads={threads}",
+        "train.eval_every=0", "train.checkpoint_every=" + str(iterations), f"train.num_threads={threads}", *QUIET,
     ]
 
 
-def measure(num_agents: int, num_envs: int, iterations: int, threads: int, extra: list[str]) -> dict[str, float]:
-    overrides = extra + timing_overrides(num_agents, num_envs, iterations, threads)
-    config = ppo.make_config("rendezvous", overrides=overrides)
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def peak_memory_mb(device: torch.device) -> dict[str, float]:
+    """Peak RSS of this process (and peak CUDA memory allocated on ``device``), in MiB."""
+    scale = 1024.0 if sys.platform != "darwin" else 1024.0 * 1024.0  # ru_maxrss: KiB on Linux, bytes on macOS
+    out = {"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / scale}
+    if device.type == "cuda":
+        out["peak_cuda_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
+    return out
+
+
+def time_bare_update(trainer: ppo.Trainer, data: dict[str, Any]) -> float:
+    """Seconds of forward + backward + Adam step of the trainer's networks on ``update_epochs x
+    num_minibatches`` minibatches of the update's size from ``data``, with a plain loss; the policy and
+    the optimizer are restored afterwards, so the run continues as if it had not happened."""
+    c = trainer.config.ppo
+    policy, optimizer, device = trainer.policy, trainer.optimizer, trainer.device
+    store = GraphStore(data["graphs"])
+    size = max(1, store.num_graphs // c.num_minibatches)
+    generator = torch.Generator(device=device).manual_seed(0)
+    minibatches = [store.select(torch.randperm(store.num_graphs, generator=generator, device=device)[:size])
+                   for _ in range(c.update_epochs * c.num_minibatches)]
+    saved = copy.deepcopy((policy.state_dict(), optimizer.state_dict()))
+    _sync(device)
+    start = time.perf_counter()
+    for graph in minibatches:
+        mean, value = policy.mean_and_value(graph)
+        loss = mean.square().mean() + value.square().mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    _sync(device)
+    seconds = time.perf_counter() - start
+    policy.load_state_dict(saved[0])
+    optimizer.load_state_dict(saved[1])
+    return seconds
+
+
+def measure_speed(row: str, extra: list[str], num_agents: int, num_envs: Optional[int], iterations: int,
+                  threads: int) -> dict[str, float]:
+    """One row of the speed table: per-iteration medians (after the first iteration) of one training run
+    of ``num_agents`` agents in ``num_envs`` worlds (default: the row's ``env.num_envs``)."""
+    torch.set_num_threads(threads)
+    num_envs = num_envs or make_row_config(row, extra).env.num_envs
+    config = make_row_config(row, extra + timing_overrides(num_agents, num_envs, iterations, threads))
+    times: dict[str, list[float]] = {"rollout_s": [], "update_s": [], "bare_s": []}
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = ppo.Trainer(config, run_dir, log=lambda _: None)
+        device = trainer.device
+        for iteration in range(1, iterations + 1):  # Trainer.run without evaluations and checkpoints
+            for group in trainer.optimizer.param_groups:
+                group["lr"] = trainer.learning_rate(iteration)
+            _sync(device)
+            start = time.perf_counter()
+            data = trainer.rollout(iteration)
+            _sync(device)
+            rolled = time.perf_counter()
+            trainer.update(data)
+            _sync(device)
+            times["rollout_s"].append(rolled - start)
+            times["update_s"].append(time.perf_counter() - rolled)
+            times["bare_s"].append(time_bare_update(trainer, data))
+        agent_steps = config.ppo.num_steps * trainer.num_envs * trainer.num_agents
+    first = times["rollout_s"][0] + times["update_s"][0]
+    result = {k: statistics.median(v[1:] or v) for k, v in times.items()}
+    result["agent_steps"] = agent_steps
+    result["warmup_extra_s"] = first - (result["rollout_s"] + result["update_s"])
+    result.update(peak_memory_mb(device))
+    return result
+
+
+def first_solved(rows: list[dict[str, Any]], threshold: float) -> Optional[dict[str, Any]]:
+    """The first metrics row whose evaluation solved the task (``eval_<SOLVED_METRIC> <= threshold``)."""
+    for row in rows:
+        value = row.get(f"eval_{SOLVED_METRIC}")
+        if value is not None and value <= threshold:
+            return row
+    return None
+
+
+def measure_solve(row: str, extra: list[str], seed: int, threads: int) -> dict[str, Any]:
+    """One cell of the solve table: a training run from scratch that stops when solved."""
+    torch.set_num_threads(threads)
+    config = make_row_config(row, extra + [f"train.seed={seed}", f"train.num_threads={threads}"])
+    if not config.train.stop_metric:
+        config.train.stop_metric = SOLVED_METRIC
+    with tempfile.TemporaryDirectory() as run_dir:
+        trainer = ppo.Trainer(config, run_dir, log=lambda _: None)
+        start = time.perf_counter()
         trainer.run()
-        rows = trainer.rows[1:] or trainer.rows  # drop the warm-up iteration
-        first = trainer.rows[0]["rollout_s"] + trainer.rows[0]["update_s"]
-    rollout = statistics.median(r["rollout_s"] for r in rows)
-    update = statistics.median(r["update_s"] for r in rows)
-    agent_steps = config.ppo.num_steps * num_envs * num_agents
-    return {"rollout_s": rollout, "update_s": update, "agent_steps": agent_steps,
-            "rollout_rate": agent_steps / rollout, "update_rate": agent_steps / update,
-            "rate": agent_steps / (rollout + update),
-            "warmup_extra_s": first - (rollout + update)}  # the first iteration's surplus: compiling
+        wall = time.perf_counter() - start
+    solved = first_solved(trainer.rows, config.train.stop_threshold)
+    last_eval = [r[f"eval_{SOLVED_METRIC}"] for r in trainer.rows if f"eval_{SOLVED_METRIC}" in r]
+    result: dict[str, Any] = {"seed": seed, "wall_s": wall, "iterations": trainer.iteration,
+                              "final_distance": last_eval[-1] if last_eval else float("nan")}
+    if solved is not None:
+        result.update(solved_iteration=solved["iteration"], solved_s=solved["time"],
+                      solved_agent_steps=solved["agent_steps"])
+    result.update(peak_memory_mb(trainer.device))
+    return result
 
 
-def main() -> None:
+def run_isolated(fn: Callable[..., Any], *args: Any, in_process: bool = False) -> Any:
+    """``fn(*args)`` in a fresh spawned process (its own peak RSS and compile caches), or here."""
+    if in_process:
+        return fn(*args)
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        return pool.submit(fn, *args).result()
+
+
+def _fmt(x: Optional[float], spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def speed_table(rows: list[str], results: dict[str, list[dict[str, float]]], baseline: Optional[str]) -> list[str]:
+    """Markdown lines of the speed table: medians over rounds of each row's measurements."""
+    cuda = any("peak_cuda_mb" in r for rs in results.values() for r in rs)
+    head = ["lever", "rollout s", "update s", "bare s", "update / bare", "iteration agent-steps/s",
+            f"x {baseline}" if baseline else "x first", "peak RSS MB"] + (["peak CUDA MB"] if cuda else []) \
+        + ["1st iteration extra s"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    medians = {row: {k: statistics.median(r[k] for r in results[row]) for k in results[row][0]} for row in rows}
+    reference = medians[baseline if baseline in medians else rows[0]]
+    base_rate = reference["agent_steps"] / (reference["rollout_s"] + reference["update_s"])
+    for row in rows:
+        m = medians[row]
+        rate = m["agent_steps"] / (m["rollout_s"] + m["update_s"])
+        cells = [row, f"{m['rollout_s']:.3f}", f"{m['update_s']:.3f}", f"{m['bare_s']:.3f}",
+                 f"{m['update_s'] / m['bare_s']:.2f}", f"{rate:,.0f}", f"{rate / base_rate:.2f}",
+                 f"{m['peak_rss_mb']:,.0f}"] + ([_fmt(m.get("peak_cuda_mb"), ",.0f")] if cuda else []) \
+            + [f"{m['warmup_extra_s']:.1f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], threshold: float) -> list[str]:
+    """Markdown lines of the solve table: per seed ``iteration / training s`` of the first solve."""
+    seeds = [r["seed"] for r in results[rows[0]]]
+    head = ["lever"] + [f"seed {s}: iteration / s" for s in seeds] + [
+        "median time-to-solve s", "solved", "median wall s per run", "peak RSS MB"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for row in rows:
+        cells, times = [row], []
+        for r in results[row]:
+            if "solved_s" in r:
+                cells.append(f"{r['solved_iteration']} / {r['solved_s']:.1f}")
+                times.append(r["solved_s"])
+            else:
+                cells.append(f"not in {r['iterations']} ({r['final_distance']:.3f} W)")
+        n = len(results[row])
+        # unsolved runs count as infinitely slow in the median (so a lever that often fails shows it)
+        ranked = sorted(times) + [float("inf")] * (n - len(times))
+        median = statistics.median(ranked)
+        cells += [_fmt(median if median != float("inf") else None, ".1f"), f"{len(times)}/{n}",
+                  f"{statistics.median(r['wall_s'] for r in results[row]):.1f}",
+                  f"{max(r['peak_rss_mb'] for r in results[row]):,.0f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append(f"(solved: final mean pairwise distance <= {threshold} W from the circle start)")
+    return lines
+
+
+def main(argv: Optional[list[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--agents", type=int, nargs="+", default=[10, 20, 100])
-    parser.add_argument("--envs", type=int, default=64)
-    parser.add_argument("--iterations", type=int, default=4)
+    parser.add_argument("--rows", nargs="+", default=list(ROWS), choices=list(ROWS), metavar="LEVER",
+                        help=f"levers to measure (default: all): {', '.join(ROWS)}")
+    parser.add_argument("--agents", type=int, nargs="+", default=[10], help="speed table: swarm sizes N")
+    parser.add_argument("--envs", type=int, help="worlds per rollout (default: each row's env.num_envs)")
+    parser.add_argument("--iterations", type=int, default=4, help="speed table: iterations per measurement")
+    parser.add_argument("--rounds", type=int, default=3, help="speed table: interleaved rounds")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="extra config override, e.g. --set env.options.culling='\"knn\"' --set env.options.k=8")
-    parser.add_argument("--compile", action="store_true", help="also time each N with policy.compile = true")
-    args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    print(f"rendezvous preset, {args.envs} worlds x 24 steps per iteration, {args.threads} thread(s), "
-          f"median of {max(args.iterations - 1, 1)} iterations" + (f", {' '.join(args.overrides)}" if args.overrides else ""))
-    modes = {"eager": []} | ({"compiled": ["policy.compile=true"]} if args.compile else {})
-    print(f"| {'N':>4} | {'policy':>8} | {'agent-steps/it':>14} | {'rollout s':>9} | {'update s':>8} "
-          f"| {'rollout agent-steps/s':>21} | {'update agent-steps/s':>20} | {'iteration agent-steps/s':>23} "
-          f"| {'1st iteration extra s':>21} |")
-    print(f"|{'-' * 6}|{'-' * 10}|{'-' * 16}|{'-' * 11}|{'-' * 10}|{'-' * 23}|{'-' * 22}|{'-' * 25}|{'-' * 23}|")
+                        help="extra override for every row, e.g. --set env.options.culling='\"knn\"'")
+    parser.add_argument("--solve", action="store_true", help="time-to-solve table instead of the speed table")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="solve table: train.seed values")
+    parser.add_argument("--in-process", action="store_true", help=argparse.SUPPRESS)  # tests: no child processes
+    args = parser.parse_args(argv)
+    for name, value in (("--iterations", args.iterations), ("--rounds", args.rounds), ("--threads", args.threads)):
+        if value < 1:
+            parser.error(f"{name}: expected a positive number, got {value}")
+    extra = list(args.overrides)
+    try:
+        for row in args.rows:  # a bad override fails here, before any measurement
+            make_row_config(row, extra + ([f"env.num_envs={args.envs}"] if args.envs else []))
+    except ppo.ConfigError as e:
+        parser.error(str(e))
+    baseline = "thesis" if "thesis" in args.rows else None
+    print(f"rendezvous, {args.threads} thread(s)" + (f", {' '.join(extra)}" if extra else ""), flush=True)
+    if args.solve:
+        extra += [f"env.num_envs={args.envs}"] if args.envs else []
+        results: dict[str, list[dict[str, Any]]] = {row: [] for row in args.rows}
+        for seed in args.seeds:  # seed by seed, every row in turn
+            for row in args.rows:
+                results[row].append(run_isolated(measure_solve, row, extra, seed, args.threads,
+                                                 in_process=args.in_process))
+                r = results[row][-1]
+                print(f"  {row}, seed {seed}: " + (f"solved at iteration {r['solved_iteration']} after "
+                      f"{r['solved_s']:.1f} s" if "solved_s" in r else f"not solved in {r['iterations']} iterations")
+                      + f" (wall {r['wall_s']:.1f} s)", flush=True)
+        threshold = make_row_config(args.rows[0], extra).train.stop_threshold
+        print("\n".join(solve_table(args.rows, results, threshold)))
+        return
     for n in args.agents:
-        for mode, extra in modes.items():
-            m = measure(n, args.envs, args.iterations, args.threads, args.overrides + extra)
-            print(f"| {n:>4} | {mode:>8} | {m['agent_steps']:>14} | {m['rollout_s']:>9.3f} | {m['update_s']:>8.3f} | "
-                  f"{m['rollout_rate']:>21,.0f} | {m['update_rate']:>20,.0f} | {m['rate']:>23,.0f} "
-                  f"| {m['warmup_extra_s']:>21.1f} |")
+        speed: dict[str, list[dict[str, float]]] = {row: [] for row in args.rows}
+        for _ in range(args.rounds):
+            for row in args.rows:
+                speed[row].append(run_isolated(measure_speed, row, extra, n, args.envs, args.iterations,
+                                               args.threads, in_process=args.in_process))
+        worlds = args.envs or make_row_config(args.rows[0], extra).env.num_envs
+        print(f"\nN = {n}, {worlds} worlds x {make_row_config(args.rows[0], extra).ppo.num_steps} steps "
+              f"(first row), medians of {args.rounds} rounds x {max(args.iterations - 1, 1)} iterations")
+        print("\n".join(speed_table(args.rows, speed, baseline)), flush=True)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ per-agent clipped surrogates (each agent's ratio ``pi(a_i|o)/pi_old(a_i|o)``, no
 
 from __future__ import annotations
 
-from typing import Sequence, Union
+from typing import Optional, Sequence, Union
 
 import torch
 from torch import Tensor
@@ -48,6 +48,8 @@ class GraphStore:
     Graph ``t * B + b`` is world ``b`` at step ``t``. Edge indices are stored local to their own
     graph, so :meth:`select` builds the batched minibatch graph of any list of graph ids with a
     few ``index_select`` calls, whatever the structure of each graph (culled or fully connected).
+    Graphs of equal sizes are gathered as blocks, and graphs of one structure (fully connected) share
+    one minibatch structure per minibatch size; the result is the same in every case.
     """
 
     def __init__(self, graphs: Sequence[AnyGraph]) -> None:
@@ -85,9 +87,36 @@ class GraphStore:
             g = self._edge_graph[k]
             self.local_senders[k] = senders[k] - node_start[src].index_select(0, g)
             self.local_receivers[k] = receivers[k] - node_start[dst].index_select(0, g)
+        # Fast paths (the same numbers, less index arithmetic): when every graph has the same node and
+        # edge counts (swarm observations unless radius-culled), rows are gathered as blocks of [G, n, F]
+        # views; when the edge endpoints are the same in every graph too (no culling), every minibatch of
+        # m graphs has the same structure, so it is built once per m and reused, with its structure cache
+        # (layout detection, segment counts), by all later minibatches of that size.
+        self.node_size = _common_size(self.n_node)
+        self.edge_size = _common_size(self.n_edge)
+        self.uniform = self.node_size is not None and self.edge_size is not None
+        self.same_structure = self.uniform and all(
+            _same_rows(index[k], self.num_graphs, self.edge_size[k])
+            for index in (self.local_senders, self.local_receivers) for k in edge_keys)
+        self._structures: dict[int, AnyGraph] = {}
 
     def select(self, ids: Tensor) -> AnyGraph:
         """The graphs ``ids [m]`` (int64, any order) as one batched container, in that order."""
+        if not self.uniform:
+            return self._select_any(ids)
+        if not self.same_structure:
+            return self._select_uniform(ids)
+        structure = self._structures.get(ids.shape[0])
+        if structure is None:
+            self._structures[ids.shape[0]] = graph = self._select_uniform(ids)
+            return graph
+        nodes, edges, globals_ = self._select_features(ids)
+        if not self.hetero:
+            return structure.replace(nodes=nodes[None], edges=edges[(None, None, None)], globals=globals_)
+        return structure.replace(nodes=nodes, edges=edges, globals=globals_)
+
+    def _select_any(self, ids: Tensor) -> AnyGraph:
+        """:meth:`select` for graphs of any sizes: the rows of each graph from its start and count."""
         nodes, n_node, new_node_offsets = {}, {}, {}
         for t, x in self.nodes.items():
             counts = self.n_node[t].index_select(0, ids)
@@ -105,12 +134,63 @@ class GraphStore:
             receivers[k] = self.local_receivers[k].index_select(0, rows) + new_node_offsets[dst].index_select(0, segment)
             n_edge[k] = counts
         globals_ = None if self.globals is None else self.globals.index_select(0, ids)
+        return self._container(nodes, n_node, edges, senders, receivers, n_edge, globals_)
+
+    def _select_features(self, ids: Tensor) -> tuple[dict, dict, Optional[Tensor]]:
+        """Node, edge and global features of the graphs ``ids`` when every graph has the same sizes."""
+        nodes = {t: _gather_blocks(x, ids, self.node_size[t], self.num_graphs) for t, x in self.nodes.items()}
+        edges = {k: _gather_blocks(e, ids, self.edge_size[k], self.num_graphs) for k, e in self.edges.items()}
+        globals_ = None if self.globals is None else self.globals.index_select(0, ids)
+        return nodes, edges, globals_
+
+    def _select_uniform(self, ids: Tensor) -> AnyGraph:
+        """:meth:`select` when every graph has the same sizes: block gathers, no segment arithmetic."""
+        nodes, edges, globals_ = self._select_features(ids)
+        m = ids.shape[0]
+        position = torch.arange(m, device=ids.device).unsqueeze(1)  # [m, 1]: the place of each graph in the minibatch
+        senders, receivers = {}, {}
+        for k in self.edges:
+            src, dst = self._src_dst[k]
+            e = self.edge_size[k]
+            senders[k] = (_gather_blocks(self.local_senders[k], ids, e, self.num_graphs).view(m, e)
+                          + position * self.node_size[src]).reshape(-1)
+            receivers[k] = (_gather_blocks(self.local_receivers[k], ids, e, self.num_graphs).view(m, e)
+                            + position * self.node_size[dst]).reshape(-1)
+        n_node = {t: c.index_select(0, ids) for t, c in self.n_node.items()}
+        n_edge = {k: c.index_select(0, ids) for k, c in self.n_edge.items()}
+        return self._container(nodes, n_node, edges, senders, receivers, n_edge, globals_)
+
+    def _container(self, nodes: dict, n_node: dict, edges: dict, senders: dict, receivers: dict, n_edge: dict,
+                   globals_: Optional[Tensor]) -> AnyGraph:
         if not self.hetero:
             k = (None, None, None)
             return GraphsTuple(nodes=nodes[None], edges=edges[k], senders=senders[k], receivers=receivers[k],
                                globals=globals_, n_node=n_node[None], n_edge=n_edge[k])
         return HeteroGraphsTuple(nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers,
                                  n_edge=n_edge, globals=globals_)
+
+
+def _common_size(counts: dict) -> Optional[dict]:
+    """``{key: n}`` when every graph has ``n`` rows of each key (one host sync per key), else ``None``."""
+    sizes = {}
+    for key, c in counts.items():
+        if not bool((c == c[0]).all()):
+            return None
+        sizes[key] = int(c[0])
+    return sizes
+
+
+def _same_rows(index: Tensor, num_graphs: int, size: int) -> bool:
+    """Whether ``index [G * size]``, viewed as ``[G, size]``, has the same row for every graph."""
+    rows = index.view(num_graphs, size)
+    return bool((rows == rows[:1]).all())
+
+
+def _gather_blocks(x: Optional[Tensor], ids: Tensor, size: int, num_graphs: int) -> Optional[Tensor]:
+    """The ``size`` consecutive rows of each graph ``ids`` of ``x [G * size, ...]``, in that order."""
+    if x is None:
+        return None
+    return x.view((num_graphs, size) + x.shape[1:]).index_select(0, ids).reshape((-1,) + x.shape[1:])
 
 
 # ----------------------------------------------------------------------------- GAE

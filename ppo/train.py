@@ -145,6 +145,14 @@ def check_finite_graph(graph: AnyGraph, what: str) -> None:
             raise NonFiniteError(f"non-finite value in the {what} ({name})")
 
 
+def _raise_non_finite(loss: Tensor, grad_norm: Tensor, stats: dict[str, Tensor], epoch: int) -> None:
+    """Raise :class:`NonFiniteError` for a minibatch whose loss or gradient norm is NaN/inf."""
+    if not bool(torch.isfinite(loss.detach())):
+        raise NonFiniteError(f"non-finite loss ({float(loss.detach())}) in epoch {epoch + 1}: "
+                             + ", ".join(f"{k}={float(v):.4g}" for k, v in stats.items()))
+    raise NonFiniteError(f"non-finite gradient norm ({float(grad_norm)}) in epoch {epoch + 1}")
+
+
 def capture_env_state(env: Any) -> dict[str, Any]:
     """The env state needed to continue its episodes exactly.
 
@@ -234,7 +242,10 @@ class Trainer:
         # ---- model (initialized on the CPU, then moved), optimizer, normalizers
         self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy,
                                      agent_type=self.env.agent_type).to(self.device)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.ppo.learning_rate, eps=c.ppo.adam_eps)
+        # foreach: the multi-tensor Adam, the same numbers as the per-parameter loop (torch's CPU default),
+        # 1.7x faster on the policy's 49 small parameters
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.ppo.learning_rate, eps=c.ppo.adam_eps,
+                                          foreach=True)
         self.obs_normalizer = GraphNormalizer(self.next_obs, clip=c.ppo.obs_clip, epsilon=c.ppo.norm_epsilon,
                                               enabled=c.ppo.normalize_obs)
         self.reward_scaler = RewardScaler(self.num_envs, c.ppo.gamma, clip=c.ppo.reward_clip,
@@ -294,6 +305,8 @@ class Trainer:
         self.elapsed = float(state["elapsed"])
         self.policy.load_state_dict(state["model"])  # copies into the parameters, on their device
         self.optimizer.load_state_dict(state["optimizer"])  # casts its state to the parameters' device
+        for group in self.optimizer.param_groups:  # checkpoints from before foreach=True: the same numbers
+            group["foreach"] = True
         self.obs_normalizer.load_state_dict(state["obs_normalizer"])
         self.reward_scaler.load_state_dict(state["reward_scaler"])
         self.episode_returns = state["episode_returns"].to(device=self.device, dtype=torch.float64).clone()
@@ -398,9 +411,13 @@ class Trainer:
                 self.episode_returns = torch.where(done, torch.zeros_like(self.episode_returns), self.episode_returns)
         self.next_obs = obs_raw
 
-        # V of the successor of each step: V(o_{t+1}); V(final_obs) where an episode ended at t.
-        with torch.no_grad():
-            last_value = self.policy.value(self.obs_normalizer.normalize(obs_raw, update=False))
+        # V of the successor of each step: V(o_{t+1}); V(final_obs) where an episode ended at t. When every
+        # episode ended at the last step (reset_each_iteration), V(o_T) is not used and not computed.
+        if bool(dones[-1].all()):
+            last_value = final_values[-1]
+        else:
+            with torch.no_grad():
+                last_value = self.policy.value(self.obs_normalizer.normalize(obs_raw, update=False))
         next_values = torch.cat([values[1:], last_value.view((1,) + value_shape[1:])], 0)
         done_mask = dones.view((T, B) + (1,) * (len(value_shape) - 2))
         next_values = torch.where(done_mask, final_values, next_values)
@@ -440,9 +457,12 @@ class Trainer:
 
         minibatch_size = max(1, G // c.num_minibatches)
         params = [p for p in self.policy.parameters()]
-        sums: dict[str, float] = {}
+        max_norm = c.max_grad_norm if c.max_grad_norm > 0 else math.inf
+        # The diagnostics stay tensors until the end of the update (one host sync per minibatch, for
+        # the finite check that must come before the step; float64 sums in the order of the Python sums).
+        names: list[str] = []
+        sums: Optional[Tensor] = None
         count = 0
-        grad_norm_sum = 0.0
         for epoch in range(c.update_epochs):
             order = torch.randperm(G, generator=self.generator, device=self.device)
             approx_kls = []
@@ -460,25 +480,20 @@ class Trainer:
                     new_value.reshape(-1), b_values[ids].reshape(-1), b_returns[ids].reshape(-1),
                     c.clip_coef, c.clip_vloss, c.vf_coef, c.ent_coef,
                 )
-                if not bool(torch.isfinite(loss)):
-                    raise NonFiniteError(f"non-finite loss ({float(loss.detach())}) in epoch {epoch + 1}: "
-                                         + ", ".join(f"{k}={float(v):.4g}" for k, v in stats.items()))
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                max_norm = c.max_grad_norm if c.max_grad_norm > 0 else math.inf
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, max_norm)
-                if not bool(torch.isfinite(grad_norm)):
-                    raise NonFiniteError(f"non-finite gradient norm ({float(grad_norm)}) in epoch {epoch + 1}")
+                if not bool(torch.isfinite(loss.detach()) & torch.isfinite(grad_norm)):
+                    _raise_non_finite(loss, grad_norm, stats, epoch)
                 self.optimizer.step()
-                for k, v in stats.items():
-                    sums[k] = sums.get(k, 0.0) + float(v)
-                grad_norm_sum += float(grad_norm)
+                stats["grad_norm"] = grad_norm
+                row = torch.stack([v.detach() for v in stats.values()]).to(torch.float64)
+                names, sums = list(stats), row if sums is None else sums + row
                 count += 1
-                approx_kls.append(float(stats["approx_kl"]))
-            if c.target_kl > 0 and np.mean(approx_kls) > c.target_kl:
+                approx_kls.append(stats["approx_kl"])
+            if c.target_kl > 0 and np.mean(torch.stack(approx_kls).tolist()) > c.target_kl:
                 break
-        out = {k: v / max(count, 1) for k, v in sums.items()}
-        out["grad_norm"] = grad_norm_sum / max(count, 1)
+        out = {k: v / count for k, v in zip(names, sums.tolist())}
         y_pred, y_true = data["values"].reshape(-1), returns.reshape(-1)
         var_y = float(y_true.var())
         out["explained_variance"] = float("nan") if var_y == 0 else 1.0 - float((y_true - y_pred).var()) / var_y
@@ -515,7 +530,7 @@ class Trainer:
         c = self.config
         self.try_resume()
         save_config(c, self.path(CONFIG))
-        if self.iteration >= c.train.num_iterations:
+        if self.iteration >= c.train.num_iterations or self._stopped_early():
             self.log(f"run {self.run_dir} is already complete ({self.iteration} iterations)")
             return self.rows[-1] if self.rows else {}
         writer = self._tensorboard()
@@ -581,6 +596,13 @@ class Trainer:
         if c.train.plots:
             self.write_plots()
         return last_row
+
+    def _stopped_early(self) -> bool:
+        """Whether the resumed run's last iteration met ``train.stop_metric`` (it stopped there)."""
+        last = self.rows[-1] if self.rows else {}
+        metric = f"eval_{self.config.train.stop_metric}"
+        return bool(self.config.train.stop_metric) and metric in last and self._should_stop(
+            {self.config.train.stop_metric: last[metric]})
 
     def _should_stop(self, metrics: dict[str, Any]) -> bool:
         t = self.config.train

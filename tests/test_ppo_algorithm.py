@@ -94,3 +94,41 @@ def test_graph_store_select_equals_batching_the_graphs(make) -> None:
     for ids in ([5, 0, 11, 3], [7], [2, 2, 9], list(range(12))[::-1]):
         expected = batch([get_graph(big, i) for i in ids])
         assert_graphs_equal(store.select(torch.tensor(ids)), expected)
+
+
+def _swarm_steps(task: str, steps: int = 3, **options) -> list:
+    """``steps`` observation graphs of 4 worlds of a real swarm env under random actions."""
+    import swarm
+
+    env = swarm.make(task, num_envs=4, num_agents=5, **options)
+    obs = [env.reset(seed=0)]
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(steps - 1):
+        obs.append(env.step(torch.rand(4, 5, 2, generator=generator) * 2 - 1)[0])
+    return obs
+
+
+@pytest.mark.parametrize("task, options, uniform, same_structure", [
+    ("rendezvous", {}, True, True),  # fully connected: one structure for all graphs
+    ("rendezvous", {"culling": "knn", "k": 2}, True, False),  # k in-edges each, other senders per graph
+    ("rendezvous", {"culling": "radius", "radius": 4.0}, False, False),  # edge counts differ between graphs
+    ("pursuit", {"max_steps": 8}, True, True),  # heterogeneous, fully connected
+], ids=["full", "knn", "radius", "pursuit"])
+def test_graph_store_fast_paths_select_the_same_graphs(task, options, uniform, same_structure) -> None:
+    """The block gathers (equal sizes) and the shared minibatch structure (one structure) give exactly the
+    graphs of the generic path and of batching the graphs, also when a structure is reused."""
+    steps = _swarm_steps(task, **options)
+    store = GraphStore(steps)
+    assert (store.uniform, store.same_structure) == (uniform, same_structure)
+    big = batch(steps)
+    for ids in ([5, 0, 11, 3], [2, 2, 9, 1], [7], list(range(12))[::-1], [4, 8, 10, 6]):
+        ids = torch.tensor(ids)
+        expected = batch([get_graph(big, int(i)) for i in ids])
+        assert_graphs_equal(store.select(ids), expected)
+        assert_graphs_equal(store._select_any(ids), expected)
+    if same_structure:  # minibatches of one size share one structure (and so its cache)
+        a, b = store.select(torch.tensor([1, 2, 3, 4])), store.select(torch.tensor([9, 8, 7, 6]))
+        senders = [(a.senders, b.senders)] if torch.is_tensor(a.senders) else list(zip(a.senders.values(), b.senders.values()))
+        assert all(x is y for x, y in senders)
+        a.cached("probe", lambda: 1)
+        assert b.peek_cached("probe") == 1

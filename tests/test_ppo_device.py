@@ -30,11 +30,13 @@ from test_ppo_train import TINY, TINY_PURSUIT
 
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 
-#: (task, overrides): homogeneous graphs with per-agent values and kNN culling; heterogeneous graphs
-#: whose episodes run across iterations (the env state goes into the checkpoint).
+#: (task, overrides): homogeneous graphs with per-agent values and kNN culling (graphs of equal sizes:
+#: the block gathers of the GraphStore); radius culling (graphs of different sizes: its generic gathers);
+#: heterogeneous graphs whose episodes run across iterations (the env state goes into the checkpoint).
 RUNS = {
     "rendezvous-knn-node-values": ("rendezvous", TINY + ['env.options.culling="knn"', "env.options.k=1",
                                                         'policy.value_mode="node"']),
+    "rendezvous-radius": ("rendezvous", TINY + ['env.options.culling="radius"', "env.options.radius=5.0"]),
     "pursuit-across-iterations": ("pursuit", TINY_PURSUIT),
 }
 
@@ -101,7 +103,7 @@ def test_the_meta_check_catches_a_stray_constructor(tmp_path, monkeypatch) -> No
         return starts.index_select(0, segment) + stray - new_offsets.index_select(0, segment), segment, new_offsets
 
     monkeypatch.setattr(ppo_algorithm, "segment_rows", segment_rows_with_a_stray_arange)
-    task, overrides = RUNS["rendezvous-knn-node-values"]
+    task, overrides = RUNS["rendezvous-radius"]
     one_iteration(task, overrides, str(tmp_path / "plain"))  # harmless outside the meta block
     with torch.device("meta"), pytest.raises(RuntimeError, match="meta"):
         one_iteration(task, overrides, str(tmp_path / "meta"))

@@ -1,0 +1,149 @@
+"""The trainer's speed levers: the optimizations that must not change a number do not, and the bench
+that measures the levers runs (bench/bench_ppo.py, in-process, at tiny sizes)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+import ppo.train as ppo_train
+from ppo.config import make_config
+from ppo.train import Trainer
+from test_ppo_train import TINY
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _train(tmp_path, name: str, extra: tuple = ()) -> Trainer:
+    torch.set_num_threads(1)
+    config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=3", *extra])
+    trainer = Trainer(config, str(tmp_path / name), log=lambda s: None)
+    trainer.run()
+    return trainer
+
+
+_ADAM = torch.optim.Adam
+
+
+def _loop_adam(params, **kwargs):
+    """torch's Adam with its per-parameter loop (the CPU default before the trainer asked for foreach)."""
+    return _ADAM(params, **{**kwargs, "foreach": False})
+
+
+def test_foreach_adam_gives_the_numbers_of_the_per_parameter_loop(tmp_path, monkeypatch) -> None:
+    fast = _train(tmp_path, "foreach")
+    assert fast.optimizer.defaults["foreach"] is True
+    monkeypatch.setattr(torch.optim, "Adam", _loop_adam)
+    loop = _train(tmp_path, "loop")
+    assert loop.optimizer.defaults["foreach"] is False
+    for (name, a), b in zip(fast.policy.state_dict().items(), loop.policy.state_dict().values()):
+        assert torch.equal(a, b), name
+
+
+def test_update_statistics_are_the_means_over_minibatches(tmp_path, monkeypatch) -> None:
+    """The diagnostics, kept as tensors until the end of the update, are the plain means of the
+    per-minibatch values (as the Python float sums they replace)."""
+    config = make_config("rendezvous", overrides=TINY)
+    trainer = Trainer(config, str(tmp_path / "run"), log=lambda s: None)
+    seen: dict[str, list[float]] = {}
+    loss_fn, clip = ppo_train.ppo_loss, torch.nn.utils.clip_grad_norm_
+
+    def recording_loss(*args, **kwargs):
+        loss, stats = loss_fn(*args, **kwargs)
+        for k, v in stats.items():
+            seen.setdefault(k, []).append(float(v))
+        return loss, stats
+
+    def recording_clip(*args, **kwargs):
+        norm = clip(*args, **kwargs)
+        seen.setdefault("grad_norm", []).append(float(norm))
+        return norm
+
+    monkeypatch.setattr(ppo_train, "ppo_loss", recording_loss)
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", recording_clip)
+    out = trainer.update(trainer.rollout(1))
+    count = config.ppo.update_epochs * config.ppo.num_minibatches
+    assert out["epochs"] == config.ppo.update_epochs
+    for key, values in seen.items():
+        assert len(values) == count
+        assert out[key] == sum(values) / count, key
+
+
+def test_rollout_computes_no_value_it_does_not_use(tmp_path) -> None:
+    """With every episode ending at the last step, V(o_T) would be replaced by V(final_obs): it is not
+    computed, and the successor values are V(o_{t+1}) inside the episodes and V(final_obs) at their end."""
+    config = make_config("rendezvous", overrides=TINY)
+    trainer = Trainer(config, str(tmp_path / "run"), log=lambda s: None)
+    outputs = []
+    value = trainer.policy.value
+
+    def recording_value(graph):
+        outputs.append(value(graph))
+        return outputs[-1]
+
+    trainer.policy.value = recording_value
+    data = trainer.rollout(1)
+    assert bool(data["dones"][-1].all()) and not bool(data["dones"][:-1].any())
+    assert len(outputs) == 1  # V(final_obs) of the last step only
+    assert torch.equal(data["next_values"][:-1], data["values"][1:])
+    assert torch.equal(data["next_values"][-1], outputs[0].view(data["values"][-1].shape))
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_ppo", ROOT / "bench" / "bench_ppo.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+#: bench overrides for a tiny, quick run of the real rendezvous env
+TINY_BENCH = ["--envs", "2", "--set", "env.num_agents=3", "--set", "policy.latent_size=4",
+              "--set", "policy.actor_hidden_sizes=[4]", "--set", "policy.critic_hidden_sizes=[4]",
+              "--set", "ppo.update_epochs=1", "--set", "ppo.num_minibatches=2", "--in-process"]
+
+
+def test_bench_speed_table_has_every_lever_column(capsys) -> None:
+    _bench().main(["--rows", "thesis", "share_gnn", "--agents", "3", "--iterations", "2", "--rounds", "1"]
+                  + TINY_BENCH)
+    out = capsys.readouterr().out
+    assert "| lever | rollout s | update s | bare s | update / bare |" in out and "peak RSS MB" in out
+    rows = [line.split(" | ") for line in out.splitlines() if line.startswith(("| thesis", "| share_gnn"))]
+    assert len(rows) == 2 and rows[0][6] == "1.00"  # the thesis row is its own baseline
+    assert all(float(r[4]) > 0 and float(r[7].replace(",", "")) > 100 for r in rows)  # ratio, RSS in MB
+
+
+def test_bench_solve_table_reports_each_seed(capsys) -> None:
+    bench = _bench()
+    bench.main(["--solve", "--rows", "share_gnn", "--seeds", "1", "2", "--set", "train.num_iterations=2",
+                "--set", "train.eval_every=1"] + TINY_BENCH)
+    out = capsys.readouterr().out
+    assert "| lever | seed 1: iteration / s | seed 2: iteration / s | median time-to-solve s | solved |" in out
+    assert "| share_gnn |" in out
+    solved = bench.first_solved([{"iteration": 1, "eval_final_mean_pairwise_distance": 0.5},
+                                 {"iteration": 2}, {"iteration": 3, "eval_final_mean_pairwise_distance": 0.01}], 0.02)
+    assert solved["iteration"] == 3
+
+
+def test_bench_rejects_a_bad_override(capsys) -> None:
+    with pytest.raises(SystemExit):
+        _bench().main(["--rows", "thesis", "--set", "ppo.update_epochs=0", "--in-process"])
+    assert "ppo.update_epochs" in capsys.readouterr().err
+
+
+def test_a_run_stopped_when_solved_is_complete_on_rerun(tmp_path) -> None:
+    """The early stop (``train.stop_metric``, on in the rendezvous preset) ends the run: rerunning it
+    reports it complete, unless the stop is switched off (then it goes on to num_iterations)."""
+    stop = TINY + ["train.eval_every=1", "train.stop_metric=final_mean_pairwise_distance", "train.stop_threshold=10.0"]
+    logs: list[str] = []
+    first = Trainer(make_config("rendezvous", overrides=stop), str(tmp_path), log=logs.append)
+    first.run()
+    assert first.iteration == 1 and "stopping" in logs[-1]
+    again = Trainer(make_config("rendezvous", overrides=stop), str(tmp_path), log=logs.append)
+    again.run()
+    assert again.iteration == 1 and "already complete" in logs[-1]
+    on = Trainer(make_config("rendezvous", overrides=stop + ['train.stop_metric=""']), str(tmp_path), log=logs.append)
+    on.run()
+    assert on.iteration == 6
