@@ -33,7 +33,8 @@ Usage::
     python -m bench.bench_ppo                                   # speed table, N = 10, every lever, 3 rounds
     python -m bench.bench_ppo --rows thesis share_gnn preset --agents 10 20 --rounds 5
     python -m bench.bench_ppo --solve --seeds 1 2 3 --threads 2 # time-to-solve table
-    python -m bench.bench_ppo --rows preset --agents 1000 --envs 1 --set 'env.options.culling="knn"' --set env.options.k=8
+    python -m bench.bench_ppo --rows preset --agents 1000 --envs 1 --set 'env.options.culling="knn"' \\
+        --set env.options.k=8
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def timing_overrides(num_agents: int, num_envs: int, iterations: int, threads: i
     training (no periodic evaluation, plots, TensorBoard, progress bar; one checkpoint at the end)."""
     return [
         f"env.num_agents={num_agents}", f"env.num_envs={num_envs}", f"train.num_iterations={iterations}",
-        "train.eval_every=0", "train.checkpoint_every=" + str(iterations), f"train.num_threads={threads}", *QUIET,
+        "train.eval_every=0", f"train.checkpoint_every={iterations}", f"train.num_threads={threads}", *QUIET,
     ]
 
 

@@ -131,7 +131,8 @@ class GraphStore:
             rows, segment, _ = segment_rows(self.edge_start[k].index_select(0, ids), counts)
             edges[k] = None if e is None else e.index_select(0, rows)
             senders[k] = self.local_senders[k].index_select(0, rows) + new_node_offsets[src].index_select(0, segment)
-            receivers[k] = self.local_receivers[k].index_select(0, rows) + new_node_offsets[dst].index_select(0, segment)
+            receivers[k] = (self.local_receivers[k].index_select(0, rows)
+                            + new_node_offsets[dst].index_select(0, segment))
             n_edge[k] = counts
         globals_ = None if self.globals is None else self.globals.index_select(0, ids)
         return self._container(nodes, n_node, edges, senders, receivers, n_edge, globals_)

@@ -128,7 +128,7 @@ def test_graph_store_fast_paths_select_the_same_graphs(task, options, uniform, s
         assert_graphs_equal(store._select_any(ids), expected)
     if same_structure:  # minibatches of one size share one structure (and so its cache)
         a, b = store.select(torch.tensor([1, 2, 3, 4])), store.select(torch.tensor([9, 8, 7, 6]))
-        senders = [(a.senders, b.senders)] if torch.is_tensor(a.senders) else list(zip(a.senders.values(), b.senders.values()))
-        assert all(x is y for x, y in senders)
+        pairs = [(a.senders, b.senders)] if torch.is_tensor(a.senders) else zip(a.senders.values(), b.senders.values())
+        assert all(x is y for x, y in pairs)
         a.cached("probe", lambda: 1)
         assert b.peek_cached("probe") == 1

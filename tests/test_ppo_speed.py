@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_ppo_train import TINY
 
 import ppo.train as ppo_train
 from ppo.config import make_config
 from ppo.train import Trainer
-from test_ppo_train import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 
