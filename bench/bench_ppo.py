@@ -72,6 +72,9 @@ ROWS: dict[str, tuple[Optional[str], list[str]]] = {
     "epochs 2 x minibatches 4": (THESIS, ["ppo.update_epochs=2"]),
     "epochs 4 x minibatches 2": (THESIS, ["ppo.num_minibatches=2"]),
     "epochs 2 x minibatches 2": (THESIS, ["ppo.update_epochs=2", "ppo.num_minibatches=2"]),
+    "epochs 4 x minibatches 8": (THESIS, ["ppo.num_minibatches=8"]),
+    "32 worlds": (THESIS, ["env.num_envs=32"]),
+    "normalize_value": (THESIS, ["ppo.normalize_value=true"]),
     "preset": (None, []),
 }
 QUIET = ["train.plots=false", "train.tensorboard=false", "train.progress=false"]

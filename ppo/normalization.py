@@ -9,6 +9,9 @@
   ``ret = gamma * ret + r``; the return statistics are updated with ``ret`` and the reward is
   divided by ``sqrt(var + eps)`` (no mean subtraction) and clipped; ``ret`` is reset to 0 where
   an episode ended.
+- :class:`ValueNormalizer`: running mean/std of the value targets (MAPPO's value normalization,
+  Yu et al. 2022): the critic learns ``(R - mean) / std``, its outputs are mapped back with
+  ``v * std + mean`` for GAE, so it need not learn the returns' offset and scale first.
 
 All state is plain tensors, saved with ``state_dict()`` and restored with ``load_state_dict()``
 so that evaluation and resumed training use the statistics the model was trained with. The
@@ -25,7 +28,7 @@ from torch import Tensor
 
 from graphblocks import GraphsTuple, HeteroGraphsTuple
 
-__all__ = ["GraphNormalizer", "RewardScaler", "RunningMeanStd"]
+__all__ = ["GraphNormalizer", "RewardScaler", "RunningMeanStd", "ValueNormalizer"]
 
 AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
@@ -166,4 +169,42 @@ class RewardScaler:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.returns = state["returns"].to(device=self.returns.device, dtype=torch.float64).clone()
+        self.rms.load_state_dict(state["rms"])
+
+
+class ValueNormalizer:
+    """The critic's targets in units of their running statistics (identity when not ``enabled``).
+
+    ``update(returns)`` adds a batch of value targets to the statistics; ``normalize`` maps targets
+    (and old values) into the critic's units, ``denormalize`` maps its outputs back (any shape).
+    """
+
+    def __init__(self, epsilon: float = 1e-8, enabled: bool = True, device: Union[str, torch.device] = "cpu") -> None:
+        self.epsilon = float(epsilon)
+        self.enabled = enabled
+        self.rms = RunningMeanStd((), device=device)
+
+    def update(self, returns: Tensor) -> None:
+        if self.enabled:
+            self.rms.update(returns)
+
+    def _mean_std(self, like: Tensor) -> tuple[Tensor, Tensor]:
+        return self.rms.mean.to(like.dtype), torch.sqrt(self.rms.var + self.epsilon).to(like.dtype)
+
+    def normalize(self, x: Tensor) -> Tensor:
+        if not self.enabled:
+            return x
+        mean, std = self._mean_std(x)
+        return (x - mean) / std
+
+    def denormalize(self, x: Tensor) -> Tensor:
+        if not self.enabled:
+            return x
+        mean, std = self._mean_std(x)
+        return x * std + mean
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rms": self.rms.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         self.rms.load_state_dict(state["rms"])

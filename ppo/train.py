@@ -9,7 +9,8 @@ One iteration::
          sample actions from the Gaussian policy, step the env (autoreset)
          scale the reward by the running std of the discounted return (one accumulator per world)
          where an episode ended: value of info["final_obs"] for the truncation bootstrap
-    4. GAE(gamma, lambda) on the scaled rewards; returns = advantages + values
+    4. GAE(gamma, lambda) on the scaled rewards; returns = advantages + values (with normalize_value, the
+       critic's outputs are mapped back from the running statistics of the returns, which it learns in)
     5. update_epochs passes over the T*B graphs in num_minibatches minibatches of whole graphs:
          per-minibatch advantage normalization, clipped surrogate, (clipped) value loss,
          entropy bonus, global grad-norm clip, Adam step; optional early stop on approx. KL
@@ -51,7 +52,7 @@ from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
 from .checkpoint import atomic_write_text, load_checkpoint, save_checkpoint
 from .config import Config, ConfigError, config_diff, save_config
 from .evaluate import evaluate_policy, info_metrics, policy_action_fn
-from .normalization import GraphNormalizer, RewardScaler
+from .normalization import GraphNormalizer, RewardScaler, ValueNormalizer
 from .policy import GNNActorCritic
 
 __all__ = ["NonFiniteError", "Trainer", "generator_seed", "make_env", "reset_seed", "resolve_device", "train"]
@@ -251,6 +252,8 @@ class Trainer:
         self.reward_scaler = RewardScaler(self.num_envs, c.ppo.gamma, clip=c.ppo.reward_clip,
                                           epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_reward,
                                           device=self.device)
+        self.value_normalizer = ValueNormalizer(epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_value,
+                                                device=self.device)
 
         # ---- counters and logs
         self.iteration = 0  # completed iterations
@@ -277,6 +280,7 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "obs_normalizer": self.obs_normalizer.state_dict(),
             "reward_scaler": self.reward_scaler.state_dict(),
+            "value_normalizer": self.value_normalizer.state_dict(),
             "episode_returns": self.episode_returns.clone(),
             "rng": {"generator": self.generator.get_state(), "torch": torch.get_rng_state(),
                     "numpy": np.random.get_state(), "python": random.getstate()},
@@ -309,6 +313,8 @@ class Trainer:
             group["foreach"] = True
         self.obs_normalizer.load_state_dict(state["obs_normalizer"])
         self.reward_scaler.load_state_dict(state["reward_scaler"])
+        if "value_normalizer" in state:  # checkpoints from before ppo.normalize_value have none
+            self.value_normalizer.load_state_dict(state["value_normalizer"])
         self.episode_returns = state["episode_returns"].to(device=self.device, dtype=torch.float64).clone()
         rng = state["rng"]
         # RNG states are CPU byte tensors to the setters, wherever map_location put them.
@@ -387,7 +393,7 @@ class Trainer:
                 raise NonFiniteError("non-finite action from the policy (its parameters hold NaN/inf?)")
             actions[t] = action.view(B, N, D)
             log_probs[t] = log_prob.view(B, N)
-            values[t] = value.view(value_shape[1:])
+            values[t] = self.value_normalizer.denormalize(value).view(value_shape[1:])
 
             obs_raw, reward, term, trunc, info = self.env.step(action.view(B, N, D))
             done = term | trunc
@@ -399,7 +405,7 @@ class Trainer:
                 check_finite_graph(final_obs, "final observation")
                 with torch.no_grad():
                     v_final = self.policy.value(self.obs_normalizer.normalize(final_obs, update=False))
-                final_values[t] = v_final.view(value_shape[1:])
+                final_values[t] = self.value_normalizer.denormalize(v_final).view(value_shape[1:])
 
             # episode statistics (unscaled rewards) for logging
             self.episode_returns += reward.to(torch.float64)
@@ -417,7 +423,8 @@ class Trainer:
             last_value = final_values[-1]
         else:
             with torch.no_grad():
-                last_value = self.policy.value(self.obs_normalizer.normalize(obs_raw, update=False))
+                last_value = self.value_normalizer.denormalize(
+                    self.policy.value(self.obs_normalizer.normalize(obs_raw, update=False)))
         next_values = torch.cat([values[1:], last_value.view((1,) + value_shape[1:])], 0)
         done_mask = dones.view((T, B) + (1,) * (len(value_shape) - 2))
         next_values = torch.where(done_mask, final_values, next_values)
@@ -451,9 +458,11 @@ class Trainer:
         store = GraphStore(data["graphs"])
         b_actions = data["actions"].reshape(G, N, D)
         b_log_probs = data["log_probs"].reshape(G, N)
-        b_values = data["values"].reshape(G, -1)  # [G, N] or [G, 1]
+        # The critic's units (ppo.normalize_value: returns standardized with statistics that include them)
+        self.value_normalizer.update(returns)
+        b_values = self.value_normalizer.normalize(data["values"]).reshape(G, -1)  # [G, N] or [G, 1]
         b_advantages = advantages.reshape(G, -1)
-        b_returns = returns.reshape(G, -1)
+        b_returns = self.value_normalizer.normalize(returns).reshape(G, -1)
 
         minibatch_size = max(1, G // c.num_minibatches)
         params = [p for p in self.policy.parameters()]

@@ -7,7 +7,7 @@ import io
 import torch
 
 from graphblocks.testing import hetero_corner_case_batch
-from ppo.normalization import GraphNormalizer, RewardScaler, RunningMeanStd
+from ppo.normalization import GraphNormalizer, RewardScaler, RunningMeanStd, ValueNormalizer
 from test_ppo_fake_env import make as fake_make
 
 
@@ -79,3 +79,20 @@ def test_reward_scaler_hand_computed() -> None:
     assert torch.equal(other.returns, scaler.returns) and torch.equal(other.rms.var, scaler.rms.var)
     disabled = RewardScaler(2, 0.5, enabled=False)
     assert torch.equal(disabled(r1, torch.tensor([True, True])), r1)
+
+
+def test_value_normalizer_standardizes_targets_and_maps_outputs_back() -> None:
+    returns = torch.tensor([[-3.0, -5.0], [-4.0, -8.0]])
+    norm = ValueNormalizer(epsilon=1e-8)
+    norm.update(returns)
+    mean, std = returns.double().mean(), returns.double().std(unbiased=False)
+    # the prior (mean 0, var 1, count 1e-4) weighs next to nothing
+    torch.testing.assert_close(norm.normalize(returns).double(), (returns.double() - mean) / std, atol=1e-3, rtol=0)
+    torch.testing.assert_close(norm.denormalize(norm.normalize(returns)), returns)
+    state = norm.state_dict()
+    again = ValueNormalizer(epsilon=1e-8)
+    again.load_state_dict(state)
+    assert torch.equal(again.normalize(returns), norm.normalize(returns))
+    off = ValueNormalizer(enabled=False)
+    off.update(returns)
+    assert off.normalize(returns) is returns and off.denormalize(returns) is returns  # exactly the old numbers

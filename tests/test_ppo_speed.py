@@ -147,3 +147,65 @@ def test_a_run_stopped_when_solved_is_complete_on_rerun(tmp_path) -> None:
     on = Trainer(make_config("rendezvous", overrides=stop + ['train.stop_metric=""']), str(tmp_path), log=logs.append)
     on.run()
     assert on.iteration == 6
+
+
+def test_the_thesis_settings_stay_reachable(tmp_path) -> None:
+    """The rendezvous preset is tuned for time-to-solve; experiments/configs/rendezvous-thesis.toml gives
+    back the thesis reproduction's settings, and the chapter-6 rendezvous specs use it."""
+    from ppo.config import config_diff
+    from ppo.sweeps import expand_spec, load_spec
+
+    thesis_file = str(ROOT / "experiments" / "configs" / "rendezvous-thesis.toml")
+    preset, thesis = make_config("rendezvous"), make_config("rendezvous", thesis_file)
+    assert (preset.policy.share_gnn, preset.ppo.num_minibatches, preset.train.stop_metric) == (
+        True, 8, "final_mean_pairwise_distance")
+    assert (thesis.policy.share_gnn, thesis.ppo.update_epochs, thesis.ppo.num_minibatches, thesis.train.eval_every,
+            thesis.train.stop_metric) == (False, 4, 4, 10, "")
+    assert config_diff(preset, thesis) == ["policy.share_gnn", "ppo.num_minibatches", "train.eval_every",
+                                           "train.stop_metric"]
+    for name in ("6.1-rendezvous-hops-latent", "6.2-rendezvous-ablation-agents", "6.4-rendezvous-culling-hops"):
+        spec = load_spec(str(ROOT / "experiments" / f"{name}.toml"))
+        for plan in expand_spec(spec, out=str(tmp_path / name)):
+            assert not plan.config.policy.share_gnn and plan.config.train.stop_metric == "", name
+
+
+def test_normalized_values_feed_gae_in_return_units_and_resume_bit_identically(tmp_path, monkeypatch) -> None:
+    """``ppo.normalize_value``: the rollout stores de-normalized values (the critic's outputs times the
+    running std plus mean), the statistics follow the returns, and a resumed run ends bit-identical."""
+    on = TINY + ["ppo.normalize_value=true", "train.num_iterations=4"]
+    trainer = Trainer(make_config("rendezvous", overrides=on), str(tmp_path / "check"), log=lambda s: None)
+    trainer.update(trainer.rollout(1))  # the statistics now hold the first returns
+    norm = trainer.value_normalizer
+    assert float(norm.rms.mean) < 0 and norm.rms.count > 1  # rendezvous returns are negative
+    outputs = []
+    value = trainer.policy.value
+
+    def recording_value(graph):
+        outputs.append(value(graph))
+        return outputs[-1]
+
+    trainer.policy.value = recording_value
+    data = trainer.rollout(2)
+    std = torch.sqrt(norm.rms.var + trainer.config.ppo.norm_epsilon).float()
+    torch.testing.assert_close(data["next_values"][-1], outputs[-1] * std + norm.rms.mean.float())
+
+    straight = Trainer(make_config("rendezvous", overrides=on), str(tmp_path / "straight"), log=lambda s: None)
+    straight.run()
+    save = Trainer.save
+
+    def save_then_stop(self: Trainer) -> None:
+        save(self)
+        if self.iteration == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "save", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        Trainer(make_config("rendezvous", overrides=on), str(tmp_path / "resumed"), log=lambda s: None).run()
+    monkeypatch.setattr(Trainer, "save", save)
+    resumed = Trainer(make_config("rendezvous", overrides=on), str(tmp_path / "resumed"), log=lambda s: None)
+    resumed.run()
+    assert resumed.resumed and resumed.iteration == straight.iteration == 4
+    for (name, a), b in zip(straight.policy.state_dict().items(), resumed.policy.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert torch.equal(straight.value_normalizer.rms.mean, resumed.value_normalizer.rms.mean)
+    assert torch.equal(straight.value_normalizer.rms.var, resumed.value_normalizer.rms.var)
