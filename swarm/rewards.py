@@ -224,10 +224,11 @@ def sample_pairs(num_agents: int, partners: int, seed: int = 0,
     half = (num_agents - 1) // 2
     if not 1 <= partners <= half:
         raise ValueError(f"partners: expected 1 <= partners <= (N - 1) // 2 = {half}, got {partners}")
-    g = torch.Generator().manual_seed(seed)
-    perm = torch.randperm(num_agents, generator=g)
-    shifts = torch.randperm(half, generator=g)[:partners] + 1
-    a = torch.arange(num_agents)
+    # Drawn on the CPU whatever the env's device: the same pairs on every device.
+    g = torch.Generator(device="cpu").manual_seed(seed)
+    perm = torch.randperm(num_agents, generator=g, device="cpu")
+    shifts = torch.randperm(half, generator=g, device="cpu")[:partners] + 1
+    a = torch.arange(num_agents, device="cpu")
     i = perm[a].repeat(partners)
     j = perm[(a[None, :] + shifts[:, None]) % num_agents].reshape(-1)
     return i.to(device), j.to(device)
