@@ -150,19 +150,16 @@ def test_a_run_stopped_when_solved_is_complete_on_rerun(tmp_path) -> None:
 
 
 def test_the_thesis_settings_stay_reachable(tmp_path) -> None:
-    """The rendezvous preset is tuned for time-to-solve; experiments/configs/rendezvous-thesis.toml gives
-    back the thesis reproduction's settings, and the chapter-6 rendezvous specs use it."""
+    """experiments/configs/rendezvous-thesis.toml pins the thesis reproduction's settings (today the
+    preset's), and the chapter-6 rendezvous specs use it."""
     from ppo.config import config_diff
     from ppo.sweeps import expand_spec, load_spec
 
     thesis_file = str(ROOT / "experiments" / "configs" / "rendezvous-thesis.toml")
     preset, thesis = make_config("rendezvous"), make_config("rendezvous", thesis_file)
-    assert (preset.policy.share_gnn, preset.ppo.num_minibatches, preset.train.stop_metric) == (
-        True, 8, "final_mean_pairwise_distance")
     assert (thesis.policy.share_gnn, thesis.ppo.update_epochs, thesis.ppo.num_minibatches, thesis.train.eval_every,
             thesis.train.stop_metric) == (False, 4, 4, 10, "")
-    assert config_diff(preset, thesis) == ["policy.share_gnn", "ppo.num_minibatches", "train.eval_every",
-                                           "train.stop_metric"]
+    assert config_diff(preset, thesis) == []
     for name in ("6.1-rendezvous-hops-latent", "6.2-rendezvous-ablation-agents", "6.4-rendezvous-culling-hops"):
         spec = load_spec(str(ROOT / "experiments" / f"{name}.toml"))
         for plan in expand_spec(spec, out=str(tmp_path / name)):
