@@ -59,7 +59,7 @@ def timing(table: dict[str, tuple[int, int, list[str]]], rounds: int, threads: i
         for i, (name, (N, B, extra)) in enumerate(table.items()):
             config = ppo.make_config("rendezvous", overrides=extra + timing_overrides(N, B, rounds + 1, threads))
             trainers[name] = (ppo.Trainer(config, f"{tmp}/{i}", log=lambda _: None), config.ppo.num_steps * B * N)
-        rows: dict[str, dict[str, list[float]]] = {name: {"wall": [], "cpu": [], "roll": [], "upd": []} for name in table}
+        rows: dict[str, dict[str, list[float]]] = {n: {"wall": [], "cpu": [], "roll": [], "upd": []} for n in table}
         for iteration in range(1, rounds + 2):
             for name, (trainer, agent_steps) in trainers.items():
                 for group in trainer.optimizer.param_groups:
