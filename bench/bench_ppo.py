@@ -24,9 +24,11 @@ first (the warm-up, which also compiles), then the median over ``--rounds`` roun
 
 Solve table (``--solve``): each row trains the proof of concept from scratch for every ``--seeds``
 seed, until the deterministic evaluation from the circle start reaches a final mean pairwise distance
-<= 0.02 W (``train.stop_metric``; the row's ``train.eval_every`` sets how often it looks), and prints per
-seed the iteration and the training time (rollout + update, the ``time`` column of metrics.csv) of the
-first solved evaluation, the median over the seeds and the wall time of the whole run.
+<= 0.02 W (``train.stop_metric``), evaluating every ``--eval-every`` iterations (default 1, for every
+row alike: evaluations are not training time, so this finds each row's first solved iteration), and
+prints per seed the iteration and the training time (rollout + update, the ``time`` column of
+metrics.csv) of the first solved evaluation, the median over the seeds (an unsolved run counts as
+slower than any solved one) and the wall time of the whole run (start-up and evaluations included).
 
 Usage::
 
@@ -77,6 +79,8 @@ ROWS: dict[str, tuple[Optional[str], list[str]]] = {
     "normalize_value": (THESIS, ["ppo.normalize_value=true"]),
     "preset": (None, []),
 }
+#: the solve table's default rows (a run to solved takes 10-100 iterations)
+SOLVE_ROWS = ["thesis", "share_gnn", "normalize_value", "preset"]
 QUIET = ["train.plots=false", "train.tensorboard=false", "train.progress=false"]
 
 
@@ -261,8 +265,9 @@ def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], thres
 
 def main(argv: Optional[list[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rows", nargs="+", default=list(ROWS), choices=list(ROWS), metavar="LEVER",
-                        help=f"levers to measure (default: all): {', '.join(ROWS)}")
+    parser.add_argument("--rows", nargs="+", choices=list(ROWS), metavar="LEVER",
+                        help=f"levers to measure (default: all; with --solve: {', '.join(SOLVE_ROWS)}): "
+                             f"{', '.join(ROWS)}")
     parser.add_argument("--agents", type=int, nargs="+", default=[10], help="speed table: swarm sizes N")
     parser.add_argument("--envs", type=int, help="worlds per rollout (default: each row's env.num_envs)")
     parser.add_argument("--iterations", type=int, default=4, help="speed table: iterations per measurement")
@@ -272,9 +277,12 @@ def main(argv: Optional[list[str]] = None) -> None:
                         help="extra override for every row, e.g. --set env.options.culling='\"knn\"'")
     parser.add_argument("--solve", action="store_true", help="time-to-solve table instead of the speed table")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="solve table: train.seed values")
+    parser.add_argument("--eval-every", type=int, default=1, help="solve table: train.eval_every of every row")
     parser.add_argument("--in-process", action="store_true", help=argparse.SUPPRESS)  # tests: no child processes
     args = parser.parse_args(argv)
-    for name, value in (("--iterations", args.iterations), ("--rounds", args.rounds), ("--threads", args.threads)):
+    args.rows = args.rows or (SOLVE_ROWS if args.solve else list(ROWS))
+    for name, value in (("--iterations", args.iterations), ("--rounds", args.rounds), ("--threads", args.threads),
+                        ("--eval-every", args.eval_every)):
         if value < 1:
             parser.error(f"{name}: expected a positive number, got {value}")
     extra = list(args.overrides)
@@ -286,7 +294,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     baseline = "thesis" if "thesis" in args.rows else None
     print(f"rendezvous, {args.threads} thread(s)" + (f", {' '.join(extra)}" if extra else ""), flush=True)
     if args.solve:
-        extra += [f"env.num_envs={args.envs}"] if args.envs else []
+        extra += ([f"env.num_envs={args.envs}"] if args.envs else []) + [f"train.eval_every={args.eval_every}"]
         results: dict[str, list[dict[str, Any]]] = {row: [] for row in args.rows}
         for seed in args.seeds:  # seed by seed, every row in turn
             for row in args.rows:

@@ -272,18 +272,21 @@ class Config:
 
 #: Per-task defaults on top of the class defaults (which follow CleanRL / Engstrom et al.).
 #: The rendezvous preset is the thesis' proof of concept (section 6.1): 10 agents, 24 steps, torus
-#: world of size 12, no culling, 2 hops, latent 16; its PPO settings are tuned for speed on a CPU:
-#: 4 epochs of 4 minibatches (384 graphs each) at lr 1e-3 annealed over 120 iterations, and no
-#: value clipping (it held the critic back: a clipped value moves at most clip_coef per iteration).
-#: experiments/configs/rendezvous-thesis.toml pins these settings for the thesis reproduction, so that a
-#: later retuning of the preset for time-to-solve (share_gnn, normalize_value, fewer epochs, stop when
-#: solved: the levers of bench/bench_ppo.py) leaves docs/results.md reproducible.
+#: world of size 12, no culling, 2 hops, latent 16; its settings are tuned for time-to-solve on a CPU
+#: (docs/ppo.md, "Speed"): value normalization (the critic learns standardized returns: it explained
+#: nothing for the first dozen iterations without it), one GNN shared by actor and critic (half the GNN
+#: work), 2 epochs of 4 minibatches (384 graphs each) at lr 1e-3 annealed over 120 iterations, no value
+#: clipping (it held the critic back: a clipped value moves at most clip_coef per iteration), and an
+#: evaluation every 2 iterations that stops the run once solved (final mean pairwise distance <= 0.02 W
+#: from the circle start). The thesis reproduction's settings (separate GNNs, 4 x 4, no value
+#: normalization, no early stop) are experiments/configs/rendezvous-thesis.toml.
 TASK_PRESETS: dict[str, dict] = {
     "rendezvous": {
         "env": {"num_agents": 10, "options": {"world_size": 12.0, "max_steps": 24, "torus": True}},
-        "ppo": {"num_steps": 24, "update_epochs": 4, "num_minibatches": 4, "learning_rate": 1e-3,
-                "clip_vloss": False},
-        "train": {"num_iterations": 120},
+        "policy": {"share_gnn": True},
+        "ppo": {"num_steps": 24, "update_epochs": 2, "num_minibatches": 4, "learning_rate": 1e-3,
+                "clip_vloss": False, "normalize_value": True},
+        "train": {"num_iterations": 120, "eval_every": 2, "stop_metric": "final_mean_pairwise_distance"},
     },
     "dispersion": {
         "env": {"num_agents": 10, "options": {"world_size": 12.0, "max_steps": 24, "torus": True}},

@@ -118,7 +118,7 @@ def test_bench_speed_table_has_every_lever_column(capsys) -> None:
 def test_bench_solve_table_reports_each_seed(capsys) -> None:
     bench = _bench()
     bench.main(["--solve", "--rows", "share_gnn", "--seeds", "1", "2", "--set", "train.num_iterations=2",
-                "--set", "train.eval_every=1"] + TINY_BENCH)
+                "--eval-every", "1"] + TINY_BENCH)
     out = capsys.readouterr().out
     assert "| lever | seed 1: iteration / s | seed 2: iteration / s | median time-to-solve s | solved |" in out
     assert "| share_gnn |" in out
@@ -157,9 +157,12 @@ def test_the_thesis_settings_stay_reachable(tmp_path) -> None:
 
     thesis_file = str(ROOT / "experiments" / "configs" / "rendezvous-thesis.toml")
     preset, thesis = make_config("rendezvous"), make_config("rendezvous", thesis_file)
-    assert (thesis.policy.share_gnn, thesis.ppo.update_epochs, thesis.ppo.num_minibatches, thesis.train.eval_every,
-            thesis.train.stop_metric) == (False, 4, 4, 10, "")
-    assert config_diff(preset, thesis) == []
+    assert (preset.policy.share_gnn, preset.ppo.normalize_value, preset.train.stop_metric) == (
+        True, True, "final_mean_pairwise_distance")
+    assert (thesis.policy.share_gnn, thesis.ppo.update_epochs, thesis.ppo.num_minibatches, thesis.ppo.normalize_value,
+            thesis.train.eval_every, thesis.train.stop_metric) == (False, 4, 4, False, 10, "")
+    assert config_diff(preset, thesis) == ["policy.share_gnn", "ppo.normalize_value", "ppo.update_epochs",
+                                           "train.eval_every", "train.stop_metric"]
     for name in ("6.1-rendezvous-hops-latent", "6.2-rendezvous-ablation-agents", "6.4-rendezvous-culling-hops"):
         spec = load_spec(str(ROOT / "experiments" / f"{name}.toml"))
         for plan in expand_spec(spec, out=str(tmp_path / name)):
