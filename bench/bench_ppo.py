@@ -28,7 +28,8 @@ seed, until the deterministic evaluation from the circle start reaches a final m
 row alike: evaluations are not training time, so this finds each row's first solved iteration), and
 prints per seed the iteration and the training time (rollout + update, the ``time`` column of
 metrics.csv) of the first solved evaluation, the median over the seeds (an unsolved run counts as
-slower than any solved one) and the wall time of the whole run (start-up and evaluations included).
+slower than any solved one), and the wall and CPU time of the whole run (evaluations included; with
+one thread the CPU time is close to what the run takes on a quiet machine).
 
 Usage::
 
@@ -189,12 +190,12 @@ def measure_solve(row: str, extra: list[str], seed: int, threads: int) -> dict[s
         config.train.stop_metric = SOLVED_METRIC
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = ppo.Trainer(config, run_dir, log=lambda _: None)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         trainer.run()
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     solved = first_solved(trainer.rows, config.train.stop_threshold)
     last_eval = [r[f"eval_{SOLVED_METRIC}"] for r in trainer.rows if f"eval_{SOLVED_METRIC}" in r]
-    result: dict[str, Any] = {"seed": seed, "wall_s": wall, "iterations": trainer.iteration,
+    result: dict[str, Any] = {"seed": seed, "wall_s": wall, "cpu_s": cpu, "iterations": trainer.iteration,
                               "final_distance": last_eval[-1] if last_eval else float("nan")}
     if solved is not None:
         result.update(solved_iteration=solved["iteration"], solved_s=solved["time"],
@@ -241,7 +242,7 @@ def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], thres
     """Markdown lines of the solve table: per seed ``iteration / training s`` of the first solve."""
     seeds = [r["seed"] for r in results[rows[0]]]
     head = ["lever"] + [f"seed {s}: iteration / s" for s in seeds] + [
-        "median time-to-solve s", "solved", "median wall s per run", "peak RSS MB"]
+        "median time-to-solve s", "solved", "median wall s per run", "median CPU s per run", "peak RSS MB"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for row in rows:
         cells, times = [row], []
@@ -257,6 +258,7 @@ def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], thres
         median = statistics.median(ranked)
         cells += [_fmt(median if median != float("inf") else None, ".1f"), f"{len(times)}/{n}",
                   f"{statistics.median(r['wall_s'] for r in results[row]):.1f}",
+                  f"{statistics.median(r['cpu_s'] for r in results[row]):.1f}",
                   f"{max(r['peak_rss_mb'] for r in results[row]):,.0f}"]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append(f"(solved: final mean pairwise distance <= {threshold} W from the circle start)")

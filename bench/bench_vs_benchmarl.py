@@ -115,6 +115,10 @@ def ours_overrides(shape: Shape, iterations: int, seed: int) -> list[str]:
         f"ppo.num_minibatches={shape.minibatches}",
         f"policy.num_hops={shape.hops}",
         f"policy.latent_size={shape.latent}",
+        # the mapped settings below: separate actor and critic GNNs and plain value targets, as BenchMARL's
+        # separate policy and critic models (the rendezvous preset shares one GNN and normalizes values)
+        "policy.share_gnn=false",
+        "ppo.normalize_value=false",
         f"train.seed={seed}",
     ]
 
