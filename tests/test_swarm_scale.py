@@ -122,3 +122,16 @@ def test_sampled_env_is_deterministic_and_resumable():
     again.load_state(state)
     _, r2, *_ = again.step(a)
     assert torch.equal(r1, r2)
+
+
+@pytest.mark.parametrize("options", [dict(culling="knn", k=8), dict(culling="radius", radius=2.0),
+                                     dict(culling="knn", k=8, num_agents=600, success_distance=0.5)])
+def test_large_swarm_paths_put_every_tensor_on_the_env_device(options):
+    # a constructor without an explicit device would create a meta tensor here and fail
+    options = dict(dict(num_agents=1500), **options)  # 1500 agents: the sampled pair terms
+    with torch.device("meta"):
+        env = swarm.make("rendezvous", num_envs=2, world_size=120.0, device="cpu", **options)
+        env.reset(seed=0)
+        obs, reward, *_ = env.step(torch.zeros(2, env.num_agents, 2, device="cpu"))
+    assert reward.device.type == "cpu" and obs.edges.device.type == "cpu"
+    assert env.pairwise_method == ("sampled" if env.num_agents == 1500 else "chunked")
