@@ -35,13 +35,15 @@ def make_dicts(num_graphs: int, width: int, seed: int) -> list[dict]:
     for _ in range(num_graphs):
         n = int(rng.integers(5, 16))
         e = 3 * n
-        dicts.append({
-            "nodes": rng.standard_normal((n, width), dtype=np.float32),
-            "edges": rng.standard_normal((e, width), dtype=np.float32),
-            "senders": rng.integers(0, n, e),
-            "receivers": rng.integers(0, n, e),
-            "globals": rng.standard_normal(width, dtype=np.float32),
-        })
+        dicts.append(
+            {
+                "nodes": rng.standard_normal((n, width), dtype=np.float32),
+                "edges": rng.standard_normal((e, width), dtype=np.float32),
+                "senders": rng.integers(0, n, e),
+                "receivers": rng.integers(0, n, e),
+                "globals": rng.standard_normal(width, dtype=np.float32),
+            }
+        )
     return dicts
 
 
@@ -54,22 +56,27 @@ def as_hetero(dicts: list[dict]) -> list[dict]:
     out = []
     for d in dicts:
         ab, ba = ("a", "b"), ("b", "a")
-        out.append({
-            "nodes": {"a": d["nodes"], "b": d["nodes"]},
-            "edges": {ab: d["edges"], ba: d["edges"]},
-            "senders": {ab: d["senders"], ba: d["receivers"]},
-            "receivers": {ab: d["receivers"], ba: d["senders"]},
-            "globals": d["globals"],
-        })
+        out.append(
+            {
+                "nodes": {"a": d["nodes"], "b": d["nodes"]},
+                "edges": {ab: d["edges"], ba: d["edges"]},
+                "senders": {ab: d["senders"], ba: d["receivers"]},
+                "receivers": {ab: d["receivers"], ba: d["senders"]},
+                "globals": d["globals"],
+            }
+        )
     return out
 
 
 def one_graph(d: dict) -> gb.GraphsTuple:
     return gb.GraphsTuple(
-        nodes=torch.as_tensor(d["nodes"]), edges=torch.as_tensor(d["edges"]),
-        senders=torch.as_tensor(d["senders"]), receivers=torch.as_tensor(d["receivers"]),
+        nodes=torch.as_tensor(d["nodes"]),
+        edges=torch.as_tensor(d["edges"]),
+        senders=torch.as_tensor(d["senders"]),
+        receivers=torch.as_tensor(d["receivers"]),
         globals=torch.as_tensor(d["globals"]).reshape(1, -1),
-        n_node=torch.tensor([len(d["nodes"])]), n_edge=torch.tensor([len(d["edges"])]),
+        n_node=torch.tensor([len(d["nodes"])]),
+        n_edge=torch.tensor([len(d["edges"])]),
     )
 
 
@@ -106,8 +113,10 @@ def main() -> None:
             start = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - start)
-    print(f"{args.graphs} graphs, {reference.num_nodes} nodes, {reference.num_edges} edges, width {args.width}, "
-          f"{args.threads} thread(s), median of {args.repeats}")
+    print(
+        f"{args.graphs} graphs, {reference.num_nodes} nodes, {reference.num_edges} edges, width {args.width}, "
+        f"{args.threads} thread(s), median of {args.repeats}"
+    )
     base = statistics.median(times["batch"])
     for name, ts in times.items():
         median = statistics.median(ts)

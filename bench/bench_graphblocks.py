@@ -79,11 +79,16 @@ class Shape(NamedTuple):
 
     @property
     def label(self) -> str:
-        return f"{self.graphs} x {self.nodes}, latent {self.latent}" + (", PPO (tanh, loss on nodes)" if self.ppo else "")
+        return f"{self.graphs} x {self.nodes}, latent {self.latent}" + (
+            ", PPO (tanh, loss on nodes)" if self.ppo else ""
+        )
 
 
-SWARM_SHAPES = {"latent64": Shape(256, 20, 64), "latent16": Shape(1536, 10, 16),
-                "ppo": Shape(384, 10, 16, "tanh", ppo=True)}
+SWARM_SHAPES = {
+    "latent64": Shape(256, 20, 64),
+    "latent16": Shape(1536, 10, 16),
+    "ppo": Shape(384, 10, 16, "tanh", ppo=True),
+}
 QUICK_SHAPES = {"latent64": Shape(4, 5, 8), "latent16": Shape(6, 4, 4), "ppo": Shape(3, 4, 4, "tanh", ppo=True)}
 
 
@@ -109,8 +114,9 @@ def fully_connected(num_graphs: int, nodes: int, latent: int, generator: torch.G
     )
 
 
-def random_sparse(num_graphs: int, min_nodes: int, max_nodes: int, edges_per_node: int, latent: int,
-                  generator: torch.Generator) -> gb.GraphsTuple:
+def random_sparse(
+    num_graphs: int, min_nodes: int, max_nodes: int, edges_per_node: int, latent: int, generator: torch.Generator
+) -> gb.GraphsTuple:
     """Graphs of random size with ``edges_per_node * n`` random edges each (no self-loops), unsorted."""
     n_node = torch.randint(min_nodes, max_nodes + 1, (num_graphs,), generator=generator)
     n_edge = n_node * edges_per_node
@@ -137,8 +143,10 @@ def random_sparse(num_graphs: int, min_nodes: int, max_nodes: int, edges_per_nod
 def make_mlps(latent: int, hops: int, activation: str = "relu") -> list[tuple[gb.MLP, gb.MLP]]:
     """Per hop: the edge MLP ``3 latent -> latent -> latent`` and the node MLP ``2 latent -> latent -> latent``."""
     return [
-        (gb.MLP([latent], latent, in_size=3 * latent, activation=activation),
-         gb.MLP([latent], latent, in_size=2 * latent, activation=activation))
+        (
+            gb.MLP([latent], latent, in_size=3 * latent, activation=activation),
+            gb.MLP([latent], latent, in_size=2 * latent, activation=activation),
+        )
         for _ in range(hops)
     ]
 
@@ -206,8 +214,13 @@ def pyg_gine(mlps) -> Callable:
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
 
 
-def interleaved_medians(variants: dict[str, Variant], params: list[torch.Tensor], reps: int,
-                        warmup: int, clock: Callable[[], float] = time.perf_counter) -> dict[str, float]:
+def interleaved_medians(
+    variants: dict[str, Variant],
+    params: list[torch.Tensor],
+    reps: int,
+    warmup: int,
+    clock: Callable[[], float] = time.perf_counter,
+) -> dict[str, float]:
     """Median seconds of forward+backward per variant, the variants taking turns every repetition."""
     times: dict[str, list[float]] = {name: [] for name in variants}
     for rep in range(warmup + reps):
@@ -258,8 +271,9 @@ def check_same(name: str, forward: Variant, reference: Variant) -> None:
         raise AssertionError(f"{name}: loss {got.item()} differs from the generic path's {want.item()}")
 
 
-def message_passing_variants(graph: gb.GraphsTuple, mlps, args, pyg_rows: tuple[str, ...],
-                             notes: list[str], ppo: bool = False) -> tuple[dict[str, Variant], list[torch.Tensor]]:
+def message_passing_variants(
+    graph: gb.GraphsTuple, mlps, args, pyg_rows: tuple[str, ...], notes: list[str], ppo: bool = False
+) -> tuple[dict[str, Variant], list[torch.Tensor]]:
     """The rows of one shape: graphblocks variants, PyG variants, the floor.
 
     ``ppo``: the input features get gradients and the loss reads the nodes only (a PPO update).
@@ -275,19 +289,22 @@ def message_passing_variants(graph: gb.GraphsTuple, mlps, args, pyg_rows: tuple[
         "graphblocks eager, generic": graph_loss(ours, graph, False, with_edges),
         "graphblocks eager, regular fast path": graph_loss(ours, graph, True, with_edges),
     }
+
     def without_block_layout() -> torch.Tensor:
         with hidden_block_layout():
             return graph_loss(ours, graph, True, with_edges)()
 
     variants["graphblocks eager, regular fast path without block layout"] = without_block_layout
     if gb.scatter_available():
+
         def scatter_backend() -> torch.Tensor:
             with gb.aggregation_backend("scatter"):
                 return graph_loss(ours, graph, False, with_edges)()
 
         variants["graphblocks eager, scatter backend"] = scatter_backend
-    variants["graphblocks eager, model without forward_parts"] = graph_loss(graphblocks_stack(mlps, True), graph, True,
-                                                                            with_edges)
+    variants["graphblocks eager, model without forward_parts"] = graph_loss(
+        graphblocks_stack(mlps, True), graph, True, with_edges
+    )
     if args.compile:
         # An eager call first: it detects and caches the layout, which the compiled code reads
         # (nothing is detected while tracing).
@@ -382,8 +399,7 @@ def run_message_passing(args, shapes: list[Shape], workload: str) -> None:
             columns.append(label)
             notes.append(f"{label}: E = {graph.num_edges}, N = {graph.num_nodes}")
             medians.append(interleaved_medians(variants, params, args.reps, args.warmup, CLOCKS[args.clock]))
-    print(f"forward+backward, {workload} workload, median of {args.reps} interleaved repetitions, "
-          f"{args.clock} clock")
+    print(f"forward+backward, {workload} workload, median of {args.reps} interleaved repetitions, {args.clock} clock")
     print_table(columns, medians, "PyG MetaLayer")
     for note in notes:
         print(f"- {note}")
@@ -410,8 +426,10 @@ def run_batching(args, num_graphs: int) -> None:
                 times[name].append(time.perf_counter() - start)
     med = {name: statistics.median(ts) for name, ts in times.items()}
     ref = med.get("PyG Batch.from_data_list")
-    print(f"batching {num_graphs} graphs of 20-60 nodes (4 edges per node, 16 features), "
-          f"{args.threads[0]} thread(s), median of {args.reps}")
+    print(
+        f"batching {num_graphs} graphs of 20-60 nodes (4 edges per node, 16 features), "
+        f"{args.threads[0]} thread(s), median of {args.reps}"
+    )
     print("| variant | ms | x from_data_list |\n|---|---|---|")
     for name, t in med.items():
         print(f"| {name} | {t * 1e3:.1f} | {f'{t / ref:.2f}' if ref else '-'} |")
@@ -422,12 +440,21 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--workload", choices=("swarm", "sparse", "batching"), default="swarm")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--hops", type=int, default=None, help="default: 2 (swarm), 3 (sparse)")
-    parser.add_argument("--shapes", nargs="+", choices=tuple(SWARM_SHAPES), default=list(SWARM_SHAPES),
-                        help="swarm workload shapes (default: all)")
+    parser.add_argument(
+        "--shapes",
+        nargs="+",
+        choices=tuple(SWARM_SHAPES),
+        default=list(SWARM_SHAPES),
+        help="swarm workload shapes (default: all)",
+    )
     parser.add_argument("--reps", type=int, default=15)
     parser.add_argument("--warmup", type=int, default=3)
-    parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
-                        help="wall time, or the process's CPU time (for a loaded machine; all threads summed)")
+    parser.add_argument(
+        "--clock",
+        choices=tuple(CLOCKS),
+        default="wall",
+        help="wall time, or the process's CPU time (for a loaded machine; all threads summed)",
+    )
     parser.add_argument("--no-compile", dest="compile", action="store_false", help="leave out the compiled rows")
     parser.add_argument("--quick", action="store_true", help="tiny sizes, 2 repetitions, no compile (smoke test)")
     args = parser.parse_args(argv)

@@ -94,8 +94,13 @@ def timing_overrides(num_agents: int, num_envs: int, iterations: int, threads: i
     """Config overrides of a timing run: this swarm size and world count, nothing written or shown during
     training (no periodic evaluation, plots, TensorBoard, progress bar; one checkpoint at the end)."""
     return [
-        f"env.num_agents={num_agents}", f"env.num_envs={num_envs}", f"train.num_iterations={iterations}",
-        "train.eval_every=0", f"train.checkpoint_every={iterations}", f"train.num_threads={threads}", *QUIET,
+        f"env.num_agents={num_agents}",
+        f"env.num_envs={num_envs}",
+        f"train.num_iterations={iterations}",
+        "train.eval_every=0",
+        f"train.checkpoint_every={iterations}",
+        f"train.num_threads={threads}",
+        *QUIET,
     ]
 
 
@@ -122,8 +127,10 @@ def time_bare_update(trainer: ppo.Trainer, data: dict[str, Any]) -> float:
     store = GraphStore(data["graphs"])
     size = max(1, store.num_graphs // c.num_minibatches)
     generator = torch.Generator(device=device).manual_seed(0)
-    minibatches = [store.select(torch.randperm(store.num_graphs, generator=generator, device=device)[:size])
-                   for _ in range(c.update_epochs * c.num_minibatches)]
+    minibatches = [
+        store.select(torch.randperm(store.num_graphs, generator=generator, device=device)[:size])
+        for _ in range(c.update_epochs * c.num_minibatches)
+    ]
     saved = copy.deepcopy((policy.state_dict(), optimizer.state_dict()))
     _sync(device)
     start = time.perf_counter()
@@ -140,8 +147,9 @@ def time_bare_update(trainer: ppo.Trainer, data: dict[str, Any]) -> float:
     return seconds
 
 
-def measure_speed(row: str, extra: list[str], num_agents: int, num_envs: Optional[int], iterations: int,
-                  threads: int) -> dict[str, float]:
+def measure_speed(
+    row: str, extra: list[str], num_agents: int, num_envs: Optional[int], iterations: int, threads: int
+) -> dict[str, float]:
     """One row of the speed table: per-iteration medians (after the first iteration) of one training run
     of ``num_agents`` agents in ``num_envs`` worlds (default: the row's ``env.num_envs``)."""
     torch.set_num_threads(threads)
@@ -195,11 +203,17 @@ def measure_solve(row: str, extra: list[str], seed: int, threads: int) -> dict[s
         wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     solved = first_solved(trainer.rows, config.train.stop_threshold)
     last_eval = [r[f"eval_{SOLVED_METRIC}"] for r in trainer.rows if f"eval_{SOLVED_METRIC}" in r]
-    result: dict[str, Any] = {"seed": seed, "wall_s": wall, "cpu_s": cpu, "iterations": trainer.iteration,
-                              "final_distance": last_eval[-1] if last_eval else float("nan")}
+    result: dict[str, Any] = {
+        "seed": seed,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "iterations": trainer.iteration,
+        "final_distance": last_eval[-1] if last_eval else float("nan"),
+    }
     if solved is not None:
-        result.update(solved_iteration=solved["iteration"], solved_s=solved["time"],
-                      solved_agent_steps=solved["agent_steps"])
+        result.update(
+            solved_iteration=solved["iteration"], solved_s=solved["time"], solved_agent_steps=solved["agent_steps"]
+        )
     result.update(peak_memory_mb(trainer.device))
     return result
 
@@ -220,9 +234,20 @@ def _fmt(x: Optional[float], spec: str) -> str:
 def speed_table(rows: list[str], results: dict[str, list[dict[str, float]]], baseline: Optional[str]) -> list[str]:
     """Markdown lines of the speed table: medians over rounds of each row's measurements."""
     cuda = any("peak_cuda_mb" in r for rs in results.values() for r in rs)
-    head = ["lever", "rollout s", "update s", "bare s", "update / bare", "iteration agent-steps/s",
-            f"x {baseline}" if baseline else "x first", "peak RSS MB"] + (["peak CUDA MB"] if cuda else []) \
+    head = (
+        [
+            "lever",
+            "rollout s",
+            "update s",
+            "bare s",
+            "update / bare",
+            "iteration agent-steps/s",
+            f"x {baseline}" if baseline else "x first",
+            "peak RSS MB",
+        ]
+        + (["peak CUDA MB"] if cuda else [])
         + ["1st iteration extra s"]
+    )
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     medians = {row: {k: statistics.median(r[k] for r in results[row]) for k in results[row][0]} for row in rows}
     reference = medians[baseline if baseline in medians else rows[0]]
@@ -230,10 +255,20 @@ def speed_table(rows: list[str], results: dict[str, list[dict[str, float]]], bas
     for row in rows:
         m = medians[row]
         rate = m["agent_steps"] / (m["rollout_s"] + m["update_s"])
-        cells = [row, f"{m['rollout_s']:.3f}", f"{m['update_s']:.3f}", f"{m['bare_s']:.3f}",
-                 f"{m['update_s'] / m['bare_s']:.2f}", f"{rate:,.0f}", f"{rate / base_rate:.2f}",
-                 f"{m['peak_rss_mb']:,.0f}"] + ([_fmt(m.get("peak_cuda_mb"), ",.0f")] if cuda else []) \
+        cells = (
+            [
+                row,
+                f"{m['rollout_s']:.3f}",
+                f"{m['update_s']:.3f}",
+                f"{m['bare_s']:.3f}",
+                f"{m['update_s'] / m['bare_s']:.2f}",
+                f"{rate:,.0f}",
+                f"{rate / base_rate:.2f}",
+                f"{m['peak_rss_mb']:,.0f}",
+            ]
+            + ([_fmt(m.get("peak_cuda_mb"), ",.0f")] if cuda else [])
             + [f"{m['warmup_extra_s']:.1f}"]
+        )
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -241,8 +276,11 @@ def speed_table(rows: list[str], results: dict[str, list[dict[str, float]]], bas
 def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], threshold: float) -> list[str]:
     """Markdown lines of the solve table: per seed ``iteration / training s`` of the first solve."""
     seeds = [r["seed"] for r in results[rows[0]]]
-    head = ["lever"] + [f"seed {s}: iteration / s" for s in seeds] + [
-        "median time-to-solve s", "solved", "median wall s per run", "median CPU s per run", "peak RSS MB"]
+    head = (
+        ["lever"]
+        + [f"seed {s}: iteration / s" for s in seeds]
+        + ["median time-to-solve s", "solved", "median wall s per run", "median CPU s per run", "peak RSS MB"]
+    )
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for row in rows:
         cells, times = [row], []
@@ -256,10 +294,13 @@ def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], thres
         # unsolved runs count as infinitely slow in the median (so a lever that often fails shows it)
         ranked = sorted(times) + [float("inf")] * (n - len(times))
         median = statistics.median(ranked)
-        cells += [_fmt(median if median != float("inf") else None, ".1f"), f"{len(times)}/{n}",
-                  f"{statistics.median(r['wall_s'] for r in results[row]):.1f}",
-                  f"{statistics.median(r['cpu_s'] for r in results[row]):.1f}",
-                  f"{max(r['peak_rss_mb'] for r in results[row]):,.0f}"]
+        cells += [
+            _fmt(median if median != float("inf") else None, ".1f"),
+            f"{len(times)}/{n}",
+            f"{statistics.median(r['wall_s'] for r in results[row]):.1f}",
+            f"{statistics.median(r['cpu_s'] for r in results[row]):.1f}",
+            f"{max(r['peak_rss_mb'] for r in results[row]):,.0f}",
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append(f"(solved: final mean pairwise distance <= {threshold} W from the circle start)")
     return lines
@@ -267,24 +308,38 @@ def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], thres
 
 def main(argv: Optional[list[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rows", nargs="+", choices=list(ROWS), metavar="LEVER",
-                        help=f"levers to measure (default: all; with --solve: {', '.join(SOLVE_ROWS)}): "
-                             f"{', '.join(ROWS)}")
+    parser.add_argument(
+        "--rows",
+        nargs="+",
+        choices=list(ROWS),
+        metavar="LEVER",
+        help=f"levers to measure (default: all; with --solve: {', '.join(SOLVE_ROWS)}): {', '.join(ROWS)}",
+    )
     parser.add_argument("--agents", type=int, nargs="+", default=[10], help="speed table: swarm sizes N")
     parser.add_argument("--envs", type=int, help="worlds per rollout (default: each row's env.num_envs)")
     parser.add_argument("--iterations", type=int, default=4, help="speed table: iterations per measurement")
     parser.add_argument("--rounds", type=int, default=3, help="speed table: interleaved rounds")
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="extra override for every row, e.g. --set env.options.culling='\"knn\"'")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra override for every row, e.g. --set env.options.culling='\"knn\"'",
+    )
     parser.add_argument("--solve", action="store_true", help="time-to-solve table instead of the speed table")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="solve table: train.seed values")
     parser.add_argument("--eval-every", type=int, default=1, help="solve table: train.eval_every of every row")
     parser.add_argument("--in-process", action="store_true", help=argparse.SUPPRESS)  # tests: no child processes
     args = parser.parse_args(argv)
     args.rows = args.rows or (SOLVE_ROWS if args.solve else list(ROWS))
-    for name, value in (("--iterations", args.iterations), ("--rounds", args.rounds), ("--threads", args.threads),
-                        ("--eval-every", args.eval_every)):
+    for name, value in (
+        ("--iterations", args.iterations),
+        ("--rounds", args.rounds),
+        ("--threads", args.threads),
+        ("--eval-every", args.eval_every),
+    ):
         if value < 1:
             parser.error(f"{name}: expected a positive number, got {value}")
     extra = list(args.overrides)
@@ -300,12 +355,20 @@ def main(argv: Optional[list[str]] = None) -> None:
         results: dict[str, list[dict[str, Any]]] = {row: [] for row in args.rows}
         for seed in args.seeds:  # seed by seed, every row in turn
             for row in args.rows:
-                results[row].append(run_isolated(measure_solve, row, extra, seed, args.threads,
-                                                 in_process=args.in_process))
+                results[row].append(
+                    run_isolated(measure_solve, row, extra, seed, args.threads, in_process=args.in_process)
+                )
                 r = results[row][-1]
-                print(f"  {row}, seed {seed}: " + (f"solved at iteration {r['solved_iteration']} after "
-                      f"{r['solved_s']:.1f} s" if "solved_s" in r else f"not solved in {r['iterations']} iterations")
-                      + f" (wall {r['wall_s']:.1f} s)", flush=True)
+                print(
+                    f"  {row}, seed {seed}: "
+                    + (
+                        f"solved at iteration {r['solved_iteration']} after {r['solved_s']:.1f} s"
+                        if "solved_s" in r
+                        else f"not solved in {r['iterations']} iterations"
+                    )
+                    + f" (wall {r['wall_s']:.1f} s)",
+                    flush=True,
+                )
         threshold = make_row_config(args.rows[0], extra).train.stop_threshold
         print("\n".join(solve_table(args.rows, results, threshold)))
         return
@@ -313,11 +376,23 @@ def main(argv: Optional[list[str]] = None) -> None:
         speed: dict[str, list[dict[str, float]]] = {row: [] for row in args.rows}
         for _ in range(args.rounds):
             for row in args.rows:
-                speed[row].append(run_isolated(measure_speed, row, extra, n, args.envs, args.iterations,
-                                               args.threads, in_process=args.in_process))
+                speed[row].append(
+                    run_isolated(
+                        measure_speed,
+                        row,
+                        extra,
+                        n,
+                        args.envs,
+                        args.iterations,
+                        args.threads,
+                        in_process=args.in_process,
+                    )
+                )
         worlds = args.envs or make_row_config(args.rows[0], extra).env.num_envs
-        print(f"\nN = {n}, {worlds} worlds x {make_row_config(args.rows[0], extra).ppo.num_steps} steps "
-              f"(first row), medians of {args.rounds} rounds x {max(args.iterations - 1, 1)} iterations")
+        print(
+            f"\nN = {n}, {worlds} worlds x {make_row_config(args.rows[0], extra).ppo.num_steps} steps "
+            f"(first row), medians of {args.rounds} rounds x {max(args.iterations - 1, 1)} iterations"
+        )
         print("\n".join(speed_table(args.rows, speed, baseline)), flush=True)
 
 

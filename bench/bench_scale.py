@@ -44,8 +44,10 @@ from bench.bench_ppo import timing_overrides
 def shapes(agents: int, minibatches: list[int]) -> dict[str, tuple[int, int, list[str]]]:
     """Shape name -> (agents, worlds, config overrides)."""
     world = f"env.options.world_size={12.0 * math.sqrt(agents / 10)}"
-    cullings = {"kNN": ['env.options.culling="knn"', "env.options.k=8", world],
-                "radius": ['env.options.culling="radius"', "env.options.radius=2.0", world]}
+    cullings = {
+        "kNN": ['env.options.culling="knn"', "env.options.k=8", world],
+        "radius": ['env.options.culling="radius"', "env.options.radius=2.0", world],
+    }
     out = {"N=10 PoC": (10, 64, [])}
     for culling, options in cullings.items():
         for m in minibatches:
@@ -81,8 +83,10 @@ def timing(table: dict[str, tuple[int, int, list[str]]], rounds: int, threads: i
     print("|---|---|---|---|---|---|")
     for name, r in rows.items():
         cpu = statistics.median(r["cpu"])
-        print(f"| {name} | {cpu:,.0f} | {cpu / base:.2f} | {statistics.median(r['roll']):.2f} | "
-              f"{statistics.median(r['upd']):.2f} | {statistics.median(r['wall']):,.0f} |")
+        print(
+            f"| {name} | {cpu:,.0f} | {cpu / base:.2f} | {statistics.median(r['roll']):.2f} | "
+            f"{statistics.median(r['upd']):.2f} | {statistics.median(r['wall']):,.0f} |"
+        )
 
 
 def one_run(N: int, B: int, extra: list[str], iterations: int, threads: int, eval_episodes: int | None) -> dict:
@@ -94,22 +98,27 @@ def one_run(N: int, B: int, extra: list[str], iterations: int, threads: int, eva
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as run_dir:
         ppo.Trainer(config, run_dir, log=lambda _: None).run()
-    out = {"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-           "seconds": time.perf_counter() - start, "eval_episodes": config.eval.episodes}
+    out = {
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "seconds": time.perf_counter() - start,
+        "eval_episodes": config.eval.episodes,
+    }
     if torch.cuda.is_available():
         out["peak_cuda_mb"] = torch.cuda.max_memory_allocated() / 2**20
     return out
 
 
-def memory(table: dict[str, tuple[int, int, list[str]]], iterations: int, threads: int,
-           eval_episodes: int | None) -> None:
+def memory(
+    table: dict[str, tuple[int, int, list[str]]], iterations: int, threads: int, eval_episodes: int | None
+) -> None:
     print(f"peak memory of whole runs ({iterations} iterations + the final evaluation), one fresh process each")
     print("| shape | eval worlds | peak RSS MB | peak CUDA MB | run s |")
     print("|---|---|---|---|---|")
     for name, (N, B, extra) in table.items():
         job = json.dumps([N, B, extra, iterations, threads, eval_episodes])
-        done = subprocess.run([sys.executable, "-m", "bench.bench_scale", "--one", job],
-                              capture_output=True, text=True, check=False)
+        done = subprocess.run(
+            [sys.executable, "-m", "bench.bench_scale", "--one", job], capture_output=True, text=True, check=False
+        )
         if done.returncode != 0:
             raise SystemExit(f"{name}: the run failed:\n{done.stderr}")
         r = json.loads(done.stdout.strip().splitlines()[-1])

@@ -90,8 +90,9 @@ class Variant:
         self.skipped: Optional[str] = None
 
 
-def swarm_variant(module: Any, label: str, task: str, B: int, N: int, culling: str, seed: int,
-                  **options: Any) -> Variant:
+def swarm_variant(
+    module: Any, label: str, task: str, B: int, N: int, culling: str, seed: int, **options: Any
+) -> Variant:
     world = 100.0 if task == "pursuit" else 12.0
     env = module.make(task, num_envs=B, num_agents=N, seed=seed, **culling_options(culling, N, world), **options)
     env.reset(seed=seed)
@@ -118,9 +119,11 @@ def pair_accuracy(sizes: tuple[int, ...] = (2000, 10000), partners: tuple[int, .
     for N in sizes:
         W = 12.0 * math.sqrt(N / 10)
         g = torch.Generator().manual_seed(0)
-        states = [torch.rand(1, N, 2, generator=g) * W,
-                  swarm.circle_positions(N, W, W / 2, torch.device("cpu"), torch.float32)[None],
-                  swarm.wrap(W / 2 + 0.05 * W * torch.randn(1, N, 2, generator=g), W, True)]
+        states = [
+            torch.rand(1, N, 2, generator=g) * W,
+            swarm.circle_positions(N, W, W / 2, torch.device("cpu"), torch.float32)[None],
+            swarm.wrap(W / 2 + 0.05 * W * torch.randn(1, N, 2, generator=g), W, True),
+        ]
         moves = [0.5 * (torch.rand(1, N, 2, generator=g) * 2 - 1) for _ in range(24)]
         default = swarm.make("rendezvous", num_agents=N, pairwise_method="sampled").config.pairwise_partners
         for m in sorted(set(partners) | {default}):
@@ -138,8 +141,10 @@ def pair_accuracy(sizes: tuple[int, ...] = (2000, 10000), partners: tuple[int, .
                 changes.append(abs((s1 - s0) - (e1 - e0)) / abs(e1 - e0))
                 e0, s0 = e1, s1
             label = f"{m} ({m * N:,})" + (", default" if m == default else "")
-            print(f"| {N} | {label} | {' | '.join(errors)} | "
-                  f"{100 * statistics.median(changes):.1f} % / {100 * max(changes):.0f} % |")
+            print(
+                f"| {N} | {label} | {' | '.join(errors)} | "
+                f"{100 * statistics.median(changes):.1f} % / {100 * max(changes):.0f} % |"
+            )
 
 
 def vmas_variant(B: int, N: int, seed: int, max_seconds: float) -> Optional[Variant]:
@@ -190,21 +195,40 @@ def main(argv: Optional[list[str]] = None) -> None:
     p.add_argument("--cullings", nargs="*", default=["none", "radius", "knn"], choices=["none", "radius", "knn"])
     p.add_argument("--no-pursuit", action="store_true", help="leave out the pursuit rows")
     p.add_argument("--no-large", action="store_true", help="leave out the N = 1000 radius rows and the --scale rows")
-    p.add_argument("--scale", type=int, nargs="*", default=None,
-                   help="N of the one-world rendezvous rows at the PoC density (default 1000 10000 in the full run)")
+    p.add_argument(
+        "--scale",
+        type=int,
+        nargs="*",
+        default=None,
+        help="N of the one-world rendezvous rows at the PoC density (default 1000 10000 in the full run)",
+    )
     p.add_argument("--no-vmas", action="store_true")
-    p.add_argument("--vmas-max-seconds", type=float, default=10.0,
-                   help="report VMAS as skipped where its first step takes longer")
-    p.add_argument("--vmas-max-agents", type=int, default=200,
-                   help="no VMAS rows above this N (building 1000 VMAS agents + landmarks took about 2 minutes here)")
-    p.add_argument("--compare-with", default=None, metavar="DIR",
-                   help="another copy of the swarm package (its folder) to time side by side, e.g. the last commit's")
-    p.add_argument("--steps", type=int, default=None, help="steps per repetition (default: about 0.2 s worth per variant)")
+    p.add_argument(
+        "--vmas-max-seconds", type=float, default=10.0, help="report VMAS as skipped where its first step takes longer"
+    )
+    p.add_argument(
+        "--vmas-max-agents",
+        type=int,
+        default=200,
+        help="no VMAS rows above this N (building 1000 VMAS agents + landmarks took about 2 minutes here)",
+    )
+    p.add_argument(
+        "--compare-with",
+        default=None,
+        metavar="DIR",
+        help="another copy of the swarm package (its folder) to time side by side, e.g. the last commit's",
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="steps per repetition (default: about 0.2 s worth per variant)"
+    )
     p.add_argument("--reps", type=int, default=None, help="repetitions (default 7, --quick 3)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--pair-accuracy", action="store_true",
-                   help="only print the error of the sampled all-pairs reward against the exact one")
+    p.add_argument(
+        "--pair-accuracy",
+        action="store_true",
+        help="only print the error of the sampled all-pairs reward against the exact one",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     if args.pair_accuracy:
@@ -222,8 +246,10 @@ def main(argv: Optional[list[str]] = None) -> None:
         grid.append((16, 1000, ["radius"]))
     scale = args.scale if args.scale is not None else ([1000, 10000] if full else [])
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); seconds per step are medians of "
-          f"{reps} interleaved repetitions")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); seconds per step are medians of "
+        f"{reps} interleaved repetitions"
+    )
     header = f"{'B':>5} {'N':>5}  {'variant':<28} {'ms/step':>9} {'agent-steps/s':>14} {'x VMAS':>7} {'x base':>7}"
     print(header)
     print("-" * len(header))
@@ -233,17 +259,16 @@ def main(argv: Optional[list[str]] = None) -> None:
         for c in cullings:
             variants.append(swarm_variant(swarm, f"swarm dispersion {c}", "dispersion", B, N, c, args.seed))
             if baseline is not None:
-                variants.append(swarm_variant(baseline, f"  before: dispersion {c}", "dispersion", B, N, c,
-                                              args.seed))
+                variants.append(swarm_variant(baseline, f"  before: dispersion {c}", "dispersion", B, N, c, args.seed))
         if not args.no_pursuit and N <= 100:
             variants.append(swarm_variant(swarm, "swarm pursuit none", "pursuit", B, N, "none", args.seed))
-            variants.append(swarm_variant(swarm, "swarm pursuit exact cell", "pursuit", B, N, "none", args.seed,
-                                          voronoi_grid=None))
+            variants.append(
+                swarm_variant(swarm, "swarm pursuit exact cell", "pursuit", B, N, "none", args.seed, voronoi_grid=None)
+            )
             if baseline is not None:
-                variants.append(swarm_variant(baseline, "  before: pursuit none", "pursuit", B, N, "none",
-                                              args.seed))
+                variants.append(swarm_variant(baseline, "  before: pursuit none", "pursuit", B, N, "none", args.seed))
         vm = None
-        if not args.no_vmas and N <= args.vmas_max_agents:
+        if not args.no_vmas and args.vmas_max_agents >= N:
             vm = vmas_variant(B, N, args.seed, args.vmas_max_seconds)
         if vm is not None:
             variants.append(vm)
@@ -258,7 +283,7 @@ def main(argv: Optional[list[str]] = None) -> None:
             ratio = f"{vm_t / sec:7.2f}" if vm_t is not None else "      -"
             base = "      -"
             if baseline is not None and v.label.startswith("swarm "):
-                before = [w for w in variants if w.label == "  before: " + v.label[len("swarm "):]]
+                before = [w for w in variants if w.label == "  before: " + v.label[len("swarm ") :]]
                 if before and before[0].times:
                     base = f"{statistics.median(before[0].times) / sec:7.2f}"
             print(f"{B:>5} {N:>5}  {v.label:<28} {sec * 1e3:9.2f} {B * N / sec:14,.0f} {ratio} {base}")
@@ -275,7 +300,7 @@ def main(argv: Optional[list[str]] = None) -> None:
             sec = statistics.median(v.times)
             base = "      -"
             if baseline is not None and v.label.startswith("swarm "):
-                before = [w for w in variants if w.label == "  before: " + v.label[len("swarm "):]]
+                before = [w for w in variants if w.label == "  before: " + v.label[len("swarm ") :]]
                 base = f"{statistics.median(before[0].times) / sec:7.2f}"
             print(f"{1:>5} {N:>5}  {v.label:<28} {sec * 1e3:9.2f} {N / sec:14,.0f}       - {base}")
         print()

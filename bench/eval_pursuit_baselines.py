@@ -48,8 +48,12 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation env and of the sampled actions")
     p.add_argument("--json", help="write the results here (default: RUN/baselines.json)")
     p.add_argument("--figure", help="PNG of one trained evaluation episode from the circle start")
-    p.add_argument("--max-steps", type=int, default=None,
-                   help="episode length of the evaluation episodes (default: the run's env.options.max_steps)")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="episode length of the evaluation episodes (default: the run's env.options.max_steps)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     trainer = load_run(args.run)
@@ -61,8 +65,14 @@ def main(argv=None) -> int:
         for name in args.policies.split(","):
             env = make_env(trainer.config, num_envs=args.episodes)
             if name in ("trained", "trained-sampled"):
-                r = evaluate_policy(trainer.policy, trainer.obs_normalizer, env, start=start,
-                                    deterministic=name == "trained", seed=args.seed)
+                r = evaluate_policy(
+                    trainer.policy,
+                    trainer.obs_normalizer,
+                    env,
+                    start=start,
+                    deterministic=name == "trained",
+                    seed=args.seed,
+                )
             elif name == "random":
                 r = evaluate_actions(swarm.render.random_policy(args.seed), env, start=start, seed=args.seed)
             elif name == "chase":
@@ -71,10 +81,18 @@ def main(argv=None) -> int:
                 p.error(f"unknown policy {name!r}")
             row = {"policy": name, "start": start, "episodes": args.episodes, **{k: r.get(k) for k in KEYS}}
             results.append(row)
-            print(f"{start:6s} {name:16s} capture_rate={row['capture_rate']:.3f} "
-                  f"mean_capture_time={row['mean_capture_time']:.1f} mean_return={row['mean_return']:.2f}", flush=True)
-    out = {"run": args.run, "checkpoint_iteration": trainer.iteration, "agent_steps": trainer.global_step * trainer.num_agents,
-           "env": trainer.config.env.options, "results": results}
+            print(
+                f"{start:6s} {name:16s} capture_rate={row['capture_rate']:.3f} "
+                f"mean_capture_time={row['mean_capture_time']:.1f} mean_return={row['mean_return']:.2f}",
+                flush=True,
+            )
+    out = {
+        "run": args.run,
+        "checkpoint_iteration": trainer.iteration,
+        "agent_steps": trainer.global_step * trainer.num_agents,
+        "env": trainer.config.env.options,
+        "results": results,
+    }
     path = args.json or os.path.join(args.run, "baselines.json")
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w") as f:
@@ -82,8 +100,15 @@ def main(argv=None) -> int:
     os.replace(tmp, path)  # atomic: an interrupted run never leaves a half-written file
     if args.figure:
         env = make_env(trainer.config, num_envs=1)
-        swarm.render_episode(env, args.figure, policy_fn=policy_action_fn(trainer.policy, trainer.obs_normalizer), start="circle", seed=args.seed,
-                             figsize=(4.5, 4.5), dpi=90)
+        swarm.render_episode(
+            env,
+            args.figure,
+            policy_fn=policy_action_fn(trainer.policy, trainer.obs_normalizer),
+            start="circle",
+            seed=args.seed,
+            figsize=(4.5, 4.5),
+            dpi=90,
+        )
     return 0
 
 

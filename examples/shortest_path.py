@@ -58,7 +58,7 @@ def minimum_spanning_trees(distances: np.ndarray, real: np.ndarray) -> np.ndarra
     rows = np.arange(B)
     in_tree = ~real.copy()
     in_tree[:, 0] = True
-    best = distances[:, 0].copy()                  # distance of each node to the tree
+    best = distances[:, 0].copy()  # distance of each node to the tree
     parent = np.zeros((B, n), dtype=int)
     tree = np.zeros((B, n, n), dtype=bool)
     for _ in range(n - 1):
@@ -67,7 +67,7 @@ def minimum_spanning_trees(distances: np.ndarray, real: np.ndarray) -> np.ndarra
         growing = np.isfinite(candidates[rows, j])  # graphs that still have nodes outside the tree
         tree[rows[growing], parent[rows, j][growing], j[growing]] = True
         in_tree[rows, j] = True
-        new = distances[rows, j]                    # [B, n] distances from the node just added
+        new = distances[rows, j]  # [B, n] distances from the node just added
         closer = new < best
         best = np.where(closer, new, best)
         parent = np.where(closer, j[:, None], parent)
@@ -126,8 +126,9 @@ def choose_endpoints(rng: np.random.Generator, hops: np.ndarray) -> tuple[int, i
     return int(start), int(end)
 
 
-def make_batch(rng: np.random.Generator, num_graphs: int, nodes: Sequence[int], theta: float = 20.0
-               ) -> tuple[gb.GraphsTuple, Labels]:
+def make_batch(
+    rng: np.random.Generator, num_graphs: int, nodes: Sequence[int], theta: float = 20.0
+) -> tuple[gb.GraphsTuple, Labels]:
     """``num_graphs`` random examples with node counts in ``[nodes[0], nodes[1])``, batched."""
     if not 2 <= nodes[0] < nodes[1]:
         raise ValueError(f"nodes: expected 2 <= MIN < MAX (a path needs two nodes), got {tuple(nodes)}")
@@ -138,14 +139,14 @@ def make_batch(rng: np.random.Generator, num_graphs: int, nodes: Sequence[int], 
     pos = rng.uniform(size=(B, n, 2))
     weight = rng.exponential(1.0, size=(B, n))
     distances = np.where(pair, np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1), np.inf)
-    close = (weight[:, :, None] + weight[:, None]) / distances**2 >= theta   # inf distance: False
+    close = (weight[:, :, None] + weight[:, None]) / distances**2 >= theta  # inf distance: False
     tree = minimum_spanning_trees(distances, real)
     adjacency = close | tree | tree.transpose(0, 2, 1)
     hops = hop_counts(adjacency)
     start, end = np.array([choose_endpoints(rng, hops[b]) for b in range(B)]).T
     previous = shortest_path_trees(np.where(adjacency, distances, np.inf), start)
     on_path_nodes = np.zeros((B, n), dtype=bool)
-    on_path_edges = np.zeros((B, n, n), dtype=bool)           # directed: from start towards end
+    on_path_edges = np.zeros((B, n, n), dtype=bool)  # directed: from start towards end
     for b in range(B):
         path = path_to(previous[b], start[b], end[b])
         on_path_nodes[b, path] = True
@@ -164,8 +165,9 @@ def make_batch(rng: np.random.Generator, num_graphs: int, nodes: Sequence[int], 
         n_node=torch.as_tensor(sizes),
         n_edge=torch.as_tensor(adjacency.sum((1, 2))),
     )
-    labels = Labels(torch.as_tensor(on_path_nodes[real]).long(),
-                    torch.as_tensor(on_path_edges[g, senders, receivers]).long())
+    labels = Labels(
+        torch.as_tensor(on_path_nodes[real]).long(), torch.as_tensor(on_path_edges[g, senders, receivers]).long()
+    )
     return graph, labels
 
 
@@ -251,10 +253,12 @@ def train(
         losses.append(loss.item())
         if verbose and (step % log_every == 0 or step == steps):
             acc = accuracies(outputs[-1].map(torch.detach), labels)
-            print(f"step {step:5d}  loss {loss.item():.4f} (nodes {per_field['nodes'].item():.4f}, edges "
-                  f"{per_field['edges'].item():.4f})  train acc nodes {acc['node_acc']:.3f} edges "
-                  f"{acc['edge_acc']:.3f}  balanced nodes {acc['node_balanced']:.3f} edges "
-                  f"{acc['edge_balanced']:.3f}  solved {acc['solved']:.2f}")
+            print(
+                f"step {step:5d}  loss {loss.item():.4f} (nodes {per_field['nodes'].item():.4f}, edges "
+                f"{per_field['edges'].item():.4f})  train acc nodes {acc['node_acc']:.3f} edges "
+                f"{acc['edge_acc']:.3f}  balanced nodes {acc['node_balanced']:.3f} edges "
+                f"{acc['edge_balanced']:.3f}  solved {acc['solved']:.2f}"
+            )
     return {"untrained": untrained, "test": evaluate(model, test_graph, test_labels), "losses": losses}
 
 
@@ -267,21 +271,47 @@ def main(argv: Optional[Sequence[str]] = None) -> dict:
     parser.add_argument("--steps", type=int, default=300, help="training steps (one fresh batch each)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--nodes", type=int, nargs=2, default=(8, 13), metavar=("MIN", "MAX"),
-                        help="nodes per training graph, in [MIN, MAX)")
-    parser.add_argument("--test-nodes", type=int, nargs=2, default=(8, 13), metavar=("MIN", "MAX"),
-                        help="nodes per test graph, in [MIN, MAX)")
+    parser.add_argument(
+        "--nodes",
+        type=int,
+        nargs=2,
+        default=(8, 13),
+        metavar=("MIN", "MAX"),
+        help="nodes per training graph, in [MIN, MAX)",
+    )
+    parser.add_argument(
+        "--test-nodes",
+        type=int,
+        nargs=2,
+        default=(8, 13),
+        metavar=("MIN", "MAX"),
+        help="nodes per test graph, in [MIN, MAX)",
+    )
     parser.add_argument("--processing-steps", type=int, default=5)
     parser.add_argument("--latent", type=int, default=16)
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--theta", type=float, default=20.0, help="threshold of the geographic graph (larger: sparser)")
     parser.add_argument("--log-every", type=int, default=100)
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch CPU threads (the ops are small: more threads mostly wait on each other)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (the ops are small: more threads mostly wait on each other)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    result = train(args.steps, args.seed, args.batch_size, args.nodes, args.test_nodes, args.processing_steps,
-                   args.latent, args.lr, args.theta, args.log_every)
+    result = train(
+        args.steps,
+        args.seed,
+        args.batch_size,
+        args.nodes,
+        args.test_nodes,
+        args.processing_steps,
+        args.latent,
+        args.lr,
+        args.theta,
+        args.log_every,
+    )
     print(f"untrained test accuracy: {_format(result['untrained'])}")
     print(f"final test accuracy:     {_format(result['test'])}")
     return result

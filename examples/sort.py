@@ -45,8 +45,8 @@ def make_batch(rng: np.random.Generator, num_graphs: int, elements: Sequence[int
     offset = 0
     for n in sizes:
         x = rng.uniform(size=n)
-        rank = np.argsort(np.argsort(x))                 # rank[i]: position of element i once sorted
-        s, r = np.nonzero(~np.eye(n, dtype=bool))         # every ordered pair of distinct elements
+        rank = np.argsort(np.argsort(x))  # rank[i]: position of element i once sorted
+        s, r = np.nonzero(~np.eye(n, dtype=bool))  # every ordered pair of distinct elements
         values.append(x)
         senders.append(s + offset)
         receivers.append(r + offset)
@@ -63,8 +63,9 @@ def make_batch(rng: np.random.Generator, num_graphs: int, elements: Sequence[int
         n_node=torch.as_tensor(sizes),
         n_edge=torch.as_tensor(n_edge),
     )
-    labels = Labels(torch.as_tensor(np.concatenate(node_labels)).long(),
-                    torch.as_tensor(np.concatenate(edge_labels)).long())
+    labels = Labels(
+        torch.as_tensor(np.concatenate(node_labels)).long(), torch.as_tensor(np.concatenate(edge_labels)).long()
+    )
     return graph, labels
 
 
@@ -143,10 +144,12 @@ def train(
         losses.append(loss.item())
         if verbose and (step % log_every == 0 or step == steps):
             acc = accuracies(outputs[-1].map(torch.detach), labels)
-            print(f"step {step:5d}  loss {loss.item():.4f} (nodes {per_field['nodes'].item():.4f}, edges "
-                  f"{per_field['edges'].item():.4f})  train acc nodes {acc['node_acc']:.3f} edges "
-                  f"{acc['edge_acc']:.3f}  balanced nodes {acc['node_balanced']:.3f} edges "
-                  f"{acc['edge_balanced']:.3f}  solved {acc['solved']:.2f}")
+            print(
+                f"step {step:5d}  loss {loss.item():.4f} (nodes {per_field['nodes'].item():.4f}, edges "
+                f"{per_field['edges'].item():.4f})  train acc nodes {acc['node_acc']:.3f} edges "
+                f"{acc['edge_acc']:.3f}  balanced nodes {acc['node_balanced']:.3f} edges "
+                f"{acc['edge_balanced']:.3f}  solved {acc['solved']:.2f}"
+            )
     final_graph, final_labels = make_batch(rng, 100, elements)
     return {
         "untrained": untrained,
@@ -165,20 +168,45 @@ def main(argv: Optional[Sequence[str]] = None) -> dict:
     parser.add_argument("--steps", type=int, default=300, help="training steps (one fresh batch each)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--elements", type=int, nargs=2, default=(5, 9), metavar=("MIN", "MAX"),
-                        help="list sizes in [MIN, MAX) for training")
-    parser.add_argument("--test-elements", type=int, nargs=2, default=(9, 13), metavar=("MIN", "MAX"),
-                        help="list sizes in [MIN, MAX) for the test batch (larger: generalization)")
+    parser.add_argument(
+        "--elements",
+        type=int,
+        nargs=2,
+        default=(5, 9),
+        metavar=("MIN", "MAX"),
+        help="list sizes in [MIN, MAX) for training",
+    )
+    parser.add_argument(
+        "--test-elements",
+        type=int,
+        nargs=2,
+        default=(9, 13),
+        metavar=("MIN", "MAX"),
+        help="list sizes in [MIN, MAX) for the test batch (larger: generalization)",
+    )
     parser.add_argument("--processing-steps", type=int, default=5)
     parser.add_argument("--latent", type=int, default=16)
     parser.add_argument("--lr", type=float, default=3e-3)
     parser.add_argument("--log-every", type=int, default=100)
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch CPU threads (the ops are small: more threads mostly wait on each other)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (the ops are small: more threads mostly wait on each other)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    result = train(args.steps, args.seed, args.batch_size, args.elements, args.test_elements,
-                   args.processing_steps, args.latent, args.lr, args.log_every)
+    result = train(
+        args.steps,
+        args.seed,
+        args.batch_size,
+        args.elements,
+        args.test_elements,
+        args.processing_steps,
+        args.latent,
+        args.lr,
+        args.log_every,
+    )
     print(f"untrained test accuracy: {_format(result['untrained'])}")
     print(f"train accuracy:          {_format(result['train'])}")
     print(f"final test accuracy:     {_format(result['test'])}")

@@ -33,16 +33,21 @@ def stand_still(obs, env):
 def main() -> None:
     torch.set_num_threads(1)
     policies = {"stand still": stand_still, "random": random_policy(0), "spread (scripted)": spread_policy()}
-    print("| reward | policy | return | final reward | final dispersion score | nearest-neighbour distance | "
-          "mean pairwise distance |")
+    print(
+        "| reward | policy | return | final reward | final dispersion score | nearest-neighbour distance | "
+        "mean pairwise distance |"
+    )
     print("|---|---|---|---|---|---|---|")
     for fn in FUNCTIONS:
         for name, policy in policies.items():
-            env = swarm.make("dispersion", num_envs=8, num_agents=10, world_size=12.0, max_steps=24, torus=True,
-                             dispersion_fn=fn)
+            env = swarm.make(
+                "dispersion", num_envs=8, num_agents=10, world_size=12.0, max_steps=24, torus=True, dispersion_fn=fn
+            )
             r = evaluate_actions(policy, env, start="circle", seed=12345)
-            print(f"| {fn} | {name} | {r['mean_return']:.3f} | {r['final_reward']:.4f} | {r['final_dispersion_score']:.4f} | "
-                  f"{r['final_nearest_neighbor_distance']:.4f} | {r['final_mean_pairwise_distance']:.4f} |")
+            print(
+                f"| {fn} | {name} | {r['mean_return']:.3f} | {r['final_reward']:.4f} | {r['final_dispersion_score']:.4f} | "
+                f"{r['final_nearest_neighbor_distance']:.4f} | {r['final_mean_pairwise_distance']:.4f} |"
+            )
 
 
 if __name__ == "__main__":

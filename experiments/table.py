@@ -88,8 +88,14 @@ def main(argv: Optional[list[str]] = None) -> None:
     metrics = [args.metric] + args.columns
     names = [k.split(".")[-1] for k in args.group_by]
     solved_header = f" | iterations to {bound} (runs)" if bound else ""
-    print("| " + " | ".join(names) + " | runs | " + " | ".join(f"final {m}" for m in metrics)
-          + solved_header + " | wall s per run |")
+    print(
+        "| "
+        + " | ".join(names)
+        + " | runs | "
+        + " | ".join(f"final {m}" for m in metrics)
+        + solved_header
+        + " | wall s per run |"
+    )
     print("|" + "---|" * (len(names) + len(metrics) + (3 if bound else 2)))
     for key in sorted(groups, key=_order):
         runs = groups[key]
@@ -99,8 +105,9 @@ def main(argv: Optional[list[str]] = None) -> None:
             reached = [s for s in (first_solved(r["run_dir"], args.metric, solved) for r in runs) if s is not None]
             solved_cell = f" | {mean_se(reached)} ({len(reached)}/{len(runs)})"
         walls = [float(r["wall_s"]) for r in runs if r.get("wall_s")]
-        print("| " + " | ".join(key) + f" | {len(runs)} | " + " | ".join(finals) + solved_cell
-              + f" | {mean_se(walls)} |")
+        print(
+            "| " + " | ".join(key) + f" | {len(runs)} | " + " | ".join(finals) + solved_cell + f" | {mean_se(walls)} |"
+        )
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ edge/node/global blocks, ``GraphNetwork``, ``GraphIndependent``, ``Stack`` and t
 heterogeneous versions. The testing kit lives in :mod:`graphblocks.testing`.
 """
 
+# speed: regular-layout fast paths
 from .aggregation import (
     AGGREGATION_BACKENDS,
     REDUCERS,
@@ -13,6 +14,7 @@ from .aggregation import (
     ReducerLike,
     SegmentReduceFn,
     aggregate,
+    aggregate_repeated,
     aggregation_backend,
     check_reducer,
     get_aggregation_backend,
@@ -20,6 +22,9 @@ from .aggregation import (
     segment_counts,
     set_aggregation_backend,
 )
+
+# attention and segment utilities
+from .attention import GAT, AttentionBlock, HeteroAttentionBlock, SelfAttention
 from .blocks import (
     EdgeBlock,
     GlobalBlock,
@@ -46,30 +51,30 @@ from .hetero import (
     add_reversed_edges,
     from_homogeneous,
 )
-from .mlp import MLP, ConcatLinear, Part, concat_parts
-from .modules import GraphIndependent, GraphNetwork, Stack, residual_add
-from .utils import Padded, batch, from_data_dicts, get_graph, pad, to_data_dicts, unbatch, unpad
-
-# attention and segment utilities
-from .attention import GAT, AttentionBlock, HeteroAttentionBlock, SelfAttention
-from .segment_ops import segment_normalize, segment_softmax, segment_std, segment_variance
-
-# standard modules and encode-process-decode
-from .models import CommNet, DeepSets, EncodeProcessDecode, InteractionNetwork, RelationNetwork, concat_features
 
 # interop (torch_geometric and networkx are imported inside the functions) and container utilities
 from .interop import from_networkx, from_pyg, to_networkx, to_pyg
+from .layout import BlockLayout, block_layout, fast_paths, fast_paths_enabled, repeat_count, set_fast_paths
+from .mlp import MLP, BlockIndex, ConcatLinear, Part, RepeatIndex, concat_parts
+
+# standard modules and encode-process-decode
+from .models import CommNet, DeepSets, EncodeProcessDecode, InteractionNetwork, RelationNetwork, concat_features
+from .modules import GraphIndependent, GraphNetwork, Stack, residual_add
+from .segment_ops import segment_normalize, segment_softmax, segment_std, segment_variance
 from .utils import (
+    Padded,
+    batch,
+    from_data_dicts,
     fully_connect,
+    get_graph,
+    pad,
     set_zero_edge_features,
     set_zero_global_features,
     set_zero_node_features,
+    to_data_dicts,
+    unbatch,
+    unpad,
 )
-
-# speed: regular-layout fast paths
-from .aggregation import aggregate_repeated
-from .layout import BlockLayout, block_layout, fast_paths, fast_paths_enabled, repeat_count, set_fast_paths
-from .mlp import BlockIndex, RepeatIndex
 
 __version__ = "0.1.0"
 

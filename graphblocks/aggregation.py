@@ -58,9 +58,9 @@ class _Builtin(NamedTuple):
     """One row of the reducer table."""
 
     segment: Callable[[Tensor, Tensor, int, Optional[Tensor]], Tensor]  # native torch: (values, index, S, counts)
-    needs_counts: bool                     # uses the rows per segment (cached by the blocks): mean divides
-                                           # by them, max/min zero the empty segments with them
-    combine: Callable[[Tensor], Tensor]    # elementwise over a stack ``[T, rows, F]`` (hetero type_combine)
+    needs_counts: bool  # uses the rows per segment (cached by the blocks): mean divides
+    # by them, max/min zero the empty segments with them
+    combine: Callable[[Tensor], Tensor]  # elementwise over a stack ``[T, rows, F]`` (hetero type_combine)
 
 
 class AggregationError(InputError):
@@ -213,8 +213,7 @@ def aggregate(
     check_reducer(reduce, "reduce")
     if index.dim() != 1 or index.shape[0] != values.shape[0]:
         raise AggregationError(
-            f"index: expected shape [{values.shape[0]}] (one segment id per row of values), "
-            f"got {tuple(index.shape)}"
+            f"index: expected shape [{values.shape[0]}] (one segment id per row of values), got {tuple(index.shape)}"
         )
     if index.dtype != torch.int64:
         raise AggregationError(f"index: expected dtype torch.int64, got {index.dtype}")
@@ -231,7 +230,9 @@ def _user_aggregate(fn: SegmentReduceFn, values: Tensor, index: Tensor, num_segm
     expected = (num_segments,) + tuple(values.shape[1:])
     if not isinstance(out, Tensor) or tuple(out.shape) != expected:
         got = f"shape {tuple(out.shape)}" if isinstance(out, Tensor) else type(out).__name__
-        raise AggregationError(f"reduce: the callable {reducer_name(fn)} must return a tensor of shape {expected}, got {got}")
+        raise AggregationError(
+            f"reduce: the callable {reducer_name(fn)} must return a tensor of shape {expected}, got {got}"
+        )
     return out
 
 
@@ -262,8 +263,9 @@ def aggregate_repeated(values: Tensor, times: int, reduce: str) -> Tensor:
         raise AggregationError(f"reduce: aggregate_repeated takes a built-in name {list(REDUCERS)}, got {reduce!r}")
     check_reducer(reduce, "reduce")
     if times < 1 or values.shape[0] % times:
-        raise AggregationError(f"times: expected a positive divisor of the {values.shape[0]} rows of values, "
-                               f"got {times}")
+        raise AggregationError(
+            f"times: expected a positive divisor of the {values.shape[0]} rows of values, got {times}"
+        )
     grouped = values.reshape((values.shape[0] // times, times) + tuple(values.shape[1:])).transpose(0, 1)
     if reduce == "mean":
         # The sum divided by the count, as the generic path; a mean over the transposed view would

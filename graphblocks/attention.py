@@ -56,8 +56,14 @@ class _EdgeInputs(NamedTuple):
     globals: bool
 
 
-def _check_options(block: str, num_heads: int, head_combine: str, attention_dropout: float,
-                   logit_inputs: _EdgeInputs, value_inputs: _EdgeInputs) -> None:
+def _check_options(
+    block: str,
+    num_heads: int,
+    head_combine: str,
+    attention_dropout: float,
+    logit_inputs: _EdgeInputs,
+    value_inputs: _EdgeInputs,
+) -> None:
     if isinstance(num_heads, bool) or not isinstance(num_heads, int) or num_heads < 1:
         raise ValueError(f"num_heads: expected a positive int, got {num_heads!r}")
     if head_combine not in HEAD_COMBINES:
@@ -125,8 +131,9 @@ def _edge_parts(graph: GraphsTuple, inputs: _EdgeInputs, block: str, prefix: str
     return parts
 
 
-def _hetero_edge_parts(graph: HeteroGraphsTuple, et: EdgeType, inputs: _EdgeInputs, block: str,
-                       prefix: str) -> list[Part]:
+def _hetero_edge_parts(
+    graph: HeteroGraphsTuple, et: EdgeType, inputs: _EdgeInputs, block: str, prefix: str
+) -> list[Part]:
     parts: list[Part] = []
     if inputs.edges:
         parts.append((require_field(graph.edges.get(et), block, f"{prefix}use_edges", f"edges[{et}]"), None))
@@ -192,10 +199,12 @@ class AttentionBlock(nn.Module):
     ) -> None:
         super().__init__()
         self.logit_inputs = _EdgeInputs(use_edges, use_receiver_nodes, use_sender_nodes, use_globals)
-        self.value_inputs = _EdgeInputs(value_use_edges, value_use_receiver_nodes, value_use_sender_nodes,
-                                        value_use_globals)
-        _check_options("AttentionBlock", num_heads, head_combine, attention_dropout, self.logit_inputs,
-                       self.value_inputs)
+        self.value_inputs = _EdgeInputs(
+            value_use_edges, value_use_receiver_nodes, value_use_sender_nodes, value_use_globals
+        )
+        _check_options(
+            "AttentionBlock", num_heads, head_combine, attention_dropout, self.logit_inputs, self.value_inputs
+        )
         self.logit_model = logit_model
         self.value_model = value_model
         self.node_model = node_model
@@ -274,11 +283,11 @@ class GATLogits(nn.Module):
         (dst_nodes, dst_index), (src_nodes, src_index) = parts
         HF = self.num_heads * self.head_size
         if self.version == 1:
-            dst = (self._heads(dst_nodes) * self.att_dst).sum(-1)           # [N, H], scored per node
+            dst = (self._heads(dst_nodes) * self.att_dst).sum(-1)  # [N, H], scored per node
             src = (self._heads(src_nodes) * self.att_src).sum(-1)
-            logits = _gather(dst, dst_index) + _gather(src, src_index)     # [E, H]
+            logits = _gather(dst, dst_index) + _gather(src, src_index)  # [E, H]
             return F.leaky_relu(logits, self.negative_slope)
-        hidden = _gather(dst_nodes[:, HF:], dst_index) + _gather(src_nodes[:, :HF], src_index)   # t_r + z_s
+        hidden = _gather(dst_nodes[:, HF:], dst_index) + _gather(src_nodes[:, :HF], src_index)  # t_r + z_s
         return (self._heads(F.leaky_relu(hidden, self.negative_slope)) * self.att).sum(-1)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -299,11 +308,11 @@ class _LeadingColumns(nn.Module):
         self.width = width
 
     def forward_parts(self, parts: Sequence[Part]) -> Tensor:
-        (values, index), = parts
-        return _gather(values[:, :self.width], index)
+        ((values, index),) = parts
+        return _gather(values[:, : self.width], index)
 
     def forward(self, x: Tensor) -> Tensor:
-        return x[:, :self.width]
+        return x[:, : self.width]
 
 
 def _self_loop_skeleton(graph: GraphsTuple) -> tuple[GraphsTuple, Tensor]:
@@ -317,10 +326,13 @@ def _self_loop_skeleton(graph: GraphsTuple) -> tuple[GraphsTuple, Tensor]:
     graph_of = torch.cat([graph.edge_graph_index(), graph.node_graph_index()])
     order = torch.argsort(graph_of, stable=True)  # keep every edge inside its graph's block of rows
     skeleton = GraphsTuple(
-        nodes=None, edges=None, globals=None,
+        nodes=None,
+        edges=None,
+        globals=None,
         senders=torch.cat([graph.senders, loops]).index_select(0, order),
         receivers=torch.cat([graph.receivers, loops]).index_select(0, order),
-        n_node=graph.n_node, n_edge=graph.n_edge + graph.n_node,
+        n_node=graph.n_node,
+        n_edge=graph.n_edge + graph.n_node,
     )
     return skeleton, order
 
@@ -377,13 +389,19 @@ class GAT(nn.Module):
                 raise ValueError(f"{name}: expected a positive int, got {value!r}")
         width = num_heads * out_size
         self.attention = AttentionBlock(
-            GATLogits(num_heads, out_size, version, negative_slope), _LeadingColumns(width),
-            num_heads=num_heads, head_combine=head_combine,
-            use_edges=False, use_receiver_nodes=True, use_sender_nodes=True, attention_dropout=attention_dropout,
+            GATLogits(num_heads, out_size, version, negative_slope),
+            _LeadingColumns(width),
+            num_heads=num_heads,
+            head_combine=head_combine,
+            use_edges=False,
+            use_receiver_nodes=True,
+            use_sender_nodes=True,
+            attention_dropout=attention_dropout,
         )
-        projected = width * version   # [z] for GAT, [z | t] for GATv2
-        self.project = (nn.LazyLinear(projected, bias=False) if in_size is None
-                        else nn.Linear(in_size, projected, bias=False))
+        projected = width * version  # [z] for GAT, [z | t] for GATv2
+        self.project = (
+            nn.LazyLinear(projected, bias=False) if in_size is None else nn.Linear(in_size, projected, bias=False)
+        )
         out_width = width if head_combine == "concat" else out_size
         self.bias = nn.Parameter(torch.zeros(out_width)) if bias else None
         self.add_self_loops = add_self_loops
@@ -475,10 +493,12 @@ class HeteroAttentionBlock(nn.Module):
     ) -> None:
         super().__init__()
         self.logit_inputs = _EdgeInputs(use_edges, use_receiver_nodes, use_sender_nodes, use_globals)
-        self.value_inputs = _EdgeInputs(value_use_edges, value_use_receiver_nodes, value_use_sender_nodes,
-                                        value_use_globals)
-        _check_options("HeteroAttentionBlock", num_heads, head_combine, attention_dropout, self.logit_inputs,
-                       self.value_inputs)
+        self.value_inputs = _EdgeInputs(
+            value_use_edges, value_use_receiver_nodes, value_use_sender_nodes, value_use_globals
+        )
+        _check_options(
+            "HeteroAttentionBlock", num_heads, head_combine, attention_dropout, self.logit_inputs, self.value_inputs
+        )
         self.logit_models, self._keys = _edge_models(logit_models)
         self.value_models, value_keys = _edge_models(value_models)
         if set(self._keys) != set(value_keys):
@@ -537,8 +557,9 @@ class HeteroAttentionBlock(nn.Module):
         values = []
         for et in incoming:
             parts = _hetero_edge_parts(graph, et, self.value_inputs, "HeteroAttentionBlock", "value_")
-            values.append(_values(self.value_models[self._keys[et]], parts, graph.num_edges[et], self.num_heads,
-                                  f"[{et}]"))
+            values.append(
+                _values(self.value_models[self._keys[et]], parts, graph.num_edges[et], self.num_heads, f"[{et}]")
+            )
         widths = {v.shape[-1] for v in values}
         if len(widths) != 1:
             found = ", ".join(f"{et}: {self.num_heads} x {v.shape[-1]}" for et, v in zip(incoming, values))
@@ -624,14 +645,16 @@ class SelfAttention(nn.Module):
                 f"node_queries: expected [num_heads, size] {list(keys.shape[1:])} as node_keys, "
                 f"got {list(queries.shape[1:])}"
             )
-        logits = (keys.index_select(0, attention_graph.senders) *
-                  queries.index_select(0, attention_graph.receivers)).sum(-1)
+        logits = (
+            keys.index_select(0, attention_graph.senders) * queries.index_select(0, attention_graph.receivers)
+        ).sum(-1)
         if self.scale:
             logits = logits / keys.shape[-1] ** 0.5
         return segment_softmax(logits, attention_graph.receivers, N)
 
-    def forward(self, node_values: Tensor, node_keys: Tensor, node_queries: Tensor,
-                attention_graph: GraphsTuple) -> GraphsTuple:
+    def forward(
+        self, node_values: Tensor, node_keys: Tensor, node_queries: Tensor, attention_graph: GraphsTuple
+    ) -> GraphsTuple:
         N = attention_graph.num_nodes
         values = _per_head("node_values", node_values, N)
         weights = self.attention_weights(node_keys, node_queries, attention_graph)

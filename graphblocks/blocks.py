@@ -73,8 +73,7 @@ def _receivers_index(graph: GraphsTuple) -> Union[Tensor, RepeatIndex]:
     return part_index(graph, "receivers", graph.receivers, graph.num_nodes)
 
 
-def _edge_node_indices(graph: GraphsTuple) -> tuple[Union[Tensor, RepeatIndex, BlockIndex],
-                                                      Union[Tensor, BlockIndex]]:
+def _edge_node_indices(graph: GraphsTuple) -> tuple[Union[Tensor, RepeatIndex, BlockIndex], Union[Tensor, BlockIndex]]:
     """The receiver and sender part indices: two :class:`BlockIndex` where the graphs are copies of one
     structure (see :mod:`graphblocks.layout`), else ``_receivers_index`` and ``graph.senders``."""
     receivers = _receivers_index(graph)
@@ -82,8 +81,10 @@ def _edge_node_indices(graph: GraphsTuple) -> tuple[Union[Tensor, RepeatIndex, B
     if layout is None:
         return receivers, graph.senders
     times = receivers.times if isinstance(receivers, RepeatIndex) else None
-    return (BlockIndex(graph.receivers, layout.receivers, layout.nodes, times),
-            BlockIndex(graph.senders, layout.senders, layout.nodes))
+    return (
+        BlockIndex(graph.receivers, layout.receivers, layout.nodes, times),
+        BlockIndex(graph.senders, layout.senders, layout.nodes),
+    )
 
 
 def _edge_graph_index(graph: GraphsTuple) -> Union[Tensor, RepeatIndex]:
@@ -102,8 +103,15 @@ def part_index(graph: AnyGraph, name: Any, index: Tensor, num_segments: int) -> 
     return index if times is None else RepeatIndex(index, times)
 
 
-def reduce_segments(graph: AnyGraph, name: Any, values: Tensor, index: Tensor, num_segments: int,
-                    reducer: ReducerLike, counts: Callable[[], Optional[Tensor]]) -> Tensor:
+def reduce_segments(
+    graph: AnyGraph,
+    name: Any,
+    values: Tensor,
+    index: Tensor,
+    num_segments: int,
+    reducer: ReducerLike,
+    counts: Callable[[], Optional[Tensor]],
+) -> Tensor:
     """``aggregate(values, index, ...)``; a reshape where ``index`` has a regular layout (built-in reducers).
 
     ``counts()`` gives the rows per segment for ``mean`` (called only where needed).
@@ -149,29 +157,57 @@ def _counts(graph: GraphsTuple, name: str, index: Tensor, segments: int, like: T
 def received_edges_to_nodes(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's in-edge features (0 for no in-edges)."""
     edges = require_field(graph.edges, "NodeBlock", "use_received_edges", "edges")
-    return reduce_segments(graph, "receivers", edges, graph.receivers, graph.num_nodes, reducer,
-                           lambda: _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges))
+    return reduce_segments(
+        graph,
+        "receivers",
+        edges,
+        graph.receivers,
+        graph.num_nodes,
+        reducer,
+        lambda: _counts(graph, "in_degree", graph.receivers, graph.num_nodes, edges),
+    )
 
 
 def sent_edges_to_nodes(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[N, Fe]``: the ``reducer`` of each node's out-edge features (0 for no out-edges)."""
     edges = require_field(graph.edges, "NodeBlock", "use_sent_edges", "edges")
-    return reduce_segments(graph, "senders", edges, graph.senders, graph.num_nodes, reducer,
-                           lambda: _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges))
+    return reduce_segments(
+        graph,
+        "senders",
+        edges,
+        graph.senders,
+        graph.num_nodes,
+        reducer,
+        lambda: _counts(graph, "out_degree", graph.senders, graph.num_nodes, edges),
+    )
 
 
 def nodes_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[G, Fn]``: the ``reducer`` of each graph's node features (0 for a graph without nodes)."""
     nodes = require_field(graph.nodes, "GlobalBlock", "use_nodes", "nodes")
-    return reduce_segments(graph, "node_graph", nodes, graph.node_graph_index(), graph.num_graphs, reducer,
-                           lambda: graph.n_node.to(nodes.dtype))
+    return reduce_segments(
+        graph,
+        "node_graph",
+        nodes,
+        graph.node_graph_index(),
+        graph.num_graphs,
+        reducer,
+        lambda: graph.n_node.to(nodes.dtype),
+    )
 
 
 def edges_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor:
     """``[G, Fe]``: the ``reducer`` of each graph's edge features (0 for a graph without edges)."""
     edges = require_field(graph.edges, "GlobalBlock", "use_edges", "edges")
-    return reduce_segments(graph, "edge_graph", edges, graph.edge_graph_index(), graph.num_graphs, reducer,
-                           lambda: graph.n_edge.to(edges.dtype))
+    return reduce_segments(
+        graph,
+        "edge_graph",
+        edges,
+        graph.edge_graph_index(),
+        graph.num_graphs,
+        reducer,
+        lambda: graph.n_edge.to(edges.dtype),
+    )
 
 
 # ----------------------------------------------------------------------------- blocks

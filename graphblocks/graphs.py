@@ -72,7 +72,7 @@ class EdgeType(NamedTuple):
     rel: str = "to"
 
     @classmethod
-    def coerce(cls, key: Union["EdgeType", tuple]) -> "EdgeType":
+    def coerce(cls, key: Union[EdgeType, tuple]) -> EdgeType:
         """Normalize a tuple to an :class:`EdgeType`, with a clear error on anything else."""
         if isinstance(key, EdgeType):
             return key
@@ -82,7 +82,7 @@ class EdgeType(NamedTuple):
             f"edge type: expected EdgeType(src, dst, rel) or a (src, dst[, rel]) tuple of str, got {key!r}"
         )
 
-    def reversed(self, rel: Optional[str] = None) -> "EdgeType":
+    def reversed(self, rel: Optional[str] = None) -> EdgeType:
         """The edge type pointing the other way (``rel`` defaults to ``"rev_" + rel``)."""
         return EdgeType(self.dst, self.src, rel if rel is not None else f"rev_{self.rel}")
 
@@ -166,9 +166,7 @@ def _check_edge_indices(
 
 def _segment_ids(counts: Tensor, total: int) -> Tensor:
     """``[total]`` id of the segment each row belongs to, for ``counts [G]``."""
-    return torch.repeat_interleave(
-        torch.arange(counts.shape[0], device=counts.device), counts, output_size=total
-    )
+    return torch.repeat_interleave(torch.arange(counts.shape[0], device=counts.device), counts, output_size=total)
 
 
 # ----------------------------------------------------------------------------- shared machinery
@@ -195,8 +193,10 @@ def _counts_summary(field_counts: Mapping[str, Tensor]) -> dict[str, int]:
         lists = [field_counts[name].tolist() for name in fields]
         values = [(sum(c), min(c, default=0)) for c in lists]
     else:
-        stats = [torch.stack([c.sum(), c.min()]) if c.numel() else c.new_zeros(2)
-                 for c in (field_counts[name] for name in fields)]
+        stats = [
+            torch.stack([c.sum(), c.min()]) if c.numel() else c.new_zeros(2)
+            for c in (field_counts[name] for name in fields)
+        ]
         values = [tuple(v) for v in torch.stack(stats).tolist()] if stats else []
     out = {}
     for name, (total, low) in zip(fields, values):
@@ -287,8 +287,15 @@ class GraphsTuple(_Frozen):
         *,
         _cache: Optional[dict] = None,
     ) -> None:
-        for name, value in (("nodes", nodes), ("edges", edges), ("senders", senders), ("receivers", receivers),
-                            ("globals", globals), ("n_node", n_node), ("n_edge", n_edge)):
+        for name, value in (
+            ("nodes", nodes),
+            ("edges", edges),
+            ("senders", senders),
+            ("receivers", receivers),
+            ("globals", globals),
+            ("n_node", n_node),
+            ("n_edge", n_edge),
+        ):
             self._set(name, value)
         self._set("_cache", {} if _cache is None else _cache)
         self._check()
@@ -363,34 +370,38 @@ class GraphsTuple(_Frozen):
         return self._cache.get(key, default)
 
     # ---- functional updates
-    def replace(self, **fields: Any) -> "GraphsTuple":
+    def replace(self, **fields: Any) -> GraphsTuple:
         """A copy with the given fields replaced (like ``attrs.evolve`` / ``NamedTuple._replace``)."""
         unknown = set(fields) - set(_ALL_FIELDS)
         if unknown:
-            raise GraphValidationError(
-                f"replace: unknown field(s) {sorted(unknown)}; fields are {list(_ALL_FIELDS)}"
-            )
+            raise GraphValidationError(f"replace: unknown field(s) {sorted(unknown)}; fields are {list(_ALL_FIELDS)}")
         same_structure = not any(k in fields for k in _STRUCTURE_FIELDS)
         values = {k: fields[k] if k in fields else getattr(self, k) for k in _ALL_FIELDS}
         return GraphsTuple(**values, _cache=self._cache if same_structure else None)
 
-    def map(self, fn: Callable[[Tensor], Tensor], fields: Iterable[str] = FEATURE_FIELDS) -> "GraphsTuple":
+    def map(self, fn: Callable[[Tensor], Tensor], fields: Iterable[str] = FEATURE_FIELDS) -> GraphsTuple:
         """Apply ``fn`` to each named field that is not ``None``."""
         fields = tuple(fields)
         return self.replace(**{k: fn(getattr(self, k)) for k in fields if getattr(self, k) is not None})
 
-    def _map_all(self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor],
-                 cache: Optional[dict]) -> "GraphsTuple":
+    def _map_all(
+        self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor], cache: Optional[dict]
+    ) -> GraphsTuple:
         def opt(t: Optional[Tensor]) -> Optional[Tensor]:
             return None if t is None else feature(t)
 
         return GraphsTuple(
-            nodes=opt(self.nodes), edges=opt(self.edges), senders=index(self.senders),
-            receivers=index(self.receivers), globals=opt(self.globals), n_node=index(self.n_node),
-            n_edge=index(self.n_edge), _cache=cache,
+            nodes=opt(self.nodes),
+            edges=opt(self.edges),
+            senders=index(self.senders),
+            receivers=index(self.receivers),
+            globals=opt(self.globals),
+            n_node=index(self.n_node),
+            n_edge=index(self.n_edge),
+            _cache=cache,
         )
 
-    def to(self, *args: Any, **kwargs: Any) -> "GraphsTuple":
+    def to(self, *args: Any, **kwargs: Any) -> GraphsTuple:
         """Move to a device and/or cast the feature fields (index fields stay int64).
 
         Accepts what ``Tensor.to`` accepts: ``graph.to("cuda")``, ``graph.to(torch.bfloat16)``,
@@ -398,14 +409,17 @@ class GraphsTuple(_Frozen):
         dtype applies to ``nodes``, ``edges`` and ``globals`` only and must be floating.
         """
         device, dtype, non_blocking = _parse_to(*args, **kwargs)
-        return self._map_all(lambda t: t.to(device=device, dtype=dtype, non_blocking=non_blocking),
-                             lambda t: _index_to(t, device, non_blocking), _sizes_only(self._cache))
+        return self._map_all(
+            lambda t: t.to(device=device, dtype=dtype, non_blocking=non_blocking),
+            lambda t: _index_to(t, device, non_blocking),
+            _sizes_only(self._cache),
+        )
 
-    def cpu(self) -> "GraphsTuple":
+    def cpu(self) -> GraphsTuple:
         """The graph with every field on the CPU."""
         return self.to("cpu")
 
-    def cuda(self, device: Any = None, non_blocking: bool = False) -> "GraphsTuple":
+    def cuda(self, device: Any = None, non_blocking: bool = False) -> GraphsTuple:
         """The graph with every field on a CUDA device (default: the current one)."""
         if device is None:
             device = "cuda"
@@ -413,19 +427,19 @@ class GraphsTuple(_Frozen):
             device = torch.device("cuda", device)
         return self.to(device, non_blocking=non_blocking)
 
-    def pin_memory(self) -> "GraphsTuple":
+    def pin_memory(self) -> GraphsTuple:
         """Every field in pinned (page-locked) host memory, for fast ``non_blocking`` copies to a GPU."""
         return self._map_all(Tensor.pin_memory, Tensor.pin_memory, _sizes_only(self._cache))
 
-    def detach(self) -> "GraphsTuple":
+    def detach(self) -> GraphsTuple:
         """Features detached from the autograd graph (shares storage)."""
         return self.map(Tensor.detach)
 
-    def clone(self) -> "GraphsTuple":
+    def clone(self) -> GraphsTuple:
         """A copy with every field cloned (new storage)."""
         return self._map_all(Tensor.clone, Tensor.clone, _sizes_only(self._cache))
 
-    def validate(self) -> "GraphsTuple":
+    def validate(self) -> GraphsTuple:
         """Run the full checks; returns ``self`` so it can be chained. Costs host syncs."""
         _check_edge_indices("", self.senders, self.receivers, self.n_edge, self.n_node, self.n_node)
         for name in FEATURE_FIELDS:
@@ -527,14 +541,15 @@ class HeteroGraphsTuple(_Frozen):
     def _sizes(self) -> tuple[dict[str, int], dict[EdgeType, int]]:
         """Rows per node type and per edge type: from the shapes while tracing, else one host sync."""
         if is_tracing(next(iter(self.n_node.values()))):
-            num_nodes = {t: (self.nodes[t].shape[0] if self.nodes.get(t) is not None else int(c.sum()))
-                         for t, c in self.n_node.items()}
+            num_nodes = {
+                t: (self.nodes[t].shape[0] if self.nodes.get(t) is not None else int(c.sum()))
+                for t, c in self.n_node.items()
+            }
             return num_nodes, {et: self.senders[et].shape[0] for et in self.n_edge}
         keyed: dict[str, Tensor] = {f"n_node[{t!r}]": c for t, c in self.n_node.items()}
         keyed.update({f"n_edge[{et}]": c for et, c in self.n_edge.items()})
         totals = _counts_summary(keyed)
-        return ({t: totals[f"n_node[{t!r}]"] for t in self.n_node},
-                {et: totals[f"n_edge[{et}]"] for et in self.n_edge})
+        return ({t: totals[f"n_node[{t!r}]"] for t in self.n_node}, {et: totals[f"n_edge[{et}]"] for et in self.n_edge})
 
     def _check(self) -> None:
         if not self.n_node:
@@ -552,8 +567,11 @@ class HeteroGraphsTuple(_Frozen):
         for name in ("edges", "senders", "receivers"):
             extra = set(getattr(self, name)) - set(self.n_edge)
             if extra:
-                raise _fail(name, f"edge types among {sorted(map(str, self.n_edge))} (the keys of n_edge)",
-                            sorted(map(str, extra)))
+                raise _fail(
+                    name,
+                    f"edge types among {sorted(map(str, self.n_edge))} (the keys of n_edge)",
+                    sorted(map(str, extra)),
+                )
         for et, counts in self.n_edge.items():
             for side in (et.src, et.dst):
                 if side not in self.n_node:
@@ -611,14 +629,14 @@ class HeteroGraphsTuple(_Frozen):
 
     def node_graph_index(self, node_type: str) -> Tensor:
         """``[N_t]`` int64: the graph each node of ``node_type`` belongs to."""
-        return self.cached(("node_graph", node_type),
-                           lambda: _segment_ids(self.n_node[node_type], self._cache["num_nodes"][node_type]))
+        return self.cached(
+            ("node_graph", node_type), lambda: _segment_ids(self.n_node[node_type], self._cache["num_nodes"][node_type])
+        )
 
     def edge_graph_index(self, edge_type: Union[EdgeType, tuple]) -> Tensor:
         """``[E_r]`` int64: the graph each edge of ``edge_type`` belongs to."""
         et = EdgeType.coerce(edge_type)
-        return self.cached(("edge_graph", et),
-                           lambda: _segment_ids(self.n_edge[et], self._cache["num_edges"][et]))
+        return self.cached(("edge_graph", et), lambda: _segment_ids(self.n_edge[et], self._cache["num_edges"][et]))
 
     def cached(self, key: Any, compute: Callable[[], Any]) -> Any:
         """A value derived from the structure only, computed once (see :meth:`GraphsTuple.cached`)."""
@@ -631,16 +649,18 @@ class HeteroGraphsTuple(_Frozen):
         return self._cache.get(key, default)
 
     # ---- functional updates
-    def replace(self, **fields: Any) -> "HeteroGraphsTuple":
+    def replace(self, **fields: Any) -> HeteroGraphsTuple:
         """A copy with the given fields replaced. Mappings are replaced whole."""
         unknown = set(fields) - set(_HETERO_FIELDS)
         if unknown:
-            raise GraphValidationError(f"replace: unknown field(s) {sorted(unknown)}; fields are {list(_HETERO_FIELDS)}")
+            raise GraphValidationError(
+                f"replace: unknown field(s) {sorted(unknown)}; fields are {list(_HETERO_FIELDS)}"
+            )
         same_structure = not any(k in fields for k in _STRUCTURE_FIELDS)
         values = {k: fields[k] if k in fields else getattr(self, k) for k in _HETERO_FIELDS}
         return HeteroGraphsTuple(**values, _cache=self._cache if same_structure else None)
 
-    def map(self, fn: Callable[[Tensor], Tensor], fields: Iterable[str] = FEATURE_FIELDS) -> "HeteroGraphsTuple":
+    def map(self, fn: Callable[[Tensor], Tensor], fields: Iterable[str] = FEATURE_FIELDS) -> HeteroGraphsTuple:
         """Apply ``fn`` to every tensor of the named feature fields that is not ``None``."""
         out: dict[str, Any] = {}
         for name in fields:
@@ -652,8 +672,9 @@ class HeteroGraphsTuple(_Frozen):
                 out[name] = {k: (None if v is None else fn(v)) for k, v in value.items()}
         return self.replace(**out)
 
-    def _map_all(self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor],
-                 cache: Optional[dict]) -> "HeteroGraphsTuple":
+    def _map_all(
+        self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor], cache: Optional[dict]
+    ) -> HeteroGraphsTuple:
         def opt(t: Optional[Tensor]) -> Optional[Tensor]:
             return None if t is None else feature(t)
 
@@ -668,17 +689,20 @@ class HeteroGraphsTuple(_Frozen):
             _cache=cache,
         )
 
-    def to(self, *args: Any, **kwargs: Any) -> "HeteroGraphsTuple":
+    def to(self, *args: Any, **kwargs: Any) -> HeteroGraphsTuple:
         """Move to a device and/or cast the feature fields (index fields stay int64); see :meth:`GraphsTuple.to`."""
         device, dtype, non_blocking = _parse_to(*args, **kwargs)
-        return self._map_all(lambda t: t.to(device=device, dtype=dtype, non_blocking=non_blocking),
-                             lambda t: _index_to(t, device, non_blocking), _sizes_only(self._cache))
+        return self._map_all(
+            lambda t: t.to(device=device, dtype=dtype, non_blocking=non_blocking),
+            lambda t: _index_to(t, device, non_blocking),
+            _sizes_only(self._cache),
+        )
 
-    def cpu(self) -> "HeteroGraphsTuple":
+    def cpu(self) -> HeteroGraphsTuple:
         """The graph with every field on the CPU."""
         return self.to("cpu")
 
-    def cuda(self, device: Any = None, non_blocking: bool = False) -> "HeteroGraphsTuple":
+    def cuda(self, device: Any = None, non_blocking: bool = False) -> HeteroGraphsTuple:
         """The graph with every field on a CUDA device (default: the current one)."""
         if device is None:
             device = "cuda"
@@ -686,24 +710,28 @@ class HeteroGraphsTuple(_Frozen):
             device = torch.device("cuda", device)
         return self.to(device, non_blocking=non_blocking)
 
-    def pin_memory(self) -> "HeteroGraphsTuple":
+    def pin_memory(self) -> HeteroGraphsTuple:
         """Every field in pinned (page-locked) host memory, for fast ``non_blocking`` copies to a GPU."""
         return self._map_all(Tensor.pin_memory, Tensor.pin_memory, _sizes_only(self._cache))
 
-    def detach(self) -> "HeteroGraphsTuple":
+    def detach(self) -> HeteroGraphsTuple:
         """Features detached from the autograd graph (shares storage)."""
         return self.map(Tensor.detach)
 
-    def clone(self) -> "HeteroGraphsTuple":
+    def clone(self) -> HeteroGraphsTuple:
         """A copy with every field cloned (new storage)."""
         return self._map_all(Tensor.clone, Tensor.clone, _sizes_only(self._cache))
 
-    def validate(self) -> "HeteroGraphsTuple":
+    def validate(self) -> HeteroGraphsTuple:
         """Full checks: index ranges, edges inside their graph, finite features."""
         for et in self.edge_types:
             _check_edge_indices(
-                f"[{et}] ", self.senders[et], self.receivers[et], self.n_edge[et],
-                self.n_node[et.src], self.n_node[et.dst],
+                f"[{et}] ",
+                self.senders[et],
+                self.receivers[et],
+                self.n_edge[et],
+                self.n_node[et.src],
+                self.n_node[et.dst],
             )
             _check_finite(f"edges[{et}]", self.edges.get(et))
         for t in self.node_types:
@@ -781,9 +809,15 @@ def _hetero_leaves(graph: HeteroGraphsTuple) -> tuple[list[tuple[str, Any]], _He
         leaves += [(f"{name}[{et}]", getattr(graph, name)[et]) for et in edge_types]
     leaves.append(("globals", graph.globals))
     rows_without_features = tuple((t, graph.num_nodes[t]) for t in node_types if graph.nodes.get(t) is None)
-    context = (node_types, featured_nodes, tuple(map(tuple, edge_types)), tuple(map(tuple, featured_edges)),
-               rows_without_features)
+    context = (
+        node_types,
+        featured_nodes,
+        tuple(map(tuple, edge_types)),
+        tuple(map(tuple, featured_edges)),
+        rows_without_features,
+    )
     return leaves, context
+
 
 def _flatten_hetero(graph: HeteroGraphsTuple) -> tuple[list[Any], _HeteroContext]:
     leaves, context = _hetero_leaves(graph)
@@ -813,29 +847,52 @@ def _unflatten_hetero(values: Iterable[Any], context: _HeteroContext) -> HeteroG
     if isinstance(first, Tensor) and is_tracing(first):
         num_nodes = dict(rows_without_features)
         num_nodes.update({t: v.shape[0] for t, v in nodes.items() if v is not None})
-        cache = {"num_nodes": {t: num_nodes[t] for t in node_types},
-                 "num_edges": {et: senders[et].shape[0] for et in edge_types}}
-    return HeteroGraphsTuple(nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers,
-                             n_edge=n_edge, globals=globals_, _cache=cache)
+        cache = {
+            "num_nodes": {t: num_nodes[t] for t in node_types},
+            "num_edges": {et: senders[et].shape[0] for et in edge_types},
+        }
+    return HeteroGraphsTuple(
+        nodes=nodes,
+        n_node=n_node,
+        edges=edges,
+        senders=senders,
+        receivers=receivers,
+        n_edge=n_edge,
+        globals=globals_,
+        _cache=cache,
+    )
 
 
 def _hetero_context_to_json(context: _HeteroContext) -> str:
-    return json.dumps([list(map(list, part)) if part and isinstance(part[0], tuple) else list(part)
-                       for part in context])
+    return json.dumps(
+        [list(map(list, part)) if part and isinstance(part[0], tuple) else list(part) for part in context]
+    )
 
 
 def _hetero_context_from_json(text: str) -> _HeteroContext:
     node_types, featured_nodes, edge_types, featured_edges, rows = json.loads(text)
-    return (tuple(node_types), tuple(featured_nodes), tuple(tuple(et) for et in edge_types),
-            tuple(tuple(et) for et in featured_edges), tuple((t, n) for t, n in rows))
+    return (
+        tuple(node_types),
+        tuple(featured_nodes),
+        tuple(tuple(et) for et in edge_types),
+        tuple(tuple(et) for et in featured_edges),
+        tuple((t, n) for t, n in rows),
+    )
 
 
 _pytree.register_pytree_node(
-    GraphsTuple, _flatten_graphs_tuple, _unflatten_graphs_tuple,
-    serialized_type_name="graphblocks.GraphsTuple", flatten_with_keys_fn=_flatten_graphs_tuple_with_keys,
+    GraphsTuple,
+    _flatten_graphs_tuple,
+    _unflatten_graphs_tuple,
+    serialized_type_name="graphblocks.GraphsTuple",
+    flatten_with_keys_fn=_flatten_graphs_tuple_with_keys,
 )
 _pytree.register_pytree_node(
-    HeteroGraphsTuple, _flatten_hetero, _unflatten_hetero,
-    serialized_type_name="graphblocks.HeteroGraphsTuple", flatten_with_keys_fn=_flatten_hetero_with_keys,
-    to_dumpable_context=_hetero_context_to_json, from_dumpable_context=_hetero_context_from_json,
+    HeteroGraphsTuple,
+    _flatten_hetero,
+    _unflatten_hetero,
+    serialized_type_name="graphblocks.HeteroGraphsTuple",
+    flatten_with_keys_fn=_flatten_hetero_with_keys,
+    to_dumpable_context=_hetero_context_to_json,
+    from_dumpable_context=_hetero_context_from_json,
 )

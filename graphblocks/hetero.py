@@ -99,15 +99,23 @@ def _sorted_edge_types(graph: HeteroGraphsTuple) -> list[EdgeType]:
     return sorted(graph.edge_types)
 
 
-def _edges_to_nodes(graph: HeteroGraphsTuple, et: EdgeType, side: str, reducer: ReducerLike, block: str, flag: str) -> Tensor:
+def _edges_to_nodes(
+    graph: HeteroGraphsTuple, et: EdgeType, side: str, reducer: ReducerLike, block: str, flag: str
+) -> Tensor:
     """Aggregate ``edges[et]`` onto its ``dst`` (side='receivers') or ``src`` (side='senders') nodes."""
     edges = require_field(graph.edges.get(et), block, flag, f"edges[{et}]")
     node_type = et.dst if side == "receivers" else et.src
     index = getattr(graph, side)[et]
     rows = graph.num_nodes[node_type]
-    return reduce_segments(graph, (side, et), edges, index, rows, reducer,
-                           lambda: graph.cached((side, et, edges.dtype, edges.device),
-                                                lambda: segment_counts(index, rows, edges.dtype)))
+    return reduce_segments(
+        graph,
+        (side, et),
+        edges,
+        index,
+        rows,
+        reducer,
+        lambda: graph.cached((side, et, edges.dtype, edges.device), lambda: segment_counts(index, rows, edges.dtype)),
+    )
 
 
 class HeteroEdgeBlock(nn.Module):
@@ -203,16 +211,24 @@ class HeteroNodeBlock(nn.Module):
             if self.use_nodes:
                 parts.append((require_field(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]"), None))
             if self.use_received_edges:
-                received = [_edges_to_nodes(graph, et, "receivers", self.reducer, name, "use_received_edges")
-                            for et in edge_types if et.dst == t]
+                received = [
+                    _edges_to_nodes(graph, et, "receivers", self.reducer, name, "use_received_edges")
+                    for et in edge_types
+                    if et.dst == t
+                ]
                 parts += [(a, None) for a in combine_types(received, self.type_combine, f"received edges of {t!r}")]
             if self.use_sent_edges:
-                sent = [_edges_to_nodes(graph, et, "senders", self.reducer, name, "use_sent_edges")
-                        for et in edge_types if et.src == t]
+                sent = [
+                    _edges_to_nodes(graph, et, "senders", self.reducer, name, "use_sent_edges")
+                    for et in edge_types
+                    if et.src == t
+                ]
                 parts += [(a, None) for a in combine_types(sent, self.type_combine, f"sent edges of {t!r}")]
             if self.use_globals:
                 globals_ = require_field(graph.globals, name, "use_globals", "globals")
-                parts.append((globals_, part_index(graph, ("node_graph", t), graph.node_graph_index(t), graph.num_graphs)))
+                parts.append(
+                    (globals_, part_index(graph, ("node_graph", t), graph.node_graph_index(t), graph.num_graphs))
+                )
             if not parts:
                 raise GraphValidationError(
                     f"nodes[{t!r}]: HeteroNodeBlock got no input for this node type (no own features used and "
@@ -256,15 +272,33 @@ class HeteroGlobalBlock(nn.Module):
             aggs = []
             for t in sorted(graph.node_types):
                 x = require_field(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]")
-                aggs.append(reduce_segments(graph, ("node_graph", t), x, graph.node_graph_index(t), G, self.reducer,
-                                            lambda: graph.n_node[t].to(x.dtype)))
+                aggs.append(
+                    reduce_segments(
+                        graph,
+                        ("node_graph", t),
+                        x,
+                        graph.node_graph_index(t),
+                        G,
+                        self.reducer,
+                        lambda: graph.n_node[t].to(x.dtype),
+                    )
+                )
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "nodes per graph")]
         if self.use_edges:
             aggs = []
             for et in _sorted_edge_types(graph):
                 e = require_field(graph.edges.get(et), name, "use_edges", f"edges[{et}]")
-                aggs.append(reduce_segments(graph, ("edge_graph", et), e, graph.edge_graph_index(et), G, self.reducer,
-                                            lambda: graph.n_edge[et].to(e.dtype)))
+                aggs.append(
+                    reduce_segments(
+                        graph,
+                        ("edge_graph", et),
+                        e,
+                        graph.edge_graph_index(et),
+                        G,
+                        self.reducer,
+                        lambda: graph.n_edge[et].to(e.dtype),
+                    )
+                )
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "edges per graph")]
         if self.use_globals:
             parts.append((require_field(graph.globals, name, "use_globals", "globals"), None))
@@ -329,10 +363,14 @@ class HeteroGraphIndependent(nn.Module):
         self.global_model = global_model
 
     def forward(self, graph: HeteroGraphsTuple) -> HeteroGraphsTuple:
-        nodes = {t: (self.node_models[t](x) if t in self.node_models and x is not None else x)
-                 for t, x in graph.nodes.items()}
-        edges = {et: (self.edge_models[self._keys[et]](e) if et in self._keys and e is not None else e)
-                 for et, e in graph.edges.items()}
+        nodes = {
+            t: (self.node_models[t](x) if t in self.node_models and x is not None else x)
+            for t, x in graph.nodes.items()
+        }
+        edges = {
+            et: (self.edge_models[self._keys[et]](e) if et in self._keys and e is not None else e)
+            for et, e in graph.edges.items()
+        }
         globals_ = graph.globals
         if self.global_model is not None and globals_ is not None:
             globals_ = self.global_model(globals_)
@@ -349,27 +387,47 @@ def add_reversed_edges(
     (``src == dst``) get a reversed type too, so each direction keeps its own model.
     """
     chosen = [EdgeType.coerce(e) for e in (graph.edge_types if edge_types is None else edge_types)]
-    edges, senders, receivers, n_edge = dict(graph.edges), dict(graph.senders), dict(graph.receivers), dict(graph.n_edge)
+    edges, senders, receivers, n_edge = (
+        dict(graph.edges),
+        dict(graph.senders),
+        dict(graph.receivers),
+        dict(graph.n_edge),
+    )
     for et in chosen:
         if et not in graph.n_edge:
-            raise GraphValidationError(f"edge_types: {et} is not an edge type of the graph ({list(map(str, graph.edge_types))})")
+            raise GraphValidationError(
+                f"edge_types: {et} is not an edge type of the graph ({list(map(str, graph.edge_types))})"
+            )
         rev = et.reversed(rel)
         if rev in n_edge:  # n_edge, not graph.n_edge: two chosen types may reverse to the same one
             raise GraphValidationError(f"edge_types: the reversed type {rev} of {et} already exists")
         edges[rev] = graph.edges.get(et)
         senders[rev], receivers[rev] = graph.receivers[et], graph.senders[et]
         n_edge[rev] = graph.n_edge[et]
-    return HeteroGraphsTuple(nodes=graph.nodes, n_node=graph.n_node, edges=edges, senders=senders,
-                             receivers=receivers, n_edge=n_edge, globals=graph.globals)
+    return HeteroGraphsTuple(
+        nodes=graph.nodes,
+        n_node=graph.n_node,
+        edges=edges,
+        senders=senders,
+        receivers=receivers,
+        n_edge=n_edge,
+        globals=graph.globals,
+    )
 
 
-def from_homogeneous(graph: GraphsTuple, node_type: str = "node", edge_type: EdgeTypeLike = ("node", "node")) -> HeteroGraphsTuple:
+def from_homogeneous(
+    graph: GraphsTuple, node_type: str = "node", edge_type: EdgeTypeLike = ("node", "node")
+) -> HeteroGraphsTuple:
     """A :class:`HeteroGraphsTuple` with one node type and one edge type holding ``graph``."""
     et = EdgeType.coerce(edge_type)
     if et.src != node_type or et.dst != node_type:
         raise GraphValidationError(f"edge_type: expected both ends to be node type {node_type!r}, got {et}")
     return HeteroGraphsTuple(
-        nodes={node_type: graph.nodes}, n_node={node_type: graph.n_node},
-        edges={et: graph.edges}, senders={et: graph.senders}, receivers={et: graph.receivers},
-        n_edge={et: graph.n_edge}, globals=graph.globals,
+        nodes={node_type: graph.nodes},
+        n_node={node_type: graph.n_node},
+        edges={et: graph.edges},
+        senders={et: graph.senders},
+        receivers={et: graph.receivers},
+        n_edge={et: graph.n_edge},
+        globals=graph.globals,
     )

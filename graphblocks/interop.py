@@ -86,11 +86,13 @@ def _split(t: Optional[Tensor], counts: list[int], dim: int = 0) -> list[Optiona
     return [None] * len(counts) if t is None else list(torch.split(t, counts, dim=dim))
 
 
-def _local_edge_index(senders: Tensor, receivers: Tensor, n_src: Tensor, n_dst: Tensor, n_edge: Tensor,
-                      num_edges: int) -> list[Tensor]:
+def _local_edge_index(
+    senders: Tensor, receivers: Tensor, n_src: Tensor, n_dst: Tensor, n_edge: Tensor, num_edges: int
+) -> list[Tensor]:
     """``[2, e_g]`` edge index of each graph, indices counted from the graph's first node."""
-    edge_graph = torch.repeat_interleave(torch.arange(n_edge.shape[0], device=n_edge.device), n_edge,
-                                         output_size=num_edges)
+    edge_graph = torch.repeat_interleave(
+        torch.arange(n_edge.shape[0], device=n_edge.device), n_edge, output_size=num_edges
+    )
     src_start, dst_start = torch.cumsum(n_src, 0) - n_src, torch.cumsum(n_dst, 0) - n_dst
     local = torch.stack([senders - src_start[edge_graph], receivers - dst_start[edge_graph]])
     return list(torch.split(local, n_edge.tolist(), dim=1))
@@ -98,8 +100,9 @@ def _local_edge_index(senders: Tensor, receivers: Tensor, n_src: Tensor, n_dst: 
 
 def _homogeneous_examples(graph: GraphsTuple, pyg: Any, globals_attr: str) -> list[Any]:
     n_node, n_edge = graph.n_node.tolist(), graph.n_edge.tolist()
-    edge_index = _local_edge_index(graph.senders, graph.receivers, graph.n_node, graph.n_node, graph.n_edge,
-                                   graph.num_edges)
+    edge_index = _local_edge_index(
+        graph.senders, graph.receivers, graph.n_node, graph.n_node, graph.n_edge, graph.num_edges
+    )
     rows = zip(_split(graph.nodes, n_node), _split(graph.edges, n_edge), _split(graph.globals, [1] * len(n_node)))
     out = []
     for (x, edge_attr, u), ei, n in zip(rows, edge_index, n_node):
@@ -124,8 +127,14 @@ def _hetero_examples(graph: HeteroGraphsTuple, pyg: Any, globals_attr: str) -> l
                 data[t].x = x
     for et in graph.edge_types:
         counts = graph.n_edge[et]
-        edge_index = _local_edge_index(graph.senders[et], graph.receivers[et], graph.n_node[et.src],
-                                       graph.n_node[et.dst], counts, graph.num_edges[et])
+        edge_index = _local_edge_index(
+            graph.senders[et],
+            graph.receivers[et],
+            graph.n_node[et.src],
+            graph.n_node[et.dst],
+            counts,
+            graph.num_edges[et],
+        )
         for data, ei, edge_attr in zip(out, edge_index, _split(graph.edges.get(et), counts.tolist())):
             store = data[et.src, et.rel, et.dst]
             store.edge_index = ei
@@ -185,8 +194,10 @@ def _features(field: str, value: Any, rows: int, hint: str) -> Optional[Tensor]:
     if not isinstance(value, Tensor):
         raise GraphValidationError(f"{field}: expected a tensor, got {type(value).__name__}")
     if value.dim() != 2:
-        raise GraphValidationError(f"{field}: expected a 2-d tensor [{hint}, F], got shape {tuple(value.shape)}"
-                                   + ("; use .unsqueeze(-1) for one feature" if value.dim() == 1 else ""))
+        raise GraphValidationError(
+            f"{field}: expected a 2-d tensor [{hint}, F], got shape {tuple(value.shape)}"
+            + ("; use .unsqueeze(-1) for one feature" if value.dim() == 1 else "")
+        )
     if not value.is_floating_point():
         raise GraphValidationError(
             f"{field}: expected floating point features, got {value.dtype}; cast it first (e.g. .float())"
@@ -287,8 +298,15 @@ def _from_pyg_homogeneous(data: Any, batched: bool, globals_attr: str, drop_extr
         G = 1
         n_node = torch.tensor([num_nodes], device=device)
         n_edge = torch.tensor([senders.shape[0]], device=device)
-    graph = GraphsTuple(nodes=nodes, edges=edges, senders=senders, receivers=receivers,
-                        globals=_globals(globals_attr, data.get(globals_attr), G), n_node=n_node, n_edge=n_edge)
+    graph = GraphsTuple(
+        nodes=nodes,
+        edges=edges,
+        senders=senders,
+        receivers=receivers,
+        globals=_globals(globals_attr, data.get(globals_attr), G),
+        n_node=n_node,
+        n_edge=n_edge,
+    )
     return graph.validate()
 
 
@@ -342,8 +360,15 @@ def _from_pyg_hetero(data: Any, batched: bool, globals_attr: str, drop_extra: bo
             n_edge[et] = _edge_counts(f"data[{key!r}].edge_index", s, node_graph[et.src], G)
         else:
             n_edge[et] = torch.tensor([s.shape[0]], device=device)
-    graph = HeteroGraphsTuple(nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers,
-                              n_edge=n_edge, globals=_globals(globals_attr, data.get(globals_attr), G))
+    graph = HeteroGraphsTuple(
+        nodes=nodes,
+        n_node=n_node,
+        edges=edges,
+        senders=senders,
+        receivers=receivers,
+        n_edge=n_edge,
+        globals=_globals(globals_attr, data.get(globals_attr), G),
+    )
     return graph.validate()
 
 
@@ -418,8 +443,9 @@ def _row(field: str, what: str, value: Any) -> Tensor:
     return t.reshape(-1)
 
 
-def _stack_rows(field: str, attr: str, items: list[tuple[Any, dict]], size: Optional[int],
-                dtype: Optional[torch.dtype]) -> Optional[Tensor]:
+def _stack_rows(
+    field: str, attr: str, items: list[tuple[Any, dict]], size: Optional[int], dtype: Optional[torch.dtype]
+) -> Optional[Tensor]:
     """``[rows, F]`` from the ``attr`` value of each element (all have it, or none: ``None``)."""
     have = [attr in d for _, d in items]
     if not any(have):

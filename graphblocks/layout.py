@@ -116,8 +116,9 @@ class BlockLayout(NamedTuple):
     senders: Tensor
 
 
-def block_layout(senders: Tensor, receivers: Tensor, n_node: Tensor, n_edge: Tensor,
-                 num_nodes: int) -> Optional[BlockLayout]:
+def block_layout(
+    senders: Tensor, receivers: Tensor, n_node: Tensor, n_edge: Tensor, num_nodes: int
+) -> Optional[BlockLayout]:
     """The :class:`BlockLayout` of a batch whose graphs are copies of one structure, else ``None``.
 
     ``senders, receivers [E]`` global node rows, ``n_node, n_edge [G]``, ``num_nodes = n_node.sum()``.
@@ -148,5 +149,6 @@ def graph_block_layout(graph: Any) -> Optional[BlockLayout]:
     key = ("block_layout",)
     if is_tracing(graph.senders):
         return graph.peek_cached(key)
-    return graph.cached(key, lambda: block_layout(graph.senders, graph.receivers, graph.n_node, graph.n_edge,
-                                                    graph.num_nodes))
+    return graph.cached(
+        key, lambda: block_layout(graph.senders, graph.receivers, graph.n_node, graph.n_edge, graph.num_nodes)
+    )

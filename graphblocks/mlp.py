@@ -37,8 +37,16 @@ from torch.nn.parameter import UninitializedParameter
 
 from .errors import InputError
 
-__all__ = ["BlockIndex", "ConcatLinear", "MLP", "ONE_HOT_MAX_COLUMNS", "Part", "RepeatIndex", "concat_parts",
-           "gather_part"]
+__all__ = [
+    "BlockIndex",
+    "ConcatLinear",
+    "MLP",
+    "ONE_HOT_MAX_COLUMNS",
+    "Part",
+    "RepeatIndex",
+    "concat_parts",
+    "gather_part",
+]
 
 
 class RepeatIndex(NamedTuple):
@@ -124,8 +132,9 @@ def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
     return forward_parts(parts)
 
 
-def _plain_index(index: Union[Tensor, RepeatIndex, BlockIndex, None], repeat: bool,
-                 block: bool) -> Union[Tensor, RepeatIndex, BlockIndex, None]:
+def _plain_index(
+    index: Union[Tensor, RepeatIndex, BlockIndex, None], repeat: bool, block: bool
+) -> Union[Tensor, RepeatIndex, BlockIndex, None]:
     """``index`` as the kinds a model accepts: a :class:`BlockIndex` falls back to a :class:`RepeatIndex`
     (where it is one) or a tensor, a :class:`RepeatIndex` to a tensor."""
     if isinstance(index, BlockIndex) and not block:
@@ -176,7 +185,7 @@ class ConcatLinear(nn.Linear):
         offset = 0
         for values, index in parts:
             w = values.shape[-1]
-            weight = self.weight[:, offset:offset + w]
+            weight = self.weight[:, offset : offset + w]
             offset += w
             if index is None:
                 plain.append((values, weight))
@@ -209,8 +218,9 @@ def _gather_blocks(projected: list[tuple[Tensor, BlockIndex]], plain: list[tuple
     out = first.shape[-1]
     groups = [term.view(-1, index.size, out) for term, index in projected]
     stacked = groups[0] if len(groups) == 1 else torch.cat(groups, dim=1)
-    columns = [index.local.unsqueeze(1) == torch.arange(index.size, device=index.local.device)
-               for _, index in projected]
+    columns = [
+        index.local.unsqueeze(1) == torch.arange(index.size, device=index.local.device) for _, index in projected
+    ]
     one_hot = (columns[0] if len(columns) == 1 else torch.cat(columns, dim=1)).to(first.dtype)
     return _OneHotGather.apply(one_hot, stacked, *[t for pair in plain for t in pair])
 
@@ -249,8 +259,12 @@ class _OneHotGather(torch.autograd.Function):
         return (None, grad_stacked, *grads)
 
 
-def _sum_terms(gathered: list[Tensor], plain: list[tuple[Tensor, Tensor]], repeated: list[tuple[Tensor, int]],
-               bias: Optional[Tensor]) -> Tensor:
+def _sum_terms(
+    gathered: list[Tensor],
+    plain: list[tuple[Tensor, Tensor]],
+    repeated: list[tuple[Tensor, int]],
+    bias: Optional[Tensor],
+) -> Tensor:
     """``sum(gathered) + sum(F.linear(v, w) for v, w in plain) + bias + repeated terms``, with few passes.
 
     The gathered terms are fresh outputs of ``index_select``/``F.linear`` that autograd does not

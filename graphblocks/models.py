@@ -154,7 +154,7 @@ class CommNet(nn.Module):
         self.node_block = NodeBlock(node_model, use_sent_edges=False, use_globals=False, reducer=reducer)
 
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
-        encoded = self.node_encoder_block(self.edge_block(graph))   # nodes: phi_enc(v), edges: m
+        encoded = self.node_encoder_block(self.edge_block(graph))  # nodes: phi_enc(v), edges: m
         return graph.replace(nodes=self.node_block(encoded).nodes)
 
 
@@ -275,7 +275,7 @@ class EncodeProcessDecode(nn.Module):
         reducer: ReducerLike = "sum",
         num_processing_steps: int = 1,
         return_all: bool = True,
-    ) -> "EncodeProcessDecode":
+    ) -> EncodeProcessDecode:
         """graph_nets' demo model: every model an ``MLP([latent_size] * num_layers)`` with the
         activation after its last layer and ``LayerNorm`` on its output, encoder and decoder
         ``GraphIndependent``, core a full ``GraphNetwork``, output transform one linear layer per
@@ -283,6 +283,7 @@ class EncodeProcessDecode(nn.Module):
         width). ``use_globals=False`` drops every global model, for graphs without globals. The
         MLPs are lazy: run one forward pass before building the optimizer.
         """
+
         def mlp() -> MLP:
             return MLP([latent_size] * num_layers, latent_size, activate_final=True, layer_norm=True)
 

@@ -60,7 +60,9 @@ class GraphNetwork(nn.Module):
         self.global_block = (
             None
             if global_model is None
-            else GlobalBlock(global_model, **{"use_globals": use_globals, "reducer": reducer, **(global_block_opt or {})})
+            else GlobalBlock(
+                global_model, **{"use_globals": use_globals, "reducer": reducer, **(global_block_opt or {})}
+            )
         )
 
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
@@ -151,7 +153,9 @@ class Stack(nn.Module):
         elif len(blocks) == 1:
             pass  # one block applied num_hops times
         elif len(blocks) != num_hops:
-            raise ValueError(f"num_hops: expected {len(blocks)} (the number of blocks) or a single block, got {num_hops}")
+            raise ValueError(
+                f"num_hops: expected {len(blocks)} (the number of blocks) or a single block, got {num_hops}"
+            )
         if num_hops < 0:
             raise ValueError(f"num_hops: expected >= 0, got {num_hops}")
         self.blocks = nn.ModuleList(blocks)
@@ -167,7 +171,7 @@ class Stack(nn.Module):
         shared: bool = False,
         residual: bool = True,
         return_all: bool = False,
-    ) -> "Stack":
+    ) -> Stack:
         """A stack of ``num_hops`` hops from ``make_block()``: new weights per hop unless ``shared``."""
         if num_hops < 0:
             raise ValueError(f"num_hops: expected >= 0, got {num_hops}")

@@ -97,7 +97,9 @@ def _same_types(graphs: Sequence[HeteroGraphsTuple]) -> None:
     first = graphs[0]
     for i, g in enumerate(graphs[1:], 1):
         if set(g.node_types) != set(first.node_types):
-            raise GraphValidationError(f"n_node: graph {i} has node types {sorted(g.node_types)}, graph 0 {sorted(first.node_types)}")
+            raise GraphValidationError(
+                f"n_node: graph {i} has node types {sorted(g.node_types)}, graph 0 {sorted(first.node_types)}"
+            )
         if set(g.edge_types) != set(first.edge_types):
             raise GraphValidationError(
                 f"n_edge: graph {i} has edge types {sorted(map(str, g.edge_types))}, graph 0 {sorted(map(str, first.edge_types))}"
@@ -281,15 +283,23 @@ def pad(
             n_node=torch.cat([graph.n_node, _padding_counts(G, extra_nodes, num_graphs, device)]),
             n_edge=torch.cat([graph.n_edge, _padding_counts(G, extra_edges, num_graphs, device)]),
         )
-        return Padded(padded, graph_mask, _mask(graph.num_nodes, num_nodes, device),
-                      _mask(graph.num_edges, num_edges, device), G)
+        return Padded(
+            padded, graph_mask, _mask(graph.num_nodes, num_nodes, device), _mask(graph.num_edges, num_edges, device), G
+        )
 
     if not isinstance(num_nodes, Mapping) or not isinstance(num_edges, Mapping):
-        raise GraphValidationError("num_nodes/num_edges: expected mappings per node type / edge type for a HeteroGraphsTuple")
+        raise GraphValidationError(
+            "num_nodes/num_edges: expected mappings per node type / edge type for a HeteroGraphsTuple"
+        )
     edge_budget = {EdgeType.coerce(k): v for k, v in num_edges.items()}
-    for name, budget, types in (("num_nodes", num_nodes, graph.node_types), ("num_edges", edge_budget, graph.edge_types)):
+    for name, budget, types in (
+        ("num_nodes", num_nodes, graph.node_types),
+        ("num_edges", edge_budget, graph.edge_types),
+    ):
         if set(budget) != set(types):
-            raise GraphValidationError(f"{name}: expected a target for exactly the types {sorted(map(str, types))}, got {sorted(map(str, budget))}")
+            raise GraphValidationError(
+                f"{name}: expected a target for exactly the types {sorted(map(str, types))}, got {sorted(map(str, budget))}"
+            )
     extra_nodes = {t: _check_budget(f"num_nodes[{t!r}]", graph.num_nodes[t], num_nodes[t]) for t in graph.node_types}
     nodes, n_node, node_mask = {}, {}, {}
     for t in graph.node_types:
@@ -304,12 +314,23 @@ def pad(
                 f"num_nodes: padding edges of {et} need a padding node of types {et.src!r} and {et.dst!r}"
             )
         edges[et] = _pad_rows(graph.edges.get(et), extra)
-        senders[et] = torch.cat([graph.senders[et], torch.full((extra,), graph.num_nodes[et.src], dtype=torch.int64, device=device)])
-        receivers[et] = torch.cat([graph.receivers[et], torch.full((extra,), graph.num_nodes[et.dst], dtype=torch.int64, device=device)])
+        senders[et] = torch.cat(
+            [graph.senders[et], torch.full((extra,), graph.num_nodes[et.src], dtype=torch.int64, device=device)]
+        )
+        receivers[et] = torch.cat(
+            [graph.receivers[et], torch.full((extra,), graph.num_nodes[et.dst], dtype=torch.int64, device=device)]
+        )
         n_edge[et] = torch.cat([graph.n_edge[et], _padding_counts(G, extra, num_graphs, device)])
         edge_mask[et] = _mask(graph.num_edges[et], edge_budget[et], device)
-    padded_h = HeteroGraphsTuple(nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers,
-                                 n_edge=n_edge, globals=_pad_rows(graph.globals, extra_graphs))
+    padded_h = HeteroGraphsTuple(
+        nodes=nodes,
+        n_node=n_node,
+        edges=edges,
+        senders=senders,
+        receivers=receivers,
+        n_edge=n_edge,
+        globals=_pad_rows(graph.globals, extra_graphs),
+    )
     return Padded(padded_h, graph_mask, node_mask, edge_mask, G)
 
 
@@ -519,8 +540,11 @@ def _homogeneous_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> GraphsTuple:
         globals_.append(_array("globals", d.get("globals")))
         n_node.append(n)
         n_edge.append(m)
-    fields = {"nodes": _join_features("nodes", nodes), "edges": _join_features("edges", edges),
-              "globals": _join_globals(globals_)}
+    fields = {
+        "nodes": _join_features("nodes", nodes),
+        "edges": _join_features("edges", edges),
+        "globals": _join_globals(globals_),
+    }
     senders_ = _offset_cat(_join_index("senders", senders), n_node, n_edge)
     device = _first_device([*fields.values(), senders_])  # counts go where the data is
     return GraphsTuple(
@@ -604,8 +628,10 @@ def _hetero_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> HeteroGraphsTuple:
     globals_ = _join_globals([_array("globals", d.get("globals")) for d in dicts])
     device = _first_device([*nodes.values(), *edges.values(), globals_, *senders.values()])  # counts go there
     return HeteroGraphsTuple(
-        nodes=nodes, n_node={t: torch.tensor(c, dtype=torch.int64, device=device) for t, c in n_node.items()},
-        edges=edges, senders={et: s.to(device) for et, s in senders.items()},
+        nodes=nodes,
+        n_node={t: torch.tensor(c, dtype=torch.int64, device=device) for t, c in n_node.items()},
+        edges=edges,
+        senders={et: s.to(device) for et, s in senders.items()},
         receivers={et: r.to(device) for et, r in receivers.items()},
         n_edge={et: torch.tensor(c, dtype=torch.int64, device=device) for et, c in n_edge.items()},
         globals=globals_,
@@ -618,15 +644,29 @@ def to_data_dicts(graph: AnyGraph) -> list[dict[str, Any]]:
     for g in unbatch(graph):
         globals_ = None if g.globals is None else g.globals[0]
         if isinstance(g, GraphsTuple):
-            out.append({"nodes": g.nodes, "edges": g.edges, "senders": g.senders, "receivers": g.receivers,
-                        "globals": globals_, "n_node": int(g.n_node[0]), "n_edge": int(g.n_edge[0])})
+            out.append(
+                {
+                    "nodes": g.nodes,
+                    "edges": g.edges,
+                    "senders": g.senders,
+                    "receivers": g.receivers,
+                    "globals": globals_,
+                    "n_node": int(g.n_node[0]),
+                    "n_edge": int(g.n_edge[0]),
+                }
+            )
         else:
-            out.append({
-                "nodes": dict(g.nodes), "edges": dict(g.edges), "senders": dict(g.senders),
-                "receivers": dict(g.receivers), "globals": globals_,
-                "n_node": {t: int(c[0]) for t, c in g.n_node.items()},
-                "n_edge": {et: int(c[0]) for et, c in g.n_edge.items()},
-            })
+            out.append(
+                {
+                    "nodes": dict(g.nodes),
+                    "edges": dict(g.edges),
+                    "senders": dict(g.senders),
+                    "receivers": dict(g.receivers),
+                    "globals": globals_,
+                    "n_node": {t: int(c[0]) for t, c in g.n_node.items()},
+                    "n_edge": {et: int(c[0]) for et, c in g.n_edge.items()},
+                }
+            )
     return out
 
 
@@ -672,8 +712,9 @@ def fully_connect(graph: AnyGraph, self_loops: bool = False) -> AnyGraph:
     for et in graph.edge_types:
         skip_self = et.src == et.dst and not self_loops
         senders[et], receivers[et], n_edge[et] = _all_pairs(graph.n_node[et.src], graph.n_node[et.dst], skip_self)
-    return graph.replace(edges={et: None for et in graph.edge_types}, senders=senders, receivers=receivers,
-                         n_edge=n_edge)
+    return graph.replace(
+        edges={et: None for et in graph.edge_types}, senders=senders, receivers=receivers, n_edge=n_edge
+    )
 
 
 def _feature_tensors(graph: AnyGraph) -> list[Tensor]:

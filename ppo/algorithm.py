@@ -73,7 +73,12 @@ class GraphStore:
             self.n_node = dict(big.n_node)
             node_start = {t: torch.cumsum(c, 0) - c for t, c in big.n_node.items()}
             edge_keys = list(big.edge_types)
-            edges, senders, receivers, n_edge = dict(big.edges), dict(big.senders), dict(big.receivers), dict(big.n_edge)
+            edges, senders, receivers, n_edge = (
+                dict(big.edges),
+                dict(big.senders),
+                dict(big.receivers),
+                dict(big.n_edge),
+            )
             self._src_dst = {et: (et.src, et.dst) for et in edge_keys}
             self._edge_graph = {et: big.edge_graph_index(et) for et in edge_keys}
         self.node_start = node_start
@@ -97,7 +102,9 @@ class GraphStore:
         self.uniform = self.node_size is not None and self.edge_size is not None
         self.same_structure = self.uniform and all(
             _same_rows(index[k], self.num_graphs, self.edge_size[k])
-            for index in (self.local_senders, self.local_receivers) for k in edge_keys)
+            for index in (self.local_senders, self.local_receivers)
+            for k in edge_keys
+        )
         self._structures: dict[int, AnyGraph] = {}
 
     def select(self, ids: Tensor) -> AnyGraph:
@@ -131,8 +138,9 @@ class GraphStore:
             rows, segment, _ = segment_rows(self.edge_start[k].index_select(0, ids), counts)
             edges[k] = None if e is None else e.index_select(0, rows)
             senders[k] = self.local_senders[k].index_select(0, rows) + new_node_offsets[src].index_select(0, segment)
-            receivers[k] = (self.local_receivers[k].index_select(0, rows)
-                            + new_node_offsets[dst].index_select(0, segment))
+            receivers[k] = self.local_receivers[k].index_select(0, rows) + new_node_offsets[dst].index_select(
+                0, segment
+            )
             n_edge[k] = counts
         globals_ = None if self.globals is None else self.globals.index_select(0, ids)
         return self._container(nodes, n_node, edges, senders, receivers, n_edge, globals_)
@@ -153,22 +161,48 @@ class GraphStore:
         for k in self.edges:
             src, dst = self._src_dst[k]
             e = self.edge_size[k]
-            senders[k] = (_gather_blocks(self.local_senders[k], ids, e, self.num_graphs).view(m, e)
-                          + position * self.node_size[src]).reshape(-1)
-            receivers[k] = (_gather_blocks(self.local_receivers[k], ids, e, self.num_graphs).view(m, e)
-                            + position * self.node_size[dst]).reshape(-1)
+            senders[k] = (
+                _gather_blocks(self.local_senders[k], ids, e, self.num_graphs).view(m, e)
+                + position * self.node_size[src]
+            ).reshape(-1)
+            receivers[k] = (
+                _gather_blocks(self.local_receivers[k], ids, e, self.num_graphs).view(m, e)
+                + position * self.node_size[dst]
+            ).reshape(-1)
         n_node = {t: c.index_select(0, ids) for t, c in self.n_node.items()}
         n_edge = {k: c.index_select(0, ids) for k, c in self.n_edge.items()}
         return self._container(nodes, n_node, edges, senders, receivers, n_edge, globals_)
 
-    def _container(self, nodes: dict, n_node: dict, edges: dict, senders: dict, receivers: dict, n_edge: dict,
-                   globals_: Optional[Tensor]) -> AnyGraph:
+    def _container(
+        self,
+        nodes: dict,
+        n_node: dict,
+        edges: dict,
+        senders: dict,
+        receivers: dict,
+        n_edge: dict,
+        globals_: Optional[Tensor],
+    ) -> AnyGraph:
         if not self.hetero:
             k = (None, None, None)
-            return GraphsTuple(nodes=nodes[None], edges=edges[k], senders=senders[k], receivers=receivers[k],
-                               globals=globals_, n_node=n_node[None], n_edge=n_edge[k])
-        return HeteroGraphsTuple(nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers,
-                                 n_edge=n_edge, globals=globals_)
+            return GraphsTuple(
+                nodes=nodes[None],
+                edges=edges[k],
+                senders=senders[k],
+                receivers=receivers[k],
+                globals=globals_,
+                n_node=n_node[None],
+                n_edge=n_edge[k],
+            )
+        return HeteroGraphsTuple(
+            nodes=nodes,
+            n_node=n_node,
+            edges=edges,
+            senders=senders,
+            receivers=receivers,
+            n_edge=n_edge,
+            globals=globals_,
+        )
 
 
 def _common_size(counts: dict) -> Optional[dict]:
@@ -283,6 +317,11 @@ def ppo_loss(
     with torch.no_grad():
         approx_kl = ((ratio - 1.0) - log_ratio).mean()  # the k3 estimator (Schulman's blog)
         clipfrac = ((ratio - 1.0).abs() > clip_coef).float().mean()
-    stats = {"policy_loss": pg_loss.detach(), "value_loss": v_loss.detach(), "entropy": entropy_loss.detach(),
-             "approx_kl": approx_kl, "clipfrac": clipfrac}
+    stats = {
+        "policy_loss": pg_loss.detach(),
+        "value_loss": v_loss.detach(),
+        "entropy": entropy_loss.detach(),
+        "approx_kl": approx_kl,
+        "clipfrac": clipfrac,
+    }
     return loss, stats

@@ -41,8 +41,11 @@ CHECKPOINT_KEYS = ("format", "config", "iteration", "model", "optimizer", "rng")
 
 #: The temporary files of the atomic writers: ``NAME.EXT.tmp<pid>`` (this module), ``NAME.png.tmp<pid>.png``
 #: (ppo.plots) and ``.STEM.tmp<pid>.SUFFIX`` (swarm.render); group 1 is the writer's pid.
-_TEMPORARIES = (re.compile(r"^[^.].*\.[A-Za-z0-9]+\.tmp(\d+)$"), re.compile(r"^.+\.png\.tmp(\d+)\.png$"),
-                re.compile(r"^\..+\.tmp(\d+)\.[A-Za-z0-9]+$"))
+_TEMPORARIES = (
+    re.compile(r"^[^.].*\.[A-Za-z0-9]+\.tmp(\d+)$"),
+    re.compile(r"^.+\.png\.tmp(\d+)\.png$"),
+    re.compile(r"^\..+\.tmp(\d+)\.[A-Za-z0-9]+$"),
+)
 
 
 def atomic_write_bytes(path: str, data: bytes, previous: Optional[str] = None) -> None:
@@ -141,15 +144,20 @@ def read_checkpoint(path: str, map_location: Union[str, torch.device] = "cpu") -
         return load_checkpoint(path, map_location), path
     except CheckpointError as latest:
         if not os.path.exists(previous):
-            raise CheckpointError(f"{latest}; there is no previous checkpoint ({previous}) to fall back to: "
-                                  "move the file away to start the run over, or use another directory") from None
+            raise CheckpointError(
+                f"{latest}; there is no previous checkpoint ({previous}) to fall back to: "
+                "move the file away to start the run over, or use another directory"
+            ) from None
         try:
             state = load_checkpoint(previous, map_location)
         except CheckpointError as older:
-            raise CheckpointError(f"{latest}, and the previous one too: {older}; move both away to start the run "
-                                  "over, or use another directory") from None
-        warnings.warn(f"{latest}; using the previous checkpoint {previous} (iteration {state['iteration']})",
-                      stacklevel=2)
+            raise CheckpointError(
+                f"{latest}, and the previous one too: {older}; move both away to start the run "
+                "over, or use another directory"
+            ) from None
+        warnings.warn(
+            f"{latest}; using the previous checkpoint {previous} (iteration {state['iteration']})", stacklevel=2
+        )
         return state, previous
 
 

@@ -55,12 +55,21 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train (or resume) a run")
     t.add_argument("task", help="swarm task: rendezvous | dispersion | pursuit")
     t.add_argument("--config", help="TOML file with options (see `python -m ppo defaults`)")
-    t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one option, e.g. --set ppo.learning_rate=1e-3 (repeatable)")
+    t.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one option, e.g. --set ppo.learning_rate=1e-3 (repeatable)",
+    )
     t.add_argument("--out", help="run directory (default: runs/TASK-YYYYmmdd-HHMMSS); resumes if it has a checkpoint")
-    t.add_argument("--extend", action="store_true",
-                   help="resume with a new train.num_iterations: the remaining iterations take the learning rates "
-                        "of a run of the new length (without --extend such a change is refused)")
+    t.add_argument(
+        "--extend",
+        action="store_true",
+        help="resume with a new train.num_iterations: the remaining iterations take the learning rates "
+        "of a run of the new length (without --extend such a change is refused)",
+    )
 
     e = sub.add_parser("evaluate", help="evaluate a trained run; writes RUN/eval-*.json")
     e.add_argument("run", help="run directory (holds checkpoint.pt)")
@@ -68,8 +77,11 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=positive_int, help="number of episodes (default: eval.episodes)")
     e.add_argument("--start", choices=("circle", "random"), help="start formation (default: eval.start)")
     e.add_argument("--sample", action="store_true", help="sample actions instead of the Gaussian mean")
-    e.add_argument("--device", choices=("cpu", "cuda", "auto"),
-                   help="evaluate on this device instead of the run's train.device (e.g. a CUDA run on a CPU machine)")
+    e.add_argument(
+        "--device",
+        choices=("cpu", "cuda", "auto"),
+        help="evaluate on this device instead of the run's train.device (e.g. a CUDA run on a CPU machine)",
+    )
     e.add_argument("--output", help="metrics JSON path (default: RUN/eval-<start>-<M>agents.json)")
 
     d = sub.add_parser("defaults", help="print every option with its default and documentation")
@@ -88,13 +100,17 @@ def _lock(run_dir: str, stack: contextlib.ExitStack) -> None:
     """
     path = os.path.join(run_dir, LOCK)
     if os.path.exists(path) and not lock_holder_alive(path):
-        print(f"warning: {path}: taking over the lock of {describe_holder(read_lock(path))}, which is no "
-              "longer running", file=sys.stderr)
+        print(
+            f"warning: {path}: taking over the lock of {describe_holder(read_lock(path))}, which is no longer running",
+            file=sys.stderr,
+        )
     try:
         stack.enter_context(holding_lock(path))
     except LockHeldError as e:
-        raise RunLockedError(f"--out {run_dir}: another process trains this run ({describe_holder(e.holder)}, "
-                             f"lock file {path}); wait for it to finish or stop it") from None
+        raise RunLockedError(
+            f"--out {run_dir}: another process trains this run ({describe_holder(e.holder)}, "
+            f"lock file {path}); wait for it to finish or stop it"
+        ) from None
 
 
 def _checkpoint_kept(trainer: Any) -> str:
@@ -132,8 +148,10 @@ def _train(args: argparse.Namespace) -> int:
             return 130
     summary = {k: v for k, v in row.items() if k.startswith("eval_") or k in ("iteration", "time", "agent_steps")}
     print(json.dumps({"run": out, **summary}, indent=2))
-    print(f"\nResults are in {out}/: metrics.csv, learning_curve.png, eval_episode.png, checkpoint.pt "
-          f"(TensorBoard: tensorboard --logdir {out}). Evaluate with: python -m ppo evaluate {out}")
+    print(
+        f"\nResults are in {out}/: metrics.csv, learning_curve.png, eval_episode.png, checkpoint.pt "
+        f"(TensorBoard: tensorboard --logdir {out}). Evaluate with: python -m ppo evaluate {out}"
+    )
     return 0
 
 

@@ -46,8 +46,14 @@ __all__ = [
 
 # ----------------------------------------------------------------------------- field helper
 
-_TYPE_NAMES = {bool: "a bool", int: "an int", float: "a number", str: "a string",
-               list: "a list of ints", dict: "a table"}
+_TYPE_NAMES = {
+    bool: "a bool",
+    int: "an int",
+    float: "a number",
+    str: "a string",
+    list: "a list of ints",
+    dict: "a table",
+}
 
 
 def _check_value(key: str, kind: type, value: Any, meta: Mapping[str, Any]) -> Any:
@@ -87,8 +93,12 @@ def _check_value(key: str, kind: type, value: Any, meta: Mapping[str, Any]) -> A
     choices = meta.get("choices")
     if choices is not None and value not in choices:
         raise ConfigError(f"{key}: expected one of {list(choices)}, got {value!r}")
-    for bound, op, text in (("ge", lambda a, b: a >= b, ">="), ("gt", lambda a, b: a > b, ">"),
-                            ("le", lambda a, b: a <= b, "<="), ("lt", lambda a, b: a < b, "<")):
+    for bound, op, text in (
+        ("ge", lambda a, b: a >= b, ">="),
+        ("gt", lambda a, b: a > b, ">"),
+        ("le", lambda a, b: a <= b, "<="),
+        ("lt", lambda a, b: a < b, "<"),
+    ):
         if bound in meta and not op(value, meta[bound]):
             raise ConfigError(f"{key}: expected a value {text} {meta[bound]}, got {value!r}")
     return value
@@ -140,17 +150,24 @@ class PolicyConfig:
     num_hops: int = opt(2, "message-passing hops (GraphNetwork blocks); 0 = encoded node features only", ge=0)
     residual: bool = opt(True, "add each hop's input to its output")
     reducer: str = opt("mean", "aggregation of messages inside the GNN", choices=("sum", "mean", "max", "min"))
-    type_combine: str = opt("concat", "hetero graphs: how per-type aggregates are combined",
-                            choices=("concat", "sum", "mean", "max", "min"))
+    type_combine: str = opt(
+        "concat", "hetero graphs: how per-type aggregates are combined", choices=("concat", "sum", "mean", "max", "min")
+    )
     share_gnn: bool = opt(False, "actor and critic share the encoder + GNN (False: each has its own)")
     actor_hidden_sizes: list = opt((16,), "hidden layers of the actor head MLP (tanh)", kind=list)
     critic_hidden_sizes: list = opt((16,), "hidden layers of the critic head MLP (tanh)", kind=list)
-    value_mode: str = opt("mean", "'node': one value per agent; mean|min|max: one value per world "
-                          "aggregated over agent nodes", choices=("node", "mean", "min", "max"))
+    value_mode: str = opt(
+        "mean",
+        "'node': one value per agent; mean|min|max: one value per world aggregated over agent nodes",
+        choices=("node", "mean", "min", "max"),
+    )
     log_std_init: float = opt(0.0, "initial log std of the state-independent Gaussian", ge=-10.0, le=5.0)
-    compile: bool = opt(False, "torch.compile the GNN trunks (encoder + hops) of actor and critic: about 1.3x "
-                        "faster iterations on this project's CPU after a compile of 5-12 s (3 min on a cold cache); "
-                        "deterministic, but rounds differently from eager (docs/ppo.md, Devices)")
+    compile: bool = opt(
+        False,
+        "torch.compile the GNN trunks (encoder + hops) of actor and critic: about 1.3x "
+        "faster iterations on this project's CPU after a compile of 5-12 s (3 min on a cold cache); "
+        "deterministic, but rounds differently from eager (docs/ppo.md, Devices)",
+    )
 
 
 @attrs.define
@@ -177,8 +194,11 @@ class PPOConfig:
     obs_clip: float = opt(10.0, "clip normalized features to +-obs_clip", gt=0.0)
     normalize_reward: bool = opt(True, "divide rewards by the running std of the discounted return")
     reward_clip: float = opt(10.0, "clip scaled rewards to +-reward_clip", gt=0.0)
-    normalize_value: bool = opt(False, "the critic learns the returns normalized by their running mean and std "
-                                "(MAPPO's value normalization); its outputs are de-normalized for GAE")
+    normalize_value: bool = opt(
+        False,
+        "the critic learns the returns normalized by their running mean and std "
+        "(MAPPO's value normalization); its outputs are de-normalized for GAE",
+    )
     norm_epsilon: float = opt(1e-8, "epsilon under the square root of the normalizers", gt=0.0)
 
 
@@ -192,16 +212,25 @@ class TrainConfig:
     checkpoint_every: int = opt(10, "write a checkpoint every K iterations (and at the end)", ge=1)
     eval_every: int = opt(10, "evaluate (deterministic, eval.start) every K iterations; 0 = only at the end", ge=0)
     num_threads: int = opt(0, "torch.set_num_threads (0: leave torch's default)", ge=0)
-    device: str = opt("cpu", "device of the env, rollout buffers, normalizers, policy, updates and evaluations: "
-                      "cpu | cuda | auto (cuda if available, else cpu); the env's device is derived from it "
-                      "(env.options.device may only repeat it)", choices=("cpu", "cuda", "auto"))
-    reset_each_iteration: bool = opt(True, "reset all worlds (seeded by seed and iteration) at the start of "
-                                     "each rollout; needs num_steps to be a multiple of the episode length. "
-                                     "False: episodes run across iterations and the env state is checkpointed")
-    start: str = opt("random", "start formation of the training episodes (every reset and autoreset)",
-                     choices=("circle", "random"))
-    stop_metric: str = opt("", "evaluation metric that stops training early ('' = never), "
-                           "e.g. final_mean_pairwise_distance")
+    device: str = opt(
+        "cpu",
+        "device of the env, rollout buffers, normalizers, policy, updates and evaluations: "
+        "cpu | cuda | auto (cuda if available, else cpu); the env's device is derived from it "
+        "(env.options.device may only repeat it)",
+        choices=("cpu", "cuda", "auto"),
+    )
+    reset_each_iteration: bool = opt(
+        True,
+        "reset all worlds (seeded by seed and iteration) at the start of "
+        "each rollout; needs num_steps to be a multiple of the episode length. "
+        "False: episodes run across iterations and the env state is checkpointed",
+    )
+    start: str = opt(
+        "random", "start formation of the training episodes (every reset and autoreset)", choices=("circle", "random")
+    )
+    stop_metric: str = opt(
+        "", "evaluation metric that stops training early ('' = never), e.g. final_mean_pairwise_distance"
+    )
     stop_threshold: float = opt(0.02, "stop when stop_metric is <= (stop_below) or >= this value")
     stop_below: bool = opt(True, "stop when the metric falls to the threshold (False: rises to it)")
     tensorboard: bool = opt(True, "write TensorBoard event files when tensorboard is installed")
@@ -218,8 +247,12 @@ class EvalConfig:
     start: str = opt("circle", "start formation of evaluation episodes", choices=("circle", "random"))
     deterministic: bool = opt(True, "act with the Gaussian mean (False: sample)")
     seed: int = opt(12345, "seed of the evaluation env", ge=0)
-    agent_counts: list = opt((), "also evaluate on these agent counts at every evaluation, logged as "
-                             "eval_n<M>_<metric> (thesis 6.2: train on 5, evaluate on 20)", kind=list)
+    agent_counts: list = opt(
+        (),
+        "also evaluate on these agent counts at every evaluation, logged as "
+        "eval_n<M>_<metric> (thesis 6.2: train on 5, evaluate on 20)",
+        kind=list,
+    )
 
 
 _SECTIONS = {"env": EnvConfig, "policy": PolicyConfig, "ppo": PPOConfig, "train": TrainConfig, "eval": EvalConfig}
@@ -236,7 +269,7 @@ class Config:
     eval: EvalConfig = attrs.field(factory=EvalConfig)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "Config":
+    def from_dict(cls, data: Mapping[str, Any]) -> Config:
         """Build from nested dicts (a parsed TOML file); missing keys take their defaults."""
         if not isinstance(data, Mapping):
             raise ConfigError(f"config: expected a table, got {data!r}")
@@ -257,6 +290,7 @@ class Config:
 
     def to_dict(self) -> dict:
         """Nested plain dicts (tuples as lists), the inverse of :meth:`from_dict`."""
+
         def plain(v: Any) -> Any:
             if isinstance(v, tuple):
                 return list(v)
@@ -264,8 +298,10 @@ class Config:
                 return {k: plain(x) for k, x in v.items()}
             return v
 
-        return {name: {f.name: plain(getattr(getattr(self, name), f.name)) for f in attrs.fields(type(getattr(self, name)))}
-                for name in _SECTIONS}
+        return {
+            name: {f.name: plain(getattr(getattr(self, name), f.name)) for f in attrs.fields(type(getattr(self, name)))}
+            for name in _SECTIONS
+        }
 
 
 # ----------------------------------------------------------------------------- presets
@@ -284,14 +320,19 @@ TASK_PRESETS: dict[str, dict] = {
     "rendezvous": {
         "env": {"num_agents": 10, "options": {"world_size": 12.0, "max_steps": 24, "torus": True}},
         "policy": {"share_gnn": True},
-        "ppo": {"num_steps": 24, "update_epochs": 2, "num_minibatches": 4, "learning_rate": 1e-3,
-                "clip_vloss": False, "normalize_value": True},
+        "ppo": {
+            "num_steps": 24,
+            "update_epochs": 2,
+            "num_minibatches": 4,
+            "learning_rate": 1e-3,
+            "clip_vloss": False,
+            "normalize_value": True,
+        },
         "train": {"num_iterations": 120, "eval_every": 2, "stop_metric": "final_mean_pairwise_distance"},
     },
     "dispersion": {
         "env": {"num_agents": 10, "options": {"world_size": 12.0, "max_steps": 24, "torus": True}},
-        "ppo": {"num_steps": 24, "update_epochs": 4, "num_minibatches": 4, "learning_rate": 1e-3,
-                "clip_vloss": False},
+        "ppo": {"num_steps": 24, "update_epochs": 4, "num_minibatches": 4, "learning_rate": 1e-3, "clip_vloss": False},
     },
     "pursuit": {
         # Single-evader pursuit, voronoi evader at 2x the agents' speed (the env defaults, as
@@ -312,11 +353,13 @@ TASK_PRESETS: dict[str, dict] = {
         # - log_std_init = -1 (std 0.37): with std 1 on actions clipped to [-1, 1] even the chase
         #   policy catches only 62 % from the circle (42 steps) and the noise breaks the symmetry
         #   that keeps the voronoi evader at the centre; with std 0.37 noisy chase still catches 100 %.
-        "env": {"num_agents": 10, "num_envs": 32,
-                "options": {"max_steps": 64, "distance_penalty": "mean", "obs_velocity": True}},
+        "env": {
+            "num_agents": 10,
+            "num_envs": 32,
+            "options": {"max_steps": 64, "distance_penalty": "mean", "obs_velocity": True},
+        },
         "policy": {"log_std_init": -1.0},
-        "ppo": {"num_steps": 64, "update_epochs": 4, "num_minibatches": 8, "learning_rate": 1e-3,
-                "clip_vloss": False},
+        "ppo": {"num_steps": 64, "update_epochs": 4, "num_minibatches": 8, "learning_rate": 1e-3, "clip_vloss": False},
         "train": {"start": "circle", "reset_each_iteration": True, "num_iterations": 100},
         "eval": {"episodes": 8},
     },
@@ -353,8 +396,10 @@ def make_config(task: Optional[str] = None, path: Optional[str] = None, override
         data = _deep_update(data, file_data)
     data = apply_overrides(data, overrides)
     if task is not None and isinstance(data.get("env"), Mapping) and data["env"].get("task", task) != task:
-        raise ConfigError(f"env.task: the command line says {task!r} but --set env.task={data['env']['task']!r}; "
-                          "give the task once, as the command's TASK")
+        raise ConfigError(
+            f"env.task: the command line says {task!r} but --set env.task={data['env']['task']!r}; "
+            "give the task once, as the command's TASK"
+        )
     return Config.from_dict(data)
 
 

@@ -56,8 +56,9 @@ def info_metrics(info: dict, num_envs: int) -> dict[str, Tensor]:
     return out
 
 
-def policy_action_fn(policy: GNNActorCritic, normalizer: GraphNormalizer, deterministic: bool = True,
-                     seed: int = 0) -> Callable[[Any, Any], Tensor]:
+def policy_action_fn(
+    policy: GNNActorCritic, normalizer: GraphNormalizer, deterministic: bool = True, seed: int = 0
+) -> Callable[[Any, Any], Tensor]:
     """``act(obs, env) -> actions [B, N, 2]`` of a trained policy: the Gaussian mean (or a sample with a
     generator seeded by ``seed`` when ``deterministic=False``) of the observations normalized with the
     saved statistics (never updated). The shape of a ``swarm.render.Policy``, so it also drives

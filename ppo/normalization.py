@@ -36,8 +36,9 @@ AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 class RunningMeanStd:
     """Running mean and variance of ``[..., F]`` samples (float64 statistics of shape ``[F]``)."""
 
-    def __init__(self, shape: tuple[int, ...] = (), epsilon: float = 1e-4,
-                 device: Union[str, torch.device] = "cpu") -> None:
+    def __init__(
+        self, shape: tuple[int, ...] = (), epsilon: float = 1e-4, device: Union[str, torch.device] = "cpu"
+    ) -> None:
         self.mean = torch.zeros(shape, dtype=torch.float64, device=device)
         self.var = torch.ones(shape, dtype=torch.float64, device=device)
         self.count = float(epsilon)
@@ -107,7 +108,8 @@ class GraphNormalizer:
         # The statistics live where the observations do (the example's device).
         self.stats: dict[str, RunningMeanStd] = {
             name: RunningMeanStd((x.shape[-1],), device=x.device)
-            for name, x in _graph_fields(example).items() if x is not None
+            for name, x in _graph_fields(example).items()
+            if x is not None
         }
 
     def normalize(self, graph: AnyGraph, update: bool = True) -> AnyGraph:
@@ -141,8 +143,15 @@ class GraphNormalizer:
 class RewardScaler:
     """Scale rewards by the running std of the discounted return, one accumulator per world."""
 
-    def __init__(self, num_envs: int, gamma: float, clip: float = 10.0, epsilon: float = 1e-8,
-                 enabled: bool = True, device: Union[str, torch.device] = "cpu") -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        gamma: float,
+        clip: float = 10.0,
+        epsilon: float = 1e-8,
+        enabled: bool = True,
+        device: Union[str, torch.device] = "cpu",
+    ) -> None:
         self.gamma = float(gamma)
         self.clip = float(clip)
         self.epsilon = float(epsilon)

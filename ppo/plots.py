@@ -55,8 +55,8 @@ def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
     for ax, key in zip(axes[2:], eval_keys):
         curve(ax, key, "evaluation")
         if key.startswith("eval_final_"):
-            curve(ax, "episode_" + key[len("eval_final_"):], "training (sampled)")
-        ax.set_title(key[len("eval_"):].replace("_", " "))
+            curve(ax, "episode_" + key[len("eval_final_") :], "training (sampled)")
+        ax.set_title(key[len("eval_") :].replace("_", " "))
     for ax in axes:
         ax.set_xlabel("agent steps")
         ax.grid(alpha=0.3)

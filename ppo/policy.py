@@ -111,10 +111,13 @@ class GraphTrunk(nn.Module):
             node_types = list(example.node_types)
             edge_types = list(example.edge_types)
             self.encoder = HeteroGraphIndependent(
-                edge_models={et: _linear(_feature_width(example.edges.get(et), f"edges[{et}]"), L)
-                             for et in edge_types} if hops > 0 else {},
-                node_models={t: _linear(_feature_width(example.nodes.get(t), f"nodes[{t!r}]"), L)
-                             for t in (node_types if hops > 0 or agent_type is None else [agent_type])},
+                edge_models={et: _linear(_feature_width(example.edges.get(et), f"edges[{et}]"), L) for et in edge_types}
+                if hops > 0
+                else {},
+                node_models={
+                    t: _linear(_feature_width(example.nodes.get(t), f"nodes[{t!r}]"), L)
+                    for t in (node_types if hops > 0 or agent_type is None else [agent_type])
+                },
                 global_model=global_encoder,
             )
             concat = config.type_combine == "concat"
@@ -159,8 +162,9 @@ class GNNActorCritic(nn.Module):
     ``action_mean -> [A, D]``, ``value -> [A]`` (``value_mode = "node"``) or ``[G]``.
     """
 
-    def __init__(self, example: AnyGraph, action_size: int, config: PolicyConfig,
-                 agent_type: Optional[str] = None) -> None:
+    def __init__(
+        self, example: AnyGraph, action_size: int, config: PolicyConfig, agent_type: Optional[str] = None
+    ) -> None:
         super().__init__()
         hetero = isinstance(example, HeteroGraphsTuple)
         if hetero and agent_type is None:
@@ -231,8 +235,9 @@ class GNNActorCritic(nn.Module):
         return self._mean_from_latent(actor_latent), self._value_from_latent(critic_latent, graph)
 
     @torch.no_grad()
-    def act(self, graph: AnyGraph, deterministic: bool = False,
-            generator: Optional[torch.Generator] = None) -> tuple[Tensor, Tensor, Tensor]:
+    def act(
+        self, graph: AnyGraph, deterministic: bool = False, generator: Optional[torch.Generator] = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """Sample actions: ``(action [A, D], log_prob [A], value [A] or [G])``."""
         mean, value = self.mean_and_value(graph)
         if deterministic:

@@ -70,10 +70,22 @@ PLOTS = ("learning_curve.png", "eval_episode.png")  # written last, by write_plo
 #: Config keys that may change when a run is resumed (they do not affect the learning state; a new
 #: train.device, train.num_threads or policy.compile changes the float rounding from there on, not what
 #: is learned; a new train.num_iterations needs --extend, see Trainer.try_resume).
-RESUMABLE_CHANGES = {"train.num_iterations", "train.progress", "train.tensorboard", "train.plots",
-                     "train.eval_every", "train.checkpoint_every", "train.stop_metric",
-                     "train.stop_threshold", "train.stop_below", "eval.episodes", "eval.agent_counts",
-                     "train.device", "train.num_threads", "policy.compile"}
+RESUMABLE_CHANGES = {
+    "train.num_iterations",
+    "train.progress",
+    "train.tensorboard",
+    "train.plots",
+    "train.eval_every",
+    "train.checkpoint_every",
+    "train.stop_metric",
+    "train.stop_threshold",
+    "train.stop_below",
+    "eval.episodes",
+    "eval.agent_counts",
+    "train.device",
+    "train.num_threads",
+    "policy.compile",
+}
 
 
 def _swarm_make(*args: Any, **kwargs: Any) -> Any:
@@ -92,8 +104,10 @@ def resolve_device(config: Config) -> torch.device:
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
     if name == "cuda" and not torch.cuda.is_available():
-        raise ConfigError("train.device: 'cuda' was asked for, but torch.cuda.is_available() is False "
-                          "(use 'cpu', or 'auto' for cuda where there is one)")
+        raise ConfigError(
+            "train.device: 'cuda' was asked for, but torch.cuda.is_available() is False "
+            "(use 'cpu', or 'auto' for cuda where there is one)"
+        )
     device = torch.device(name)
     env_device = config.env.options.get("device")
     if env_device is not None:
@@ -103,14 +117,21 @@ def resolve_device(config: Config) -> torch.device:
             raise ConfigError(f"env.options.device: expected a device name, got {env_device!r}") from None
         # "cuda" means the current CUDA device; an explicit index other than 0 is another device.
         if asked.type != device.type or (asked.index is not None and asked.index != (device.index or 0)):
-            raise ConfigError(f"env.options.device: {env_device!r} contradicts train.device = "
-                              f"{config.train.device!r} (here {device}); the env runs on train.device, "
-                              "so drop env.options.device or set train.device")
+            raise ConfigError(
+                f"env.options.device: {env_device!r} contradicts train.device = "
+                f"{config.train.device!r} (here {device}); the env runs on train.device, "
+                "so drop env.options.device or set train.device"
+            )
     return device
 
 
-def make_env(config: Config, num_envs: Optional[int] = None, num_agents: Optional[int] = None,
-             factory: Optional[EnvFactory] = None, device: Optional[torch.device] = None) -> Any:
+def make_env(
+    config: Config,
+    num_envs: Optional[int] = None,
+    num_agents: Optional[int] = None,
+    factory: Optional[EnvFactory] = None,
+    device: Optional[torch.device] = None,
+) -> Any:
     """``swarm.make(task, num_envs=..., num_agents=..., **env.options, device=...)`` (or ``factory``).
 
     ``device``: the env's device (default: :func:`resolve_device` of the config). An invalid option
@@ -120,14 +141,18 @@ def make_env(config: Config, num_envs: Optional[int] = None, num_agents: Optiona
     options = dict(config.env.options)
     options["device"] = str(device if device is not None else resolve_device(config))
     try:
-        return factory(config.env.task, num_envs=num_envs or config.env.num_envs,
-                       num_agents=num_agents or config.env.num_agents, **options)
+        return factory(
+            config.env.task,
+            num_envs=num_envs or config.env.num_envs,
+            num_agents=num_agents or config.env.num_agents,
+            **options,
+        )
     except InputError as e:  # swarm.ConfigError: the message starts with the env's own option name
         field = str(e).split(":", 1)[0].strip()
         if field in ("num_envs", "num_agents"):
             given = num_envs if field == "num_envs" else num_agents
             key = field if given is not None else f"env.{field}"  # an argument of the caller, or the config's
-            raise ConfigError(f"{key}{str(e)[len(field):]}") from None
+            raise ConfigError(f"{key}{str(e)[len(field) :]}") from None
         if field in options:
             raise ConfigError(f"env.options.{e}") from None
         raise ConfigError(f"env.options: {e}") from None
@@ -160,8 +185,10 @@ def check_finite_graph(graph: AnyGraph, what: str) -> None:
 def _raise_non_finite(loss: Tensor, grad_norm: Tensor, stats: dict[str, Tensor], epoch: int) -> None:
     """Raise :class:`NonFiniteError` for a minibatch whose loss or gradient norm is NaN/inf."""
     if not bool(torch.isfinite(loss.detach())):
-        raise NonFiniteError(f"non-finite loss ({float(loss.detach())}) in epoch {epoch + 1}: "
-                             + ", ".join(f"{k}={float(v):.4g}" for k, v in stats.items()))
+        raise NonFiniteError(
+            f"non-finite loss ({float(loss.detach())}) in epoch {epoch + 1}: "
+            + ", ".join(f"{k}={float(v):.4g}" for k, v in stats.items())
+        )
     raise NonFiniteError(f"non-finite gradient norm ({float(grad_norm)}) in epoch {epoch + 1}")
 
 
@@ -187,8 +214,11 @@ def capture_env_state(env: Any) -> dict[str, Any]:
     if isinstance(generator, torch.Generator):
         state["generator"] = generator.get_state()
     if getattr(env, "is_hetero", False):
-        warnings.warn("the env has no get_state(): its task state (e.g. evaders) is not checkpointed, "
-                      "so a resumed run is not bit-identical to an uninterrupted one", stacklevel=3)
+        warnings.warn(
+            "the env has no get_state(): its task state (e.g. evaders) is not checkpointed, "
+            "so a resumed run is not bit-identical to an uninterrupted one",
+            stacklevel=3,
+        )
     return state
 
 
@@ -224,8 +254,9 @@ class Trainer:
     :class:`ConfigError` naming the key before it creates ``run_dir``; it writes nothing else.
     """
 
-    def __init__(self, config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None,
-                 log: Callable[[str], None] = print) -> None:
+    def __init__(
+        self, config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None, log: Callable[[str], None] = print
+    ) -> None:
         self.config = config
         self.run_dir = run_dir
         self.env_factory = env_factory
@@ -257,23 +288,33 @@ class Trainer:
             raise ConfigError(
                 f"ppo.num_steps: with train.reset_each_iteration = true it must be a multiple of the episode "
                 f"length ({max_steps}), got {c.ppo.num_steps}; set train.reset_each_iteration = false to run "
-                "episodes across iterations")
+                "episodes across iterations"
+            )
         self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, 0), start=c.train.start)
 
         # ---- model (initialized on the CPU, then moved), optimizer, normalizers
-        self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy,
-                                     agent_type=self.env.agent_type).to(self.device)
+        self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy, agent_type=self.env.agent_type).to(
+            self.device
+        )
         # foreach: the multi-tensor Adam, the same numbers as the per-parameter loop (torch's CPU default),
         # 1.7x faster on the policy's 49 small parameters
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=c.ppo.learning_rate, eps=c.ppo.adam_eps,
-                                          foreach=True)
-        self.obs_normalizer = GraphNormalizer(self.next_obs, clip=c.ppo.obs_clip, epsilon=c.ppo.norm_epsilon,
-                                              enabled=c.ppo.normalize_obs)
-        self.reward_scaler = RewardScaler(self.num_envs, c.ppo.gamma, clip=c.ppo.reward_clip,
-                                          epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_reward,
-                                          device=self.device)
-        self.value_normalizer = ValueNormalizer(epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_value,
-                                                device=self.device)
+        self.optimizer = torch.optim.Adam(
+            self.policy.parameters(), lr=c.ppo.learning_rate, eps=c.ppo.adam_eps, foreach=True
+        )
+        self.obs_normalizer = GraphNormalizer(
+            self.next_obs, clip=c.ppo.obs_clip, epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_obs
+        )
+        self.reward_scaler = RewardScaler(
+            self.num_envs,
+            c.ppo.gamma,
+            clip=c.ppo.reward_clip,
+            epsilon=c.ppo.norm_epsilon,
+            enabled=c.ppo.normalize_reward,
+            device=self.device,
+        )
+        self.value_normalizer = ValueNormalizer(
+            epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_value, device=self.device
+        )
 
         # ---- counters and logs
         self.iteration = 0  # completed iterations
@@ -305,10 +346,17 @@ class Trainer:
             "reward_scaler": self.reward_scaler.state_dict(),
             "value_normalizer": self.value_normalizer.state_dict(),
             "episode_returns": self.episode_returns.clone(),
-            "rng": {"generator": self.generator.get_state(), "torch": torch.get_rng_state(),
-                    "numpy": np.random.get_state(), "python": random.getstate()},
-            "policy_meta": {"action_size": self.action_size, "agent_type": self.env.agent_type,
-                            "num_agents": self.num_agents},
+            "rng": {
+                "generator": self.generator.get_state(),
+                "torch": torch.get_rng_state(),
+                "numpy": np.random.get_state(),
+                "python": random.getstate(),
+            },
+            "policy_meta": {
+                "action_size": self.action_size,
+                "agent_type": self.env.agent_type,
+                "num_agents": self.num_agents,
+            },
             "num_threads": torch.get_num_threads(),  # another count rounds differently (not bit-identical)
         }
         if not self.config.train.reset_each_iteration:
@@ -349,8 +397,11 @@ class Trainer:
         if same_device_type:
             self.generator.set_state(rng["generator"].cpu())
         else:
-            warnings.warn(f"the checkpoint was written on {state.get('device')}, this run is on {self.device}: "
-                          "its generators are reseeded, so it does not continue bit-identically", stacklevel=2)
+            warnings.warn(
+                f"the checkpoint was written on {state.get('device')}, this run is on {self.device}: "
+                "its generators are reseeded, so it does not continue bit-identically",
+                stacklevel=2,
+            )
             self.generator.manual_seed(generator_seed(self.config.train.seed, self.iteration))
         if not self.config.train.reset_each_iteration:
             env_state = state["env_state"]
@@ -381,14 +432,18 @@ class Trainer:
         if changed:
             raise ConfigError(
                 f"{changed[0]}: the run in {self.run_dir} was trained with a different value "
-                f"({len(changed)} key(s) differ: {changed}); use a new --out directory")
+                f"({len(changed)} key(s) differ: {changed}); use a new --out directory"
+            )
         self._check_new_length(saved.train.num_iterations, int(state["iteration"]), extend)
         self.load_state_dict(state)
         threads = state.get("num_threads")
         if threads is not None and threads != torch.get_num_threads():
-            warnings.warn(f"{path} was written with {threads} torch threads and this process has "
-                          f"{torch.get_num_threads()}: the run continues, but not bit-identically to an "
-                          f"uninterrupted one (set train.num_threads={threads} to keep that)", stacklevel=2)
+            warnings.warn(
+                f"{path} was written with {threads} torch threads and this process has "
+                f"{torch.get_num_threads()}: the run continues, but not bit-identically to an "
+                f"uninterrupted one (set train.num_threads={threads} to keep that)",
+                stacklevel=2,
+            )
         self.rows = self._resumed_rows()
         self.resumed = True
         return True
@@ -409,9 +464,12 @@ class Trainer:
                 f"train.num_iterations: the run in {self.run_dir} is at iteration {done} of {saved_iterations} "
                 f"and anneals its learning rate to 0 over them; to go on to {new}, rerun with --extend (the rate "
                 f"then follows a {new}-iteration schedule, {rate:.4g} at iteration {done + 1}), or keep "
-                f"train.num_iterations = {saved_iterations}")
-        self.log(f"{change} (--extend): the learning rate follows the {new}-iteration schedule from here, "
-                 f"{rate:.4g} at iteration {done + 1}")
+                f"train.num_iterations = {saved_iterations}"
+            )
+        self.log(
+            f"{change} (--extend): the learning rate follows the {new}-iteration schedule from here, "
+            f"{rate:.4g} at iteration {done + 1}"
+        )
 
     def _resumed_rows(self) -> list[dict[str, Any]]:
         """The metrics rows of the iterations done; warns about the ones metrics.csv has lost."""
@@ -421,8 +479,11 @@ class Trainer:
         missing = sorted(set(range(1, self.iteration + 1)) - {r["iteration"] for r in rows})
         if self.iteration and (problem or missing):
             lost = f"; the rows of {len(missing)} iteration(s) ({_ranges(missing)}) are lost" if missing else ""
-            warnings.warn(f"{path}: {problem or 'rows are missing'}{lost}: the run goes on from iteration "
-                          f"{self.iteration + 1} and rewrites the file with the rows it has", stacklevel=3)
+            warnings.warn(
+                f"{path}: {problem or 'rows are missing'}{lost}: the run goes on from iteration "
+                f"{self.iteration + 1} and rewrites the file with the rows it has",
+                stacklevel=3,
+            )
         return rows
 
     # ------------------------------------------------------------------ rollout
@@ -499,7 +560,8 @@ class Trainer:
         else:
             with torch.no_grad():
                 last_value = self.value_normalizer.denormalize(
-                    self.policy.value(self.obs_normalizer.normalize(obs_raw, update=False)))
+                    self.policy.value(self.obs_normalizer.normalize(obs_raw, update=False))
+                )
         next_values = torch.cat([values[1:], last_value.view((1,) + value_shape[1:])], 0)
         done_mask = dones.view((T, B) + (1,) * (len(value_shape) - 2))
         next_values = torch.where(done_mask, final_values, next_values)
@@ -511,9 +573,17 @@ class Trainer:
             stats["episodes"] = float(torch.cat(ep_returns).numel())
             for key, parts in ep_metrics.items():
                 stats[f"episode_{key}"] = float(torch.cat(parts).mean())
-        return {"graphs": graphs, "actions": actions, "log_probs": log_probs, "values": values,
-                "next_values": next_values, "rewards": rewards, "terminated": terminated, "dones": dones,
-                "stats": stats}
+        return {
+            "graphs": graphs,
+            "actions": actions,
+            "log_probs": log_probs,
+            "values": values,
+            "next_values": next_values,
+            "rewards": rewards,
+            "terminated": terminated,
+            "dones": dones,
+            "stats": stats,
+        }
 
     # ------------------------------------------------------------------ update
     def update(self, data: dict[str, Any]) -> dict[str, float]:
@@ -525,8 +595,9 @@ class Trainer:
             rewards = rewards.unsqueeze(-1).expand(T, B, N)
             terminated = terminated.unsqueeze(-1).expand(T, B, N)
             dones = dones.unsqueeze(-1).expand(T, B, N)
-        advantages, returns = compute_gae(rewards, data["values"], data["next_values"], terminated, dones,
-                                          c.gamma, c.gae_lambda)
+        advantages, returns = compute_gae(
+            rewards, data["values"], data["next_values"], terminated, dones, c.gamma, c.gae_lambda
+        )
 
         # Flatten to graphs: graph id g = t * B + b (the GraphStore order).
         G = T * B
@@ -551,7 +622,7 @@ class Trainer:
             order = torch.randperm(G, generator=self.generator, device=self.device)
             approx_kls = []
             for start in range(0, G, minibatch_size):
-                ids = order[start:start + minibatch_size]
+                ids = order[start : start + minibatch_size]
                 graph = store.select(ids)
                 new_log_prob, entropy, new_value = self.policy.evaluate_actions(graph, b_actions[ids].reshape(-1, D))
                 mb_adv = b_advantages[ids]
@@ -560,9 +631,17 @@ class Trainer:
                 # one advantage per agent: per-agent [m, N], or the world's advantage for each of its agents
                 agent_adv = mb_adv.expand(ids.shape[0], N).reshape(-1)
                 loss, stats = ppo_loss(
-                    new_log_prob, b_log_probs[ids].reshape(-1), agent_adv, entropy,
-                    new_value.reshape(-1), b_values[ids].reshape(-1), b_returns[ids].reshape(-1),
-                    c.clip_coef, c.clip_vloss, c.vf_coef, c.ent_coef,
+                    new_log_prob,
+                    b_log_probs[ids].reshape(-1),
+                    agent_adv,
+                    entropy,
+                    new_value.reshape(-1),
+                    b_values[ids].reshape(-1),
+                    b_returns[ids].reshape(-1),
+                    c.clip_coef,
+                    c.clip_vloss,
+                    c.vf_coef,
+                    c.ent_coef,
                 )
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -585,20 +664,28 @@ class Trainer:
         return out
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(self, num_agents: Optional[int] = None, episodes: Optional[int] = None,
-                 start: Optional[str] = None) -> dict[str, Any]:
+    def evaluate(
+        self, num_agents: Optional[int] = None, episodes: Optional[int] = None, start: Optional[str] = None
+    ) -> dict[str, Any]:
         """The metrics of :func:`ppo.evaluate.evaluate_policy` (``eval.*`` settings unless given)."""
         e = self.config.eval
         for name, value in (("num_agents", num_agents), ("episodes", episodes)):
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ConfigError(f"{name}: expected an int >= 1, got {value!r}")
-        env = make_env(self.config, num_envs=episodes or e.episodes, num_agents=num_agents,
-                       factory=self.env_factory, device=self.device)
-        return evaluate_policy(self.policy, self.obs_normalizer, env, start=start or e.start,
-                               deterministic=e.deterministic, seed=e.seed)
+        env = make_env(
+            self.config,
+            num_envs=episodes or e.episodes,
+            num_agents=num_agents,
+            factory=self.env_factory,
+            device=self.device,
+        )
+        return evaluate_policy(
+            self.policy, self.obs_normalizer, env, start=start or e.start, deterministic=e.deterministic, seed=e.seed
+        )
 
-    def render_episode(self, path: str, num_agents: Optional[int] = None, start: Optional[str] = None,
-                       title: Optional[str] = None) -> str:
+    def render_episode(
+        self, path: str, num_agents: Optional[int] = None, start: Optional[str] = None, title: Optional[str] = None
+    ) -> str:
         """A picture of one evaluation episode (one world, with the ``eval.*`` seed, start and action
         mode of :meth:`evaluate`), drawn by ``swarm.render_episode``; returns the path."""
         from swarm import render_episode  # imported here so that ppo imports without the swarm package
@@ -622,8 +709,10 @@ class Trainer:
         c = self.config
         removed = remove_stale_temporaries(self.run_dir)
         if removed:
-            self.log(f"removed {len(removed)} temporary file(s) of killed processes from {self.run_dir}: "
-                     + ", ".join(removed))
+            self.log(
+                f"removed {len(removed)} temporary file(s) of killed processes from {self.run_dir}: "
+                + ", ".join(removed)
+            )
         self.try_resume(extend)
         save_config(c, self.path(CONFIG))
         if self.iteration >= c.train.num_iterations or self._stopped_early():
@@ -638,8 +727,9 @@ class Trainer:
         if c.train.progress:
             from tqdm import tqdm
 
-            progress = tqdm(total=c.train.num_iterations, initial=self.iteration, desc="train", unit="it",
-                            dynamic_ncols=True)
+            progress = tqdm(
+                total=c.train.num_iterations, initial=self.iteration, desc="train", unit="it", dynamic_ncols=True
+            )
         agent_steps_per_iteration = c.ppo.num_steps * self.num_envs * self.num_agents
         last_row: dict[str, Any] = self.rows[-1] if self.rows else {}
         try:
@@ -656,11 +746,16 @@ class Trainer:
                 self.iteration = iteration
                 self.global_step += c.ppo.num_steps * self.num_envs
                 self.elapsed += dt
-                row: dict[str, Any] = {"iteration": iteration, "global_step": self.global_step,
-                                       "agent_steps": self.global_step * self.num_agents,
-                                       "time": round(self.elapsed, 3), "learning_rate": lr,
-                                       "agent_steps_per_s": agent_steps_per_iteration / dt,
-                                       "rollout_s": t_rollout, "update_s": dt - t_rollout}
+                row: dict[str, Any] = {
+                    "iteration": iteration,
+                    "global_step": self.global_step,
+                    "agent_steps": self.global_step * self.num_agents,
+                    "time": round(self.elapsed, 3),
+                    "learning_rate": lr,
+                    "agent_steps_per_s": agent_steps_per_iteration / dt,
+                    "rollout_s": t_rollout,
+                    "update_s": dt - t_rollout,
+                }
                 row.update(data["stats"])
                 row.update(losses)
                 stop = False
@@ -682,11 +777,13 @@ class Trainer:
                     self.save()
                 if progress is not None:
                     progress.update(1)
-                    progress.set_postfix(reward=f"{row['mean_reward']:.4f}",
-                                         agent_steps_s=f"{row['agent_steps_per_s']:.0f}")
+                    progress.set_postfix(
+                        reward=f"{row['mean_reward']:.4f}", agent_steps_s=f"{row['agent_steps_per_s']:.0f}"
+                    )
                 if stop:
-                    self.log(f"stopping: {c.train.stop_metric} reached {c.train.stop_threshold} "
-                             f"at iteration {iteration}")
+                    self.log(
+                        f"stopping: {c.train.stop_metric} reached {c.train.stop_threshold} at iteration {iteration}"
+                    )
                     break
         finally:
             if progress is not None:
@@ -701,16 +798,21 @@ class Trainer:
         """Whether the resumed run's last iteration met ``train.stop_metric`` (it stopped there)."""
         last = self.rows[-1] if self.rows else {}
         metric = f"eval_{self.config.train.stop_metric}"
-        return bool(self.config.train.stop_metric) and metric in last and self._should_stop(
-            {self.config.train.stop_metric: last[metric]})
+        return (
+            bool(self.config.train.stop_metric)
+            and metric in last
+            and self._should_stop({self.config.train.stop_metric: last[metric]})
+        )
 
     def _should_stop(self, metrics: dict[str, Any]) -> bool:
         t = self.config.train
         if not t.stop_metric:
             return False
         if t.stop_metric not in metrics:
-            raise ConfigError(f"train.stop_metric: {t.stop_metric!r} is not an evaluation metric; "
-                              f"metrics are {sorted(k for k, v in metrics.items() if isinstance(v, float))}")
+            raise ConfigError(
+                f"train.stop_metric: {t.stop_metric!r} is not an evaluation metric; "
+                f"metrics are {sorted(k for k, v in metrics.items() if isinstance(v, float))}"
+            )
         value = metrics[t.stop_metric]
         return value <= t.stop_threshold if t.stop_below else value >= t.stop_threshold
 
@@ -804,8 +906,9 @@ def load_run(run_dir: str, env_factory: Optional[EnvFactory] = None, device: Opt
         # (with a warning) when this one is damaged
         state, _ = read_checkpoint(path)
     except FileNotFoundError:
-        raise CheckpointError(f"{path}: no checkpoint (train first: python -m ppo train TASK --out {run_dir})") \
-            from None
+        raise CheckpointError(
+            f"{path}: no checkpoint (train first: python -m ppo train TASK --out {run_dir})"
+        ) from None
     config = Config.from_dict(state["config"])
     if device is not None:
         config.train.device = device  # validated like any option

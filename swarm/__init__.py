@@ -25,12 +25,13 @@ GIFs), :mod:`swarm.gym_env` (gymnasium ids ``swarm/Rendezvous-v0``, ``swarm/Disp
 (``ParallelEnv``; needs the optional pettingzoo). User guide: ``docs/swarm.md``.
 """
 
+from . import render
 from .config import (
-    AllPairsConfig,
     DISPERSION_FUNCTIONS,
     EVADER_POLICIES,
     PURSUIT_DISTANCES,
     START_MODES,
+    AllPairsConfig,
     DispersionConfig,
     PursuitConfig,
     RendezvousConfig,
@@ -73,6 +74,7 @@ from .geometry import (
 )
 from .pursuit import AGENT, AGENT_TO_AGENT, EVADER, EVADER_TO_AGENT, PursuitEnv
 from .registry import ENVS, GYM_IDS, config_options, make, register_gym_envs
+from .render import Trajectory, render_animation, render_episode, rollout
 from .rewards import (
     PAIRWISE_METHODS,
     all_pairs_closer,
@@ -87,8 +89,6 @@ from .rewards import (
     velocity_penalty,
 )
 from .tasks import AllPairsEnv, DispersionEnv, RendezvousEnv
-from . import render
-from .render import Trajectory, render_animation, render_episode, rollout
 
 register_gym_envs()  # gymnasium ids (entry point strings: swarm.gym_env is imported by gymnasium.make)
 
@@ -110,6 +110,7 @@ def __getattr__(name: str):
         globals()[name] = value
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     # building envs

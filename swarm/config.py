@@ -125,18 +125,27 @@ class SwarmConfig:
                 raise ConfigError(f"{field}: expected {expected}, got {getattr(self, field)!r}")
 
         need(_is_int(self.num_envs) and self.num_envs >= 1, "num_envs", "an int >= 1")
-        need(_is_int(self.num_agents) and self.num_agents >= self.min_agents, "num_agents",
-             f"an int >= {self.min_agents}")
+        need(
+            _is_int(self.num_agents) and self.num_agents >= self.min_agents,
+            "num_agents",
+            f"an int >= {self.min_agents}",
+        )
         need(_is_num(self.world_size) and self.world_size > 0, "world_size", "a finite number > 0")
         need(isinstance(self.torus, bool), "torus", "a bool")
         need(_is_int(self.max_steps) and self.max_steps >= 1, "max_steps", "an int >= 1")
-        need(self.max_speed is None or (_is_num(self.max_speed) and self.max_speed > 0), "max_speed",
-             "None or a finite number > 0 (world units per step)")
+        need(
+            self.max_speed is None or (_is_num(self.max_speed) and self.max_speed > 0),
+            "max_speed",
+            "None or a finite number > 0 (world units per step)",
+        )
         need(_is_num(self.spawn_margin) and 0 <= self.spawn_margin < 0.5, "spawn_margin", "a number in [0, 0.5)")
         need(self.culling in CULLINGS, "culling", f"one of {CULLINGS}")
         if self.culling == "radius":
-            need(_is_num(self.radius) and self.radius > 0, "radius",
-                 "a finite number > 0 (world units) when culling='radius'")
+            need(
+                _is_num(self.radius) and self.radius > 0,
+                "radius",
+                "a finite number > 0 (world units) when culling='radius'",
+            )
         elif self.radius is not None:
             raise ConfigError(f"radius: only used with culling='radius' (culling is {self.culling!r})")
         if self.culling == "knn":
@@ -148,8 +157,11 @@ class SwarmConfig:
         need(_is_int(self.cell_min_agents) and self.cell_min_agents >= 1, "cell_min_agents", "an int >= 1")
         need(isinstance(self.obs_positions, bool), "obs_positions", "a bool")
         need(isinstance(self.obs_velocity, bool), "obs_velocity", "a bool")
-        need(self.velocity_coef is None or (_is_num(self.velocity_coef) and self.velocity_coef >= 0),
-             "velocity_coef", "None or a finite number >= 0")
+        need(
+            self.velocity_coef is None or (_is_num(self.velocity_coef) and self.velocity_coef >= 0),
+            "velocity_coef",
+            "None or a finite number >= 0",
+        )
         need(_is_num(self.distance_coef) and self.distance_coef >= 0, "distance_coef", "a finite number >= 0")
         need(self.dtype in DTYPES, "dtype", f"one of {tuple(DTYPES)}")
         need(self.seed is None or _is_int(self.seed), "seed", "None or an int")
@@ -227,8 +239,9 @@ class RendezvousConfig(AllPairsConfig):
     def _check(self) -> None:
         super()._check()
         if self.success_distance is not None and not (_is_num(self.success_distance) and self.success_distance > 0):
-            raise ConfigError(f"success_distance: expected None or a number > 0 (units of W), "
-                              f"got {self.success_distance!r}")
+            raise ConfigError(
+                f"success_distance: expected None or a number > 0 (units of W), got {self.success_distance!r}"
+            )
 
 
 def _canonical_dispersion(value: Any) -> Any:
@@ -250,11 +263,15 @@ class DispersionConfig(AllPairsConfig):
     def _check(self) -> None:
         super()._check()
         if self.dispersion_fn not in DISPERSION_FUNCTIONS:
-            raise ConfigError(f"dispersion_fn: expected one of {DISPERSION_FUNCTIONS} "
-                              f"(aliases {sorted(_DISPERSION_ALIASES)}), got {self.dispersion_fn!r}")
+            raise ConfigError(
+                f"dispersion_fn: expected one of {DISPERSION_FUNCTIONS} "
+                f"(aliases {sorted(_DISPERSION_ALIASES)}), got {self.dispersion_fn!r}"
+            )
         if self.dispersion_fn == "max" and self.pairwise_method == "sampled":
-            raise ConfigError("pairwise_method: 'sampled' cannot estimate dispersion_fn='max' (a maximum over "
-                              "all partners); use 'chunked' or 'auto'")
+            raise ConfigError(
+                "pairwise_method: 'sampled' cannot estimate dispersion_fn='max' (a maximum over "
+                "all partners); use 'chunked' or 'auto'"
+            )
 
 
 @attrs.frozen(kw_only=True)
@@ -296,14 +313,23 @@ class PursuitConfig(SwarmConfig):
 
         need(_is_int(self.num_evaders) and self.num_evaders >= 1, "num_evaders", "an int >= 1")
         need(self.evader_policy in EVADER_POLICIES, "evader_policy", f"one of {EVADER_POLICIES}")
-        need(_is_num(self.evader_speed_ratio) and self.evader_speed_ratio >= 0, "evader_speed_ratio",
-             "a finite number >= 0")
-        need(self.catch_radius is None or (_is_num(self.catch_radius) and self.catch_radius > 0), "catch_radius",
-             "None or a finite number > 0 (world units)")
+        need(
+            _is_num(self.evader_speed_ratio) and self.evader_speed_ratio >= 0,
+            "evader_speed_ratio",
+            "a finite number >= 0",
+        )
+        need(
+            self.catch_radius is None or (_is_num(self.catch_radius) and self.catch_radius > 0),
+            "catch_radius",
+            "None or a finite number > 0 (world units)",
+        )
         need(self.distance_penalty in PURSUIT_DISTANCES, "distance_penalty", f"one of {PURSUIT_DISTANCES}")
         need(isinstance(self.respawn, bool), "respawn", "a bool")
-        need(self.voronoi_grid is None or (_is_int(self.voronoi_grid) and self.voronoi_grid >= 2), "voronoi_grid",
-             "an int >= 2 (a sampled G x G grid) or None (the exact cell)")
+        need(
+            self.voronoi_grid is None or (_is_int(self.voronoi_grid) and self.voronoi_grid >= 2),
+            "voronoi_grid",
+            "an int >= 2 (a sampled G x G grid) or None (the exact cell)",
+        )
 
     @property
     def multi(self) -> bool:
@@ -338,5 +364,7 @@ def build_config(config_class: type[SwarmConfig], name: str, options: dict[str, 
         for k in unknown:
             close = difflib.get_close_matches(k, valid, n=1)
             hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-        raise ConfigError(f"unknown option(s) for {name!r}: {', '.join(hints)}; valid options: {', '.join(sorted(valid))}")
+        raise ConfigError(
+            f"unknown option(s) for {name!r}: {', '.join(hints)}; valid options: {', '.join(sorted(valid))}"
+        )
     return config_class(**options)

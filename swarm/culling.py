@@ -109,7 +109,7 @@ def radius_edges(
     if method not in RADIUS_METHODS:
         raise ValueError(f"radius method: expected one of {RADIUS_METHODS}, got {method!r}")
     B, N, _ = positions.shape
-    use_cells = method == "cells" or (method == "auto" and N >= cell_min_agents)
+    use_cells = method == "cells" or (method == "auto" and cell_min_agents <= N)
     if use_cells:
         n = _num_cells(radius, world_size, N)
         if torus and n < 3:
@@ -119,8 +119,9 @@ def radius_edges(
     return _radius_edges_cells(positions, radius, world_size, torus, n)
 
 
-def uses_cell_list(num_agents: int, radius: float, world_size: float, torus: bool, method: str = "auto",
-                   cell_min_agents: int = 256) -> bool:
+def uses_cell_list(
+    num_agents: int, radius: float, world_size: float, torus: bool, method: str = "auto", cell_min_agents: int = 256
+) -> bool:
     """Whether :func:`radius_edges` takes the cell-list path for these settings (else the dense one)."""
     use_cells = method == "cells" or (method == "auto" and num_agents >= cell_min_agents)
     return use_cells and not (torus and _num_cells(radius, world_size, num_agents) < 3)
@@ -379,8 +380,9 @@ def knn_uses_cell_list(num_agents: int, method: str = "auto", cell_min_agents: i
     return method == "cells" or (method == "auto" and num_agents >= cell_min_agents)
 
 
-def knn_edges(positions: Tensor, k: int, world_size: float, torus: bool, method: str = "auto",
-              cell_min_agents: int = 256) -> EdgeList:
+def knn_edges(
+    positions: Tensor, k: int, world_size: float, torus: bool, method: str = "auto", cell_min_agents: int = 256
+) -> EdgeList:
     """kNN graph for positions ``[B, N, 2]``: each agent receives from its ``min(k, N - 1)`` nearest others.
 
     Directed (``j`` may see ``i`` without ``i`` seeing ``j``). Edges are grouped by receiver,
@@ -458,9 +460,7 @@ def bipartite_edges_from_distances(
 ) -> EdgeList:
     """:func:`bipartite_edges` on precomputed distances ``d [B, N_dst, M_src]`` (``d[b, i, m]``: source ``m`` to receiver ``i``)."""
     B, N, M = d.shape
-    active = (
-        torch.ones(B, 1, M, dtype=torch.bool, device=d.device) if src_active is None else src_active[:, None, :]
-    )
+    active = torch.ones(B, 1, M, dtype=torch.bool, device=d.device) if src_active is None else src_active[:, None, :]
     if culling is None:
         mask = active.expand(B, N, M)
     elif culling == "radius":

@@ -235,8 +235,10 @@ class SwarmEnv:
         if state.get("task") != self.name:
             raise ConfigError(f"load_state: the state is of task {state.get('task')!r}, this env is {self.name!r}")
         if (state.get("num_envs"), state.get("num_agents")) != (self.num_envs, self.num_agents):
-            raise ConfigError(f"load_state: the state has num_envs={state.get('num_envs')}, "
-                              f"num_agents={state.get('num_agents')}; this env has {self.num_envs}, {self.num_agents}")
+            raise ConfigError(
+                f"load_state: the state has num_envs={state.get('num_envs')}, "
+                f"num_agents={state.get('num_agents')}; this env has {self.num_envs}, {self.num_agents}"
+            )
         if state["start"] not in START_MODES:
             raise ConfigError(f"load_state: start: expected one of {START_MODES}, got {state['start']!r}")
         B, N = self.num_envs, self.num_agents
@@ -261,9 +263,16 @@ class SwarmEnv:
         self._load_task_state(values)
         self._ready = bool(state.get("ready", True))
 
-    def set_state(self, state: Optional[dict[str, Any]] = None, /, *, positions: Optional[Tensor] = None,
-                  velocities: Optional[Tensor] = None, elapsed: Optional[Tensor] = None,
-                  **task_state: Tensor) -> None:
+    def set_state(
+        self,
+        state: Optional[dict[str, Any]] = None,
+        /,
+        *,
+        positions: Optional[Tensor] = None,
+        velocities: Optional[Tensor] = None,
+        elapsed: Optional[Tensor] = None,
+        **task_state: Tensor,
+    ) -> None:
         """Overwrite the state: ``set_state(env.get_state())`` restores a saved state exactly
         (:meth:`load_state`); keywords build states by hand (tests and scripted evaluation).
 
@@ -291,8 +300,10 @@ class SwarmEnv:
         self._ready = True
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(num_envs={self.num_envs}, num_agents={self.num_agents}, "
-                f"world_size={self.world_size}, torus={self.torus}, max_steps={self.max_steps})")
+        return (
+            f"{type(self).__name__}(num_envs={self.num_envs}, num_agents={self.num_agents}, "
+            f"world_size={self.world_size}, torus={self.torus}, max_steps={self.max_steps})"
+        )
 
     # ------------------------------------------------------------------ helpers for subclasses
     def _state_tensor(self, field: str, value: Any, shape: tuple[int, ...]) -> Tensor:
@@ -309,27 +320,35 @@ class SwarmEnv:
             try:
                 actions = torch.as_tensor(actions, device=self.device)
             except (TypeError, ValueError, RuntimeError):
-                raise ActionError(f"actions: expected a float tensor of shape [B, N, 2] = {[B, N, 2]}, "
-                                  f"got {type(actions).__name__}") from None
+                raise ActionError(
+                    f"actions: expected a float tensor of shape [B, N, 2] = {[B, N, 2]}, got {type(actions).__name__}"
+                ) from None
         if tuple(actions.shape) != (B, N, 2):
-            raise ActionError(f"actions: expected shape [num_envs, num_agents, 2] = {[B, N, 2]}, "
-                              f"got {list(actions.shape)}")
+            raise ActionError(
+                f"actions: expected shape [num_envs, num_agents, 2] = {[B, N, 2]}, got {list(actions.shape)}"
+            )
         if not actions.is_floating_point():
             raise ActionError(f"actions: expected a floating point dtype, got {actions.dtype}")
         if not _same_device(actions.device, self.device):
-            raise ActionError(f"actions: expected a tensor on the env's device {self.device}, got one on "
-                              f"{actions.device} (move it with .to(env.device))")
+            raise ActionError(
+                f"actions: expected a tensor on the env's device {self.device}, got one on "
+                f"{actions.device} (move it with .to(env.device))"
+            )
         if actions.requires_grad:
             # The dynamics are not differentiable (in-place buffers, clipping): a graph through them
             # would fail halfway through the step, after the state moved.
-            raise ActionError("actions: expected a tensor that does not require grad "
-                              "(pass actions.detach(), or act under torch.no_grad())")
+            raise ActionError(
+                "actions: expected a tensor that does not require grad "
+                "(pass actions.detach(), or act under torch.no_grad())"
+            )
         actions = actions.to(dtype=self.dtype)
         finite = torch.isfinite(actions)
         if not bool(finite.all()):
             where = (~finite).nonzero()[0].tolist()
-            raise ActionError(f"actions: expected finite values, got {actions[tuple(where)].item()} "
-                              f"(NaN or inf) at [world, agent, axis] = {where}")
+            raise ActionError(
+                f"actions: expected finite values, got {actions[tuple(where)].item()} "
+                f"(NaN or inf) at [world, agent, axis] = {where}"
+            )
         return actions.clamp(-1.0, 1.0)
 
     def _start_positions(self, num: int, shape_b: int) -> Tensor:
@@ -337,8 +356,9 @@ class SwarmEnv:
         if self._start == "circle":
             pts = circle_positions(num, self.world_size, 0.5 * self.world_size, self.device, self.dtype)
             return pts.expand(shape_b, num, 2).clone()
-        return uniform_positions((shape_b, num), self.world_size, self.config.spawn_margin,
-                                 self._generator, self.device, self.dtype)
+        return uniform_positions(
+            (shape_b, num), self.world_size, self.config.spawn_margin, self._generator, self.device, self.dtype
+        )
 
     def _reset_worlds(self, mask: Tensor) -> None:
         """Reset the worlds where ``mask [B]`` is True (fresh draws for all B, kept where masked)."""
@@ -367,6 +387,7 @@ class SwarmEnv:
 
     def _pair_planes(self) -> tuple[Tensor, Tensor, Tensor]:
         """Agent-agent ``(dx, dy, d)`` ``[B, N, N]`` planes (world units) of the current positions, memoized."""
+
         def compute() -> tuple[Tensor, Tensor, Tensor]:
             # The planes are internal (features and metrics are computed from them, never returned as
             # views), so the three [B, N, N] buffers are reused from state to state.
@@ -394,16 +415,18 @@ class SwarmEnv:
         """Whether the observation builds the agent-agent ``[B, N, N]`` planes (no culling or a dense culling path)."""
         cfg, N = self.config, self.num_agents
         if cfg.culling == "radius":
-            return not uses_cell_list(N, cfg.radius, self.world_size, self.torus, cfg.radius_method,
-                                      cfg.cell_min_agents)
+            return not uses_cell_list(
+                N, cfg.radius, self.world_size, self.torus, cfg.radius_method, cfg.cell_min_agents
+            )
         if cfg.culling == "knn":
             return not knn_uses_cell_list(N, cfg.knn_method, cfg.cell_min_agents)
         return True
 
     def _knn(self, k: int) -> tuple[Tensor, Tensor]:
         """:func:`swarm.knn_neighbors` of the current positions (``index, distance [B, N, min(k, N-1)]``), memoized."""
-        return self._memo(f"knn{k}", (self.positions,),
-                          lambda: knn_neighbors(self.positions, k, self.world_size, self.torus))
+        return self._memo(
+            f"knn{k}", (self.positions,), lambda: knn_neighbors(self.positions, k, self.world_size, self.torus)
+        )
 
     def _agent_edges(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Agent -> agent edges by the configured culling: ``senders, receivers [E]``, ``n_edge [B]``, features ``[E, 3]``.
@@ -416,8 +439,9 @@ class SwarmEnv:
         if not self._uses_pair_planes():
             flat = self.positions.reshape(-1, 2)
             if cfg.culling == "radius":
-                s, r, n = radius_edges(self.positions, cfg.radius, W, self.torus, cfg.radius_method,
-                                       cfg.cell_min_agents)
+                s, r, n = radius_edges(
+                    self.positions, cfg.radius, W, self.torus, cfg.radius_method, cfg.cell_min_agents
+                )
             else:
                 s, r, n = knn_edges_from_neighbors(self._knn(cfg.k)[0])
             return s, r, n, edge_features(flat, flat, s, r, W, self.torus)
@@ -440,9 +464,11 @@ class SwarmEnv:
 
     def _source_planes(self, src_positions: Tensor) -> tuple[Tensor, Tensor]:
         """Source -> agent ``v [B, N, M, 2]`` (``p_src - p_agent``, minimum image) and ``d [B, N, M]``, memoized."""
+
         def compute() -> tuple[Tensor, Tensor]:
-            v = relative_vectors(src_positions[:, None, :, :], self.positions[:, :, None, :], self.world_size,
-                                 self.torus)
+            v = relative_vectors(
+                src_positions[:, None, :, :], self.positions[:, :, None, :], self.world_size, self.torus
+            )
             return v, vector_norm(v)
 
         return self._memo("source_pairs", (self.positions, src_positions), compute)
@@ -464,8 +490,15 @@ class SwarmEnv:
 
     def _homogeneous_observation(self) -> GraphsTuple:
         s, r, n, f = self._agent_edges()
-        return GraphsTuple(nodes=self._agent_nodes(), edges=f, senders=s, receivers=r, globals=None,
-                           n_node=self._n_agent_nodes, n_edge=n)
+        return GraphsTuple(
+            nodes=self._agent_nodes(),
+            edges=f,
+            senders=s,
+            receivers=r,
+            globals=None,
+            n_node=self._n_agent_nodes,
+            n_edge=n,
+        )
 
     def _add_final_state(self, info: dict[str, Any]) -> None:
         """Before an autoreset: the state the ended episodes stopped in (for plots and scripted evaluation)."""

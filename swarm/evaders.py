@@ -50,8 +50,9 @@ __all__ = ["halfplane_polygon", "linear_step", "voronoi_cell_centroids", "vorono
 _VORONOI_CHUNK_ELEMENTS = 1 << 20
 
 
-def linear_step(positions: Tensor, headings: Tensor, speed: float, world_size: float,
-                torus: bool) -> tuple[Tensor, Tensor]:
+def linear_step(
+    positions: Tensor, headings: Tensor, speed: float, world_size: float, torus: bool
+) -> tuple[Tensor, Tensor]:
     """Move ``positions [B, M, 2]`` by ``speed`` along unit ``headings [B, M, 2]``.
 
     Returns new ``(positions, headings)``: wrapped on a torus; in a bordered world reflected at
@@ -84,8 +85,9 @@ _IMAGE_SHIFTS_Y = [0.0, 0.0, -1.0, -1.0, 0.0, 1.0, -1.0, 1.0, 1.0]
 _CELL_CHUNK_ELEMENTS = 1 << 21  # L^2 x rows per halfplane_polygon call, to bound its temporaries
 
 
-def voronoi_cell_centroids(evader_positions: Tensor, agent_offsets: Tensor, world_size: float,
-                           torus: bool) -> tuple[Tensor, Tensor]:
+def voronoi_cell_centroids(
+    evader_positions: Tensor, agent_offsets: Tensor, world_size: float, torus: bool
+) -> tuple[Tensor, Tensor]:
     """Exact Voronoi cells of the evaders against the agents: centroid offsets ``[B, M, 2]``, ``[B, M]`` non-empty.
 
     ``evader_positions [B, M, 2]``; ``agent_offsets [B, M, N, 2]``: minimum-image vectors from each
@@ -156,12 +158,18 @@ def _torus_images(p: Tensor, world_size: float) -> Tensor:
 
 def _image_bound(rank: int, world_size: float) -> float:
     """Lower bound on the distance of an agent's images of rank >= ``rank`` (see :func:`_torus_images`)."""
-    return {0: 0.0, 1: 0.5 * world_size, 2: world_size / math.sqrt(2.0), 3: world_size / math.sqrt(2.0),
-            4: world_size}.get(rank, math.inf)
+    return {
+        0: 0.0,
+        1: 0.5 * world_size,
+        2: world_size / math.sqrt(2.0),
+        3: world_size / math.sqrt(2.0),
+        4: world_size,
+    }.get(rank, math.inf)
 
 
-def _cells_at_level(images: Tensor, d2: Tensor, box: Tensor, agents: int, n_images: int, final: bool,
-                    world_size: float) -> tuple[Tensor, Tensor, Tensor]:
+def _cells_at_level(
+    images: Tensor, d2: Tensor, box: Tensor, agents: int, n_images: int, final: bool, world_size: float
+) -> tuple[Tensor, Tensor, Tensor]:
     """Centroids ``[R, 2]``, areas ``[R]`` of the cells bounded by ``n_images`` images of the ``agents`` nearest
     agents (``images [R, N, I, 2]``, ``d2 [R, N]`` their squared minimum-image distances) and the
     ``box [R, 4]``, and ``[R]`` whether that is provably the cell of all images (always when ``final``).
@@ -181,7 +189,7 @@ def _cells_at_level(images: Tensor, d2: Tensor, box: Tensor, agents: int, n_imag
     sites = images[:, :, :n_images].reshape(R, agents * n_images, 2)
     L = sites.shape[1] + 4
     chunk = max(1, _CELL_CHUNK_ELEMENTS // (L * L))
-    parts = [_cell_polygon(sites[lo:lo + chunk], box[lo:lo + chunk], world_size) for lo in range(0, R, chunk)]
+    parts = [_cell_polygon(sites[lo : lo + chunk], box[lo : lo + chunk], world_size) for lo in range(0, R, chunk)]
     centroid, area, vx, vy = (torch.cat(t, dim=int(k >= 2)) for k, t in enumerate(zip(*parts)))
     if final:
         return centroid, area, torch.ones(R, dtype=torch.bool, device=images.device)
@@ -244,8 +252,12 @@ def halfplane_polygon(px: Tensor, py: Tensor, bound: float) -> tuple[Tensor, Ten
     rhs = (d2[:, None] + diagonal).sub_(torch.mul(px[:, None], px[None]).add_(torch.mul(py[:, None], py[None])))
     px2, py2 = 2.0 * px, 2.0 * py
     cross = torch.mul(py[:, None], px2[None]).sub_(torch.mul(px[:, None], py2[None]))  # 2 p_j . tau_k
-    antisymmetric = torch.ones(L, L, dtype=dtype, device=device).triu(1).sub_(
-        torch.ones(L, L, dtype=dtype, device=device).tril(-1)).mul_(tiny)
+    antisymmetric = (
+        torch.ones(L, L, dtype=dtype, device=device)
+        .triu(1)
+        .sub_(torch.ones(L, L, dtype=dtype, device=device).tril(-1))
+        .mul_(tiny)
+    )
     cross.add_(antisymmetric[:, :, None])
     limit = bound / d2.sqrt()  # |t| of a point within `bound`, per bisector [L, R]
     ratio = rhs.div_(cross)
@@ -260,8 +272,9 @@ def halfplane_polygon(px: Tensor, py: Tensor, bound: float) -> tuple[Tensor, Ten
     area = triangle.sum(0)
     mid = lower + upper  # start + end = p + (t_lo + t_hi) tau
     scale = 1.0 / (3.0 * area.clamp(min=tiny))
-    centroid = torch.stack([(triangle * (px + mid * tx)).sum(0) * scale,
-                            (triangle * (py + mid * ty)).sum(0) * scale], dim=-1)
+    centroid = torch.stack(
+        [(triangle * (px + mid * tx)).sum(0) * scale, (triangle * (py + mid * ty)).sum(0) * scale], dim=-1
+    )
     present = torch.sign(length)
     vx = (0.5 * px + upper * tx) * present
     vy = (0.5 * py + upper * ty) * present
@@ -288,14 +301,21 @@ def voronoi_directions(
     """
     B, M, _ = evader_positions.shape
     if agent_offsets is None:
-        agent_offsets = relative_vectors(agent_positions[:, None, :, :], evader_positions[:, :, None, :],
-                                         world_size, torus)
+        agent_offsets = relative_vectors(
+            agent_positions[:, None, :, :], evader_positions[:, :, None, :], world_size, torus
+        )
     if grid is None and axis is None:
         centroid, nonempty = voronoi_cell_centroids(evader_positions, agent_offsets, world_size, torus)
     else:
-        centroid, nonempty = _grid_centroids(evader_positions, agent_positions, world_size, torus,
-                                             axis if axis is not None else voronoi_grid(
-                                                 grid, world_size, evader_positions.device, evader_positions.dtype))
+        centroid, nonempty = _grid_centroids(
+            evader_positions,
+            agent_positions,
+            world_size,
+            torus,
+            axis
+            if axis is not None
+            else voronoi_grid(grid, world_size, evader_positions.device, evader_positions.dtype),
+        )
     # Fallback: flee from the nearest agent (minimum_image is odd, so -offset is exactly evader - agent).
     away = -agent_offsets
     nearest = vector_norm(away).argmin(dim=-1)  # [B, M]
@@ -304,8 +324,9 @@ def voronoi_directions(
     return torch.where(nonempty[..., None], centroid, flee)
 
 
-def _grid_centroids(evader_positions: Tensor, agent_positions: Tensor, world_size: float, torus: bool,
-                    axis: Tensor) -> tuple[Tensor, Tensor]:
+def _grid_centroids(
+    evader_positions: Tensor, agent_positions: Tensor, world_size: float, torus: bool, axis: Tensor
+) -> tuple[Tensor, Tensor]:
     """Centroid offsets ``[B, M, 2]`` of the cells sampled on the ``axis x axis`` grid, and ``[B, M]`` whether
     any grid point fell in the cell."""
     B, M, _ = evader_positions.shape

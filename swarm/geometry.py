@@ -101,8 +101,9 @@ def pairwise_distances(positions: Tensor, world_size: float, torus: bool) -> Ten
 _PLANE_CHUNK_ELEMENTS = 1 << 18
 
 
-def pairwise_planes(positions: Tensor, world_size: float, torus: bool,
-                    out: Optional[tuple[Tensor, Tensor, Tensor]] = None) -> tuple[Tensor, Tensor, Tensor]:
+def pairwise_planes(
+    positions: Tensor, world_size: float, torus: bool, out: Optional[tuple[Tensor, Tensor, Tensor]] = None
+) -> tuple[Tensor, Tensor, Tensor]:
     """``(dx, dy, d)``, three contiguous ``[B, N, N]`` planes for positions ``[B, N, 2]`` (world units).
 
     ``(dx, dy)[b, i, j] = p[b, j] - p[b, i]`` (minimum image) and ``d = sqrt(dx^2 + dy^2)``: the same

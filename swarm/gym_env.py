@@ -53,6 +53,7 @@ from .registry import make
 
 __all__ = ["SwarmGymEnv", "graph_instance", "graph_space", "world_arrays"]
 
+
 def _feature_bounds(env: SwarmEnv) -> tuple[list[float], list[float]]:
     """Per-column bounds of the batched env's node features (shared by agents and evaders)."""
     vmax = max(1.0, float(getattr(env.config, "evader_speed_ratio", 1.0)))
@@ -99,15 +100,18 @@ def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.n
         n0, n1 = _segment(obs.n_node, world)
         e0, e1 = _segment(obs.n_edge, world)
         links = torch.stack([obs.senders[e0:e1] - n0, obs.receivers[e0:e1] - n0], dim=1)
-        return (obs.nodes[n0:n1].detach().cpu().numpy().astype(np.float32),
-                obs.edges[e0:e1].detach().cpu().numpy().astype(np.float32),
-                links.cpu().numpy().astype(np.int64))
+        return (
+            obs.nodes[n0:n1].detach().cpu().numpy().astype(np.float32),
+            obs.edges[e0:e1].detach().cpu().numpy().astype(np.float32),
+            links.cpu().numpy().astype(np.int64),
+        )
     a0, a1 = _segment(obs.n_node["agent"], world)
     v0, v1 = _segment(obs.n_node["evader"], world)
     na, nv = a1 - a0, v1 - v0
     agent_nodes, evader_nodes = obs.nodes["agent"][a0:a1], obs.nodes["evader"][v0:v1]
     onehot = lambda n, k: torch.nn.functional.one_hot(  # noqa: E731
-        torch.full((n,), k, device=agent_nodes.device), 2).to(agent_nodes.dtype)
+        torch.full((n,), k, device=agent_nodes.device), 2
+    ).to(agent_nodes.dtype)
     nodes = torch.cat([torch.cat([onehot(na, 0), agent_nodes], 1), torch.cat([onehot(nv, 1), evader_nodes], 1)], 0)
     edges, links = [], []
     for k, (et, src0, src_shift) in enumerate([(AGENT_TO_AGENT, a0, 0), (EVADER_TO_AGENT, v0, na)]):
@@ -115,9 +119,11 @@ def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.n
         f = obs.edges[et][e0:e1]
         edges.append(torch.cat([onehot(e1 - e0, k).to(f.dtype), f], 1))
         links.append(torch.stack([obs.senders[et][e0:e1] - src0 + src_shift, obs.receivers[et][e0:e1] - a0], 1))
-    return (nodes.detach().cpu().numpy().astype(np.float32),
-            torch.cat(edges, 0).detach().cpu().numpy().astype(np.float32),
-            torch.cat(links, 0).cpu().numpy().astype(np.int64))
+    return (
+        nodes.detach().cpu().numpy().astype(np.float32),
+        torch.cat(edges, 0).detach().cpu().numpy().astype(np.float32),
+        torch.cat(links, 0).cpu().numpy().astype(np.int64),
+    )
 
 
 def graph_instance(obs: Any, world: int = 0) -> spaces.GraphInstance:
@@ -140,10 +146,13 @@ class SwarmGymEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, task: str = "rendezvous", num_agents: int = 10, render_mode: Optional[str] = None,
-                 **options: Any) -> None:
+    def __init__(
+        self, task: str = "rendezvous", num_agents: int = 10, render_mode: Optional[str] = None, **options: Any
+    ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         options.pop("num_envs", None)
         self.swarm_env: SwarmEnv = make(task, num_envs=1, num_agents=num_agents, **options)
         self.task = task
@@ -163,16 +172,20 @@ class SwarmGymEnv(gymnasium.Env):
     def step(self, action: Any):
         if self._obs is None:
             raise RuntimeError("SwarmGymEnv.step called before reset()")
-        a = torch.as_tensor(np.asarray(action, dtype=np.float32), dtype=self.swarm_env.dtype,
-                            device=self.swarm_env.device)
+        a = torch.as_tensor(
+            np.asarray(action, dtype=np.float32), dtype=self.swarm_env.dtype, device=self.swarm_env.device
+        )
         if tuple(a.shape) != (self.num_agents, 2):
             raise ActionError(f"action: expected shape ({self.num_agents}, 2), got {tuple(a.shape)}")
         a = a.reshape(1, self.num_agents, 2)
         obs, reward, terminated, truncated, info = self.swarm_env.step(a)
         self._obs = obs
         shown = info["final_obs"] if "final_obs" in info else obs
-        out_info = {k: _scalar(v[0]) for k, v in info.items()
-                    if isinstance(v, torch.Tensor) and v.dim() == 1 and k != "final_mask"}
+        out_info = {
+            k: _scalar(v[0])
+            for k, v in info.items()
+            if isinstance(v, torch.Tensor) and v.dim() == 1 and k != "final_mask"
+        }
         if "final_positions" in info:
             self._final_state = {k: info[k] for k in ("final_positions", "final_evader_positions") if k in info}
         else:

@@ -43,8 +43,10 @@ __all__ = ["OBSERVATION_MODES", "SwarmParallelEnv", "parallel_env"]
 
 OBSERVATION_MODES = ("local", "global")
 
-_MISSING = ("swarm.SwarmParallelEnv needs the optional package pettingzoo: "
-            "pip install pettingzoo  (or pip install 'torch-graphblocks[pettingzoo]')")
+_MISSING = (
+    "swarm.SwarmParallelEnv needs the optional package pettingzoo: "
+    "pip install pettingzoo  (or pip install 'torch-graphblocks[pettingzoo]')"
+)
 
 
 class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  # type: ignore[misc]
@@ -56,14 +58,22 @@ class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  #
 
     metadata = {"name": "swarm_v0", "render_modes": ["rgb_array"], "is_parallelizable": True, "render_fps": 10}
 
-    def __init__(self, task: str = "rendezvous", num_agents: int = 10, observation: str = "local",
-                 render_mode: Optional[str] = None, **options: Any) -> None:
+    def __init__(
+        self,
+        task: str = "rendezvous",
+        num_agents: int = 10,
+        observation: str = "local",
+        render_mode: Optional[str] = None,
+        **options: Any,
+    ) -> None:
         if _ParallelEnv is None:
             raise ImportError(_MISSING)
         if observation not in OBSERVATION_MODES:
             raise ValueError(f"observation: expected one of {OBSERVATION_MODES}, got {observation!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         options.pop("num_envs", None)
         self.swarm_env = make(task, num_envs=1, num_agents=num_agents, **options)
         self.task = task
@@ -100,17 +110,29 @@ class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  #
         for agent, act in actions.items():
             a[self._index[agent]] = np.asarray(act, dtype=np.float32).reshape(2)
         obs, reward, terminated, truncated, info = self.swarm_env.step(
-            torch.as_tensor(a, dtype=self.swarm_env.dtype, device=self.swarm_env.device).reshape(1, N, 2))
+            torch.as_tensor(a, dtype=self.swarm_env.dtype, device=self.swarm_env.device).reshape(1, N, 2)
+        )
         shown = info["final_obs"] if "final_obs" in info else obs
-        self._final_state = ({k: info[k] for k in ("final_positions", "final_evader_positions") if k in info}
-                             if "final_positions" in info else None)
-        metrics = {k: _scalar(v[0]) for k, v in info.items()
-                   if isinstance(v, torch.Tensor) and v.dim() == 1 and k != "final_mask"}
+        self._final_state = (
+            {k: info[k] for k in ("final_positions", "final_evader_positions") if k in info}
+            if "final_positions" in info
+            else None
+        )
+        metrics = {
+            k: _scalar(v[0])
+            for k, v in info.items()
+            if isinstance(v, torch.Tensor) and v.dim() == 1 and k != "final_mask"
+        }
         agents = self.agents
         r, term, trunc = float(reward[0]), bool(terminated[0]), bool(truncated[0])
         observations = self._observations(shown)
-        out = ({a: observations[a] for a in agents}, {a: r for a in agents}, {a: term for a in agents},
-               {a: trunc for a in agents}, {a: dict(metrics) for a in agents})
+        out = (
+            {a: observations[a] for a in agents},
+            {a: r for a in agents},
+            {a: term for a in agents},
+            {a: trunc for a in agents},
+            {a: dict(metrics) for a in agents},
+        )
         if term or trunc:
             self.agents = []
         return out
@@ -125,7 +147,7 @@ class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  #
         for i, agent in enumerate(self.possible_agents):
             sel = np.flatnonzero(receivers == i)
             k = sel.shape[0]
-            local_nodes = np.concatenate([nodes[i:i + 1], nodes[links[sel, 0]]], axis=0)
+            local_nodes = np.concatenate([nodes[i : i + 1], nodes[links[sel, 0]]], axis=0)
             local_links = np.stack([np.arange(1, k + 1), np.zeros(k, dtype=np.int64)], axis=1).astype(np.int64)
             out[agent] = spaces.GraphInstance(local_nodes, edges[sel], local_links.reshape(k, 2))
         return out

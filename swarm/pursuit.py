@@ -47,8 +47,8 @@ from graphblocks import EdgeType, HeteroGraphsTuple
 
 from .config import PursuitConfig
 from .env import SwarmEnv
-from .evaders import linear_step, voronoi_directions, voronoi_grid
 from .errors import ConfigError
+from .evaders import linear_step, voronoi_directions, voronoi_grid
 from .geometry import circle_positions, minimum_image, uniform_positions, wrap
 from .rewards import velocity_penalty
 
@@ -87,8 +87,11 @@ class PursuitEnv(SwarmEnv):
         self.evader_velocities = torch.zeros_like(self.evader_positions)
         self.evader_active = torch.ones(B, M, dtype=torch.bool, device=self.device)
         self._catches = torch.zeros(B, dtype=torch.int64, device=self.device)
-        self._grid_axis = (None if cfg.voronoi_grid is None
-                           else voronoi_grid(cfg.voronoi_grid, self.world_size, self.device, self.dtype))
+        self._grid_axis = (
+            None
+            if cfg.voronoi_grid is None
+            else voronoi_grid(cfg.voronoi_grid, self.world_size, self.device, self.dtype)
+        )
         self._n_evader_nodes = torch.full((B,), M, dtype=torch.int64, device=self.device)
 
     @property
@@ -109,8 +112,9 @@ class PursuitEnv(SwarmEnv):
     def _spawn(self) -> tuple[Tensor, Tensor]:
         """Fresh evader positions and headings ``[B, M, 2]`` (random draws for all worlds)."""
         B, M = self.num_envs, self.num_evaders
-        pos = uniform_positions((B, M), self.world_size, self.config.spawn_margin, self._generator,
-                                self.device, self.dtype)
+        pos = uniform_positions(
+            (B, M), self.world_size, self.config.spawn_margin, self._generator, self.device, self.dtype
+        )
         return pos, self._random_headings((B, M))
 
     def _task_reset(self, mask: Tensor) -> None:
@@ -119,8 +123,9 @@ class PursuitEnv(SwarmEnv):
             if M == 1:
                 pos = torch.full((1, 2), 0.5 * self.world_size, device=self.device, dtype=self.dtype)
             else:
-                pos = circle_positions(M, self.world_size, 0.25 * self.world_size, self.device, self.dtype,
-                                       angle_offset=math.pi / M)
+                pos = circle_positions(
+                    M, self.world_size, 0.25 * self.world_size, self.device, self.dtype, angle_offset=math.pi / M
+                )
             angle = math.pi / 4 + 2.0 * math.pi * torch.arange(M, device=self.device, dtype=self.dtype) / M
             head = torch.stack([torch.cos(angle), torch.sin(angle)], dim=-1)
             pos, head = pos.expand(B, M, 2), head.expand(B, M, 2)
@@ -144,8 +149,15 @@ class PursuitEnv(SwarmEnv):
         else:
             # the evader -> agent vectors of the last observation (memoized): v [B, N, M, 2] = evader - agent
             agent_offsets = -self._source_planes(old)[0].transpose(1, 2)
-            offset = voronoi_directions(old, self.positions, self.world_size, self.torus, grid=cfg.voronoi_grid,
-                                        axis=self._grid_axis, agent_offsets=agent_offsets)
+            offset = voronoi_directions(
+                old,
+                self.positions,
+                self.world_size,
+                self.torus,
+                grid=cfg.voronoi_grid,
+                axis=self._grid_axis,
+                agent_offsets=agent_offsets,
+            )
             length = offset.norm(dim=-1, keepdim=True)
             step = offset * (torch.clamp(length, max=self.evader_speed) / length.clamp(min=1e-12))
             new = wrap(old + step, self.world_size, self.torus)
@@ -168,13 +180,19 @@ class PursuitEnv(SwarmEnv):
         n_caught = caught.sum(-1)
         vp = velocity_penalty(actions)
         any_active = active.any(-1)
-        min_d = torch.where(any_active, closest.amin(-1) / self.world_size,
-                            torch.full_like(vp, float("nan")))
+        min_d = torch.where(any_active, closest.amin(-1) / self.world_size, torch.full_like(vp, float("nan")))
         n_active = (active.sum(-1) * self.num_agents).clamp(min=1)
-        mean_d = torch.where(any_active, (d * active[:, None, :]).sum(dim=(1, 2)) / n_active / self.world_size,
-                             torch.full_like(vp, float("nan")))
-        info: dict[str, Any] = {"min_evader_distance": min_d, "mean_evader_distance": mean_d,
-                                "caught": n_caught, "velocity_penalty": vp}
+        mean_d = torch.where(
+            any_active,
+            (d * active[:, None, :]).sum(dim=(1, 2)) / n_active / self.world_size,
+            torch.full_like(vp, float("nan")),
+        )
+        info: dict[str, Any] = {
+            "min_evader_distance": min_d,
+            "mean_evader_distance": mean_d,
+            "caught": n_caught,
+            "velocity_penalty": vp,
+        }
         if not self.multi:
             dp = min_d if cfg.distance_penalty == "min" else mean_d
             reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
@@ -187,8 +205,9 @@ class PursuitEnv(SwarmEnv):
                 c = caught[..., None]
                 self.evader_positions = torch.where(c, pos, self.evader_positions)
                 self.evader_headings = torch.where(c, head, self.evader_headings)
-                self.evader_velocities = torch.where(c, torch.zeros_like(self.evader_velocities),
-                                                     self.evader_velocities)
+                self.evader_velocities = torch.where(
+                    c, torch.zeros_like(self.evader_velocities), self.evader_velocities
+                )
                 terminated = torch.zeros_like(any_active)
             else:
                 self.evader_active = active & ~caught
@@ -198,14 +217,23 @@ class PursuitEnv(SwarmEnv):
         return reward, terminated, info
 
     def _get_task_state(self) -> dict[str, Tensor]:
-        return {"evader_positions": self.evader_positions, "evader_headings": self.evader_headings,
-                "evader_velocities": self.evader_velocities, "evader_active": self.evader_active,
-                "episode_catches": self._catches}
+        return {
+            "evader_positions": self.evader_positions,
+            "evader_headings": self.evader_headings,
+            "evader_velocities": self.evader_velocities,
+            "evader_active": self.evader_active,
+            "episode_catches": self._catches,
+        }
 
     def _task_state_shapes(self) -> dict[str, tuple[int, ...]]:
         B, M = self.num_envs, self.num_evaders
-        return {"evader_positions": (B, M, 2), "evader_headings": (B, M, 2), "evader_velocities": (B, M, 2),
-                "evader_active": (B, M), "episode_catches": (B,)}
+        return {
+            "evader_positions": (B, M, 2),
+            "evader_headings": (B, M, 2),
+            "evader_velocities": (B, M, 2),
+            "evader_active": (B, M),
+            "episode_catches": (B,),
+        }
 
     def _load_task_state(self, values: dict[str, Tensor]) -> None:
         self.evader_positions = values["evader_positions"].to(self.dtype)
@@ -214,9 +242,14 @@ class PursuitEnv(SwarmEnv):
         self.evader_active = values["evader_active"].to(torch.bool)
         self._catches = values["episode_catches"].to(torch.int64)
 
-    def _set_task_state(self, evader_positions: Tensor | None = None, evader_headings: Tensor | None = None,
-                        evader_active: Tensor | None = None, evader_velocities: Tensor | None = None,
-                        **rest: Tensor) -> None:
+    def _set_task_state(
+        self,
+        evader_positions: Tensor | None = None,
+        evader_headings: Tensor | None = None,
+        evader_active: Tensor | None = None,
+        evader_velocities: Tensor | None = None,
+        **rest: Tensor,
+    ) -> None:
         """Pursuit state: ``evader_positions [B, M, 2]``, ``evader_headings [B, M, 2]``,
         ``evader_velocities [B, M, 2]`` (last displacement / the agents' max speed), ``evader_active [B, M]``."""
         super()._set_task_state(**rest)
@@ -224,16 +257,18 @@ class PursuitEnv(SwarmEnv):
         if evader_velocities is not None:
             self.evader_velocities = self._state_tensor("evader_velocities", evader_velocities, (B, M, 2))
         if evader_positions is not None:
-            self.evader_positions = wrap(self._state_tensor("evader_positions", evader_positions, (B, M, 2)),
-                                         self.world_size, self.torus)
+            self.evader_positions = wrap(
+                self._state_tensor("evader_positions", evader_positions, (B, M, 2)), self.world_size, self.torus
+            )
         if evader_headings is not None:
             h = self._state_tensor("evader_headings", evader_headings, (B, M, 2))
             self.evader_headings = h / h.norm(dim=-1, keepdim=True).clamp(min=1e-12)
         if evader_active is not None:
             a = torch.as_tensor(evader_active, device=self.device)
             if a.shape != (B, M) or a.dtype != torch.bool:
-                raise ConfigError(f"evader_active: expected a bool tensor of shape {(B, M)}, "
-                                  f"got {a.dtype} {tuple(a.shape)}")
+                raise ConfigError(
+                    f"evader_active: expected a bool tensor of shape {(B, M)}, got {a.dtype} {tuple(a.shape)}"
+                )
             self.evader_active = a.clone()
 
     def _add_final_state(self, info: dict[str, Any]) -> None:

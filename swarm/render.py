@@ -105,6 +105,7 @@ def gather_policy(gain: float = 1.0) -> Policy:
 
     Speed ``min(1, gain * |offset| / max_speed)`` so the swarm does not overshoot its meeting point.
     """
+
     def policy(obs: Any, env: Any) -> Tensor:
         p = env.positions
         v = minimum_image(p[:, None, :, :] - p[:, :, None, :], env.world_size, env.torus)  # [B, N, N, 2]
@@ -118,6 +119,7 @@ def gather_policy(gain: float = 1.0) -> Policy:
 def spread_policy() -> Policy:
     """Each agent runs at full speed away from the others, weighted by inverse square distance
     (minimum image): a scripted dispersion baseline."""
+
     def policy(obs: Any, env: Any) -> Tensor:
         p = env.positions
         v = minimum_image(p[:, None, :, :] - p[:, :, None, :], env.world_size, env.torus)  # [B, N, N, 2]: i -> j
@@ -130,9 +132,11 @@ def spread_policy() -> Policy:
 
 def chase_policy() -> Policy:
     """Pursuit baseline: every agent runs at full speed toward its nearest (active) evader."""
+
     def policy(obs: Any, env: Any) -> Tensor:
-        v = minimum_image(env.evader_positions[:, None, :, :] - env.positions[:, :, None, :], env.world_size,
-                          env.torus)  # [B, N, M, 2]
+        v = minimum_image(
+            env.evader_positions[:, None, :, :] - env.positions[:, :, None, :], env.world_size, env.torus
+        )  # [B, N, M, 2]
         d = torch.linalg.vector_norm(v, dim=-1).masked_fill(~env.evader_active[:, None, :], float("inf"))
         idx = d.argmin(-1)  # [B, N]
         target = torch.gather(v, 2, idx[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
@@ -144,8 +148,14 @@ def chase_policy() -> Policy:
 # ----------------------------------------------------------------------------- recording
 
 
-def rollout(env: Any, policy_fn: Optional[Policy] = None, world: int = 0, start: str = "circle",
-            seed: Optional[int] = None, max_steps: Optional[int] = None) -> Trajectory:
+def rollout(
+    env: Any,
+    policy_fn: Optional[Policy] = None,
+    world: int = 0,
+    start: str = "circle",
+    seed: Optional[int] = None,
+    max_steps: Optional[int] = None,
+) -> Trajectory:
     """Run the batched ``env`` until world ``world``'s episode ends (or ``max_steps``); record that world.
 
     ``policy_fn(obs, env) -> actions [B, N, 2]`` (``None``: :func:`random_policy` with ``seed`` or 0).
@@ -180,16 +190,21 @@ def rollout(env: Any, policy_fn: Optional[Policy] = None, world: int = 0, start:
                 terminated = bool(term[world])
                 break
     return Trajectory(
-        positions=np.stack(pos), rewards=np.asarray(rewards, dtype=np.float64), world_size=float(env.world_size),
-        torus=bool(env.torus), task=getattr(env, "name", "swarm"),
+        positions=np.stack(pos),
+        rewards=np.asarray(rewards, dtype=np.float64),
+        world_size=float(env.world_size),
+        torus=bool(env.torus),
+        task=getattr(env, "name", "swarm"),
         evader_positions=None if evs is None else np.stack(evs),
         caught=np.asarray(caught, dtype=np.int64) if caught else None,
-        catch_radius=getattr(env, "catch_radius", None), terminated=terminated,
+        catch_radius=getattr(env, "catch_radius", None),
+        terminated=terminated,
     )
 
 
-def _as_trajectory(source: Union[Trajectory, Any], policy_fn: Optional[Policy], world: int, start: str,
-                   seed: Optional[int]) -> Trajectory:
+def _as_trajectory(
+    source: Union[Trajectory, Any], policy_fn: Optional[Policy], world: int, start: str, seed: Optional[int]
+) -> Trajectory:
     if isinstance(source, Trajectory):
         return source
     if not hasattr(source, "step"):
@@ -262,8 +277,16 @@ def _draw_markers(ax: Any, traj: Trajectory, t_end: int, show_start: bool) -> No
     size = 28 if N <= 20 else 10
     if show_start:
         p0 = traj.positions[0]
-        ax.scatter(p0[:, 0], p0[:, 1], s=size, facecolors="none", edgecolors=colors, linewidths=1.0,
-                   label="agent start", zorder=3)
+        ax.scatter(
+            p0[:, 0],
+            p0[:, 1],
+            s=size,
+            facecolors="none",
+            edgecolors=colors,
+            linewidths=1.0,
+            label="agent start",
+            zorder=3,
+        )
     pt = traj.positions[t_end]
     ax.scatter(pt[:, 0], pt[:, 1], s=size, c=colors, edgecolors="black", linewidths=0.4, label="agent end", zorder=4)
     if traj.evader_positions is not None:
@@ -271,8 +294,17 @@ def _draw_markers(ax: Any, traj: Trajectory, t_end: int, show_start: bool) -> No
             e0 = traj.evader_positions[0]
             ax.scatter(e0[:, 0], e0[:, 1], s=40, marker="x", c="tab:red", label="evader start", zorder=3)
         et = traj.evader_positions[t_end]
-        ax.scatter(et[:, 0], et[:, 1], s=90, marker="*", c="tab:red", edgecolors="black", linewidths=0.4,
-                   label="evader end", zorder=5)
+        ax.scatter(
+            et[:, 0],
+            et[:, 1],
+            s=90,
+            marker="*",
+            c="tab:red",
+            edgecolors="black",
+            linewidths=0.4,
+            label="evader end",
+            zorder=5,
+        )
         if traj.catch_radius:
             from matplotlib.patches import Circle
 
@@ -296,9 +328,19 @@ def _atomic_target(path: Union[str, os.PathLike]) -> tuple[Path, Path]:
     return target, tmp
 
 
-def render_episode(source: Union[Trajectory, Any], path: Union[str, os.PathLike], policy_fn: Optional[Policy] = None,
-                   *, world: int = 0, start: str = "circle", seed: Optional[int] = 0, title: Optional[str] = None,
-                   figsize: tuple[float, float] = (5.0, 5.0), dpi: int = 100, legend: bool = True) -> Path:
+def render_episode(
+    source: Union[Trajectory, Any],
+    path: Union[str, os.PathLike],
+    policy_fn: Optional[Policy] = None,
+    *,
+    world: int = 0,
+    start: str = "circle",
+    seed: Optional[int] = 0,
+    title: Optional[str] = None,
+    figsize: tuple[float, float] = (5.0, 5.0),
+    dpi: int = 100,
+    legend: bool = True,
+) -> Path:
     """Draw one episode as a picture (PNG, or any format matplotlib infers from ``path``); returns the path.
 
     ``source``: a :class:`Trajectory`, or a swarm env (then :func:`rollout` records world ``world`` with
@@ -338,10 +380,20 @@ def _canvas_rgb(fig: Any) -> np.ndarray:
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
-def render_animation(source: Union[Trajectory, Any], path: Union[str, os.PathLike],
-                     policy_fn: Optional[Policy] = None, *, world: int = 0, start: str = "circle",
-                     seed: Optional[int] = 0, fps: int = 10, every: int = 1, tail: Optional[int] = None,
-                     figsize: tuple[float, float] = (4.0, 4.0), dpi: int = 80) -> Path:
+def render_animation(
+    source: Union[Trajectory, Any],
+    path: Union[str, os.PathLike],
+    policy_fn: Optional[Policy] = None,
+    *,
+    world: int = 0,
+    start: str = "circle",
+    seed: Optional[int] = 0,
+    fps: int = 10,
+    every: int = 1,
+    tail: Optional[int] = None,
+    figsize: tuple[float, float] = (4.0, 4.0),
+    dpi: int = 80,
+) -> Path:
     """Write an animated GIF of one episode (one frame per :func:`animation_frames`); returns the path.
 
     ``source`` as in :func:`render_episode`. ``tail``: draw only the last ``tail`` steps of each path
@@ -361,8 +413,15 @@ def render_animation(source: Union[Trajectory, Any], path: Union[str, os.PathLik
         images.append(Image.fromarray(_canvas_rgb(fig)).convert("P", palette=Image.Palette.ADAPTIVE, colors=128))
     target, tmp = _atomic_target(path)
     try:
-        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
-                       duration=max(1, int(round(1000 / fps))), loop=0, disposal=1)
+        images[0].save(
+            tmp,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=max(1, int(round(1000 / fps))),
+            loop=0,
+            disposal=1,
+        )
         os.replace(tmp, target)
     finally:
         if tmp.exists():
@@ -370,8 +429,13 @@ def render_animation(source: Union[Trajectory, Any], path: Union[str, os.PathLik
     return target
 
 
-def render_frame(env: Any, world: int = 0, final_state: Optional[dict] = None,
-                 figsize: tuple[float, float] = (4.0, 4.0), dpi: int = 80) -> np.ndarray:
+def render_frame(
+    env: Any,
+    world: int = 0,
+    final_state: Optional[dict] = None,
+    figsize: tuple[float, float] = (4.0, 4.0),
+    dpi: int = 80,
+) -> np.ndarray:
     """``[H, W, 3]`` uint8 picture of world ``world`` of ``env`` now (agents, evaders).
 
     ``final_state``: ``{"final_positions": [B, N, 2], "final_evader_positions": [B, M, 2]}`` to draw
@@ -381,12 +445,17 @@ def render_frame(env: Any, world: int = 0, final_state: Optional[dict] = None,
     evs = None
     if getattr(env, "is_hetero", False):
         evs = (final_state or {}).get("final_evader_positions", env.evader_positions)[world].detach().cpu().numpy()
-    traj = Trajectory(positions=pos[None], rewards=np.zeros(0), world_size=float(env.world_size),
-                      torus=bool(env.torus), task=getattr(env, "name", "swarm"),
-                      evader_positions=None if evs is None else evs[None], catch_radius=getattr(env, "catch_radius", None))
+    traj = Trajectory(
+        positions=pos[None],
+        rewards=np.zeros(0),
+        world_size=float(env.world_size),
+        torus=bool(env.torus),
+        task=getattr(env, "name", "swarm"),
+        evader_positions=None if evs is None else evs[None],
+        catch_radius=getattr(env, "catch_radius", None),
+    )
     fig = _figure(figsize, dpi)
     ax = fig.add_subplot(1, 1, 1)
     _setup_axes(ax, traj.world_size, f"{traj.task}: step {int(env.elapsed[world])}")
     _draw_markers(ax, traj, 0, show_start=False)
     return _canvas_rgb(fig)
-

@@ -71,8 +71,13 @@ def _off_diagonal(n: int, device: torch.device) -> Tensor:
     return ~torch.eye(n, dtype=torch.bool, device=device)
 
 
-def mean_pairwise_distance(positions: Tensor, world_size: float, torus: bool, method: str = "dense",
-                           pairs: Optional[tuple[Tensor, Tensor]] = None) -> Tensor:
+def mean_pairwise_distance(
+    positions: Tensor,
+    world_size: float,
+    torus: bool,
+    method: str = "dense",
+    pairs: Optional[tuple[Tensor, Tensor]] = None,
+) -> Tensor:
     """``[B]`` mean over unordered pairs ``i < j`` of ``d_ij / W`` for positions ``[B, N, 2]`` (``N >= 2``).
 
     ``method``: ``"dense"``, ``"chunked"`` (exact, ``O(N)`` memory) or ``"sampled"`` (over ``pairs``,
@@ -101,8 +106,14 @@ def nearest_neighbor_distance(positions: Tensor, world_size: float, torus: bool,
     return d.min(-1).values.mean(-1) / world_size
 
 
-def dispersion_score(positions: Tensor, world_size: float, torus: bool, fn: str, method: str = "dense",
-                     pairs: Optional[tuple[Tensor, Tensor]] = None) -> Tensor:
+def dispersion_score(
+    positions: Tensor,
+    world_size: float,
+    torus: bool,
+    fn: str,
+    method: str = "dense",
+    pairs: Optional[tuple[Tensor, Tensor]] = None,
+) -> Tensor:
     """``[B]`` spread score ``S`` (higher = more spread) for positions ``[B, N, 2]``; see the module docstring.
 
     ``fn``: ``"x"``, ``"x^2"``, ``"sqrt"`` (means over pairs ``i < j``), ``"min"``, ``"max"``
@@ -154,8 +165,14 @@ def _check_fns(fns: tuple[str, ...]) -> None:
         raise ValueError(f"pair terms: expected names from {_PAIR_FNS}, got {bad}")
 
 
-def _pair_means(positions: Tensor, world_size: float, torus: bool, fns: tuple[str, ...], method: str,
-                pairs: Optional[tuple[Tensor, Tensor]]) -> dict[str, Tensor]:
+def _pair_means(
+    positions: Tensor,
+    world_size: float,
+    torus: bool,
+    fns: tuple[str, ...],
+    method: str,
+    pairs: Optional[tuple[Tensor, Tensor]],
+) -> dict[str, Tensor]:
     if method == "chunked":
         return pair_means_chunked(positions, world_size, torus, fns)
     if method == "sampled":
@@ -211,8 +228,9 @@ def pair_means_chunked(positions: Tensor, world_size: float, torus: bool, fns: t
     return out
 
 
-def sample_pairs(num_agents: int, partners: int, seed: int = 0,
-                 device: torch.device | str = "cpu") -> tuple[Tensor, Tensor]:
+def sample_pairs(
+    num_agents: int, partners: int, seed: int = 0, device: torch.device | str = "cpu"
+) -> tuple[Tensor, Tensor]:
     """A fixed balanced sample of ``partners * N`` distinct unordered agent pairs: ``(i [P], j [P])``.
 
     Pairs ``(s(a), s(a + h))`` for every ``a`` and ``partners`` distinct shifts ``h`` in
@@ -234,8 +252,9 @@ def sample_pairs(num_agents: int, partners: int, seed: int = 0,
     return i.to(device), j.to(device)
 
 
-def pair_means_sampled(positions: Tensor, world_size: float, torus: bool, fns: tuple[str, ...],
-                       pairs: tuple[Tensor, Tensor]) -> dict[str, Tensor]:
+def pair_means_sampled(
+    positions: Tensor, world_size: float, torus: bool, fns: tuple[str, ...], pairs: tuple[Tensor, Tensor]
+) -> dict[str, Tensor]:
     """``[B]`` means of ``f(d_ij / W)`` over the sampled ``pairs`` (:func:`sample_pairs`), for ``fns`` of
     ``"x"``, ``"x^2"``, ``"sqrt"`` (``"max"`` is not estimable from a sample). ``O(B P)``.
 
@@ -244,15 +263,17 @@ def pair_means_sampled(positions: Tensor, world_size: float, torus: bool, fns: t
     """
     _check_fns(fns)
     if "max" in fns:
-        raise ValueError("pair_means_sampled: 'max' (a maximum over all partners) cannot be estimated from "
-                         "sampled pairs; use pair_means_chunked")
+        raise ValueError(
+            "pair_means_sampled: 'max' (a maximum over all partners) cannot be estimated from "
+            "sampled pairs; use pair_means_chunked"
+        )
     i, j = pairs
     B, P = positions.shape[0], i.shape[0]
     x, y = positions[..., 0].contiguous(), positions[..., 1].contiguous()
     sums = {f: torch.zeros(B, dtype=torch.float64, device=positions.device) for f in fns}
     step = max(1, _CHUNK_ELEMENTS // B)  # blocks of pairs that stay in cache
     for lo in range(0, P, step):
-        ii, jj = i[lo:lo + step], j[lo:lo + step]
+        ii, jj = i[lo : lo + step], j[lo : lo + step]
         # axis by axis on contiguous planes: the operations of swarm.pairwise_distances
         dx = minimum_image(x.index_select(1, jj) - x.index_select(1, ii), world_size, torus)
         dy = minimum_image(y.index_select(1, jj) - y.index_select(1, ii), world_size, torus)
@@ -279,7 +300,8 @@ def all_pairs_closer(positions: Tensor, world_size: float, torus: bool, limit: f
     out = yes.clone()
     open_worlds = (~no & ~yes).nonzero().flatten()
     if open_worlds.numel():
-        top = torch.stack([d.amax(dim=(1, 2)) for d in _distance_rows(positions[open_worlds], world_size, torus)],
-                          -1).amax(-1)
+        top = torch.stack(
+            [d.amax(dim=(1, 2)) for d in _distance_rows(positions[open_worlds], world_size, torus)], -1
+        ).amax(-1)
         out[open_worlds] = top / world_size < limit
     return out

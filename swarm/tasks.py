@@ -60,8 +60,11 @@ class AllPairsEnv(SwarmEnv):
             else:
                 method = "sampled"
         self.pairwise_method: str = method
-        self._pairs = (sample_pairs(cfg.num_agents, cfg.pairwise_partners, seed=0, device=self.device)
-                       if method == "sampled" else None)
+        self._pairs = (
+            sample_pairs(cfg.num_agents, cfg.pairwise_partners, seed=0, device=self.device)
+            if method == "sampled"
+            else None
+        )
 
     def _needs_exact_pairs(self) -> bool:
         """Whether a pair term of this task has no sampled form (dispersion "max")."""
@@ -120,8 +123,12 @@ class RendezvousEnv(AllPairsEnv):
             terminated = all_pairs_closer(self.positions, self.world_size, self.torus, cfg.success_distance)
         else:
             terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        info = {"mean_pairwise_distance": mean, "nearest_neighbor_distance": nn,
-                "velocity_penalty": vp, "distance_penalty": dp}
+        info = {
+            "mean_pairwise_distance": mean,
+            "nearest_neighbor_distance": nn,
+            "velocity_penalty": vp,
+            "distance_penalty": dp,
+        }
         return reward, terminated, info
 
 
@@ -145,6 +152,11 @@ class DispersionEnv(AllPairsEnv):
         dp = -score
         reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        info = {"mean_pairwise_distance": mean, "nearest_neighbor_distance": nn,
-                "velocity_penalty": vp, "distance_penalty": dp, "dispersion_score": score}
+        info = {
+            "mean_pairwise_distance": mean,
+            "nearest_neighbor_distance": nn,
+            "velocity_penalty": vp,
+            "distance_penalty": dp,
+            "dispersion_score": score,
+        }
         return reward, terminated, info

@@ -19,7 +19,6 @@ SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[Healt
 REDUCERS = gb.REDUCERS
 
 
-
 def reference(values: torch.Tensor, index: torch.Tensor, num_segments: int, reduce: str) -> torch.Tensor:
     """Brute force: reduce the rows of each segment in Python; 0 for an empty segment."""
     rows = []
@@ -29,8 +28,14 @@ def reference(values: torch.Tensor, index: torch.Tensor, num_segments: int, redu
             rows.append(torch.zeros(values.shape[1:], dtype=values.dtype))
             continue
         stacked = torch.stack(members)
-        rows.append({"sum": stacked.sum(0), "mean": stacked.mean(0), "max": stacked.max(0).values,
-                     "min": stacked.min(0).values}[reduce])
+        rows.append(
+            {
+                "sum": stacked.sum(0),
+                "mean": stacked.mean(0),
+                "max": stacked.max(0).values,
+                "min": stacked.min(0).values,
+            }[reduce]
+        )
     return torch.stack(rows) if rows else values.new_zeros((0,) + tuple(values.shape[1:]))
 
 
@@ -41,7 +46,11 @@ def segment_problems(draw, dtype=torch.float64):
     index = draw(st.lists(st.integers(0, max(num_segments - 1, 0)), min_size=rows, max_size=rows))
     width = draw(st.integers(1, 3))
     values = draw(st.lists(st.floats(-10, 10, allow_nan=False, width=32), min_size=rows * width, max_size=rows * width))
-    return (torch.tensor(values, dtype=dtype).reshape(rows, width), torch.tensor(index, dtype=torch.int64), num_segments)
+    return (
+        torch.tensor(values, dtype=dtype).reshape(rows, width),
+        torch.tensor(index, dtype=torch.int64),
+        num_segments,
+    )
 
 
 @pytest.mark.parametrize("reduce", REDUCERS)
@@ -119,9 +128,8 @@ def test_argument_errors():
 
 def test_backend_context_manager_restores():
     assert gb.get_aggregation_backend() == "torch"
-    with pytest.raises(gb.AggregationError, match="backend"):
-        with gb.aggregation_backend("nope"):
-            pass
+    with pytest.raises(gb.AggregationError, match="backend"), gb.aggregation_backend("nope"):
+        pass
     assert gb.get_aggregation_backend() == "torch"
     if gb.scatter_available():
         with gb.aggregation_backend("scatter"):
@@ -129,9 +137,8 @@ def test_backend_context_manager_restores():
             with gb.aggregation_backend("torch"):
                 assert gb.get_aggregation_backend() == "torch"
             assert gb.get_aggregation_backend() == "scatter"
-        with pytest.raises(RuntimeError):
-            with gb.aggregation_backend("scatter"):
-                raise RuntimeError("inside")
+        with pytest.raises(RuntimeError), gb.aggregation_backend("scatter"):
+            raise RuntimeError("inside")
         assert gb.get_aggregation_backend() == "torch"
 
 
@@ -186,7 +193,9 @@ def test_scatter_backend_matches_torch(reduce):
     a = gb.aggregate(v1, index, 14, reduce, backend="torch")
     b = gb.aggregate(v2, index, 14, reduce, backend="scatter")
     torch.testing.assert_close(b, a)
-    assert torch.equal(b[5], torch.zeros(3, dtype=torch.float64)) and torch.equal(b[13], torch.zeros(3, dtype=torch.float64))
+    assert torch.equal(b[5], torch.zeros(3, dtype=torch.float64)) and torch.equal(
+        b[13], torch.zeros(3, dtype=torch.float64)
+    )
     weights = torch.randn(14, 3, dtype=torch.float64)
     (a * weights).sum().backward()
     (b * weights).sum().backward()

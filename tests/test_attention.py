@@ -66,7 +66,7 @@ def reference_attended(receivers, num_nodes, logits, values, head_combine):
         in_edges = [k for k in range(len(receivers)) if int(receivers[k]) == i]
         acc = values.new_zeros(H, F_)
         if in_edges:
-            weights = torch.softmax(logits[in_edges], dim=0)   # [deg, H]
+            weights = torch.softmax(logits[in_edges], dim=0)  # [deg, H]
             for w, k in zip(weights, in_edges):
                 acc = acc + w.unsqueeze(-1) * values[k]
         rows.append(acc.reshape(-1) if head_combine == "concat" else acc.mean(0))
@@ -86,14 +86,27 @@ def flags_strategy():
 
 
 @SETTINGS
-@given(graphs64, flags_strategy(), flags_strategy(), st.sampled_from(["concat", "mean"]), st.sampled_from([1, 3]),
-       st.booleans())
+@given(
+    graphs64,
+    flags_strategy(),
+    flags_strategy(),
+    st.sampled_from(["concat", "mean"]),
+    st.sampled_from([1, 3]),
+    st.booleans(),
+)
 def test_attention_block_matches_a_per_node_loop(graph, logit_use, value_use, head_combine, heads, with_node_model):
     seeded()
     F_ = 2
     node_model = mlp(4) if with_node_model else None
-    block = gb.AttentionBlock(mlp(heads), mlp(heads * F_), node_model, num_heads=heads, head_combine=head_combine,
-                              node_use_globals=True, **block_flags(logit_use, value_use))
+    block = gb.AttentionBlock(
+        mlp(heads),
+        mlp(heads * F_),
+        node_model,
+        num_heads=heads,
+        head_combine=head_combine,
+        node_use_globals=True,
+        **block_flags(logit_use, value_use),
+    )
     out = block(graph)
     logits = block.logit_model(edge_input(graph, logit_use))
     values = block.value_model(edge_input(graph, value_use)).view(-1, heads, F_)
@@ -117,7 +130,7 @@ def test_attention_weights_sum_to_one_over_each_in_neighbourhood_and_lonely_node
     torch.testing.assert_close(totals, expected, rtol=0, atol=1e-12)
     assert (weights > 0).all() and (weights <= 1).all()
     nodes = block(graph).nodes
-    assert (in_degree == 0).sum() == 5                     # graph 1 (3 nodes), nodes 4 and 8 of graph 3
+    assert (in_degree == 0).sum() == 5  # graph 1 (3 nodes), nodes 4 and 8 of graph 3
     assert nodes[in_degree == 0].abs().sum() == 0
     assert nodes[in_degree > 0].abs().sum() > 0
 
@@ -133,18 +146,19 @@ def test_three_dimensional_values_equal_flat_values():
 
 def test_minus_inf_logits_mask_edges_and_a_fully_masked_node_gets_zero():
     graph = corner_case_batch(F64)
-    masked = torch.tensor([False, True, False, True, False, False])   # edges 1 and 3: 4->5 and 5->6
+    masked = torch.tensor([False, True, False, True, False, False])  # edges 1 and 3: 4->5 and 5->6
 
     def logits(x):
         return torch.where(masked.unsqueeze(-1), torch.tensor(float("-inf"), dtype=F64), x[:, :1])
 
-    block = gb.AttentionBlock(logits, lambda x: x, num_heads=1, use_edges=True, use_receiver_nodes=False,
-                              use_sender_nodes=False)
+    block = gb.AttentionBlock(
+        logits, lambda x: x, num_heads=1, use_edges=True, use_receiver_nodes=False, use_sender_nodes=False
+    )
     weights = block.attention_weights(graph)
     assert weights[masked].abs().sum() == 0
     nodes = block(graph).nodes
     assert torch.isfinite(nodes).all()
-    assert nodes[6].abs().sum() == 0        # node 6 receives only the masked edge 3
+    assert nodes[6].abs().sum() == 0  # node 6 receives only the masked edge 3
     torch.testing.assert_close(nodes[5], (weights[[2, 4]] * graph.nodes[[4, 6]]).sum(0))
 
 
@@ -153,14 +167,19 @@ def test_forward_parts_path_is_used_and_equals_the_plain_path():
     graph = corner_case_batch(F64)
     logit_mlp, value_mlp, node_mlp = mlp(2), mlp(6), mlp(3)
     fast = gb.AttentionBlock(logit_mlp, value_mlp, node_mlp, num_heads=2, value_use_receiver_nodes=True)
-    plain = gb.AttentionBlock(lambda x: logit_mlp(x), lambda x: value_mlp(x), lambda x: node_mlp(x), num_heads=2,
-                              value_use_receiver_nodes=True)
+    plain = gb.AttentionBlock(
+        lambda x: logit_mlp(x),
+        lambda x: value_mlp(x),
+        lambda x: node_mlp(x),
+        num_heads=2,
+        value_use_receiver_nodes=True,
+    )
     calls = []
     for model in (logit_mlp, value_mlp, node_mlp):
         original = model.forward_parts
         model.forward_parts = lambda parts, original=original: calls.append(len(parts)) or original(parts)
     out = fast(graph).nodes
-    assert calls == [3, 2, 2]                # logits [e, v_r, v_s], values [v_r, v_s], node [v, attended]
+    assert calls == [3, 2, 2]  # logits [e, v_r, v_s], values [v_r, v_s], node [v, attended]
     torch.testing.assert_close(out, plain(graph).nodes, rtol=1e-10, atol=1e-12)
 
 
@@ -195,8 +214,16 @@ def test_attention_dropout_only_in_training_mode():
 def test_attention_block_properties_on_corner_cases(head_combine):
     seeded()
     for dtype in (torch.float32, F64):
-        block = gb.AttentionBlock(mlp(2, dtype), mlp(6, dtype), mlp(3, dtype), num_heads=2, head_combine=head_combine,
-                                  use_globals=True, value_use_edges=True, node_use_globals=True)
+        block = gb.AttentionBlock(
+            mlp(2, dtype),
+            mlp(6, dtype),
+            mlp(3, dtype),
+            num_heads=2,
+            head_combine=head_combine,
+            use_globals=True,
+            value_use_edges=True,
+            node_use_globals=True,
+        )
         check_properties(block, corner_case_batch(dtype))
 
 
@@ -213,7 +240,8 @@ def test_attention_block_in_a_residual_stack():
     latent = 4
     graph = corner_case_batch(F64, node_size=latent)
     stack = gb.Stack.from_factory(
-        lambda: gb.AttentionBlock(mlp(2), mlp(2 * 3), mlp(latent), num_heads=2), num_hops=2, residual=True)
+        lambda: gb.AttentionBlock(mlp(2), mlp(2 * 3), mlp(latent), num_heads=2), num_hops=2, residual=True
+    )
     out = stack(graph)
     hop1 = gb.residual_add(stack.blocks[0](graph), graph)
     expected = gb.residual_add(stack.blocks[1](hop1), hop1)
@@ -237,11 +265,17 @@ def test_attention_block_errors_name_the_argument():
         gb.AttentionBlock(mlp(1), mlp(1), use_edges=False, use_receiver_nodes=False, use_sender_nodes=False)
     with pytest.raises(ValueError, match=r"every value_use_\* flag is False; the value model"):
         gb.AttentionBlock(mlp(1), mlp(1), value_use_sender_nodes=False)
-    with pytest.raises(gb.GraphValidationError, match=r"^logit_model: expected logits of shape \[6, 2\] "
-                                                      r"\(edges, num_heads\), got \(6, 3\)$"):
+    with pytest.raises(
+        gb.GraphValidationError,
+        match=r"^logit_model: expected logits of shape \[6, 2\] "
+        r"\(edges, num_heads\), got \(6, 3\)$",
+    ):
         gb.AttentionBlock(mlp(3), mlp(4), num_heads=2)(graph)
-    with pytest.raises(gb.GraphValidationError, match=r"^value_model: expected values of shape \[6, 2 \* F\] or "
-                                                      r"\[6, 2, F\] \(edges, num_heads=2\), got \(6, 5\)$"):
+    with pytest.raises(
+        gb.GraphValidationError,
+        match=r"^value_model: expected values of shape \[6, 2 \* F\] or "
+        r"\[6, 2, F\] \(edges, num_heads=2\), got \(6, 5\)$",
+    ):
         gb.AttentionBlock(mlp(2), mlp(5), num_heads=2)(graph)
     with pytest.raises(gb.GraphValidationError, match=r"^edges: AttentionBlock\(use_edges=True\) needs graph.edges"):
         gb.AttentionBlock(mlp(1), mlp(1))(graph.replace(edges=None))
@@ -271,8 +305,8 @@ def pyg_gat(gat, version, heads, out_size, head_combine, add_self_loops):
         return layer
     layer = GATv2Conv(FN, out_size, heads=heads, concat=concat, add_self_loops=add_self_loops).double()
     with torch.no_grad():
-        layer.lin_l.weight.copy_(weight[:HF])        # source projection z
-        layer.lin_r.weight.copy_(weight[HF:])        # target projection t
+        layer.lin_l.weight.copy_(weight[:HF])  # source projection z
+        layer.lin_r.weight.copy_(weight[HF:])  # target projection t
         layer.lin_l.bias.zero_()
         layer.lin_r.bias.zero_()
         layer.att.copy_(gat.logits.att.unsqueeze(0))
@@ -280,24 +314,33 @@ def pyg_gat(gat, version, heads, out_size, head_combine, add_self_loops):
     return layer
 
 
-@pytest.mark.parametrize("version, head_combine, add_self_loops",
-                         list(itertools.product([1, 2], ["concat", "mean"], [True, False])))
+@pytest.mark.parametrize(
+    "version, head_combine, add_self_loops", list(itertools.product([1, 2], ["concat", "mean"], [True, False]))
+)
 def test_gat_equals_pyg(version, head_combine, add_self_loops):
     pytest.importorskip("torch_geometric")
     seeded()
     heads, out_size = 3, 2
-    gat = gb.GAT(out_size, heads, in_size=FN, version=version, head_combine=head_combine,
-                 add_self_loops=add_self_loops).double()
+    gat = gb.GAT(
+        out_size, heads, in_size=FN, version=version, head_combine=head_combine, add_self_loops=add_self_loops
+    ).double()
     with torch.no_grad():
         gat.bias.normal_()
     graph = corner_case_batch(F64)
     if add_self_loops:  # PyG replaces existing self loops, graphblocks adds one besides them: drop them first
         keep = graph.senders != graph.receivers
-        graph = gb.GraphsTuple(nodes=graph.nodes, edges=None, senders=graph.senders[keep],
-                               receivers=graph.receivers[keep], globals=None, n_node=graph.n_node,
-                               n_edge=torch.tensor([0, 0, 0, 4]))
+        graph = gb.GraphsTuple(
+            nodes=graph.nodes,
+            edges=None,
+            senders=graph.senders[keep],
+            receivers=graph.receivers[keep],
+            globals=None,
+            n_node=graph.n_node,
+            n_edge=torch.tensor([0, 0, 0, 4]),
+        )
     expected = pyg_gat(gat, version, heads, out_size, head_combine, add_self_loops)(
-        graph.nodes, torch.stack([graph.senders, graph.receivers]))
+        graph.nodes, torch.stack([graph.senders, graph.receivers])
+    )
     torch.testing.assert_close(gat(graph).nodes, expected, rtol=1e-10, atol=1e-12)
 
 
@@ -312,7 +355,7 @@ def test_gat_matches_its_equations_per_node(graph, version, add_self_loops):
         assert out.shape == (0, heads * out_size)
         return
     projected = gat.project(graph.nodes)
-    z = projected[:, :heads * out_size].view(-1, heads, out_size)
+    z = projected[:, : heads * out_size].view(-1, heads, out_size)
     senders, receivers = graph.senders, graph.receivers
     if add_self_loops:
         loops = torch.arange(graph.num_nodes)
@@ -321,7 +364,7 @@ def test_gat_matches_its_equations_per_node(graph, version, add_self_loops):
         score = (z[receivers] * gat.logits.att_dst).sum(-1) + (z[senders] * gat.logits.att_src).sum(-1)
         logits = torch.nn.functional.leaky_relu(score, 0.1)
     else:
-        t = projected[:, heads * out_size:].view(-1, heads, out_size)
+        t = projected[:, heads * out_size :].view(-1, heads, out_size)
         logits = (torch.nn.functional.leaky_relu(t[receivers] + z[senders], 0.1) * gat.logits.att).sum(-1)
     expected = reference_attended(receivers, graph.num_nodes, logits, z[senders], "concat") + gat.bias
     torch.testing.assert_close(out, expected, rtol=1e-10, atol=1e-12)
@@ -357,7 +400,7 @@ def test_gat_properties_and_weights(version, add_self_loops):
     out = gat(graph).nodes
     lonely = in_degree == 0
     assert bool(lonely.any()) != add_self_loops
-    torch.testing.assert_close(out[lonely], gat.bias.expand(int(lonely.sum()), -1))   # attended 0, plus bias
+    torch.testing.assert_close(out[lonely], gat.bias.expand(int(lonely.sum()), -1))  # attended 0, plus bias
     gat.train()
     nodes = graph.nodes.clone().requires_grad_()
     gat(graph.replace(nodes=nodes)).nodes.sum().backward()
@@ -389,7 +432,7 @@ def test_gat_keeps_edges_and_globals_and_checks_its_input():
     with pytest.raises(ValueError, match=r"^out_size: expected a positive int, got -1$"):
         gb.GAT(-1)
     lazy = gb.GAT(2)
-    lazy(graph)                                  # width inferred at the first call, then checked
+    lazy(graph)  # width inferred at the first call, then checked
     with pytest.raises(gb.GraphValidationError, match=r"^nodes: GAT expected 3 features"):
         lazy(corner_case_batch(node_size=5))
 
@@ -398,9 +441,13 @@ def test_gat_keeps_edges_and_globals_and_checks_its_input():
 
 
 def hetero_block(edge_types, heads=2, F_=3, node_models=None, dtype=F64, **flags):
-    return gb.HeteroAttentionBlock({et: mlp(heads, dtype) for et in edge_types},
-                                   {et: mlp(heads * F_, dtype) for et in edge_types}, node_models,
-                                   num_heads=heads, **flags)
+    return gb.HeteroAttentionBlock(
+        {et: mlp(heads, dtype) for et in edge_types},
+        {et: mlp(heads * F_, dtype) for et in edge_types},
+        node_models,
+        num_heads=heads,
+        **flags,
+    )
 
 
 def hetero_edge_input(graph, et, use):
@@ -418,18 +465,32 @@ def reference_hetero(block, graph, logit_use, value_use, heads, F_):
     out = {}
     for t in sorted({et.dst for et in block._keys}):
         incoming = sorted(et for et in block._keys if et.dst == t)
-        logits = torch.cat([block.logit_models[block._keys[et]](hetero_edge_input(graph, et, logit_use))
-                            for et in incoming])
-        values = torch.cat([block.value_models[block._keys[et]](hetero_edge_input(graph, et, value_use))
-                            for et in incoming]).view(-1, heads, F_)
+        logits = torch.cat(
+            [block.logit_models[block._keys[et]](hetero_edge_input(graph, et, logit_use)) for et in incoming]
+        )
+        values = torch.cat(
+            [block.value_models[block._keys[et]](hetero_edge_input(graph, et, value_use)) for et in incoming]
+        ).view(-1, heads, F_)
         receivers = torch.cat([graph.receivers[et] for et in incoming])
         out[t] = reference_attended(receivers, graph.num_nodes[t], logits, values, "concat")
     return out
 
 
 @SETTINGS
-@given(hetero_graphs_tuples(max_graphs=3, max_nodes=4, max_edges=5, node_size=FN, edge_size=FE, global_size=FG,
-                            dtype=F64, send_only_type=True), flags_strategy(), flags_strategy())
+@given(
+    hetero_graphs_tuples(
+        max_graphs=3,
+        max_nodes=4,
+        max_edges=5,
+        node_size=FN,
+        edge_size=FE,
+        global_size=FG,
+        dtype=F64,
+        send_only_type=True,
+    ),
+    flags_strategy(),
+    flags_strategy(),
+)
 def test_hetero_attention_matches_a_per_node_loop_over_the_union_of_edge_types(graph, logit_use, value_use):
     seeded()
     block = hetero_block(graph.edge_types, **block_flags(logit_use, value_use))
@@ -438,7 +499,7 @@ def test_hetero_attention_matches_a_per_node_loop_over_the_union_of_edge_types(g
     for t in graph.node_types:
         if t in expected:
             torch.testing.assert_close(out.nodes[t], expected[t], rtol=1e-10, atol=1e-12)
-        else:                               # no edge type arrives (the send-only type): unchanged
+        else:  # no edge type arrives (the send-only type): unchanged
             assert out.nodes[t] is graph.nodes[t]
 
 
@@ -454,8 +515,10 @@ def test_hetero_weights_sum_to_one_across_edge_types_per_receiving_node():
         in_degree = sum(torch.bincount(graph.receivers[et], minlength=graph.num_nodes[t]) for et in incoming)
         torch.testing.assert_close(totals, (in_degree > 0).to(F64).unsqueeze(-1).expand(-1, 2), rtol=0, atol=1e-12)
     # node a[4] receives from both a->a and source->a: one softmax, so neither type's weights sum to 1 alone
-    per_type = [float(weights[et][graph.receivers[et] == 4, 0].sum().detach()) for et in (EdgeType("a", "a"),
-                                                                              EdgeType("source", "a"))]
+    per_type = [
+        float(weights[et][graph.receivers[et] == 4, 0].sum().detach())
+        for et in (EdgeType("a", "a"), EdgeType("source", "a"))
+    ]
     assert 0 < per_type[0] < 1 and 0 < per_type[1] < 1
 
 
@@ -464,9 +527,14 @@ def test_hetero_on_one_type_equals_the_homogeneous_block():
     graph = corner_case_batch(F64)
     homogeneous = gb.AttentionBlock(mlp(2), mlp(6), mlp(4), num_heads=2, use_globals=True, node_use_globals=True)
     et = EdgeType("node", "node")
-    hetero = gb.HeteroAttentionBlock({et: homogeneous.logit_model}, {et: homogeneous.value_model},
-                                     {"node": homogeneous.node_model}, num_heads=2, use_globals=True,
-                                     node_use_globals=True)
+    hetero = gb.HeteroAttentionBlock(
+        {et: homogeneous.logit_model},
+        {et: homogeneous.value_model},
+        {"node": homogeneous.node_model},
+        num_heads=2,
+        use_globals=True,
+        node_use_globals=True,
+    )
     out = hetero(gb.from_homogeneous(graph))
     assert torch.equal(out.nodes["node"], homogeneous(graph).nodes)
 
@@ -478,14 +546,16 @@ def test_hetero_node_models_and_pass_through():
     out = block(graph)
     attended = block._attended(graph, "a", sorted(et for et in HETERO_CORNER_EDGE_TYPES if et.dst == "a"))
     globals_a = graph.globals[graph.node_graph_index("a")]
-    torch.testing.assert_close(out.nodes["a"], block.node_models["a"](torch.cat([graph.nodes["a"], attended,
-                                                                                  globals_a], -1)))
+    torch.testing.assert_close(
+        out.nodes["a"], block.node_models["a"](torch.cat([graph.nodes["a"], attended, globals_a], -1))
+    )
     # the send-only type has a node model but no arriving edge type: [nodes, globals]
     globals_s = graph.globals[graph.node_graph_index("source")]
-    torch.testing.assert_close(out.nodes["source"],
-                               block.node_models["source"](torch.cat([graph.nodes["source"], globals_s], -1)))
-    assert out.nodes["b"].shape == (3, 6)       # no node model: the attended values
-    assert out.nodes["b"][[0, 2]].abs().sum() == 0   # b rows 0 and 2 receive no edge: 0
+    torch.testing.assert_close(
+        out.nodes["source"], block.node_models["source"](torch.cat([graph.nodes["source"], globals_s], -1))
+    )
+    assert out.nodes["b"].shape == (3, 6)  # no node model: the attended values
+    assert out.nodes["b"][[0, 2]].abs().sum() == 0  # b rows 0 and 2 receive no edge: 0
     assert out.nodes["b"][1].abs().sum() > 0
     only_aa = hetero_block([EdgeType("a", "a")])(graph)
     assert only_aa.nodes["b"] is graph.nodes["b"] and only_aa.nodes["source"] is graph.nodes["source"]
@@ -494,14 +564,22 @@ def test_hetero_node_models_and_pass_through():
 @pytest.mark.parametrize("head_combine", ["concat", "mean"])
 def test_hetero_properties_on_corner_cases(head_combine):
     seeded()
-    block = hetero_block(HETERO_CORNER_EDGE_TYPES, node_models={"a": mlp(3), "source": mlp(3)}, use_globals=True,
-                         value_use_edges=True, head_combine=head_combine)
+    block = hetero_block(
+        HETERO_CORNER_EDGE_TYPES,
+        node_models={"a": mlp(3), "source": mlp(3)},
+        use_globals=True,
+        value_use_edges=True,
+        head_combine=head_combine,
+    )
     check_properties(block, hetero_corner_case_batch(F64))
 
 
 @SETTINGS
-@given(hetero_graphs_tuples(max_graphs=3, max_nodes=4, max_edges=5, node_size=FN, edge_size=FE, global_size=FG,
-                            send_only_type=True))
+@given(
+    hetero_graphs_tuples(
+        max_graphs=3, max_nodes=4, max_edges=5, node_size=FN, edge_size=FE, global_size=FG, send_only_type=True
+    )
+)
 def test_hetero_properties_on_drawn_graphs(graph):
     seeded()
     check_properties(hetero_block(graph.edge_types, dtype=torch.float32), graph)
@@ -512,8 +590,9 @@ def test_hetero_attention_inside_a_stack_with_hetero_graph_networks():
     graph = hetero_corner_case_batch(F64)
     latent, types = 4, ("a", "b", "source")
     ets = HETERO_CORNER_EDGE_TYPES
-    encoder = gb.HeteroGraphIndependent(edge_models={et: mlp(latent) for et in ets},
-                                        node_models={t: mlp(latent) for t in types})
+    encoder = gb.HeteroGraphIndependent(
+        edge_models={et: mlp(latent) for et in ets}, node_models={t: mlp(latent) for t in types}
+    )
 
     def attention_hop():
         return hetero_block(ets, heads=2, F_=2, node_models={t: mlp(latent) for t in types})
@@ -523,8 +602,11 @@ def test_hetero_attention_inside_a_stack_with_hetero_graph_networks():
 
     model = nn.Sequential(encoder, gb.Stack([attention_hop(), network_hop(), attention_hop()], residual=True))
     out = model(graph)
-    assert {t: tuple(v.shape) for t, v in out.nodes.items()} == {"a": (6, latent), "b": (3, latent),
-                                                                "source": (3, latent)}
+    assert {t: tuple(v.shape) for t, v in out.nodes.items()} == {
+        "a": (6, latent),
+        "b": (3, latent),
+        "source": (3, latent),
+    }
     check_properties(model, graph)
     out.nodes["a"].sum().backward()
     grads = [p.grad for p in model.parameters() if p.grad is not None]
@@ -542,12 +624,16 @@ def test_hetero_errors_name_the_problem():
         hetero_block([aa], node_models={"c": mlp(1)})(graph)
     sa = EdgeType("source", "a")
     mixed = gb.HeteroAttentionBlock({aa: mlp(2), sa: mlp(2)}, {aa: mlp(4), sa: mlp(6)}, num_heads=2)
-    with pytest.raises(gb.GraphValidationError, match=r"^value_models: the edge types into node type 'a' give "
-                                                      r"values of different widths \(a-\[to\]->a: 2 x 2, "
-                                                      r"source-\[to\]->a: 2 x 3\)"):
+    with pytest.raises(
+        gb.GraphValidationError,
+        match=r"^value_models: the edge types into node type 'a' give "
+        r"values of different widths \(a-\[to\]->a: 2 x 2, "
+        r"source-\[to\]->a: 2 x 3\)",
+    ):
         mixed(graph)
-    with pytest.raises(gb.GraphValidationError,
-                       match=r"^logit_model\[a-\[to\]->a\]: expected logits of shape \[3, 2\]"):
+    with pytest.raises(
+        gb.GraphValidationError, match=r"^logit_model\[a-\[to\]->a\]: expected logits of shape \[3, 2\]"
+    ):
         gb.HeteroAttentionBlock({aa: mlp(3)}, {aa: mlp(4)}, num_heads=2)(graph)
     with pytest.raises(gb.GraphValidationError, match=r"^nodes\['source'\]: HeteroAttentionBlock got no input"):
         hetero_block([aa], node_models={"source": mlp(1)}, node_use_nodes=False)(graph)
@@ -588,11 +674,11 @@ def test_self_attention_matches_a_per_node_loop(graph, scale):
     k = module.k(graph.nodes).view(N, 2, 3)
     v = module.v(graph.nodes).view(N, 2, 4)
     expected = []
-    for i in range(N):               # node i attends to the senders of its in-edges
+    for i in range(N):  # node i attends to the senders of its in-edges
         senders = [int(s) for s, r in zip(graph.senders, graph.receivers) if int(r) == i]
         acc = v.new_zeros(2, 4)
         if senders:
-            logits = (q[i] * k[senders]).sum(-1) / (3 ** 0.5 if scale else 1.0)   # [deg, H]
+            logits = (q[i] * k[senders]).sum(-1) / (3**0.5 if scale else 1.0)  # [deg, H]
             acc = (torch.softmax(logits, 0).unsqueeze(-1) * v[senders]).sum(0)
         expected.append(acc.reshape(-1))
     expected = torch.stack(expected) if expected else v.new_zeros(0, 8)
@@ -628,12 +714,14 @@ def test_self_attention_two_dimensional_inputs_are_one_head_and_shapes_are_check
     x = torch.randn(9, 4, dtype=F64)
     attention = gb.SelfAttention()
     one_head = x[:, None]
-    torch.testing.assert_close(attention(x, x, x, graph).nodes, attention(one_head, one_head, one_head, graph).nodes,
-                               rtol=0, atol=0)
+    torch.testing.assert_close(
+        attention(x, x, x, graph).nodes, attention(one_head, one_head, one_head, graph).nodes, rtol=0, atol=0
+    )
     with pytest.raises(gb.GraphValidationError, match=r"^node_keys: expected shape \[9, num_heads, size\]"):
         attention(x, x[:5], x, graph)
-    with pytest.raises(gb.GraphValidationError,
-                       match=r"^node_queries: expected \[num_heads, size\] \[1, 4\] as node_keys"):
+    with pytest.raises(
+        gb.GraphValidationError, match=r"^node_queries: expected \[num_heads, size\] \[1, 4\] as node_keys"
+    ):
         attention(x, x, x[:, :3], graph)
     with pytest.raises(gb.GraphValidationError, match=r"^node_values: expected 2 heads \(as node_keys\), got 1"):
         attention(x, x.view(9, 2, 2), x.view(9, 2, 2), graph)

@@ -23,11 +23,14 @@ def load_bench(name: str = "bench_graphblocks"):
     return module
 
 
-@pytest.mark.parametrize("workload, rows", [
-    ("swarm", ["graphblocks eager, generic", "graphblocks eager, regular fast path", "bare-MLP floor"]),
-    ("sparse", ["graphblocks eager, generic", "bare-MLP floor"]),
-    ("batching", ["gb.batch"]),
-])
+@pytest.mark.parametrize(
+    "workload, rows",
+    [
+        ("swarm", ["graphblocks eager, generic", "graphblocks eager, regular fast path", "bare-MLP floor"]),
+        ("sparse", ["graphblocks eager, generic", "bare-MLP floor"]),
+        ("batching", ["gb.batch"]),
+    ],
+)
 def test_quick_run_prints_its_table(workload, rows, capsys):
     load_bench().main(["--quick", "--workload", workload])
     out = capsys.readouterr().out
@@ -74,10 +77,13 @@ def test_peer_benchmark_quick_run_of_our_side_prints_its_table(capsys):
     assert "--set ppo.update_epochs=1 --set ppo.num_minibatches=2" in out  # the shape reached the trainer
 
 
-@pytest.mark.parametrize("python, problem", [
-    ("/nonexistent/venv/bin/python", "does not exist"),
-    (sys.executable, "cannot import benchmarl"),  # the project's env has no benchmarl
-])
+@pytest.mark.parametrize(
+    "python, problem",
+    [
+        ("/nonexistent/venv/bin/python", "does not exist"),
+        (sys.executable, "cannot import benchmarl"),  # the project's env has no benchmarl
+    ],
+)
 def test_peer_benchmark_without_benchmarl_venv_stops_with_one_line(python, problem, capsys):
     if problem == "cannot import benchmarl" and importlib.util.find_spec("benchmarl") is not None:
         pytest.skip("benchmarl is importable here")

@@ -26,7 +26,6 @@ FN, FE, FG = 3, 2, 2  # feature widths of the test graphs
 full_graphs = graphs_tuples(max_graphs=3, max_nodes=4, max_edges=6, node_size=FN, edge_size=FE, global_size=FG)
 
 
-
 def mlp(out: int, in_size=None, dtype=torch.float32) -> gb.MLP:
     return gb.MLP([5], out, in_size=in_size, activation="tanh").to(dtype)
 
@@ -44,11 +43,19 @@ GLOBAL_FLAGS = ("use_nodes", "use_edges", "use_globals")
 
 
 def edge_in(flags):
-    return FE * flags["use_edges"] + FN * (flags["use_receiver_nodes"] + flags["use_sender_nodes"]) + FG * flags["use_globals"]
+    return (
+        FE * flags["use_edges"]
+        + FN * (flags["use_receiver_nodes"] + flags["use_sender_nodes"])
+        + FG * flags["use_globals"]
+    )
 
 
 def node_in(flags):
-    return FN * flags["use_nodes"] + FE * (flags["use_received_edges"] + flags["use_sent_edges"]) + FG * flags["use_globals"]
+    return (
+        FN * flags["use_nodes"]
+        + FE * (flags["use_received_edges"] + flags["use_sent_edges"])
+        + FG * flags["use_globals"]
+    )
 
 
 def global_in(flags):
@@ -72,8 +79,9 @@ def reduce_rows(rows: list, width: int, reducer: str, like: torch.Tensor) -> tor
     if not rows:
         return like.new_zeros(width)
     stacked = torch.stack(rows)
-    return {"sum": stacked.sum(0), "mean": stacked.mean(0), "max": stacked.max(0).values,
-            "min": stacked.min(0).values}[reducer]
+    return {"sum": stacked.sum(0), "mean": stacked.mean(0), "max": stacked.max(0).values, "min": stacked.min(0).values}[
+        reducer
+    ]
 
 
 def graph_of(counts: torch.Tensor) -> list[int]:
@@ -105,11 +113,20 @@ def reference_node_input(graph, flags, reducer):
         if flags["use_nodes"]:
             parts.append(graph.nodes[i])
         if flags["use_received_edges"]:
-            parts.append(reduce_rows([graph.edges[k] for k in range(graph.num_edges) if graph.receivers[k] == i],
-                                     FE, reducer, graph.edges))
+            parts.append(
+                reduce_rows(
+                    [graph.edges[k] for k in range(graph.num_edges) if graph.receivers[k] == i],
+                    FE,
+                    reducer,
+                    graph.edges,
+                )
+            )
         if flags["use_sent_edges"]:
-            parts.append(reduce_rows([graph.edges[k] for k in range(graph.num_edges) if graph.senders[k] == i],
-                                     FE, reducer, graph.edges))
+            parts.append(
+                reduce_rows(
+                    [graph.edges[k] for k in range(graph.num_edges) if graph.senders[k] == i], FE, reducer, graph.edges
+                )
+            )
         if flags["use_globals"]:
             parts.append(graph.globals[node_g[i]])
         rows.append(torch.cat(parts))
@@ -122,9 +139,17 @@ def reference_global_input(graph, flags, reducer):
     for g in range(graph.num_graphs):
         parts = []
         if flags["use_nodes"]:
-            parts.append(reduce_rows([graph.nodes[i] for i in range(graph.num_nodes) if node_g[i] == g], FN, reducer, graph.nodes))
+            parts.append(
+                reduce_rows(
+                    [graph.nodes[i] for i in range(graph.num_nodes) if node_g[i] == g], FN, reducer, graph.nodes
+                )
+            )
         if flags["use_edges"]:
-            parts.append(reduce_rows([graph.edges[k] for k in range(graph.num_edges) if edge_g[k] == g], FE, reducer, graph.edges))
+            parts.append(
+                reduce_rows(
+                    [graph.edges[k] for k in range(graph.num_edges) if edge_g[k] == g], FE, reducer, graph.edges
+                )
+            )
         if flags["use_globals"]:
             parts.append(graph.globals[g])
         rows.append(torch.cat(parts))
@@ -191,7 +216,9 @@ def test_corner_case_empty_segments_give_zero_for_min_and_max():
 @pytest.mark.parametrize("with_global_model", [False, True])
 def test_graph_network_corner_cases(reducer, use_globals, with_global_model):
     graph = corner_case_batch(node_size=FN, edge_size=FE, global_size=FG)
-    net = gb.GraphNetwork(mlp(4), mlp(3), mlp(2) if with_global_model else None, reducer=reducer, use_globals=use_globals)
+    net = gb.GraphNetwork(
+        mlp(4), mlp(3), mlp(2) if with_global_model else None, reducer=reducer, use_globals=use_globals
+    )
     out = net(graph)
     assert out.edges.shape == (graph.num_edges, 4) and out.nodes.shape == (graph.num_nodes, 3)
     assert out.globals.shape == (4, 2)
@@ -207,8 +234,12 @@ def test_graph_network_corner_cases(reducer, use_globals, with_global_model):
 
 @pytest.mark.parametrize("reducer", REDUCERS)
 @SETTINGS
-@given(graph=full_graphs, edge_flags=flags_strategy(EDGE_FLAGS), node_flags=flags_strategy(NODE_FLAGS),
-       global_flags=flags_strategy(GLOBAL_FLAGS))
+@given(
+    graph=full_graphs,
+    edge_flags=flags_strategy(EDGE_FLAGS),
+    node_flags=flags_strategy(NODE_FLAGS),
+    global_flags=flags_strategy(GLOBAL_FLAGS),
+)
 def test_blocks_equivariant_and_batch_consistent(reducer, graph, edge_flags, node_flags, global_flags):
     check_properties(gb.EdgeBlock(mlp(4), **edge_flags), graph)
     check_properties(gb.NodeBlock(mlp(4), reducer=reducer, **node_flags), graph)
@@ -219,8 +250,9 @@ def test_blocks_equivariant_and_batch_consistent(reducer, graph, edge_flags, nod
 @SETTINGS
 @given(graph=full_graphs, use_globals=st.booleans(), use_sent=st.booleans())
 def test_graph_network_properties(reducer, graph, use_globals, use_sent):
-    net = gb.GraphNetwork(mlp(4), mlp(3), mlp(2), reducer=reducer, use_globals=use_globals,
-                          node_block_opt={"use_sent_edges": use_sent})
+    net = gb.GraphNetwork(
+        mlp(4), mlp(3), mlp(2), reducer=reducer, use_globals=use_globals, node_block_opt={"use_sent_edges": use_sent}
+    )
     check_properties(net, graph)
 
 
@@ -229,8 +261,12 @@ def test_graph_network_properties(reducer, graph, use_globals, use_sent):
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(graph=full_graphs)
 def test_stack_properties(shared, residual, graph):
-    stack = gb.Stack.from_factory(lambda: gb.GraphNetwork(mlp(FE), mlp(FN), mlp(FG), reducer="max", use_globals=True),
-                                  num_hops=2, shared=shared, residual=residual)
+    stack = gb.Stack.from_factory(
+        lambda: gb.GraphNetwork(mlp(FE), mlp(FN), mlp(FG), reducer="max", use_globals=True),
+        num_hops=2,
+        shared=shared,
+        residual=residual,
+    )
     check_properties(stack, graph)
 
 
@@ -277,7 +313,12 @@ def test_any_module_works_as_model():
         (lambda: gb.EdgeBlock(identity, use_edges=False, use_receiver_nodes=False, use_sender_nodes=False), "globals"),
         (lambda: gb.NodeBlock(identity, use_received_edges=False, use_globals=False), "nodes"),
         (lambda: gb.NodeBlock(identity, use_nodes=False, use_globals=False), "edges"),
-        (lambda: gb.NodeBlock(identity, use_nodes=False, use_received_edges=False, use_sent_edges=True, use_globals=False), "edges"),
+        (
+            lambda: gb.NodeBlock(
+                identity, use_nodes=False, use_received_edges=False, use_sent_edges=True, use_globals=False
+            ),
+            "edges",
+        ),
         (lambda: gb.NodeBlock(identity, use_nodes=False, use_received_edges=False), "globals"),
         (lambda: gb.GlobalBlock(identity, use_edges=False, use_globals=False), "nodes"),
         (lambda: gb.GlobalBlock(identity, use_nodes=False, use_globals=False), "edges"),
@@ -290,21 +331,31 @@ def test_missing_field_with_use_flag(block, missing):
         block()(graph)
 
 
-@pytest.mark.parametrize("make", [
-    lambda r: gb.NodeBlock(identity, reducer=r),
-    lambda r: gb.GlobalBlock(identity, reducer=r),
-    lambda r: gb.GraphNetwork(identity, identity, identity, reducer=r),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda r: gb.NodeBlock(identity, reducer=r),
+        lambda r: gb.GlobalBlock(identity, reducer=r),
+        lambda r: gb.GraphNetwork(identity, identity, identity, reducer=r),
+    ],
+)
 def test_bad_reducer(make):
     with pytest.raises(ValueError, match="reducer: expected one of"):
         make("median")
 
 
-@pytest.mark.parametrize("make", [
-    lambda: gb.EdgeBlock(identity, use_edges=False, use_receiver_nodes=False, use_sender_nodes=False, use_globals=False),
-    lambda: gb.NodeBlock(identity, use_nodes=False, use_received_edges=False, use_sent_edges=False, use_globals=False),
-    lambda: gb.GlobalBlock(identity, use_nodes=False, use_edges=False, use_globals=False),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: gb.EdgeBlock(
+            identity, use_edges=False, use_receiver_nodes=False, use_sender_nodes=False, use_globals=False
+        ),
+        lambda: gb.NodeBlock(
+            identity, use_nodes=False, use_received_edges=False, use_sent_edges=False, use_globals=False
+        ),
+        lambda: gb.GlobalBlock(identity, use_nodes=False, use_edges=False, use_globals=False),
+    ],
+)
 def test_no_input_flags(make):
     with pytest.raises(ValueError, match="every use_\\* flag is False"):
         make()
@@ -317,8 +368,14 @@ def test_no_input_flags(make):
 def test_gradient_flows_to_every_input_and_parameter(reducer):
     graph = corner_case_batch(dtype=torch.float64, node_size=FN, edge_size=FE, global_size=FG)
     graph = graph.map(lambda t: t.clone().requires_grad_(True))
-    net = gb.GraphNetwork(mlp(4, dtype=torch.float64), mlp(3, dtype=torch.float64), mlp(2, dtype=torch.float64),
-                          reducer=reducer, use_globals=True, node_block_opt={"use_sent_edges": True})
+    net = gb.GraphNetwork(
+        mlp(4, dtype=torch.float64),
+        mlp(3, dtype=torch.float64),
+        mlp(2, dtype=torch.float64),
+        reducer=reducer,
+        use_globals=True,
+        node_block_opt={"use_sent_edges": True},
+    )
     out = net(graph)
     loss = out.nodes.pow(2).sum() + out.edges.pow(2).sum() + out.globals.pow(2).sum()
     loss.backward()
@@ -332,9 +389,13 @@ def test_gradient_flows_to_every_input_and_parameter(reducer):
 @pytest.mark.parametrize("reducer", REDUCERS)
 def test_gradcheck_graph_network(reducer):
     graph = corner_case_batch(dtype=torch.float64, node_size=2, edge_size=2, global_size=1)
-    net = gb.GraphNetwork(gb.MLP([3], 2, in_size=2 + 2 + 2 + 1, activation="tanh").double(),
-                          gb.MLP([3], 2, in_size=2 + 2 + 1, activation="tanh").double(),
-                          gb.MLP([], 1, in_size=2 + 2 + 1).double(), reducer=reducer, use_globals=True)
+    net = gb.GraphNetwork(
+        gb.MLP([3], 2, in_size=2 + 2 + 2 + 1, activation="tanh").double(),
+        gb.MLP([3], 2, in_size=2 + 2 + 1, activation="tanh").double(),
+        gb.MLP([], 1, in_size=2 + 2 + 1).double(),
+        reducer=reducer,
+        use_globals=True,
+    )
 
     def fn(nodes, edges, globals_):
         out = net(graph.replace(nodes=nodes, edges=edges, globals=globals_))
@@ -397,7 +458,7 @@ def test_concat_linear_forward_parts_equals_forward():
     torch.manual_seed(0)
     layer = gb.ConcatLinear(3 + 4 + 2, 5)
     a = torch.randn(7, 3)
-    b = torch.randn(3, 4)   # fewer rows than the output: projected, then gathered
+    b = torch.randn(3, 4)  # fewer rows than the output: projected, then gathered
     c = torch.randn(20, 2)  # more rows than the output: gathered, then projected
     ib = torch.tensor([0, 2, 1, 1, 0, 2, 2])
     ic = torch.tensor([19, 0, 5, 5, 7, 3, 1])
@@ -465,8 +526,13 @@ def test_lazy_model_output_does_not_depend_on_call_order():
     # part by part; the two differed by float rounding (about 3e-8).
     torch.manual_seed(3)
     graph = gb.GraphsTuple(
-        nodes=torch.randn(40, 7), edges=torch.randn(120, 5), senders=torch.randint(0, 40, (120,)),
-        receivers=torch.randint(0, 40, (120,)), globals=None, n_node=torch.tensor([40]), n_edge=torch.tensor([120]),
+        nodes=torch.randn(40, 7),
+        edges=torch.randn(120, 5),
+        senders=torch.randint(0, 40, (120,)),
+        receivers=torch.randint(0, 40, (120,)),
+        globals=None,
+        n_node=torch.tensor([40]),
+        n_edge=torch.tensor([120]),
     )
     net = _lazy_network()
     first, second = net(graph), net(graph)
@@ -521,8 +587,15 @@ def _mlp_inputs():
 @pytest.mark.parametrize("lazy", [False, True])
 def test_mlp_options_keep_forward_parts_equal_to_forward(hidden_layer_norm, dropout, lazy):
     torch.manual_seed(0)
-    net = gb.MLP([16, 16], 4, in_size=None if lazy else 5, hidden_layer_norm=hidden_layer_norm, dropout=dropout,
-                 layer_norm=True, activate_final=True)
+    net = gb.MLP(
+        [16, 16],
+        4,
+        in_size=None if lazy else 5,
+        hidden_layer_norm=hidden_layer_norm,
+        dropout=dropout,
+        layer_norm=True,
+        activate_final=True,
+    )
     parts, concat = _mlp_inputs()
     net.eval()  # dropout off
     torch.testing.assert_close(net.forward_parts(parts), net(concat))
@@ -585,4 +658,10 @@ def test_mlp_flags_must_be_bools(flag):
 def test_mlp_without_new_options_keeps_its_state_dict_layout():
     # Checkpoints saved before dropout/hidden_layer_norm existed still load.
     assert list(gb.MLP([4, 4], 2, in_size=3).state_dict()) == [
-        "first.weight", "first.bias", "rest.1.weight", "rest.1.bias", "rest.3.weight", "rest.3.bias"]
+        "first.weight",
+        "first.bias",
+        "rest.1.weight",
+        "rest.1.bias",
+        "rest.3.weight",
+        "rest.3.bias",
+    ]

@@ -20,8 +20,11 @@ def homogeneous_stack(graph: gb.GraphsTuple) -> gb.Stack:
 
     def hop() -> gb.GraphNetwork:
         return gb.GraphNetwork(
-            gb.MLP([L], fe, in_size=fe + 2 * fn + fg), gb.MLP([L], fn, in_size=fn + fe + fg),
-            gb.MLP([L], fg, in_size=fn + fe + fg), reducer="mean", use_globals=True,
+            gb.MLP([L], fe, in_size=fe + 2 * fn + fg),
+            gb.MLP([L], fn, in_size=fn + fe + fg),
+            gb.MLP([L], fg, in_size=fn + fe + fg),
+            reducer="mean",
+            use_globals=True,
         )
 
     torch.manual_seed(0)
@@ -37,7 +40,8 @@ def hetero_stack(graph: gb.HeteroGraphsTuple) -> gb.Stack:
         return gb.HeteroGraphNetwork(
             {et: gb.MLP([L], fe[et], in_size=fe[et] + width[et.dst] + width[et.src]) for et in graph.edge_types},
             {t: gb.MLP([L], width[t], in_size=width[t] + received[t]) for t in graph.node_types},
-            reducer="max", type_combine="concat",
+            reducer="max",
+            type_combine="concat",
         )
 
     torch.manual_seed(0)
@@ -55,8 +59,9 @@ def padded(graph):
 # ----------------------------------------------------------------------------- torch.compile
 
 
-@pytest.mark.parametrize("make_graph, make_stack", [(corner_case_batch, homogeneous_stack),
-                                                    (hetero_corner_case_batch, hetero_stack)])
+@pytest.mark.parametrize(
+    "make_graph, make_stack", [(corner_case_batch, homogeneous_stack), (hetero_corner_case_batch, hetero_stack)]
+)
 def test_compiled_stack_equals_eager_without_graph_breaks(make_graph, make_stack):
     # Regression: dynamo failed inside the attrs-generated __init__ of the containers.
     graph = padded(make_graph())
@@ -91,8 +96,15 @@ def test_containers_are_built_without_host_syncs_inside_a_compiled_function():
 
     def rebuild(g: gb.GraphsTuple) -> gb.GraphsTuple:
         # A new container (new structure, so no carried sizes): sizes come from the shapes.
-        return gb.GraphsTuple(nodes=g.nodes * 2, edges=g.edges, senders=g.receivers, receivers=g.senders,
-                              globals=g.globals, n_node=g.n_node, n_edge=g.n_edge)
+        return gb.GraphsTuple(
+            nodes=g.nodes * 2,
+            edges=g.edges,
+            senders=g.receivers,
+            receivers=g.senders,
+            globals=g.globals,
+            n_node=g.n_node,
+            n_edge=g.n_edge,
+        )
 
     torch._dynamo.reset()
     out = torch.compile(rebuild, backend="eager", fullgraph=True)(graph)
@@ -103,8 +115,9 @@ def test_containers_are_built_without_host_syncs_inside_a_compiled_function():
 # ----------------------------------------------------------------------------- torch.export and pytrees
 
 
-@pytest.mark.parametrize("make_graph, make_stack", [(corner_case_batch, homogeneous_stack),
-                                                    (hetero_corner_case_batch, hetero_stack)])
+@pytest.mark.parametrize(
+    "make_graph, make_stack", [(corner_case_batch, homogeneous_stack), (hetero_corner_case_batch, hetero_stack)]
+)
 def test_exported_padded_stack_equals_eager(make_graph, make_stack):
     # Regression: export failed on the host sync int(n_node.sum()) at construction.
     graph = padded(make_graph())
@@ -148,9 +161,13 @@ def many_edges_graph() -> gb.GraphsTuple:
     n, e = 3000, 5000
     generator = torch.Generator().manual_seed(0)
     return gb.GraphsTuple(
-        nodes=torch.randn(n, 2, generator=generator), edges=torch.randn(e, 1, generator=generator),
-        senders=torch.randint(0, n, (e,), generator=generator), receivers=torch.randint(0, n, (e,), generator=generator),
-        globals=torch.randn(1, 1, generator=generator), n_node=torch.tensor([n]), n_edge=torch.tensor([e]),
+        nodes=torch.randn(n, 2, generator=generator),
+        edges=torch.randn(e, 1, generator=generator),
+        senders=torch.randint(0, n, (e,), generator=generator),
+        receivers=torch.randint(0, n, (e,), generator=generator),
+        globals=torch.randn(1, 1, generator=generator),
+        n_node=torch.tensor([n]),
+        n_edge=torch.tensor([e]),
     )
 
 
@@ -192,8 +209,9 @@ def test_detach_and_clone(make_graph):
     assert not any(t.requires_grad for t in pytree.tree_leaves(detached))
     cloned = graph.clone()
     assert_graphs_equal(cloned.detach(), detached)
-    assert all(a.data_ptr() != b.data_ptr() for a, b in zip(pytree.tree_leaves(cloned), pytree.tree_leaves(graph))
-               if a.numel())
+    assert all(
+        a.data_ptr() != b.data_ptr() for a, b in zip(pytree.tree_leaves(cloned), pytree.tree_leaves(graph)) if a.numel()
+    )
 
 
 @pytest.mark.parametrize("make_graph", [corner_case_batch, hetero_corner_case_batch])
@@ -227,8 +245,9 @@ def test_data_loader_recipe_with_batch_as_collate_fn():
 def test_compiled_attention_equals_eager_without_graph_breaks():
     graph = padded(corner_case_batch())
     torch.manual_seed(0)
-    stack = gb.Stack([gb.GAT(4, num_heads=2, in_size=graph.nodes.shape[1]), gb.GAT(3, num_heads=2, in_size=8)],
-                     residual=False)
+    stack = gb.Stack(
+        [gb.GAT(4, num_heads=2, in_size=graph.nodes.shape[1]), gb.GAT(3, num_heads=2, in_size=8)], residual=False
+    )
     expected = stack(graph)
     torch._dynamo.reset()
     assert_graphs_close(torch.compile(stack, backend="eager", fullgraph=True)(graph), expected, atol=0, rtol=0)

@@ -41,10 +41,10 @@ def test_sort_labels_are_the_sorted_linked_list():
     graph.validate()
     for g, start in enumerate((torch.cumsum(graph.n_node, 0) - graph.n_node).tolist()):
         n = int(graph.n_node[g])
-        values = graph.nodes[start:start + n, 0]
+        values = graph.nodes[start : start + n, 0]
         in_graph = graph.edge_graph_index() == g
-        assert int(in_graph.sum()) == n * (n - 1)                        # fully connected, no self-edges
-        assert torch.equal(labels.nodes[start:start + n], (values == values.min()).long())
+        assert int(in_graph.sum()) == n * (n - 1)  # fully connected, no self-edges
+        assert torch.equal(labels.nodes[start : start + n], (values == values.min()).long())
         positive = labels.edges[in_graph] == 1
         senders, receivers = graph.senders[in_graph][positive], graph.receivers[in_graph][positive]
         linked = {(int(s) - start, int(r) - start) for s, r in zip(senders, receivers, strict=True)}
@@ -53,8 +53,9 @@ def test_sort_labels_are_the_sorted_linked_list():
 
 
 def test_sort_trains_past_the_untrained_model():
-    result = sort.train(steps=100, seed=0, batch_size=32, elements=(4, 7), test_elements=(4, 7),
-                        num_processing_steps=3, verbose=False)
+    result = sort.train(
+        steps=100, seed=0, batch_size=32, elements=(4, 7), test_elements=(4, 7), num_processing_steps=3, verbose=False
+    )
     untrained, trained = mean_balanced(result["untrained"]), mean_balanced(result["test"])
     # Over 6 seeds this budget gave 0.87 to 0.96; the untrained model guesses one class (0.5).
     assert untrained < 0.55, result["untrained"]
@@ -115,13 +116,14 @@ def test_shortest_path_labels_are_a_shortest_path():
         digraph = nx.DiGraph()
         digraph.add_nodes_from(nodes)
         digraph.add_weighted_edges_from(
-            (int(graph.senders[k]), int(graph.receivers[k]), float(graph.edges[k, 0])) for k in in_graph)
-        assert nx.is_strongly_connected(digraph)                        # the spanning tree joins everything
-        start = node_start[g] + int(graph.nodes[nodes.start:nodes.stop, 3].argmax())
-        end = node_start[g] + int(graph.nodes[nodes.start:nodes.stop, 4].argmax())
+            (int(graph.senders[k]), int(graph.receivers[k]), float(graph.edges[k, 0])) for k in in_graph
+        )
+        assert nx.is_strongly_connected(digraph)  # the spanning tree joins everything
+        start = node_start[g] + int(graph.nodes[nodes.start : nodes.stop, 3].argmax())
+        end = node_start[g] + int(graph.nodes[nodes.start : nodes.stop, 4].argmax())
         assert start != end
         path_edges = [(int(graph.senders[k]), int(graph.receivers[k])) for k in in_graph if labels.edges[k]]
-        walk = nx.DiGraph(path_edges)                                     # one simple path start -> end
+        walk = nx.DiGraph(path_edges)  # one simple path start -> end
         assert nx.is_directed_acyclic_graph(walk) and nx.has_path(walk, start, end)
         assert sorted(walk.nodes) == [i for i in nodes if labels.nodes[i]]
         assert len(path_edges) == len(walk.nodes) - 1
@@ -130,8 +132,16 @@ def test_shortest_path_labels_are_a_shortest_path():
 
 
 def test_shortest_path_trains_past_the_untrained_model():
-    result = shortest_path.train(steps=120, seed=0, batch_size=32, nodes=(6, 9), test_nodes=(6, 9),
-                                 num_processing_steps=3, learning_rate=5e-3, verbose=False)
+    result = shortest_path.train(
+        steps=120,
+        seed=0,
+        batch_size=32,
+        nodes=(6, 9),
+        test_nodes=(6, 9),
+        num_processing_steps=3,
+        learning_rate=5e-3,
+        verbose=False,
+    )
     untrained, trained = mean_balanced(result["untrained"]), mean_balanced(result["test"])
     # At this budget the edges are sometimes still all "off the path" (balanced 0.5) while the nodes
     # are learned (about 0.8): the bound holds for both, over the 8 seeds tried (0.63 to 0.87).
@@ -141,7 +151,23 @@ def test_shortest_path_trains_past_the_untrained_model():
 
 
 def test_shortest_path_main_parses_its_arguments(capsys):
-    result = shortest_path.main(["--steps", "2", "--seed", "3", "--batch-size", "4", "--processing-steps", "2",
-                                 "--nodes", "5", "7", "--test-nodes", "5", "7"])
+    result = shortest_path.main(
+        [
+            "--steps",
+            "2",
+            "--seed",
+            "3",
+            "--batch-size",
+            "4",
+            "--processing-steps",
+            "2",
+            "--nodes",
+            "5",
+            "7",
+            "--test-nodes",
+            "5",
+            "7",
+        ]
+    )
     assert "final test accuracy" in capsys.readouterr().out
     assert len(result["losses"]) == 2

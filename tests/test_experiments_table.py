@@ -34,28 +34,69 @@ def sweep(tmp_path: Path) -> Path:
         run_dir = tmp_path / f"hops={hops}_seed={seed}"
         run_dir.mkdir()
         _write_csv(run_dir / "metrics.csv", [{"iteration": 10 * (i + 1), "eval_d": d} for i, d in enumerate(curve)])
-        runs.append({"status": "done", "run_dir": str(run_dir), "policy.num_hops": hops, "seed": seed,
-                     "eval_d": curve[-1], "eval_n5_d": 2 * curve[-1], "wall_s": 10.0 + seed})
-    runs.append({"status": "failed", "run_dir": "", "policy.num_hops": "1", "seed": 2, "eval_d": "",
-                 "eval_n5_d": "", "wall_s": ""})
+        runs.append(
+            {
+                "status": "done",
+                "run_dir": str(run_dir),
+                "policy.num_hops": hops,
+                "seed": seed,
+                "eval_d": curve[-1],
+                "eval_n5_d": 2 * curve[-1],
+                "wall_s": 10.0 + seed,
+            }
+        )
+    runs.append(
+        {
+            "status": "failed",
+            "run_dir": "",
+            "policy.num_hops": "1",
+            "seed": 2,
+            "eval_d": "",
+            "eval_n5_d": "",
+            "wall_s": "",
+        }
+    )
     _write_csv(tmp_path / "summary.csv", runs)
     return tmp_path
 
 
 def test_table_means_errors_and_iterations_to_solve(sweep: Path, capsys) -> None:
-    _table_module().main([str(sweep), "--group-by", "policy.num_hops", "--metric", "eval_d",
-                          "--columns", "eval_n5_d", "--solved-below", "0.02"])
+    _table_module().main(
+        [
+            str(sweep),
+            "--group-by",
+            "policy.num_hops",
+            "--metric",
+            "eval_d",
+            "--columns",
+            "eval_n5_d",
+            "--solved-below",
+            "0.02",
+        ]
+    )
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == ("| num_hops | runs | final eval_d | final eval_n5_d | iterations to <= 0.02 (runs) "
-                        "| wall s per run |")
+    assert lines[0] == (
+        "| num_hops | runs | final eval_d | final eval_n5_d | iterations to <= 0.02 (runs) | wall s per run |"
+    )
     # the failed run is left out; hops 1 solves at 20 and 10; hops 2 only seed 1 at 10
     assert lines[2] == "| 1 | 2 | 0.01 +- 0 | 0.02 +- 0 | 15 +- 5 (2/2) | 10.5 +- 0.5 |"
     assert lines[3] == "| 2 | 2 | 0.1025 +- 0.098 | 0.205 +- 0.2 | 10 (1/2) | 10.5 +- 0.5 |"
 
 
 def test_table_solved_above_and_where(sweep: Path, capsys) -> None:
-    _table_module().main([str(sweep), "--group-by", "seed", "--metric", "eval_d", "--solved-above", "0.2",
-                          "--where", "policy.num_hops=2"])
+    _table_module().main(
+        [
+            str(sweep),
+            "--group-by",
+            "seed",
+            "--metric",
+            "eval_d",
+            "--solved-above",
+            "0.2",
+            "--where",
+            "policy.num_hops=2",
+        ]
+    )
     lines = capsys.readouterr().out.splitlines()
     assert lines[2] == "| 0 | 1 | 0.2 | 10 (1/1) | 10 |" and lines[3] == "| 1 | 1 | 0.005 | - (0/1) | 11 |"
 

@@ -23,8 +23,9 @@ ET = gb.EdgeType("a", "a")
 BA = gb.EdgeType("b", "a")
 
 
-def regular_graph(num_graphs: int, nodes: int, k: int, seed: int = 0, dtype=torch.float64,
-                  integer_features: bool = False) -> gb.GraphsTuple:
+def regular_graph(
+    num_graphs: int, nodes: int, k: int, seed: int = 0, dtype=torch.float64, integer_features: bool = False
+) -> gb.GraphsTuple:
     """Every node receives ``k`` edges from random senders of its graph; edges sorted by receiver."""
     gen = torch.Generator().manual_seed(seed)
     receivers = torch.arange(num_graphs * nodes).repeat_interleave(k)
@@ -37,9 +38,13 @@ def regular_graph(num_graphs: int, nodes: int, k: int, seed: int = 0, dtype=torc
         return torch.randn(rows, width, generator=gen, dtype=dtype)
 
     return gb.GraphsTuple(
-        nodes=features(num_graphs * nodes, 3), edges=features(receivers.shape[0], 2), senders=senders,
-        receivers=receivers, globals=features(num_graphs, 2),
-        n_node=torch.full((num_graphs,), nodes), n_edge=torch.full((num_graphs,), nodes * k),
+        nodes=features(num_graphs * nodes, 3),
+        edges=features(receivers.shape[0], 2),
+        senders=senders,
+        receivers=receivers,
+        globals=features(num_graphs, 2),
+        n_node=torch.full((num_graphs,), nodes),
+        n_edge=torch.full((num_graphs,), nodes * k),
     )
 
 
@@ -54,8 +59,11 @@ def network(graph: gb.GraphsTuple, reducer: str, seed: int = 0) -> gb.GraphNetwo
     torch.manual_seed(seed)
     fn, fe, fg = graph.nodes.shape[1], graph.edges.shape[1], graph.globals.shape[1]
     net = gb.GraphNetwork(
-        gb.MLP([8], 4, in_size=fe + 2 * fn + fg), gb.MLP([8], 5, in_size=fn + 4 + 4 + fg),
-        gb.MLP([8], 3, in_size=5 + 4 + fg), reducer=reducer, use_globals=True,
+        gb.MLP([8], 4, in_size=fe + 2 * fn + fg),
+        gb.MLP([8], 5, in_size=fn + 4 + 4 + fg),
+        gb.MLP([8], 3, in_size=5 + 4 + fg),
+        reducer=reducer,
+        use_globals=True,
         node_block_opt={"use_sent_edges": True},
     )
     return net.to(graph.nodes.dtype)
@@ -63,8 +71,11 @@ def network(graph: gb.GraphsTuple, reducer: str, seed: int = 0) -> gb.GraphNetwo
 
 def run_with_grads(module, graph: gb.GraphsTuple, fast: bool):
     """Outputs and the gradients of a fixed scalar wrt the input features and the parameters."""
-    inputs = [graph.nodes.detach().requires_grad_(), graph.edges.detach().requires_grad_(),
-              graph.globals.detach().requires_grad_()]
+    inputs = [
+        graph.nodes.detach().requires_grad_(),
+        graph.edges.detach().requires_grad_(),
+        graph.globals.detach().requires_grad_(),
+    ]
     fresh = graph.replace(nodes=inputs[0], edges=inputs[1], globals=inputs[2])
     module.zero_grad()
     with gb.fast_paths(fast):
@@ -97,16 +108,19 @@ def test_repeat_count_finds_regular_sorted_index(segments, k):
     assert gb.repeat_count(torch.arange(segments).repeat_interleave(k), segments) == k
 
 
-@pytest.mark.parametrize("index, segments", [
-    ([0, 1, 0, 1], 2),        # the right counts, not sorted
-    ([1, 1, 0, 0], 2),        # sorted the wrong way
-    ([0, 0, 0, 1], 2),        # sorted, unequal counts
-    ([0, 0, 2, 2], 3),        # a segment without rows
-    ([0, 0, 1, 1], 3),        # too few segments covered, length not a multiple
-    ([0, 1, 2], 2),           # an index out of range
-    ([], 2),                  # no rows
-    ([], 0),                  # no segments
-])
+@pytest.mark.parametrize(
+    "index, segments",
+    [
+        ([0, 1, 0, 1], 2),  # the right counts, not sorted
+        ([1, 1, 0, 0], 2),  # sorted the wrong way
+        ([0, 0, 0, 1], 2),  # sorted, unequal counts
+        ([0, 0, 2, 2], 3),  # a segment without rows
+        ([0, 0, 1, 1], 3),  # too few segments covered, length not a multiple
+        ([0, 1, 2], 2),  # an index out of range
+        ([], 2),  # no rows
+        ([], 0),  # no segments
+    ],
+)
 def test_repeat_count_rejects_everything_else(index, segments):
     assert gb.repeat_count(torch.tensor(index, dtype=torch.int64), segments) is None
 
@@ -251,9 +265,11 @@ def test_concat_linear_repeat_parts_equal_the_concatenation():
     senders = torch.randint(0, 4, (12,), generator=gen)
     for bias in (True, False):
         layer = gb.ConcatLinear(13, 6, bias=bias).double()
-        for parts in ([(edges, None), (nodes, receivers), (nodes, senders), (glob, graph_of_edge)],
-                      [(nodes, receivers), (glob, graph_of_edge), (nodes, senders)],
-                      [(nodes, receivers), (nodes, receivers), (glob, graph_of_edge), (nodes[:, :2], receivers)]):
+        for parts in (
+            [(edges, None), (nodes, receivers), (nodes, senders), (glob, graph_of_edge)],
+            [(nodes, receivers), (glob, graph_of_edge), (nodes, senders)],
+            [(nodes, receivers), (nodes, receivers), (glob, graph_of_edge), (nodes[:, :2], receivers)],
+        ):
             width = sum(v.shape[1] for v, _ in parts)
             layer = gb.ConcatLinear(width, 6, bias=bias).double()
             torch.testing.assert_close(layer.forward_parts(parts), layer(gb.concat_parts(parts)))
@@ -266,8 +282,9 @@ def test_aggregate_repeated_equals_aggregate(reducer):
     values = torch.randn(12, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     for times in (1, 2, 3, 12):
         index = torch.arange(12 // times).repeat_interleave(times)
-        torch.testing.assert_close(gb.aggregate_repeated(values, times, reducer),
-                                   gb.aggregate(values, index, 12 // times, reducer))
+        torch.testing.assert_close(
+            gb.aggregate_repeated(values, times, reducer), gb.aggregate(values, index, 12 // times, reducer)
+        )
 
 
 def test_aggregate_repeated_errors():
@@ -319,8 +336,9 @@ def test_kit_on_corner_cases(reducer):
 
 @st.composite
 def regular_graphs(draw):
-    graph = regular_graph(draw(st.integers(1, 3)), draw(st.integers(1, 4)), draw(st.integers(1, 3)),
-                          seed=draw(st.integers(0, 1000)))
+    graph = regular_graph(
+        draw(st.integers(1, 3)), draw(st.integers(1, 4)), draw(st.integers(1, 3)), seed=draw(st.integers(0, 1000))
+    )
     return graph
 
 
@@ -334,8 +352,10 @@ def test_drawn_regular_graphs(graph, reducer):
 
 
 @SETTINGS
-@given(graph=graphs_tuples(dtype=torch.float64, with_nodes=True, with_edges=True, with_globals=True),
-       reducer=st.sampled_from(REDUCERS))
+@given(
+    graph=graphs_tuples(dtype=torch.float64, with_nodes=True, with_edges=True, with_globals=True),
+    reducer=st.sampled_from(REDUCERS),
+)
 def test_drawn_graphs(graph, reducer):
     net = network(graph, reducer)
     assert_same_as_generic(net, graph)
@@ -352,13 +372,19 @@ def regular_hetero(seed: int = 0) -> gb.HeteroGraphsTuple:
     aa_recv = torch.arange(6).repeat_interleave(2)
     ba_recv = torch.arange(6)
     return gb.HeteroGraphsTuple(
-        nodes={"a": torch.randn(6, 3, generator=gen, dtype=torch.float64),
-               "b": torch.randn(4, 3, generator=gen, dtype=torch.float64)},
+        nodes={
+            "a": torch.randn(6, 3, generator=gen, dtype=torch.float64),
+            "b": torch.randn(4, 3, generator=gen, dtype=torch.float64),
+        },
         n_node={"a": torch.tensor([3, 3]), "b": torch.tensor([2, 2])},
-        edges={ET: torch.randn(12, 2, generator=gen, dtype=torch.float64),
-               BA: torch.randn(6, 2, generator=gen, dtype=torch.float64)},
-        senders={ET: (aa_recv // 3) * 3 + torch.randint(0, 3, (12,), generator=gen),
-                 BA: (ba_recv // 3) * 2 + torch.randint(0, 2, (6,), generator=gen)},
+        edges={
+            ET: torch.randn(12, 2, generator=gen, dtype=torch.float64),
+            BA: torch.randn(6, 2, generator=gen, dtype=torch.float64),
+        },
+        senders={
+            ET: (aa_recv // 3) * 3 + torch.randint(0, 3, (12,), generator=gen),
+            BA: (ba_recv // 3) * 2 + torch.randint(0, 2, (6,), generator=gen),
+        },
         receivers={ET: aa_recv, BA: ba_recv},
         n_edge={ET: torch.tensor([6, 6]), BA: torch.tensor([3, 3])},
         globals=torch.randn(2, 2, generator=gen, dtype=torch.float64),
@@ -370,7 +396,10 @@ def hetero_network(reducer: str) -> gb.HeteroGraphNetwork:
     net = gb.HeteroGraphNetwork(
         {ET: gb.MLP([8], 2, in_size=2 + 3 + 3 + 2), BA: gb.MLP([8], 2, in_size=2 + 3 + 3 + 2)},
         {"a": gb.MLP([8], 3, in_size=3 + 2 + 2 + 2)},
-        gb.MLP([8], 2, in_size=3 + 3 + 2 + 2 + 2), reducer=reducer, type_combine="concat", use_globals=True,
+        gb.MLP([8], 2, in_size=3 + 3 + 2 + 2 + 2),
+        reducer=reducer,
+        type_combine="concat",
+        use_globals=True,
     )
     return net.double()
 
@@ -412,7 +441,8 @@ def test_hetero_kit_on_corner_cases():
     received = {t: sum(fe[et] for et in graph.edge_types if et.dst == t) for t in graph.node_types}
     net = gb.HeteroGraphNetwork(
         {et: gb.MLP([4], fe[et], in_size=fe[et] + widths[et.dst] + widths[et.src]) for et in graph.edge_types},
-        {t: gb.MLP([4], widths[t], in_size=widths[t] + received[t]) for t in graph.node_types}, reducer="max",
+        {t: gb.MLP([4], widths[t], in_size=widths[t] + received[t]) for t in graph.node_types},
+        reducer="max",
     )
     assert_permutation_equivariant(net, graph)
     assert_batch_consistent(net, graph)
@@ -468,9 +498,11 @@ def block_graph(num_graphs: int, nodes: int, edges: int, seed: int = 0, sort: bo
     return gb.GraphsTuple(
         nodes=torch.randn(num_graphs * nodes, 3, generator=gen, dtype=torch.float64),
         edges=torch.randn(num_graphs * edges, 2, generator=gen, dtype=torch.float64),
-        senders=local_senders.repeat(num_graphs) + offsets, receivers=local_receivers.repeat(num_graphs) + offsets,
+        senders=local_senders.repeat(num_graphs) + offsets,
+        receivers=local_receivers.repeat(num_graphs) + offsets,
         globals=torch.randn(num_graphs, 2, generator=gen, dtype=torch.float64),
-        n_node=torch.full((num_graphs,), nodes), n_edge=torch.full((num_graphs,), edges),
+        n_node=torch.full((num_graphs,), nodes),
+        n_edge=torch.full((num_graphs,), edges),
     )
 
 
@@ -519,8 +551,15 @@ def test_block_layout_rejects_everything_else():
 
 
 @pytest.mark.parametrize("reducer", REDUCERS)
-@pytest.mark.parametrize("make", [lambda: fully_connected_graph(3, 4), lambda: block_graph(3, 5, 9, sort=False),
-                                  lambda: block_graph(1, 4, 6), lambda: block_graph(4, 2, 6, seed=3)])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: fully_connected_graph(3, 4),
+        lambda: block_graph(3, 5, 9, sort=False),
+        lambda: block_graph(1, 4, 6),
+        lambda: block_graph(4, 2, 6, seed=3),
+    ],
+)
 def test_block_layout_equals_generic_path(make, reducer):
     graph = make()
     assert_same_as_generic(network(graph, reducer), graph)
@@ -553,10 +592,12 @@ def test_concat_linear_block_parts_equal_the_concatenation():
     senders = gb.BlockIndex(graph.senders, layout.senders, layout.nodes)
     graph_of_edge = gb.RepeatIndex(graph.edge_graph_index(), 5)
     nodes, edges, glob = graph.nodes, graph.edges, graph.globals
-    for parts in ([(edges, None), (nodes, receivers), (nodes, senders), (glob, graph_of_edge)],
-                  [(nodes, senders)],
-                  [(nodes, receivers), (edges, None), (nodes[:, :1], senders), (edges, None)],
-                  [(glob, graph_of_edge), (nodes, senders), (nodes, graph.receivers)]):
+    for parts in (
+        [(edges, None), (nodes, receivers), (nodes, senders), (glob, graph_of_edge)],
+        [(nodes, senders)],
+        [(nodes, receivers), (edges, None), (nodes[:, :1], senders), (edges, None)],
+        [(glob, graph_of_edge), (nodes, senders), (nodes, graph.receivers)],
+    ):
         width = sum(v.shape[1] for v, _ in parts)
         for bias in (True, False):
             layer = gb.ConcatLinear(width, 6, bias=bias).double()
@@ -634,8 +675,14 @@ def test_kit_on_block_graphs(reducer):
 
 
 @SETTINGS
-@given(graphs=st.integers(1, 4), nodes=st.integers(1, 5), edges=st.integers(1, 8), seed=st.integers(0, 1000),
-       sort=st.booleans(), reducer=st.sampled_from(REDUCERS))
+@given(
+    graphs=st.integers(1, 4),
+    nodes=st.integers(1, 5),
+    edges=st.integers(1, 8),
+    seed=st.integers(0, 1000),
+    sort=st.booleans(),
+    reducer=st.sampled_from(REDUCERS),
+)
 def test_drawn_block_graphs(graphs, nodes, edges, seed, sort, reducer):
     graph = block_graph(graphs, nodes, edges, seed, sort)
     net = network(graph, reducer)

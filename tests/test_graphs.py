@@ -17,8 +17,13 @@ def i64(*values):
 def two_graphs(**overrides):
     """Graph 0: nodes 0-1, edge 0->1; graph 1: nodes 2-4, edges 2->3, 4->4."""
     fields = dict(
-        nodes=torch.randn(5, 3), edges=torch.randn(3, 2), senders=i64(0, 2, 4), receivers=i64(1, 3, 4),
-        globals=torch.randn(2, 4), n_node=i64(2, 3), n_edge=i64(1, 2),
+        nodes=torch.randn(5, 3),
+        edges=torch.randn(3, 2),
+        senders=i64(0, 2, 4),
+        receivers=i64(1, 3, 4),
+        globals=torch.randn(2, 4),
+        n_node=i64(2, 3),
+        n_edge=i64(1, 2),
     )
     fields.update(overrides)
     return GraphsTuple(**fields)
@@ -34,42 +39,52 @@ def test_valid_graph_and_sizes():
     assert issubclass(GraphValidationError, ValueError)
 
 
-@pytest.mark.parametrize("overrides, field", [
-    ({"nodes": torch.ones(5, 3, dtype=torch.int64)}, "nodes"),       # wrong dtype
-    ({"edges": torch.ones(3, 2, dtype=torch.bool)}, "edges"),
-    ({"globals": torch.ones(2, 4, dtype=torch.int32)}, "globals"),
-    ({"senders": i64(0, 2, 4).int()}, "senders"),
-    ({"receivers": torch.tensor([1.0, 3.0, 4.0])}, "receivers"),
-    ({"n_node": i64(2, 3).int()}, "n_node"),
-    ({"nodes": torch.randn(5)}, "nodes"),                               # wrong rank
-    ({"edges": torch.randn(3, 2, 1)}, "edges"),
-    ({"globals": torch.randn(2)}, "globals"),
-    ({"senders": i64(0, 2, 4).reshape(3, 1)}, "senders"),
-    ({"n_edge": i64(1, 2).reshape(1, 2)}, "n_edge"),
-    ({"nodes": torch.randn(6, 3)}, "nodes"),                            # row count vs n_node
-    ({"edges": torch.randn(2, 2)}, "edges"),
-    ({"globals": torch.randn(3, 4)}, "globals"),
-    ({"n_edge": i64(1, 1, 1)}, "n_edge"),                               # n_edge length
-    ({"senders": i64(0, 2)}, "senders"),                                # vs sum(n_edge)
-    ({"receivers": i64(0, 2, 3, 4)}, "receivers"),
-    ({"n_node": i64(-1, 6)}, "n_node"),                                 # negative counts
-    ({"nodes": [[1.0]]}, "nodes"),                                      # not a tensor
-    ({"senders": [0, 2, 4]}, "senders"),
-])
+@pytest.mark.parametrize(
+    "overrides, field",
+    [
+        ({"nodes": torch.ones(5, 3, dtype=torch.int64)}, "nodes"),  # wrong dtype
+        ({"edges": torch.ones(3, 2, dtype=torch.bool)}, "edges"),
+        ({"globals": torch.ones(2, 4, dtype=torch.int32)}, "globals"),
+        ({"senders": i64(0, 2, 4).int()}, "senders"),
+        ({"receivers": torch.tensor([1.0, 3.0, 4.0])}, "receivers"),
+        ({"n_node": i64(2, 3).int()}, "n_node"),
+        ({"nodes": torch.randn(5)}, "nodes"),  # wrong rank
+        ({"edges": torch.randn(3, 2, 1)}, "edges"),
+        ({"globals": torch.randn(2)}, "globals"),
+        ({"senders": i64(0, 2, 4).reshape(3, 1)}, "senders"),
+        ({"n_edge": i64(1, 2).reshape(1, 2)}, "n_edge"),
+        ({"nodes": torch.randn(6, 3)}, "nodes"),  # row count vs n_node
+        ({"edges": torch.randn(2, 2)}, "edges"),
+        ({"globals": torch.randn(3, 4)}, "globals"),
+        ({"n_edge": i64(1, 1, 1)}, "n_edge"),  # n_edge length
+        ({"senders": i64(0, 2)}, "senders"),  # vs sum(n_edge)
+        ({"receivers": i64(0, 2, 3, 4)}, "receivers"),
+        ({"n_node": i64(-1, 6)}, "n_node"),  # negative counts
+        ({"nodes": [[1.0]]}, "nodes"),  # not a tensor
+        ({"senders": [0, 2, 4]}, "senders"),
+    ],
+)
 def test_construction_errors_name_the_field(overrides, field):
     with pytest.raises(GraphValidationError, match=rf"^{field}: expected"):
         two_graphs(**overrides)
 
 
-@pytest.mark.parametrize("overrides, field, detail", [
-    ({"senders": i64(0, 2, 5)}, "senders", r"indices in \[0, 5\)"),               # out of range
-    ({"receivers": i64(-1, 3, 4)}, "receivers", r"indices in \[0, 5\)"),
-    ({"receivers": i64(2, 3, 4)}, "receivers", "edge 0 \\(in graph 0\\) to point at a node of graph 0"),  # crosses graphs
-    ({"senders": i64(0, 1, 4)}, "senders", "edge 1 \\(in graph 1\\)"),
-    ({"nodes": torch.tensor([[0.0] * 3] * 4 + [[0.0, float("nan"), 0.0]])}, "nodes", "finite values"),
-    ({"edges": torch.tensor([[0.0, 0.0], [float("inf"), 0.0], [0.0, 0.0]])}, "edges", "finite values"),
-    ({"globals": torch.tensor([[0.0] * 4, [0.0, 0.0, 0.0, -float("inf")]])}, "globals", "finite values"),
-])
+@pytest.mark.parametrize(
+    "overrides, field, detail",
+    [
+        ({"senders": i64(0, 2, 5)}, "senders", r"indices in \[0, 5\)"),  # out of range
+        ({"receivers": i64(-1, 3, 4)}, "receivers", r"indices in \[0, 5\)"),
+        (
+            {"receivers": i64(2, 3, 4)},
+            "receivers",
+            "edge 0 \\(in graph 0\\) to point at a node of graph 0",
+        ),  # crosses graphs
+        ({"senders": i64(0, 1, 4)}, "senders", "edge 1 \\(in graph 1\\)"),
+        ({"nodes": torch.tensor([[0.0] * 3] * 4 + [[0.0, float("nan"), 0.0]])}, "nodes", "finite values"),
+        ({"edges": torch.tensor([[0.0, 0.0], [float("inf"), 0.0], [0.0, 0.0]])}, "edges", "finite values"),
+        ({"globals": torch.tensor([[0.0] * 4, [0.0, 0.0, 0.0, -float("inf")]])}, "globals", "finite values"),
+    ],
+)
 def test_validate_errors_name_the_field(overrides, field, detail):
     g = two_graphs(**overrides)  # the cheap checks pass
     with pytest.raises(GraphValidationError, match=rf"^{field}: expected .*{detail}"):
@@ -98,11 +113,19 @@ def test_replace_map_to():
 
 
 def test_empty_batch_and_empty_graphs():
-    g = GraphsTuple(nodes=torch.zeros(0, 2), edges=None, senders=i64(), receivers=i64(), globals=torch.zeros(0, 1),
-                    n_node=i64(), n_edge=i64()).validate()
+    g = GraphsTuple(
+        nodes=torch.zeros(0, 2),
+        edges=None,
+        senders=i64(),
+        receivers=i64(),
+        globals=torch.zeros(0, 1),
+        n_node=i64(),
+        n_edge=i64(),
+    ).validate()
     assert (g.num_graphs, g.num_nodes, g.num_edges) == (0, 0, 0)
     out = gb.GraphNetwork(gb.MLP([3], 2), gb.MLP([3], 2), gb.MLP([3], 2), use_globals=True)(
-        g.replace(edges=torch.zeros(0, 1)))
+        g.replace(edges=torch.zeros(0, 1))
+    )
     assert out.globals.shape == (0, 2)
     c = corner_case_batch()
     assert c.n_node.tolist() == [0, 3, 1, 5] and c.n_edge.tolist() == [0, 0, 1, 5]
@@ -154,40 +177,61 @@ def test_hetero_valid():
     assert "a-[to]->b: [2, 3]" in repr(h)
 
 
-@pytest.mark.parametrize("overrides, message", [
-    ({"n_node": {}}, r"^n_node: expected at least one node type"),
-    ({"nodes": {"a": torch.randn(3, 2), "c": torch.randn(1, 1)}}, r"^nodes: expected node types among"),   # unknown node type
-    ({"nodes": {"a": torch.randn(3, 2), "b": torch.randn(2, 4)}}, r"^nodes\['b'\]: expected 3 rows"),
-    ({"nodes": {"a": torch.ones(3, 2, dtype=torch.int64)}}, r"^nodes\['a'\]: expected a floating"),
-    ({"nodes": {"a": torch.ones(3)}}, r"^nodes\['a'\]: expected a 2-d"),
-    ({"nodes": {1: torch.ones(3, 2)}}, r"^nodes: expected str node type names"),
-    ({"n_node": {"a": i64(2, 1), "b": i64(1, 2, 0)}}, r"^n_node\['b'\]: expected length 2"),
-    ({"n_node": {"a": i64(2, 1), "b": i64(1, 2).int()}}, r"^n_node\['b'\]: expected dtype torch.int64"),
-    ({"edges": {AB: torch.randn(2, 3), EdgeType("b", "a"): torch.randn(1, 3)}}, r"^edges: expected edge types among"),
-    ({"edges": {AB: torch.randn(3, 3)}}, r"^edges\[a-\[to\]->b\]: expected 2 rows"),
-    ({"edges": {("a",): torch.randn(3, 3)}}, r"^edges: edge type: expected"),
-    ({"edges": {AB: torch.randn(2, 3), ("a", "b"): torch.randn(2, 3)}}, r"^edges: expected each edge type once"),
-    ({"senders": {AB: i64(1, 2)}}, r"^senders\[b-\[to\]->b\]: expected an index tensor for every edge type"),
-    ({"senders": {AB: i64(1, 2), BB: i64(2, 2)}}, r"^senders\[b-\[to\]->b\]: expected length 1"),
-    ({"receivers": {AB: i64(0, 1).int(), BB: i64(1)}}, r"^receivers\[a-\[to\]->b\]: expected dtype"),
-    ({"n_edge": {AB: i64(1, 1), BB: i64(0, 1), EdgeType("a", "z"): i64(0, 0)}}, r"^n_edge\[a-\[to\]->z\]: expected node types"),
-    ({"n_edge": {AB: i64(1, 1, 0), BB: i64(0, 1)}}, r"^n_edge\[a-\[to\]->b\]: expected length 2"),
-    ({"globals": torch.randn(3, 5)}, r"^globals: expected 2 rows"),
-    ({"nodes": [torch.randn(3, 2)]}, r"^nodes: expected a mapping"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"n_node": {}}, r"^n_node: expected at least one node type"),
+        (
+            {"nodes": {"a": torch.randn(3, 2), "c": torch.randn(1, 1)}},
+            r"^nodes: expected node types among",
+        ),  # unknown node type
+        ({"nodes": {"a": torch.randn(3, 2), "b": torch.randn(2, 4)}}, r"^nodes\['b'\]: expected 3 rows"),
+        ({"nodes": {"a": torch.ones(3, 2, dtype=torch.int64)}}, r"^nodes\['a'\]: expected a floating"),
+        ({"nodes": {"a": torch.ones(3)}}, r"^nodes\['a'\]: expected a 2-d"),
+        ({"nodes": {1: torch.ones(3, 2)}}, r"^nodes: expected str node type names"),
+        ({"n_node": {"a": i64(2, 1), "b": i64(1, 2, 0)}}, r"^n_node\['b'\]: expected length 2"),
+        ({"n_node": {"a": i64(2, 1), "b": i64(1, 2).int()}}, r"^n_node\['b'\]: expected dtype torch.int64"),
+        (
+            {"edges": {AB: torch.randn(2, 3), EdgeType("b", "a"): torch.randn(1, 3)}},
+            r"^edges: expected edge types among",
+        ),
+        ({"edges": {AB: torch.randn(3, 3)}}, r"^edges\[a-\[to\]->b\]: expected 2 rows"),
+        ({"edges": {("a",): torch.randn(3, 3)}}, r"^edges: edge type: expected"),
+        ({"edges": {AB: torch.randn(2, 3), ("a", "b"): torch.randn(2, 3)}}, r"^edges: expected each edge type once"),
+        ({"senders": {AB: i64(1, 2)}}, r"^senders\[b-\[to\]->b\]: expected an index tensor for every edge type"),
+        ({"senders": {AB: i64(1, 2), BB: i64(2, 2)}}, r"^senders\[b-\[to\]->b\]: expected length 1"),
+        ({"receivers": {AB: i64(0, 1).int(), BB: i64(1)}}, r"^receivers\[a-\[to\]->b\]: expected dtype"),
+        (
+            {"n_edge": {AB: i64(1, 1), BB: i64(0, 1), EdgeType("a", "z"): i64(0, 0)}},
+            r"^n_edge\[a-\[to\]->z\]: expected node types",
+        ),
+        ({"n_edge": {AB: i64(1, 1, 0), BB: i64(0, 1)}}, r"^n_edge\[a-\[to\]->b\]: expected length 2"),
+        ({"globals": torch.randn(3, 5)}, r"^globals: expected 2 rows"),
+        ({"nodes": [torch.randn(3, 2)]}, r"^nodes: expected a mapping"),
+    ],
+)
 def test_hetero_construction_errors_name_the_field(overrides, message):
     with pytest.raises(GraphValidationError, match=message):
         hetero(**overrides)
 
 
-@pytest.mark.parametrize("overrides, message", [
-    ({"senders": {AB: i64(1, 3), BB: i64(2)}}, r"^\[a-\[to\]->b\] senders: expected indices in \[0, 3\)"),
-    ({"receivers": {AB: i64(0, 0), BB: i64(1)}}, r"^\[a-\[to\]->b\] receivers: expected edge 1 \(in graph 1\)"),
-    ({"senders": {AB: i64(1, 2), BB: i64(0)}}, r"^\[b-\[to\]->b\] senders: expected edge 0 \(in graph 1\)"),
-    ({"nodes": {"a": torch.tensor([[0.0, 0.0], [0.0, float("nan")], [0.0, 0.0]])}}, r"^nodes\['a'\]: expected finite"),
-    ({"edges": {AB: torch.tensor([[0.0] * 3, [float("inf")] * 3]), BB: None}}, r"^edges\[a-\[to\]->b\]: expected finite"),
-    ({"globals": torch.full((2, 1), float("nan"))}, r"^globals: expected finite"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"senders": {AB: i64(1, 3), BB: i64(2)}}, r"^\[a-\[to\]->b\] senders: expected indices in \[0, 3\)"),
+        ({"receivers": {AB: i64(0, 0), BB: i64(1)}}, r"^\[a-\[to\]->b\] receivers: expected edge 1 \(in graph 1\)"),
+        ({"senders": {AB: i64(1, 2), BB: i64(0)}}, r"^\[b-\[to\]->b\] senders: expected edge 0 \(in graph 1\)"),
+        (
+            {"nodes": {"a": torch.tensor([[0.0, 0.0], [0.0, float("nan")], [0.0, 0.0]])}},
+            r"^nodes\['a'\]: expected finite",
+        ),
+        (
+            {"edges": {AB: torch.tensor([[0.0] * 3, [float("inf")] * 3]), BB: None}},
+            r"^edges\[a-\[to\]->b\]: expected finite",
+        ),
+        ({"globals": torch.full((2, 1), float("nan"))}, r"^globals: expected finite"),
+    ],
+)
 def test_hetero_validate_errors_name_the_field(overrides, message):
     h = hetero(**overrides)
     with pytest.raises(GraphValidationError, match=message):

@@ -26,7 +26,6 @@ TYPE_COMBINES = gb.TYPE_COMBINES
 FN, FE, FG = 3, 2, 2
 
 
-
 def mlp(out: int, in_size=None, dtype=torch.float32) -> gb.MLP:
     return gb.MLP([5], out, in_size=in_size, activation="tanh").to(dtype)
 
@@ -48,9 +47,12 @@ def check_properties(module, graph, trials=1):
 
 def has_input(graph, t, flags):
     """Whether HeteroNodeBlock gives node type ``t`` any input under ``flags``."""
-    return bool(flags["use_nodes"] or flags["use_globals"]
-                or (flags["use_received_edges"] and any(et.dst == t for et in graph.edge_types))
-                or (flags["use_sent_edges"] and any(et.src == t for et in graph.edge_types)))
+    return bool(
+        flags["use_nodes"]
+        or flags["use_globals"]
+        or (flags["use_received_edges"] and any(et.dst == t for et in graph.edge_types))
+        or (flags["use_sent_edges"] and any(et.src == t for et in graph.edge_types))
+    )
 
 
 # ----------------------------------------------------------------------------- reference implementation
@@ -80,12 +82,36 @@ def reference_node_input(graph, t, reducer, type_combine):
     ets = sorted(graph.edge_types)
     rows = []
     for i in range(graph.num_nodes[t]):
-        received = [reduce_rows([graph.edges[et][k] for k in range(graph.num_edges[et]) if graph.receivers[et][k] == i],
-                                FE, reducer, graph.globals) for et in ets if et.dst == t]
-        sent = [reduce_rows([graph.edges[et][k] for k in range(graph.num_edges[et]) if graph.senders[et][k] == i],
-                            FE, reducer, graph.globals) for et in ets if et.src == t]
-        rows.append(torch.cat([graph.nodes[t][i], *combine(received, type_combine), *combine(sent, type_combine),
-                               graph.globals[node_g[i]]]))
+        received = [
+            reduce_rows(
+                [graph.edges[et][k] for k in range(graph.num_edges[et]) if graph.receivers[et][k] == i],
+                FE,
+                reducer,
+                graph.globals,
+            )
+            for et in ets
+            if et.dst == t
+        ]
+        sent = [
+            reduce_rows(
+                [graph.edges[et][k] for k in range(graph.num_edges[et]) if graph.senders[et][k] == i],
+                FE,
+                reducer,
+                graph.globals,
+            )
+            for et in ets
+            if et.src == t
+        ]
+        rows.append(
+            torch.cat(
+                [
+                    graph.nodes[t][i],
+                    *combine(received, type_combine),
+                    *combine(sent, type_combine),
+                    graph.globals[node_g[i]],
+                ]
+            )
+        )
     return torch.stack(rows)
 
 
@@ -95,13 +121,19 @@ def reference_global_input(graph, reducer, type_combine):
         node_aggs = []
         for t in sorted(graph.node_types):
             ng = graph_of(graph.n_node[t])
-            node_aggs.append(reduce_rows([graph.nodes[t][i] for i in range(graph.num_nodes[t]) if ng[i] == g],
-                                         FN, reducer, graph.globals))
+            node_aggs.append(
+                reduce_rows(
+                    [graph.nodes[t][i] for i in range(graph.num_nodes[t]) if ng[i] == g], FN, reducer, graph.globals
+                )
+            )
         edge_aggs = []
         for et in sorted(graph.edge_types):
             eg = graph_of(graph.n_edge[et])
-            edge_aggs.append(reduce_rows([graph.edges[et][k] for k in range(graph.num_edges[et]) if eg[k] == g],
-                                         FE, reducer, graph.globals))
+            edge_aggs.append(
+                reduce_rows(
+                    [graph.edges[et][k] for k in range(graph.num_edges[et]) if eg[k] == g], FE, reducer, graph.globals
+                )
+            )
         rows.append(torch.cat([*combine(node_aggs, type_combine), *combine(edge_aggs, type_combine), graph.globals[g]]))
     return torch.stack(rows)
 
@@ -113,8 +145,13 @@ def reference_global_input(graph, reducer, type_combine):
 @pytest.mark.parametrize("type_combine", TYPE_COMBINES)
 def test_node_and_global_blocks_match_reference(reducer, type_combine):
     graph = hetero_corner_case_batch(node_size=FN, edge_size=FE, global_size=FG)
-    block = gb.HeteroNodeBlock({t: identity for t in graph.node_types}, use_sent_edges=True, use_globals=True,
-                               reducer=reducer, type_combine=type_combine)
+    block = gb.HeteroNodeBlock(
+        {t: identity for t in graph.node_types},
+        use_sent_edges=True,
+        use_globals=True,
+        reducer=reducer,
+        type_combine=type_combine,
+    )
     out = block(graph)
     for t in graph.node_types:
         torch.testing.assert_close(out.nodes[t], reference_node_input(graph, t, reducer, type_combine))
@@ -128,9 +165,17 @@ def test_edge_block_matches_reference():
     out = gb.HeteroEdgeBlock({et: identity for et in graph.edge_types}, use_globals=True)(graph)
     for et in graph.edge_types:
         eg = graph_of(graph.n_edge[et])
-        rows = [torch.cat([graph.edges[et][k], graph.nodes[et.dst][graph.receivers[et][k]],
-                           graph.nodes[et.src][graph.senders[et][k]], graph.globals[eg[k]]])
-                for k in range(graph.num_edges[et])]
+        rows = [
+            torch.cat(
+                [
+                    graph.edges[et][k],
+                    graph.nodes[et.dst][graph.receivers[et][k]],
+                    graph.nodes[et.src][graph.senders[et][k]],
+                    graph.globals[eg[k]],
+                ]
+            )
+            for k in range(graph.num_edges[et])
+        ]
         expected = torch.stack(rows) if rows else torch.zeros(0, FE + 2 * FN + FG)
         assert torch.equal(out.edges[et], expected), et
 
@@ -148,7 +193,9 @@ def test_node_block_every_flag_and_type_combine(reducer):
     for type_combine in TYPE_COMBINES:
         for flags in flag_combos(("use_nodes", "use_received_edges", "use_sent_edges", "use_globals")):
             with_input = [t for t in graph.node_types if has_input(graph, t, flags)]
-            block = gb.HeteroNodeBlock({t: mlp(4) for t in with_input}, reducer=reducer, type_combine=type_combine, **flags)
+            block = gb.HeteroNodeBlock(
+                {t: mlp(4) for t in with_input}, reducer=reducer, type_combine=type_combine, **flags
+            )
             out = block(graph)
             for t in graph.node_types:
                 if t in with_input:
@@ -184,17 +231,30 @@ def test_node_type_without_input_is_an_error():
 
 def hetero_net(graph, reducer, type_combine, use_globals, use_sent):
     return gb.HeteroGraphNetwork(
-        {et: mlp(FE) for et in graph.edge_types}, {t: mlp(FN) for t in graph.node_types}, mlp(FG),
-        reducer=reducer, type_combine=type_combine, use_globals=use_globals,
+        {et: mlp(FE) for et in graph.edge_types},
+        {t: mlp(FN) for t in graph.node_types},
+        mlp(FG),
+        reducer=reducer,
+        type_combine=type_combine,
+        use_globals=use_globals,
         node_block_opt={"use_sent_edges": use_sent},
     )
 
 
 @pytest.mark.parametrize("reducer", REDUCERS)
 @SETTINGS
-@given(graph=hetero_graphs_tuples(send_only_type=True, node_size=FN, edge_size=FE, global_size=FG,
-                                  dtype=st.sampled_from([torch.float32, torch.float64])),
-       type_combine=st.sampled_from(TYPE_COMBINES), use_globals=st.booleans(), use_sent=st.booleans())
+@given(
+    graph=hetero_graphs_tuples(
+        send_only_type=True,
+        node_size=FN,
+        edge_size=FE,
+        global_size=FG,
+        dtype=st.sampled_from([torch.float32, torch.float64]),
+    ),
+    type_combine=st.sampled_from(TYPE_COMBINES),
+    use_globals=st.booleans(),
+    use_sent=st.booleans(),
+)
 def test_hetero_graph_network_properties(reducer, graph, type_combine, use_globals, use_sent):
     net = hetero_net(graph, reducer, type_combine, use_globals, use_sent).to(graph.globals.dtype)
     out = net(graph)
@@ -212,8 +272,9 @@ def test_hetero_stack_properties(graph, shared):
 @SETTINGS
 @given(graph=hetero_graphs_tuples(with_nodes=None, with_edges=None, with_globals=None))
 def test_hetero_graph_independent(graph):
-    module = gb.HeteroGraphIndependent({et: mlp(5) for et in graph.edge_types[:1]},
-                                       {t: mlp(4) for t in graph.node_types[:1]}, mlp(6))
+    module = gb.HeteroGraphIndependent(
+        {et: mlp(5) for et in graph.edge_types[:1]}, {t: mlp(4) for t in graph.node_types[:1]}, mlp(6)
+    )
     out = module(graph)
     t0 = graph.node_types[0]
     if graph.nodes[t0] is not None:
@@ -236,11 +297,25 @@ def test_single_type_equals_homogeneous_exactly(reducer, type_combine, use_globa
     edge_model = mlp(4, FE + 2 * FN + fg)
     node_model = mlp(3, FN + 4 + 4 + fg)
     global_model = mlp(2, 3 + 4 + FG)
-    homo = gb.GraphNetwork(edge_model, node_model, global_model, reducer=reducer, use_globals=use_globals,
-                           node_block_opt={"use_sent_edges": True}, global_block_opt={"use_globals": True})
-    hetero = gb.HeteroGraphNetwork({("node", "node"): edge_model}, {"node": node_model}, global_model,
-                                   reducer=reducer, type_combine=type_combine, use_globals=use_globals,
-                                   node_block_opt={"use_sent_edges": True}, global_block_opt={"use_globals": True})
+    homo = gb.GraphNetwork(
+        edge_model,
+        node_model,
+        global_model,
+        reducer=reducer,
+        use_globals=use_globals,
+        node_block_opt={"use_sent_edges": True},
+        global_block_opt={"use_globals": True},
+    )
+    hetero = gb.HeteroGraphNetwork(
+        {("node", "node"): edge_model},
+        {"node": node_model},
+        global_model,
+        reducer=reducer,
+        type_combine=type_combine,
+        use_globals=use_globals,
+        node_block_opt={"use_sent_edges": True},
+        global_block_opt={"use_globals": True},
+    )
     expected = homo(graph)
     out = hetero(gb.from_homogeneous(graph))
     et = EdgeType("node", "node")
@@ -257,8 +332,14 @@ def test_single_type_stack_equals_homogeneous_exactly(reducer):
     def pair():
         e, n, g = mlp(FE, FE + 2 * FN + FG), mlp(FN, FN + FE + FG), mlp(FG, FN + FE + FG)
         homo = gb.GraphNetwork(e, n, g, reducer=reducer, use_globals=True)
-        hetero = gb.HeteroGraphNetwork({("node", "node"): e}, {"node": n}, g, reducer=reducer, use_globals=True,
-                                       global_block_opt={"use_globals": True})
+        hetero = gb.HeteroGraphNetwork(
+            {("node", "node"): e},
+            {"node": n},
+            g,
+            reducer=reducer,
+            use_globals=True,
+            global_block_opt={"use_globals": True},
+        )
         return homo, hetero
 
     hops = [pair() for _ in range(2)]
@@ -276,8 +357,12 @@ def test_send_only_node_type_is_updated():
     graph = hetero_corner_case_batch(node_size=FN, edge_size=FE, global_size=FG)
     assert all(et.dst != "source" for et in graph.edge_types)
     for type_combine in TYPE_COMBINES:
-        net = gb.HeteroGraphNetwork({et: mlp(FE) for et in graph.edge_types}, {t: mlp(7) for t in graph.node_types},
-                                    mlp(FG), type_combine=type_combine)
+        net = gb.HeteroGraphNetwork(
+            {et: mlp(FE) for et in graph.edge_types},
+            {t: mlp(7) for t in graph.node_types},
+            mlp(FG),
+            type_combine=type_combine,
+        )
         out = net(graph)
         assert set(out.nodes) == set(graph.node_types)
         assert out.nodes["source"].shape == (graph.num_nodes["source"], 7)
@@ -295,8 +380,11 @@ def test_type_combine_with_mismatched_widths_is_a_clear_error():
     graph = graph.replace(edges={**graph.edges, wide: torch.randn(graph.num_edges[wide], FE + 3)})
     for type_combine in ("sum", "mean", "max", "min"):
         block = gb.HeteroNodeBlock({"a": identity}, type_combine=type_combine)
-        with pytest.raises(gb.GraphValidationError, match=rf"received edges of 'a': type_combine='{type_combine}' "
-                                                          r"needs the same feature width.*\[2, 5\]"):
+        with pytest.raises(
+            gb.GraphValidationError,
+            match=rf"received edges of 'a': type_combine='{type_combine}' "
+            r"needs the same feature width.*\[2, 5\]",
+        ):
             block(graph)
         with pytest.raises(gb.GraphValidationError, match="edges per graph: type_combine"):
             gb.HeteroGlobalBlock(identity, use_nodes=False, type_combine=type_combine)(graph)
@@ -323,16 +411,23 @@ def test_bad_reducer_and_type_combine():
         gb.HeteroEdgeBlock({}, use_edges=False, use_receiver_nodes=False, use_sender_nodes=False)
 
 
-@pytest.mark.parametrize("block, field, missing", [
-    (lambda: gb.HeteroEdgeBlock({("a", "b"): identity}), "edges", r"edges\[a-\[to\]->b\]"),
-    (lambda: gb.HeteroEdgeBlock({("a", "b"): identity}, use_edges=False), "nodes_b", r"nodes\['b'\]"),
-    (lambda: gb.HeteroEdgeBlock({("source", "a"): identity}, use_edges=False), "nodes_source", r"nodes\['source'\]"),
-    (lambda: gb.HeteroNodeBlock({"a": identity}), "nodes_a", r"nodes\['a'\]"),
-    (lambda: gb.HeteroNodeBlock({"b": identity}, use_nodes=False), "edges", r"edges\[a-\[to\]->b\]"),
-    (lambda: gb.HeteroNodeBlock({"a": identity}, use_globals=True), "globals", "globals"),
-    (lambda: gb.HeteroGlobalBlock(identity), "nodes_a", r"nodes\['a'\]"),
-    (lambda: gb.HeteroGlobalBlock(identity, use_nodes=False), "edges", r"edges\[a-\[to\]->b\]"),
-])
+@pytest.mark.parametrize(
+    "block, field, missing",
+    [
+        (lambda: gb.HeteroEdgeBlock({("a", "b"): identity}), "edges", r"edges\[a-\[to\]->b\]"),
+        (lambda: gb.HeteroEdgeBlock({("a", "b"): identity}, use_edges=False), "nodes_b", r"nodes\['b'\]"),
+        (
+            lambda: gb.HeteroEdgeBlock({("source", "a"): identity}, use_edges=False),
+            "nodes_source",
+            r"nodes\['source'\]",
+        ),
+        (lambda: gb.HeteroNodeBlock({"a": identity}), "nodes_a", r"nodes\['a'\]"),
+        (lambda: gb.HeteroNodeBlock({"b": identity}, use_nodes=False), "edges", r"edges\[a-\[to\]->b\]"),
+        (lambda: gb.HeteroNodeBlock({"a": identity}, use_globals=True), "globals", "globals"),
+        (lambda: gb.HeteroGlobalBlock(identity), "nodes_a", r"nodes\['a'\]"),
+        (lambda: gb.HeteroGlobalBlock(identity, use_nodes=False), "edges", r"edges\[a-\[to\]->b\]"),
+    ],
+)
 def test_missing_field_with_use_flag(block, field, missing):
     graph = hetero_corner_case_batch()
     if field == "edges":
@@ -352,9 +447,13 @@ def test_missing_field_with_use_flag(block, field, missing):
 def test_gradient_flows_to_every_input_and_parameter(reducer):
     graph = hetero_corner_case_batch(dtype=torch.float64, node_size=FN, edge_size=FE, global_size=FG)
     graph = graph.map(lambda t: t.clone().requires_grad_(True))
-    net = gb.HeteroGraphNetwork({et: mlp(FE, dtype=torch.float64) for et in graph.edge_types},
-                                {t: mlp(FN, dtype=torch.float64) for t in graph.node_types},
-                                mlp(FG, dtype=torch.float64), reducer=reducer, use_globals=True)
+    net = gb.HeteroGraphNetwork(
+        {et: mlp(FE, dtype=torch.float64) for et in graph.edge_types},
+        {t: mlp(FN, dtype=torch.float64) for t in graph.node_types},
+        mlp(FG, dtype=torch.float64),
+        reducer=reducer,
+        use_globals=True,
+    )
     out = net(graph)
     loss = sum(x.pow(2).sum() for x in out.nodes.values()) + sum(e.pow(2).sum() for e in out.edges.values())
     (loss + out.globals.pow(2).sum()).backward()
@@ -406,9 +505,14 @@ def test_add_reversed_edges_rel_collision():
 def hetero_graph_two_relations():
     one = torch.tensor([1])
     e = {EdgeType("a", "b", "x"): torch.tensor([0]), EdgeType("a", "b", "y"): torch.tensor([0])}
-    return gb.HeteroGraphsTuple(nodes={"a": torch.ones(1, 1), "b": torch.ones(1, 1)}, n_node={"a": one, "b": one},
-                                edges={k: torch.ones(1, 1) for k in e}, senders=e, receivers=e,
-                                n_edge={k: one for k in e})
+    return gb.HeteroGraphsTuple(
+        nodes={"a": torch.ones(1, 1), "b": torch.ones(1, 1)},
+        n_node={"a": one, "b": one},
+        edges={k: torch.ones(1, 1) for k in e},
+        senders=e,
+        receivers=e,
+        n_edge={k: one for k in e},
+    )
 
 
 def test_from_homogeneous():

@@ -54,7 +54,9 @@ def violations(path: Path, package: str, allowed: set[str]) -> list[str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
             if node.attr not in allowed:
-                found.append(f"{path.relative_to(ROOT)}:{node.lineno}: {node.value.id}.{node.attr} is not in {package}.__all__")
+                found.append(
+                    f"{path.relative_to(ROOT)}:{node.lineno}: {node.value.id}.{node.attr} is not in {package}.__all__"
+                )
     return found
 
 
@@ -99,7 +101,9 @@ def test_graphblocks_imports_neither_swarm_nor_ppo(other: str) -> None:
 def test_checker_catches_a_private_import(tmp_path: Path) -> None:
     # The checker itself must be able to fail.
     f = ROOT / "tests" / "_tmp_rule_probe.py"
-    f.write_text("import graphblocks as gb\nfrom graphblocks.graphs import GraphsTuple\nfrom graphblocks import _private\ngb.secret\n")
+    f.write_text(
+        "import graphblocks as gb\nfrom graphblocks.graphs import GraphsTuple\nfrom graphblocks import _private\ngb.secret\n"
+    )
     try:
         bad = violations(f, "graphblocks", public_names("graphblocks"))
     finally:
@@ -128,8 +132,21 @@ def test_ci_runs_the_readme_test_command() -> None:
 
 # Modules `import graphblocks` must not pull in (beyond what `import torch` itself loads): the RL stack,
 # optional interop, the test tools.
-NOT_IMPORTED_BY_GRAPHBLOCKS = ("gymnasium", "matplotlib", "PIL", "tqdm", "swarm", "ppo", "torch_geometric",
-                               "networkx", "hypothesis", "pytest", "tensorboard", "attrs", "attr")
+NOT_IMPORTED_BY_GRAPHBLOCKS = (
+    "gymnasium",
+    "matplotlib",
+    "PIL",
+    "tqdm",
+    "swarm",
+    "ppo",
+    "torch_geometric",
+    "networkx",
+    "hypothesis",
+    "pytest",
+    "tensorboard",
+    "attrs",
+    "attr",
+)
 
 
 def test_importing_graphblocks_imports_no_rl_or_optional_package():
@@ -303,7 +320,8 @@ def test_no_import_cycles_between_modules() -> None:
     assert {"graphblocks", "swarm.env", "ppo.train"} <= set(graph)
     cycles = import_cycles(graph)
     assert not cycles, "import cycles (break them: move the shared part into a module both import):\n" + "\n".join(
-        describe_cycle(c, graph) for c in cycles)
+        describe_cycle(c, graph) for c in cycles
+    )
 
 
 def test_cycle_checker_sees_function_level_and_package_imports(tmp_path: Path) -> None:
@@ -321,5 +339,7 @@ def test_cycle_checker_sees_function_level_and_package_imports(tmp_path: Path) -
     assert set(graph["pkg.d"]) == {"pkg.sub", "pkg.sub.c"} and set(graph["pkg.e"]) == {"pkg.sub"}
     assert import_cycles(graph) == [["pkg.a", "pkg.b", "pkg.a"]]
     (pkg / "sub" / "c.py").write_text("def g():\n    from pkg import A\n")  # the package's own __init__
-    assert sorted(import_cycles(import_graph(tmp_path, ["pkg"]))) == [["pkg", "pkg.sub", "pkg.sub.c", "pkg"],
-                                                                  ["pkg.a", "pkg.b", "pkg.a"]]
+    assert sorted(import_cycles(import_graph(tmp_path, ["pkg"]))) == [
+        ["pkg", "pkg.sub", "pkg.sub.c", "pkg"],
+        ["pkg.a", "pkg.b", "pkg.a"],
+    ]

@@ -27,10 +27,12 @@ DTYPES = st.sampled_from([torch.float32, torch.float64])
 
 # Any field may be None; 0-node graphs, graphs without edges, self loops and multi-edges are drawn.
 batches = graphs_tuples(min_graphs=1, max_graphs=4, with_nodes=None, with_edges=None, with_globals=None, dtype=DTYPES)
-single_graphs = graphs_tuples(min_graphs=1, max_graphs=1, with_nodes=None, with_edges=None, with_globals=None,
-                              dtype=DTYPES)
-hetero_batches = hetero_graphs_tuples(min_graphs=1, max_graphs=3, with_nodes=None, with_edges=None, with_globals=None,
-                                      send_only_type=True, dtype=DTYPES)
+single_graphs = graphs_tuples(
+    min_graphs=1, max_graphs=1, with_nodes=None, with_edges=None, with_globals=None, dtype=DTYPES
+)
+hetero_batches = hetero_graphs_tuples(
+    min_graphs=1, max_graphs=3, with_nodes=None, with_edges=None, with_globals=None, send_only_type=True, dtype=DTYPES
+)
 
 
 @pytest.fixture(scope="module")
@@ -234,11 +236,13 @@ def test_pyg_hetero_round_trip_and_batching(pyg, graph):
 def test_pyg_hetero_edge_types_by_hand(pyg):
     a_b, a_b_alt = EdgeType("a", "b"), EdgeType("a", "b", "alt")
     graph = gb.HeteroGraphsTuple(
-        nodes={"a": torch.randn(2, 3), "b": None}, n_node={"a": torch.tensor([2]), "b": torch.tensor([3])},
+        nodes={"a": torch.randn(2, 3), "b": None},
+        n_node={"a": torch.tensor([2]), "b": torch.tensor([3])},
         edges={a_b: torch.randn(2, 1), a_b_alt: None},
         senders={a_b: torch.tensor([0, 1]), a_b_alt: torch.tensor([1])},
         receivers={a_b: torch.tensor([2, 0]), a_b_alt: torch.tensor([1])},
-        n_edge={a_b: torch.tensor([2]), a_b_alt: torch.tensor([1])}, globals=torch.randn(1, 4),
+        n_edge={a_b: torch.tensor([2]), a_b_alt: torch.tensor([1])},
+        globals=torch.randn(1, 4),
     )
     data = gb.to_pyg(graph)
     assert sorted(data.edge_types) == [("a", "alt", "b"), ("a", "to", "b")]
@@ -323,8 +327,9 @@ def test_networkx_round_trip(nx, graph):
     assert isinstance(g, nx.MultiDiGraph)
     assert list(g.nodes) == list(range(graph.num_nodes))
     assert g.number_of_edges() == graph.num_edges
-    assert sorted(g.edges(keys=True)) == sorted(zip(graph.senders.tolist(), graph.receivers.tolist(),
-                                                    range(graph.num_edges)))
+    assert sorted(g.edges(keys=True)) == sorted(
+        zip(graph.senders.tolist(), graph.receivers.tolist(), range(graph.num_edges))
+    )
     assert_graphs_equal(gb.from_networkx(g, **size_hints(graph)), graph)
 
 

@@ -164,8 +164,9 @@ def test_interaction_network_equation(reducer):
     v, e, s, r = graph.nodes, graph.edges, graph.senders.tolist(), graph.receivers.tolist()
     phi_e, phi_v = net.edge_block.model, net.node_block.model
     new_e = [row(phi_e, e[k], v[r[k]], v[s[k]]) for k in range(len(s))]
-    new_v = [row(phi_v, v[i], reduce_rows([new_e[k] for k in range(len(s)) if r[k] == i], 4, reducer, v))
-             for i in range(5)]
+    new_v = [
+        row(phi_v, v[i], reduce_rows([new_e[k] for k in range(len(s)) if r[k] == i], 4, reducer, v)) for i in range(5)
+    ]
     out = net(graph)
     torch.testing.assert_close(out.edges, torch.stack(new_e))
     torch.testing.assert_close(out.nodes, torch.stack(new_v))
@@ -179,8 +180,9 @@ def test_relation_network_equation(reducer):
     v, s, r = graph.nodes, graph.senders.tolist(), graph.receivers.tolist()
     phi_e, phi_u = net.edge_block.model, net.global_block.model
     m = [row(phi_e, v[r[k]], v[s[k]]) for k in range(len(s))]
-    new_u = [row(phi_u, reduce_rows([m[k] for k in range(len(s)) if EDGE_GRAPH[k] == g], 4, reducer, v))
-             for g in range(2)]
+    new_u = [
+        row(phi_u, reduce_rows([m[k] for k in range(len(s)) if EDGE_GRAPH[k] == g], 4, reducer, v)) for g in range(2)
+    ]
     out = net(graph)
     torch.testing.assert_close(out.globals, torch.stack(new_u))
     assert out.nodes is graph.nodes and out.edges is graph.edges
@@ -195,8 +197,9 @@ def test_deep_sets_equation(reducer):
     v, u = graph.nodes, graph.globals
     phi_v, phi_u = net.node_block.model, net.global_block.model
     new_v = [row(phi_v, v[i], u[NODE_GRAPH[i]]) for i in range(5)]
-    new_u = [row(phi_u, reduce_rows([new_v[i] for i in range(5) if NODE_GRAPH[i] == g], 4, reducer, v))
-             for g in range(2)]
+    new_u = [
+        row(phi_u, reduce_rows([new_v[i] for i in range(5) if NODE_GRAPH[i] == g], 4, reducer, v)) for g in range(2)
+    ]
     out = net(graph)
     torch.testing.assert_close(out.nodes, torch.stack(new_v))
     torch.testing.assert_close(out.globals, torch.stack(new_u))
@@ -210,8 +213,10 @@ def test_comm_net_equation(reducer):
     v, s, r = graph.nodes, graph.senders.tolist(), graph.receivers.tolist()
     phi_e, phi_enc, phi_v = net.edge_block.model, net.node_encoder_block.model, net.node_block.model
     m = [row(phi_e, v[s[k]]) for k in range(len(s))]
-    new_v = [row(phi_v, row(phi_enc, v[i]), reduce_rows([m[k] for k in range(len(s)) if r[k] == i], 4, reducer, v))
-             for i in range(5)]
+    new_v = [
+        row(phi_v, row(phi_enc, v[i]), reduce_rows([m[k] for k in range(len(s)) if r[k] == i], 4, reducer, v))
+        for i in range(5)
+    ]
     out = net(graph)
     torch.testing.assert_close(out.nodes, torch.stack(new_v))
     assert out.edges is graph.edges and out.globals is graph.globals
@@ -315,8 +320,9 @@ def test_encode_process_decode_trains_every_parameter():
     graph = corner_case_batch()
     model = epd_demo()
     model(graph)  # materialize the lazy layers before collecting parameters
-    loss = sum(out.nodes.square().mean() + out.edges.square().mean() + out.globals.square().mean()
-               for out in model(graph))
+    loss = sum(
+        out.nodes.square().mean() + out.edges.square().mean() + out.globals.square().mean() for out in model(graph)
+    )
     loss.backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
     assert not missing, missing
@@ -326,8 +332,9 @@ def test_encode_process_decode_on_hetero_graphs():
     torch.manual_seed(0)
     graph = hetero_corner_case_batch()
     edge_types = graph.edge_types
-    encoder = gb.HeteroGraphIndependent(node_models={t: mlp(4) for t in graph.node_types},
-                                        edge_models={et: mlp(4) for et in edge_types})
+    encoder = gb.HeteroGraphIndependent(
+        node_models={t: mlp(4) for t in graph.node_types}, edge_models={et: mlp(4) for et in edge_types}
+    )
     core = gb.HeteroGraphNetwork({et: mlp(4) for et in edge_types}, {t: mlp(4) for t in graph.node_types})
     decoder = gb.HeteroGraphIndependent(node_models={"a": mlp(2)})
     model = gb.EncodeProcessDecode(encoder, core, decoder, num_processing_steps=2)

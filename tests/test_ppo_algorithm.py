@@ -48,8 +48,9 @@ def test_ppo_loss_hand_computed() -> None:
     new_v = torch.tensor([1.0, 0.0], requires_grad=True)
     old_v = torch.tensor([0.5, 0.5])
     returns = torch.tensor([2.0, 0.0])
-    loss, stats = ppo_loss(new_lp, old_lp, adv, entropy, new_v, old_v, returns,
-                           clip_coef=0.2, clip_vloss=True, vf_coef=0.5, ent_coef=0.01)
+    loss, stats = ppo_loss(
+        new_lp, old_lp, adv, entropy, new_v, old_v, returns, clip_coef=0.2, clip_vloss=True, vf_coef=0.5, ent_coef=0.01
+    )
     # policy: max(-1 * 1.5, -1 * 1.2) = -1.2; max(1 * 0.5, 1 * 0.8) = 0.8 -> mean -0.2
     # value: clipped values [0.7, 0.3]: max(1, 1.69) = 1.69, max(0, 0.09) = 0.09 -> 0.5 * 0.89 = 0.445
     torch.testing.assert_close(stats["policy_loss"], torch.tensor(-0.2))
@@ -64,16 +65,18 @@ def test_ppo_loss_hand_computed() -> None:
     # value gradient: both agents take the (larger) clipped branch, constant in new_v
     torch.testing.assert_close(new_v.grad, torch.zeros(2))
 
-    loss2, stats2 = ppo_loss(new_lp, old_lp, adv, entropy, new_v, old_v, returns,
-                             clip_coef=0.2, clip_vloss=False, vf_coef=0.5, ent_coef=0.0)
+    loss2, stats2 = ppo_loss(
+        new_lp, old_lp, adv, entropy, new_v, old_v, returns, clip_coef=0.2, clip_vloss=False, vf_coef=0.5, ent_coef=0.0
+    )
     torch.testing.assert_close(stats2["value_loss"], torch.tensor(0.25))  # 0.5 * mean([1, 0])
 
 
 def test_ppo_loss_inside_the_clip_range_is_the_plain_surrogate() -> None:
     new_lp = torch.tensor([0.05, -0.05], requires_grad=True)
     adv = torch.tensor([2.0, 3.0])
-    loss, _ = ppo_loss(new_lp, torch.zeros(2), adv, torch.zeros(2), torch.zeros(2), torch.zeros(2), torch.zeros(2),
-                       0.2, True, 0.5, 0.0)
+    loss, _ = ppo_loss(
+        new_lp, torch.zeros(2), adv, torch.zeros(2), torch.zeros(2), torch.zeros(2), torch.zeros(2), 0.2, True, 0.5, 0.0
+    )
     loss.backward()
     torch.testing.assert_close(new_lp.grad, -adv * new_lp.detach().exp() / 2)
 
@@ -108,12 +111,16 @@ def _swarm_steps(task: str, steps: int = 3, **options) -> list:
     return obs
 
 
-@pytest.mark.parametrize("task, options, uniform, same_structure", [
-    ("rendezvous", {}, True, True),  # fully connected: one structure for all graphs
-    ("rendezvous", {"culling": "knn", "k": 2}, True, False),  # k in-edges each, other senders per graph
-    ("rendezvous", {"culling": "radius", "radius": 4.0}, False, False),  # edge counts differ between graphs
-    ("pursuit", {"max_steps": 8}, True, True),  # heterogeneous, fully connected
-], ids=["full", "knn", "radius", "pursuit"])
+@pytest.mark.parametrize(
+    "task, options, uniform, same_structure",
+    [
+        ("rendezvous", {}, True, True),  # fully connected: one structure for all graphs
+        ("rendezvous", {"culling": "knn", "k": 2}, True, False),  # k in-edges each, other senders per graph
+        ("rendezvous", {"culling": "radius", "radius": 4.0}, False, False),  # edge counts differ between graphs
+        ("pursuit", {"max_steps": 8}, True, True),  # heterogeneous, fully connected
+    ],
+    ids=["full", "knn", "radius", "pursuit"],
+)
 def test_graph_store_fast_paths_select_the_same_graphs(task, options, uniform, same_structure) -> None:
     """The block gathers (equal sizes) and the shared minibatch structure (one structure) give exactly the
     graphs of the generic path and of batching the graphs, also when a structure is reused."""

@@ -19,17 +19,30 @@ from ppo.config import (
 
 
 def test_toml_round_trip(tmp_path) -> None:
-    config = make_config("rendezvous", overrides=[
-        "ppo.learning_rate=1e-3", "policy.actor_hidden_sizes=[32, 8]", "env.options.max_speed=0.3",
-        "train.stop_metric=final_mean_pairwise_distance", 'env.options.culling="knn"', "env.options.k=3",
-    ])
+    config = make_config(
+        "rendezvous",
+        overrides=[
+            "ppo.learning_rate=1e-3",
+            "policy.actor_hidden_sizes=[32, 8]",
+            "env.options.max_speed=0.3",
+            "train.stop_metric=final_mean_pairwise_distance",
+            'env.options.culling="knn"',
+            "env.options.k=3",
+        ],
+    )
     path = tmp_path / "c.toml"
     save_config(config, str(path))
     assert load_config(str(path)) == config
     assert Config.from_dict(tomllib.loads(config_to_toml(config, comments=False))) == config
     assert config.policy.actor_hidden_sizes == (32, 8)
-    assert config.env.options == {"world_size": 12.0, "max_steps": 24, "torus": True, "max_speed": 0.3,
-                                  "culling": "knn", "k": 3}
+    assert config.env.options == {
+        "world_size": 12.0,
+        "max_steps": 24,
+        "torus": True,
+        "max_speed": 0.3,
+        "culling": "knn",
+        "k": 3,
+    }
 
 
 def test_defaults_are_documented() -> None:
@@ -43,25 +56,28 @@ def test_defaults_are_documented() -> None:
 
 def test_file_then_overrides(tmp_path) -> None:
     path = tmp_path / "f.toml"
-    path.write_text('[ppo]\nupdate_epochs = 3\n[env]\nnum_envs = 8\n')
+    path.write_text("[ppo]\nupdate_epochs = 3\n[env]\nnum_envs = 8\n")
     config = make_config("rendezvous", str(path), ["ppo.update_epochs=5"])
     assert config.ppo.update_epochs == 5 and config.env.num_envs == 8 and config.env.task == "rendezvous"
     assert make_config(None, str(path)).env.num_envs == 8
 
 
-@pytest.mark.parametrize("overrides,message", [
-    (["ppo.nope=1"], "ppo.nope: unknown key"),
-    (["nope.x=1"], "nope.x: unknown section"),
-    (["ppo.clip_coef=-0.1"], "ppo.clip_coef: expected a value > 0"),
-    (["ppo.gamma=1.5"], "ppo.gamma: expected a value <= 1"),
-    (["ppo.num_steps=2.5"], "ppo.num_steps: expected an int"),
-    (["ppo.num_steps=true"], "ppo.num_steps: expected an int"),
-    (["ppo.norm_adv=1"], "ppo.norm_adv: expected a bool"),
-    (["policy.value_mode=sum"], "policy.value_mode: expected one of"),
-    (["policy.actor_hidden_sizes=[0]"], "policy.actor_hidden_sizes: expected positive ints"),
-    (["ppo.learning_rate"], "expected key=value"),
-    (["ppo.a.b=1"], "only env.options takes deeper keys"),
-])
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        (["ppo.nope=1"], "ppo.nope: unknown key"),
+        (["nope.x=1"], "nope.x: unknown section"),
+        (["ppo.clip_coef=-0.1"], "ppo.clip_coef: expected a value > 0"),
+        (["ppo.gamma=1.5"], "ppo.gamma: expected a value <= 1"),
+        (["ppo.num_steps=2.5"], "ppo.num_steps: expected an int"),
+        (["ppo.num_steps=true"], "ppo.num_steps: expected an int"),
+        (["ppo.norm_adv=1"], "ppo.norm_adv: expected a bool"),
+        (["policy.value_mode=sum"], "policy.value_mode: expected one of"),
+        (["policy.actor_hidden_sizes=[0]"], "policy.actor_hidden_sizes: expected positive ints"),
+        (["ppo.learning_rate"], "expected key=value"),
+        (["ppo.a.b=1"], "only env.options takes deeper keys"),
+    ],
+)
 def test_validation_errors_name_the_key(overrides, message) -> None:
     with pytest.raises(ConfigError, match=message.replace("[", r"\[")):
         make_config("rendezvous", overrides=overrides)

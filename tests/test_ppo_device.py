@@ -17,17 +17,17 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_ppo_fake_env import make as fake_make
+from test_ppo_train import TINY, TINY_PURSUIT
 
 import ppo.algorithm as ppo_algorithm
-import ppo.train as ppo_train
 import ppo.checkpoint as ppo_checkpoint
+import ppo.train as ppo_train
 from ppo.checkpoint import load_checkpoint, save_checkpoint
 from ppo.cli import main as cli_main
 from ppo.config import ConfigError, PolicyConfig, make_config
 from ppo.policy import GNNActorCritic
 from ppo.train import Trainer, generator_seed, load_run, reset_seed, resolve_device
-from test_ppo_fake_env import make as fake_make
-from test_ppo_train import TINY, TINY_PURSUIT
 
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 
@@ -35,8 +35,10 @@ CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GP
 #: the block gathers of the GraphStore); radius culling (graphs of different sizes: its generic gathers);
 #: heterogeneous graphs whose episodes run across iterations (the env state goes into the checkpoint).
 RUNS = {
-    "rendezvous-knn-node-values": ("rendezvous", TINY + ['env.options.culling="knn"', "env.options.k=1",
-                                                        'policy.value_mode="node"']),
+    "rendezvous-knn-node-values": (
+        "rendezvous",
+        TINY + ['env.options.culling="knn"', "env.options.k=1", 'policy.value_mode="node"'],
+    ),
     "rendezvous-radius": ("rendezvous", TINY + ['env.options.culling="radius"', "env.options.radius=5.0"]),
     "pursuit-across-iterations": ("pursuit", TINY_PURSUIT),
 }
@@ -98,8 +100,9 @@ def test_the_meta_check_catches_a_stray_constructor(tmp_path, monkeypatch) -> No
     def segment_rows_with_a_stray_arange(starts, counts):  # segment_rows as it was before devices
         new_offsets = torch.cumsum(counts, 0) - counts
         total = int(counts.sum())
-        segment = torch.repeat_interleave(torch.arange(counts.shape[0], device=counts.device), counts,
-                                          output_size=total)
+        segment = torch.repeat_interleave(
+            torch.arange(counts.shape[0], device=counts.device), counts, output_size=total
+        )
         stray = torch.arange(total)  # no device
         return starts.index_select(0, segment) + stray - new_offsets.index_select(0, segment), segment, new_offsets
 
@@ -111,8 +114,27 @@ def test_the_meta_check_catches_a_stray_constructor(tmp_path, monkeypatch) -> No
 
 
 #: torch functions that make a new tensor (or generator) on the default device unless told otherwise.
-FACTORIES = {"arange", "as_tensor", "asarray", "empty", "empty_strided", "eye", "full", "Generator", "linspace",
-             "logspace", "normal", "ones", "rand", "randint", "randn", "randperm", "scalar_tensor", "tensor", "zeros"}
+FACTORIES = {
+    "arange",
+    "as_tensor",
+    "asarray",
+    "empty",
+    "empty_strided",
+    "eye",
+    "full",
+    "Generator",
+    "linspace",
+    "logspace",
+    "normal",
+    "ones",
+    "rand",
+    "randint",
+    "randn",
+    "randperm",
+    "scalar_tensor",
+    "tensor",
+    "zeros",
+}
 
 
 def test_every_factory_call_in_ppo_and_swarm_names_its_device() -> None:
@@ -123,9 +145,14 @@ def test_every_factory_call_in_ppo_and_swarm_names_its_device() -> None:
     missing = []
     for path in sorted([*root.glob("ppo/*.py"), *root.glob("swarm/*.py")]):
         for node in ast.walk(ast.parse(path.read_text())):
-            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in FACTORIES
-                    and isinstance(node.func.value, ast.Name) and node.func.value.id == "torch"
-                    and not any(k.arg == "device" for k in node.keywords)):
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Attribute)
+                and node.func.attr in FACTORIES
+                and isinstance(node.func.value, ast.Name)
+                and node.func.value.id == "torch"
+                and not any(k.arg == "device" for k in node.keywords)
+            ):
                 missing.append(f"{path.relative_to(root)}:{node.lineno}: torch.{node.func.attr}(...) without device=")
     assert not missing, "\n".join(missing)
 
@@ -162,8 +189,11 @@ def test_env_device_comes_from_train_device(tmp_path) -> None:
     assert seen["device"] == "cpu"
     trainer = Trainer(make_config("rendezvous", overrides=TINY + ['env.options.device="cpu"']), str(tmp_path / "b"))
     assert trainer.env.device == torch.device("cpu")  # repeating train.device is fine
-    for device, message in (('"meta"', "contradicts train.device"), ('"cuda:1"', "contradicts train.device"),
-                            ('"gpu!"', "expected a device name")):
+    for device, message in (
+        ('"meta"', "contradicts train.device"),
+        ('"cuda:1"', "contradicts train.device"),
+        ('"gpu!"', "expected a device name"),
+    ):
         with pytest.raises(ConfigError, match=f"^env.options.device: .*{message}"):
             Trainer(make_config("rendezvous", overrides=TINY + [f"env.options.device={device}"]), str(tmp_path / "c"))
 

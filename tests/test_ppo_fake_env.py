@@ -38,8 +38,16 @@ class FakeRendezvous:
     agent_type: Optional[str] = None
     action_size = 2
 
-    def __init__(self, num_envs: int = 2, num_agents: int = 3, world_size: float = 12.0, max_steps: int = 8,
-                 max_speed: float = 0.24, torus: bool = True, **unused: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 2,
+        num_agents: int = 3,
+        world_size: float = 12.0,
+        max_steps: int = 8,
+        max_speed: float = 0.24,
+        torus: bool = True,
+        **unused: Any,
+    ) -> None:
         self.num_envs, self.num_agents = num_envs, num_agents
         self.world_size, self.max_steps, self.max_speed, self.torus = float(world_size), max_steps, max_speed, torus
         self.generator = torch.Generator().manual_seed(0)
@@ -75,9 +83,15 @@ class FakeRendezvous:
     def _observe(self) -> Any:
         B, N = self.num_envs, self.num_agents
         p = self.positions.reshape(B * N, 2)
-        return GraphsTuple(nodes=torch.ones(B * N, 1), edges=_rel(p[self._senders], p[self._receivers], self.world_size),
-                           senders=self._senders, receivers=self._receivers, globals=None,
-                           n_node=torch.full((B,), N), n_edge=torch.full((B,), N * (N - 1)))
+        return GraphsTuple(
+            nodes=torch.ones(B * N, 1),
+            edges=_rel(p[self._senders], p[self._receivers], self.world_size),
+            senders=self._senders,
+            receivers=self._receivers,
+            globals=None,
+            n_node=torch.full((B,), N),
+            n_edge=torch.full((B,), N * (N - 1)),
+        )
 
     def _mean_distance(self) -> Tensor:
         d = self.positions[:, :, None] - self.positions[:, None]
@@ -133,7 +147,8 @@ class FakePursuit(FakeRendezvous):
             nodes={"agent": torch.ones(B * N, 1), "evader": torch.ones(B, 1)},
             n_node={"agent": torch.full((B,), N), "evader": torch.ones(B, dtype=torch.int64)},
             edges={AA: homo.edges, EA: ea},
-            senders={AA: homo.senders, EA: ea_send}, receivers={AA: homo.receivers, EA: ea_recv},
+            senders={AA: homo.senders, EA: ea_send},
+            receivers={AA: homo.receivers, EA: ea_recv},
             n_edge={AA: homo.n_edge, EA: torch.full((B,), N)},
         )
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import io
 
 import torch
+from test_ppo_fake_env import make as fake_make
 
 from graphblocks.testing import hetero_corner_case_batch
 from ppo.normalization import GraphNormalizer, RewardScaler, RunningMeanStd, ValueNormalizer
-from test_ppo_fake_env import make as fake_make
 
 
 def test_running_mean_std_matches_the_pooled_moments() -> None:

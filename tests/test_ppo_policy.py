@@ -7,12 +7,12 @@ import math
 import attrs
 import pytest
 import torch
+from test_ppo_fake_env import make as fake_make
 
 from graphblocks import GraphsTuple, HeteroGraphsTuple, batch
 from graphblocks.testing import assert_permutation_equivariant
 from ppo.config import PolicyConfig
 from ppo.policy import GNNActorCritic, gaussian_entropy, gaussian_log_prob
-from test_ppo_fake_env import make as fake_make
 
 torch.set_num_threads(1)
 

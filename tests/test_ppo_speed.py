@@ -100,14 +100,27 @@ def _bench():
 
 
 #: bench overrides for a tiny, quick run of the real rendezvous env
-TINY_BENCH = ["--envs", "2", "--set", "env.num_agents=3", "--set", "policy.latent_size=4",
-              "--set", "policy.actor_hidden_sizes=[4]", "--set", "policy.critic_hidden_sizes=[4]",
-              "--set", "ppo.update_epochs=1", "--set", "ppo.num_minibatches=2", "--in-process"]
+TINY_BENCH = [
+    "--envs",
+    "2",
+    "--set",
+    "env.num_agents=3",
+    "--set",
+    "policy.latent_size=4",
+    "--set",
+    "policy.actor_hidden_sizes=[4]",
+    "--set",
+    "policy.critic_hidden_sizes=[4]",
+    "--set",
+    "ppo.update_epochs=1",
+    "--set",
+    "ppo.num_minibatches=2",
+    "--in-process",
+]
 
 
 def test_bench_speed_table_has_every_lever_column(capsys) -> None:
-    _bench().main(["--rows", "thesis", "share_gnn", "--agents", "3", "--iterations", "2", "--rounds", "1"]
-                  + TINY_BENCH)
+    _bench().main(["--rows", "thesis", "share_gnn", "--agents", "3", "--iterations", "2", "--rounds", "1"] + TINY_BENCH)
     out = capsys.readouterr().out
     assert "| lever | rollout s | update s | bare s | update / bare |" in out and "peak RSS MB" in out
     rows = [line.split(" | ") for line in out.splitlines() if line.startswith(("| thesis", "| share_gnn"))]
@@ -117,13 +130,21 @@ def test_bench_speed_table_has_every_lever_column(capsys) -> None:
 
 def test_bench_solve_table_reports_each_seed(capsys) -> None:
     bench = _bench()
-    bench.main(["--solve", "--rows", "share_gnn", "--seeds", "1", "2", "--set", "train.num_iterations=2",
-                "--eval-every", "1"] + TINY_BENCH)
+    bench.main(
+        ["--solve", "--rows", "share_gnn", "--seeds", "1", "2", "--set", "train.num_iterations=2", "--eval-every", "1"]
+        + TINY_BENCH
+    )
     out = capsys.readouterr().out
     assert "| lever | seed 1: iteration / s | seed 2: iteration / s | median time-to-solve s | solved |" in out
     assert "| share_gnn |" in out
-    solved = bench.first_solved([{"iteration": 1, "eval_final_mean_pairwise_distance": 0.5},
-                                 {"iteration": 2}, {"iteration": 3, "eval_final_mean_pairwise_distance": 0.01}], 0.02)
+    solved = bench.first_solved(
+        [
+            {"iteration": 1, "eval_final_mean_pairwise_distance": 0.5},
+            {"iteration": 2},
+            {"iteration": 3, "eval_final_mean_pairwise_distance": 0.01},
+        ],
+        0.02,
+    )
     assert solved["iteration"] == 3
 
 
@@ -158,11 +179,25 @@ def test_the_thesis_settings_stay_reachable(tmp_path) -> None:
     thesis_file = str(ROOT / "experiments" / "configs" / "rendezvous-thesis.toml")
     preset, thesis = make_config("rendezvous"), make_config("rendezvous", thesis_file)
     assert (preset.policy.share_gnn, preset.ppo.normalize_value, preset.train.stop_metric) == (
-        True, True, "final_mean_pairwise_distance")
-    assert (thesis.policy.share_gnn, thesis.ppo.update_epochs, thesis.ppo.num_minibatches, thesis.ppo.normalize_value,
-            thesis.train.eval_every, thesis.train.stop_metric) == (False, 4, 4, False, 10, "")
-    assert config_diff(preset, thesis) == ["policy.share_gnn", "ppo.normalize_value", "ppo.update_epochs",
-                                           "train.eval_every", "train.stop_metric"]
+        True,
+        True,
+        "final_mean_pairwise_distance",
+    )
+    assert (
+        thesis.policy.share_gnn,
+        thesis.ppo.update_epochs,
+        thesis.ppo.num_minibatches,
+        thesis.ppo.normalize_value,
+        thesis.train.eval_every,
+        thesis.train.stop_metric,
+    ) == (False, 4, 4, False, 10, "")
+    assert config_diff(preset, thesis) == [
+        "policy.share_gnn",
+        "ppo.normalize_value",
+        "ppo.update_epochs",
+        "train.eval_every",
+        "train.stop_metric",
+    ]
     for name in ("6.1-rendezvous-hops-latent", "6.2-rendezvous-ablation-agents", "6.4-rendezvous-culling-hops"):
         spec = load_spec(str(ROOT / "experiments" / f"{name}.toml"))
         for plan in expand_spec(spec, out=str(tmp_path / name)):

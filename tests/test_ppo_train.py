@@ -14,31 +14,50 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_ppo_fake_env import FakeRendezvous
+from test_ppo_fake_env import make as fake_make
 
 import ppo.train as ppo_train
 from ppo.checkpoint import load_checkpoint
 from ppo.cli import main as cli_main
 from ppo.config import make_config
 from ppo.train import NonFiniteError, Trainer, load_run
-from test_ppo_fake_env import FakeRendezvous
-from test_ppo_fake_env import make as fake_make
 
 ROOT = Path(__file__).resolve().parents[1]
 
 #: A tiny run of the real rendezvous env: 4 worlds x 3 agents, 4-step episodes.
 TINY = [
-    "env.num_envs=4", "env.num_agents=3", "env.options.max_steps=4", "ppo.num_steps=4",
-    "policy.latent_size=4", "policy.actor_hidden_sizes=[4]", "policy.critic_hidden_sizes=[4]",
-    "ppo.update_epochs=2", "ppo.num_minibatches=2", "train.num_iterations=6", "train.checkpoint_every=2",
-    "train.eval_every=0", "train.num_threads=1", "train.progress=false", "train.plots=false",
-    "train.tensorboard=false", "eval.episodes=2",
+    "env.num_envs=4",
+    "env.num_agents=3",
+    "env.options.max_steps=4",
+    "ppo.num_steps=4",
+    "policy.latent_size=4",
+    "policy.actor_hidden_sizes=[4]",
+    "policy.critic_hidden_sizes=[4]",
+    "ppo.update_epochs=2",
+    "ppo.num_minibatches=2",
+    "train.num_iterations=6",
+    "train.checkpoint_every=2",
+    "train.eval_every=0",
+    "train.num_threads=1",
+    "train.progress=false",
+    "train.plots=false",
+    "train.tensorboard=false",
+    "eval.episodes=2",
 ]
 
 
 def _cli(args: list[str], **kwargs) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kwargs,
+    )
 
 
 def _train_args(out: Path) -> list[str]:
@@ -95,7 +114,10 @@ def test_kill_and_resume_is_bit_identical(tmp_path, capsys) -> None:
     for (i, s1), s2 in zip(a["optimizer"]["state"].items(), b["optimizer"]["state"].values()):
         assert all(torch.equal(s1[k], s2[k]) for k in s1), i
     for field, stats in a["obs_normalizer"].items():
-        assert torch.equal(stats["mean"], b["obs_normalizer"][field]["mean"]) and stats["count"] == b["obs_normalizer"][field]["count"]
+        assert (
+            torch.equal(stats["mean"], b["obs_normalizer"][field]["mean"])
+            and stats["count"] == b["obs_normalizer"][field]["count"]
+        )
     assert torch.equal(a["reward_scaler"]["rms"]["var"], b["reward_scaler"]["rms"]["var"])
     rows = list(csv.DictReader(open(killed / "metrics.csv")))
     assert [int(r["iteration"]) for r in rows] == list(range(1, 7))  # no duplicated iterations after the resume
@@ -109,12 +131,23 @@ def test_kill_and_resume_is_bit_identical(tmp_path, capsys) -> None:
 
 def test_short_training_improves_the_reward(tmp_path) -> None:
     torch.set_num_threads(1)
-    config = make_config("rendezvous", overrides=[
-        "env.num_envs=16", "env.num_agents=4", "ppo.learning_rate=3e-3", "policy.latent_size=8",
-        "policy.actor_hidden_sizes=[8]", "policy.critic_hidden_sizes=[8]", "train.num_iterations=12",
-        "train.eval_every=0", "train.checkpoint_every=100", "train.progress=false", "train.plots=false",
-        "train.tensorboard=false",
-    ])
+    config = make_config(
+        "rendezvous",
+        overrides=[
+            "env.num_envs=16",
+            "env.num_agents=4",
+            "ppo.learning_rate=3e-3",
+            "policy.latent_size=8",
+            "policy.actor_hidden_sizes=[8]",
+            "policy.critic_hidden_sizes=[8]",
+            "train.num_iterations=12",
+            "train.eval_every=0",
+            "train.checkpoint_every=100",
+            "train.progress=false",
+            "train.plots=false",
+            "train.tensorboard=false",
+        ],
+    )
     trainer = Trainer(config, str(tmp_path / "run"))
     trainer.run()
     first, last = trainer.rows[:2], trainer.rows[-2:]
@@ -142,10 +175,34 @@ def test_non_finite_observation_stops_and_keeps_the_last_checkpoint(tmp_path, mo
     monkeypatch.setattr(ppo_train, "_swarm_make", lambda name, **kw: NaNAfter(**kw))
     out = tmp_path / "nan"
     # 2 steps per iteration, reset + 2 observations per step: NaN from the 4th iteration on
-    args = ["train", "rendezvous", "--out", str(out), "--set", "env.options.max_steps=2", "--set", "ppo.num_steps=2",
-            "--set", "train.checkpoint_every=1", "--set", "train.progress=false", "--set", "train.plots=false",
-            "--set", "train.tensorboard=false", "--set", "env.num_envs=2", "--set", "env.num_agents=3",
-            "--set", "train.num_iterations=10", "--set", "ppo.num_minibatches=2", "--set", "ppo.update_epochs=1"]
+    args = [
+        "train",
+        "rendezvous",
+        "--out",
+        str(out),
+        "--set",
+        "env.options.max_steps=2",
+        "--set",
+        "ppo.num_steps=2",
+        "--set",
+        "train.checkpoint_every=1",
+        "--set",
+        "train.progress=false",
+        "--set",
+        "train.plots=false",
+        "--set",
+        "train.tensorboard=false",
+        "--set",
+        "env.num_envs=2",
+        "--set",
+        "env.num_agents=3",
+        "--set",
+        "train.num_iterations=10",
+        "--set",
+        "ppo.num_minibatches=2",
+        "--set",
+        "ppo.update_epochs=1",
+    ]
     assert cli_main(args) == 3
     assert "non-finite value in the" in capsys.readouterr().err
     state = load_checkpoint(str(out / "checkpoint.pt"))
@@ -153,10 +210,13 @@ def test_non_finite_observation_stops_and_keeps_the_last_checkpoint(tmp_path, mo
     assert all(torch.isfinite(t).all() for t in state["model"].values())
 
 
-@pytest.mark.parametrize("break_it,message", [
-    (lambda p: p.log_std.fill_(float("inf")), "non-finite action"),
-    (lambda p: p.critic_head.linear_layers[-1].bias.fill_(float("nan")), "non-finite loss"),
-])
+@pytest.mark.parametrize(
+    "break_it,message",
+    [
+        (lambda p: p.log_std.fill_(float("inf")), "non-finite action"),
+        (lambda p: p.critic_head.linear_layers[-1].bias.fill_(float("nan")), "non-finite loss"),
+    ],
+)
 def test_non_finite_action_or_loss_raises(tmp_path, break_it, message) -> None:
     config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=1"])
     trainer = Trainer(config, str(tmp_path / "run"), env_factory=fake_make)
@@ -189,14 +249,29 @@ def test_evaluate_cli_uses_saved_statistics(tmp_path, monkeypatch) -> None:
 #: Tiny real pursuit runs whose episodes run across iterations (7-step episodes, 5-step rollouts),
 #: with catches (large catch radius): the env state (evaders, generator, counters) is checkpointed.
 TINY_PURSUIT = [
-    "env.num_envs=4", "env.num_agents=3", "ppo.num_steps=5", "train.reset_each_iteration=false",
-    "env.options.world_size=10.0", "env.options.max_steps=7", "env.options.catch_radius=2.0",
-    "policy.latent_size=4", "policy.actor_hidden_sizes=[4]", "policy.critic_hidden_sizes=[4]",
-    "ppo.update_epochs=2", "ppo.num_minibatches=2", "train.num_iterations=6", "train.checkpoint_every=3",
-    "train.eval_every=0", "train.num_threads=1", "train.progress=false", "train.plots=false",
-    "train.tensorboard=false", "eval.episodes=2",
+    "env.num_envs=4",
+    "env.num_agents=3",
+    "ppo.num_steps=5",
+    "train.reset_each_iteration=false",
+    "env.options.world_size=10.0",
+    "env.options.max_steps=7",
+    "env.options.catch_radius=2.0",
+    "policy.latent_size=4",
+    "policy.actor_hidden_sizes=[4]",
+    "policy.critic_hidden_sizes=[4]",
+    "ppo.update_epochs=2",
+    "ppo.num_minibatches=2",
+    "train.num_iterations=6",
+    "train.checkpoint_every=3",
+    "train.eval_every=0",
+    "train.num_threads=1",
+    "train.progress=false",
+    "train.plots=false",
+    "train.tensorboard=false",
+    "eval.episodes=2",
     # as the first pursuit preset: random training starts, std 1 (so that the tiny runs catch)
-    'train.start="random"', "policy.log_std_init=0.0",
+    'train.start="random"',
+    "policy.log_std_init=0.0",
 ]
 
 
@@ -215,8 +290,11 @@ class _Killed(Exception):
     pass
 
 
-@pytest.mark.parametrize("extra", [[], ["env.options.num_evaders=3"], ["policy.type_combine=mean"]],
-                         ids=["single-voronoi", "multi-respawn", "type-combine-mean"])
+@pytest.mark.parametrize(
+    "extra",
+    [[], ["env.options.num_evaders=3"], ["policy.type_combine=mean"]],
+    ids=["single-voronoi", "multi-respawn", "type-combine-mean"],
+)
 def test_pursuit_resume_across_episodes_is_bit_identical(tmp_path, monkeypatch, extra) -> None:
     """Stopped right after the checkpoint of iteration 3 (mid-episode) and resumed by a fresh Trainer
     (a fresh env), a pursuit run ends bit-identical to an uninterrupted one."""
@@ -243,7 +321,10 @@ def test_pursuit_resume_across_episodes_is_bit_identical(tmp_path, monkeypatch, 
     resumed.run()
     assert resumed.resumed
 
-    a, b = load_checkpoint(str(tmp_path / "straight" / "checkpoint.pt")), load_checkpoint(str(tmp_path / "killed" / "checkpoint.pt"))
+    a, b = (
+        load_checkpoint(str(tmp_path / "straight" / "checkpoint.pt")),
+        load_checkpoint(str(tmp_path / "killed" / "checkpoint.pt")),
+    )
     assert a["iteration"] == b["iteration"] == 6
     for name, tensor in a["model"].items():
         assert torch.equal(tensor, b["model"][name]), name
@@ -256,8 +337,9 @@ def test_pursuit_resume_across_episodes_is_bit_identical(tmp_path, monkeypatch, 
     rows_a = list(csv.DictReader(open(tmp_path / "straight" / "metrics.csv")))
     rows_b = list(csv.DictReader(open(tmp_path / "killed" / "metrics.csv")))
     skip = {"time", "agent_steps_per_s", "rollout_s", "update_s"}
-    assert [{k: v for k, v in r.items() if k not in skip} for r in rows_a] == \
-        [{k: v for k, v in r.items() if k not in skip} for r in rows_b]
+    assert [{k: v for k, v in r.items() if k not in skip} for r in rows_a] == [
+        {k: v for k, v in r.items() if k not in skip} for r in rows_b
+    ]
     assert sum(float(r.get("episode_episode_catches") or 0) for r in rows_a) > 0  # catches happened
 
 
@@ -297,8 +379,9 @@ def test_render_episode_draws_the_evaluated_episode(tmp_path, monkeypatch) -> No
 def test_eval_agent_counts_log_other_swarm_sizes(tmp_path) -> None:
     """``eval.agent_counts`` evaluates the same policy on other agent counts at every evaluation
     (thesis 6.2 learning curves); the last row matches a fresh evaluation of the final policy."""
-    config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=4", "train.eval_every=2",
-                                                          "eval.agent_counts=[2, 3, 5]"])
+    config = make_config(
+        "rendezvous", overrides=TINY + ["train.num_iterations=4", "train.eval_every=2", "eval.agent_counts=[2, 3, 5]"]
+    )
     trainer = Trainer(config, str(tmp_path / "run"), log=lambda s: None)
     trainer.run()
     rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))

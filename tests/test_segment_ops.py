@@ -103,7 +103,7 @@ def test_softmax_is_stable_for_huge_logits():
 def test_softmax_of_an_all_minus_inf_segment_is_zero_with_finite_gradients():
     logits = torch.tensor([[NEG_INF, 0.5], [NEG_INF, 1.0], [2.0, NEG_INF], [NEG_INF, NEG_INF]], requires_grad=True)
     index = torch.tensor([0, 0, 1, 2])
-    out = gb.segment_softmax(logits, index, 4)   # segment 3 is empty
+    out = gb.segment_softmax(logits, index, 4)  # segment 3 is empty
     # column 0 of segment 0 and both columns of segment 2 are all -inf: 0, not NaN
     assert out[:2, 0].tolist() == [0.0, 0.0] and out[3].tolist() == [0.0, 0.0]
     torch.testing.assert_close(out[:2, 1], torch.softmax(torch.tensor([0.5, 1.0]), 0))
@@ -118,7 +118,7 @@ def test_softmax_with_plus_inf_or_nan_logits_is_nan_as_torch_softmax():
     index = torch.tensor([0, 0, 1, 1, 2])
     out = gb.segment_softmax(logits, index, 3)
     assert torch.isnan(out[:4]).all()
-    assert out[4] == 1.0   # other segments are unaffected
+    assert out[4] == 1.0  # other segments are unaffected
 
 
 @settings(max_examples=10, deadline=None)
@@ -145,8 +145,16 @@ def test_softmax_on_no_rows_and_one_dimensional_logits():
     assert empty.shape == (0, 4, 0)
     logits = torch.tensor([1.0, 2.0, 3.0])
     out = gb.segment_softmax(logits, torch.tensor([1, 0, 1]), 2)
-    torch.testing.assert_close(out, torch.stack([torch.softmax(torch.tensor([1.0, 3.0]), 0)[0], torch.tensor(1.0),
-                                                 torch.softmax(torch.tensor([1.0, 3.0]), 0)[1]]))
+    torch.testing.assert_close(
+        out,
+        torch.stack(
+            [
+                torch.softmax(torch.tensor([1.0, 3.0]), 0)[0],
+                torch.tensor(1.0),
+                torch.softmax(torch.tensor([1.0, 3.0]), 0)[1],
+            ]
+        ),
+    )
 
 
 # ----------------------------------------------------------------------------- variance, std, normalize
@@ -165,8 +173,12 @@ def test_variance_matches_population_variance_per_segment(case):
 @given(segmented())
 def test_std_is_the_square_root_of_the_variance(case):
     values, index, num_segments = case
-    torch.testing.assert_close(gb.segment_std(values, index, num_segments),
-                               reference_variance(values, index, num_segments).sqrt(), rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(
+        gb.segment_std(values, index, num_segments),
+        reference_variance(values, index, num_segments).sqrt(),
+        rtol=1e-10,
+        atol=1e-12,
+    )
 
 
 @SETTINGS
@@ -191,9 +203,10 @@ def test_normalize_gives_zero_mean_and_unit_variance():
     gen = torch.Generator().manual_seed(1)
     values = 5 + 4 * torch.randn(40, 3, generator=gen, dtype=torch.float64)
     index = torch.randint(0, 4, (40,), generator=gen)
-    out = gb.segment_normalize(values, index, 5, eps=1e-12)   # segment 4 is empty
-    torch.testing.assert_close(gb.aggregate(out, index, 5, "mean"), torch.zeros(5, 3, dtype=torch.float64),
-                               rtol=0, atol=1e-12)
+    out = gb.segment_normalize(values, index, 5, eps=1e-12)  # segment 4 is empty
+    torch.testing.assert_close(
+        gb.aggregate(out, index, 5, "mean"), torch.zeros(5, 3, dtype=torch.float64), rtol=0, atol=1e-12
+    )
     expected = (torch.bincount(index, minlength=5) > 0).double().unsqueeze(-1).expand(5, 3)
     torch.testing.assert_close(gb.segment_variance(out, index, 5), expected, rtol=1e-9, atol=1e-12)
 
@@ -210,7 +223,7 @@ def test_std_gradient_is_finite_at_zero_variance():
     index = torch.tensor([0, 1, 1, 2, 2])
     gb.segment_std(values, index, 4).sum().backward()
     assert torch.isfinite(values.grad).all()
-    assert values.grad[:3].abs().sum() == 0          # zero variance: gradient 0
+    assert values.grad[:3].abs().sum() == 0  # zero variance: gradient 0
     torch.testing.assert_close(values.grad[3:], torch.tensor([[-0.5], [0.5]], dtype=torch.float64))
 
 
@@ -238,20 +251,23 @@ GOOD = (torch.randn(4, 2), torch.tensor([0, 1, 1, 0]), 2)
 
 
 @pytest.mark.parametrize("op", sorted(OPS))
-@pytest.mark.parametrize("bad, error, starts", [
-    ({0: [[1.0, 2.0]] * 4}, TypeError, "{values}: expected a tensor"),
-    ({0: torch.ones(4, 2, dtype=torch.int64)}, TypeError, "{values}: expected a floating point dtype"),
-    ({0: torch.tensor(1.0)}, gb.AggregationError, "{values}: expected a tensor with a row dimension"),
-    ({1: [0, 1, 1, 0]}, TypeError, "index: expected a 1-d int64 tensor"),
-    ({1: torch.tensor([0, 1, 1, 0], dtype=torch.int32)}, TypeError, "index: expected dtype torch.int64"),
-    ({1: torch.tensor([0, 1, 1])}, gb.AggregationError, "index: expected shape [4]"),
-    ({1: torch.tensor([[0, 1, 1, 0]])}, gb.AggregationError, "index: expected shape [4]"),
-    ({1: torch.tensor([0, 1, 2, 0])}, gb.AggregationError, "index: expected segment ids in [0, 2)"),
-    ({1: torch.tensor([0, -1, 1, 0])}, gb.AggregationError, "index: expected segment ids in [0, 2)"),
-    ({2: -1}, gb.AggregationError, "num_segments: expected >= 0"),
-    ({2: 2.0}, TypeError, "num_segments: expected an int"),
-    ({2: True}, TypeError, "num_segments: expected an int"),
-])
+@pytest.mark.parametrize(
+    "bad, error, starts",
+    [
+        ({0: [[1.0, 2.0]] * 4}, TypeError, "{values}: expected a tensor"),
+        ({0: torch.ones(4, 2, dtype=torch.int64)}, TypeError, "{values}: expected a floating point dtype"),
+        ({0: torch.tensor(1.0)}, gb.AggregationError, "{values}: expected a tensor with a row dimension"),
+        ({1: [0, 1, 1, 0]}, TypeError, "index: expected a 1-d int64 tensor"),
+        ({1: torch.tensor([0, 1, 1, 0], dtype=torch.int32)}, TypeError, "index: expected dtype torch.int64"),
+        ({1: torch.tensor([0, 1, 1])}, gb.AggregationError, "index: expected shape [4]"),
+        ({1: torch.tensor([[0, 1, 1, 0]])}, gb.AggregationError, "index: expected shape [4]"),
+        ({1: torch.tensor([0, 1, 2, 0])}, gb.AggregationError, "index: expected segment ids in [0, 2)"),
+        ({1: torch.tensor([0, -1, 1, 0])}, gb.AggregationError, "index: expected segment ids in [0, 2)"),
+        ({2: -1}, gb.AggregationError, "num_segments: expected >= 0"),
+        ({2: 2.0}, TypeError, "num_segments: expected an int"),
+        ({2: True}, TypeError, "num_segments: expected an int"),
+    ],
+)
 def test_bad_arguments_name_the_argument(op, bad, error, starts):
     fn, values_name = OPS[op]
     args = list(GOOD)

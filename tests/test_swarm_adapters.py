@@ -30,8 +30,10 @@ def test_check_env_passes(env_id):
 
 
 def test_import_swarm_does_not_import_adapters_or_matplotlib():
-    code = ("import sys, swarm; bad = [m for m in ('swarm.gym_env', 'swarm.pettingzoo_env', 'pettingzoo', "
-            "'matplotlib') if m in sys.modules]; assert not bad, bad")
+    code = (
+        "import sys, swarm; bad = [m for m in ('swarm.gym_env', 'swarm.pettingzoo_env', 'pettingzoo', "
+        "'matplotlib') if m in sys.modules]; assert not bad, bad"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -74,12 +76,15 @@ def test_gym_reset_options_start_circle_is_deterministic():
     np.testing.assert_array_equal(a.edges, b.edges)
 
 
-@pytest.mark.parametrize("kwargs", [
-    dict(task="rendezvous", num_agents=4, max_steps=6),
-    dict(task="dispersion", num_agents=4, max_steps=6, culling="radius", radius=3.0),
-    dict(task="pursuit", num_agents=3, max_steps=6, num_evaders=2, observation="global"),
-    dict(task="pursuit", num_agents=3, max_steps=30, catch_radius=30.0),
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(task="rendezvous", num_agents=4, max_steps=6),
+        dict(task="dispersion", num_agents=4, max_steps=6, culling="radius", radius=3.0),
+        dict(task="pursuit", num_agents=3, max_steps=6, num_evaders=2, observation="global"),
+        dict(task="pursuit", num_agents=3, max_steps=30, catch_radius=30.0),
+    ],
+)
 def test_pettingzoo_parallel_api(kwargs):
     pytest.importorskip("pettingzoo")
     from pettingzoo.test import parallel_api_test

@@ -35,7 +35,7 @@ def numpy_radius(pos: np.ndarray, r: float, W: float, torus: bool) -> set[tuple[
     v = pos[:, None, :, :] - pos[:, :, None, :]
     if torus:
         v = v - W * np.round(v / W)
-    d = np.sqrt((v ** 2).sum(-1))
+    d = np.sqrt((v**2).sum(-1))
     b, i, j = np.nonzero((d > 0) & (d < r))
     return set(zip((b * N + j).tolist(), (b * N + i).tolist()))
 
@@ -67,9 +67,11 @@ def test_radius_cell_list_large_n_matches_brute_force(torus, monkeypatch):
     W, r, N = 100.0, 4.0, 1000
     pos = random_positions(2, N, W, seed=2)
     expected = numpy_radius(pos.numpy(), r, W, torus)
+
     # The cell-list path must never build the N^2 distance matrix.
     def forbidden(*args, **kwargs):
         raise AssertionError("cell list path materialized all pairs")
+
     monkeypatch.setattr(culling_module, "pairwise_distances", forbidden)
     s, rc, n = swarm.radius_edges(pos, r, W, torus, method="auto", cell_min_agents=256)
     edges = edge_set(s, rc)
@@ -181,6 +183,7 @@ def test_radius_paths_agree_property(N, r, torus, seed):
 
 # ---------------------------------------------------------------- kNN on a cell list (ring search)
 
+
 def brute_force_knn(pos: torch.Tensor, k: int, W: float, torus: bool) -> tuple[np.ndarray, np.ndarray]:
     """Each row of the dense distance matrix sorted by (distance, index), self excluded: ``index, distance``."""
     d = swarm.pairwise_distances(pos, W, torus).numpy()
@@ -260,8 +263,10 @@ def test_knn_cells_in_chunks_equal_one_pass(monkeypatch):
 def test_knn_cells_never_build_all_pairs(monkeypatch):
     pos = random_positions(1, 1000, 100.0, seed=7)
     expected = brute_force_knn(pos, 8, 100.0, True)[0]
+
     def forbidden(*args, **kwargs):
         raise AssertionError("the cell-list kNN materialized all pairs")
+
     monkeypatch.setattr(culling_module, "pairwise_distances", forbidden)
     s, r, n = swarm.knn_edges(pos, 8, 100.0, True, method="auto")
     assert np.array_equal((s.view(1, 1000, 8)).numpy(), expected)

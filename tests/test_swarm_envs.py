@@ -59,22 +59,25 @@ def test_unknown_option_lists_valid_ones():
     assert isinstance(e.value, ValueError)
 
 
-@pytest.mark.parametrize("name,options,field", [
-    ("rendezvous", dict(world_size=-1.0), "world_size"),
-    ("rendezvous", dict(culling="grid"), "culling"),
-    ("rendezvous", dict(culling="radius"), "radius"),
-    ("rendezvous", dict(culling="knn", k=0), "k"),
-    ("rendezvous", dict(radius=2.0), "radius"),
-    ("rendezvous", dict(num_agents=1), "num_agents"),
-    ("rendezvous", dict(max_steps=0), "max_steps"),
-    ("rendezvous", dict(torus="yes"), "torus"),
-    ("rendezvous", dict(max_speed=float("nan")), "max_speed"),
-    ("dispersion", dict(dispersion_fn="median"), "dispersion_fn"),
-    ("pursuit", dict(evader_policy="smart"), "evader_policy"),
-    ("pursuit", dict(num_evaders=0), "num_evaders"),
-    ("pursuit", dict(distance_penalty="max"), "distance_penalty"),
-    ("pursuit", dict(dtype="float16"), "dtype"),
-])
+@pytest.mark.parametrize(
+    "name,options,field",
+    [
+        ("rendezvous", dict(world_size=-1.0), "world_size"),
+        ("rendezvous", dict(culling="grid"), "culling"),
+        ("rendezvous", dict(culling="radius"), "radius"),
+        ("rendezvous", dict(culling="knn", k=0), "k"),
+        ("rendezvous", dict(radius=2.0), "radius"),
+        ("rendezvous", dict(num_agents=1), "num_agents"),
+        ("rendezvous", dict(max_steps=0), "max_steps"),
+        ("rendezvous", dict(torus="yes"), "torus"),
+        ("rendezvous", dict(max_speed=float("nan")), "max_speed"),
+        ("dispersion", dict(dispersion_fn="median"), "dispersion_fn"),
+        ("pursuit", dict(evader_policy="smart"), "evader_policy"),
+        ("pursuit", dict(num_evaders=0), "num_evaders"),
+        ("pursuit", dict(distance_penalty="max"), "distance_penalty"),
+        ("pursuit", dict(dtype="float16"), "dtype"),
+    ],
+)
 def test_invalid_options_name_the_field(name, options, field):
     with pytest.raises(swarm.ConfigError, match=field):
         swarm.make(name, **options)
@@ -100,15 +103,22 @@ def test_bad_start_and_step_before_reset():
 # ----------------------------------------------------------------------------- actions and dynamics
 
 
-@pytest.mark.parametrize("actions,problem", [
-    (torch.zeros(2, 3), "shape"),
-    (torch.zeros(3, 2, 2), "shape"),
-    (torch.zeros(2, 3, 2, dtype=torch.int64), "dtype"),
-    (torch.tensor(float("nan")).expand(2, 3, 2), "finite"),
-    (torch.zeros(2, 3, 2).index_put_((torch.tensor(1), torch.tensor(2), torch.tensor(0)), torch.tensor(float("inf"))),
-     r"finite.*\[1, 2, 0\]"),
-    ("left", "tensor"),
-])
+@pytest.mark.parametrize(
+    "actions,problem",
+    [
+        (torch.zeros(2, 3), "shape"),
+        (torch.zeros(3, 2, 2), "shape"),
+        (torch.zeros(2, 3, 2, dtype=torch.int64), "dtype"),
+        (torch.tensor(float("nan")).expand(2, 3, 2), "finite"),
+        (
+            torch.zeros(2, 3, 2).index_put_(
+                (torch.tensor(1), torch.tensor(2), torch.tensor(0)), torch.tensor(float("inf"))
+            ),
+            r"finite.*\[1, 2, 0\]",
+        ),
+        ("left", "tensor"),
+    ],
+)
 def test_bad_actions_raise_clear_errors(actions, problem):
     env = swarm.make("rendezvous", num_envs=2, num_agents=3)
     env.reset(seed=0)
@@ -118,12 +128,15 @@ def test_bad_actions_raise_clear_errors(actions, problem):
 
 
 @pytest.mark.parametrize("task", ["rendezvous", "pursuit"])
-@pytest.mark.parametrize("actions,problem", [
-    (torch.zeros(2, 3, 2, requires_grad=True), "require grad"),
-    (torch.zeros(2, 3, 2, device="meta"), "device"),
-    (torch.zeros(2, 3, 2, dtype=torch.int32), "dtype"),
-    (torch.full((2, 3, 2), float("nan")), "finite"),
-])
+@pytest.mark.parametrize(
+    "actions,problem",
+    [
+        (torch.zeros(2, 3, 2, requires_grad=True), "require grad"),
+        (torch.zeros(2, 3, 2, device="meta"), "device"),
+        (torch.zeros(2, 3, 2, dtype=torch.int32), "dtype"),
+        (torch.full((2, 3, 2), float("nan")), "finite"),
+    ],
+)
 def test_a_failed_step_leaves_the_env_as_it_was(task, actions, problem):
     env = swarm.make(task, num_envs=2, num_agents=3)
     env.reset(seed=0)
@@ -221,11 +234,14 @@ def test_episode_return_accumulates_and_resets():
     assert torch.allclose(info["episode_return"], reward)
 
 
-@pytest.mark.parametrize("name,options", [
-    ("rendezvous", dict(max_steps=5)),
-    ("pursuit", dict(max_steps=7, evader_policy="voronoi", voronoi_grid=8)),
-    ("pursuit", dict(num_evaders=3, evader_policy="linear", catch_radius=20.0)),
-])
+@pytest.mark.parametrize(
+    "name,options",
+    [
+        ("rendezvous", dict(max_steps=5)),
+        ("pursuit", dict(max_steps=7, evader_policy="voronoi", voronoi_grid=8)),
+        ("pursuit", dict(num_evaders=3, evader_policy="linear", catch_radius=20.0)),
+    ],
+)
 def test_seeding_reproduces_trajectories(name, options):
     def run(seed):
         env = swarm.make(name, num_envs=3, num_agents=4, **options)
@@ -267,13 +283,16 @@ def edge_table(obs, et=None):
     return {(int(a), int(b)): f[e] for e, (a, b) in enumerate(zip(s, r))}
 
 
-@pytest.mark.parametrize("name,options", [
-    ("rendezvous", dict()),
-    ("rendezvous", dict(culling="radius", radius=4.0, obs_positions=True)),
-    ("dispersion", dict(culling="knn", k=3, dispersion_fn="min")),
-    ("pursuit", dict(culling="radius", radius=40.0, obs_velocity=True)),
-    ("pursuit", dict(culling="knn", k=2, num_evaders=2, evader_policy="linear")),
-])
+@pytest.mark.parametrize(
+    "name,options",
+    [
+        ("rendezvous", dict()),
+        ("rendezvous", dict(culling="radius", radius=4.0, obs_positions=True)),
+        ("dispersion", dict(culling="knn", k=3, dispersion_fn="min")),
+        ("pursuit", dict(culling="radius", radius=40.0, obs_velocity=True)),
+        ("pursuit", dict(culling="knn", k=2, num_evaders=2, evader_policy="linear")),
+    ],
+)
 def test_permuting_agents_permutes_graph_and_keeps_rewards(name, options):
     B, N = 2, 7
     env = swarm.make(name, num_envs=B, num_agents=N, dtype="float64", **options)
@@ -350,8 +369,11 @@ def test_single_catch_terminates_and_resets():
 def test_catch_on_last_step_is_terminated_not_truncated():
     env = swarm.make("pursuit", num_envs=1, num_agents=1, evader_speed_ratio=0.0, max_steps=5)
     env.reset(seed=0)
-    env.set_state(positions=torch.tensor([[[50.5, 50.0]]]), evader_positions=torch.tensor([[[50.0, 50.0]]]),
-                  elapsed=torch.tensor([4]))
+    env.set_state(
+        positions=torch.tensor([[[50.5, 50.0]]]),
+        evader_positions=torch.tensor([[[50.0, 50.0]]]),
+        elapsed=torch.tensor([4]),
+    )
     _, _, terminated, truncated, _ = env.step(torch.zeros(1, 1, 2))
     assert terminated.item() and not truncated.item()
 
@@ -374,8 +396,10 @@ def test_multi_catches_count_and_respawn():
 def test_multi_without_respawn_removes_caught_and_terminates_when_all_caught():
     env = swarm.make("pursuit", num_envs=1, num_agents=2, num_evaders=2, evader_speed_ratio=0.0, respawn=False)
     env.reset(seed=0)
-    env.set_state(positions=torch.tensor([[[10.5, 10.0], [60.0, 60.0]]]),
-                  evader_positions=torch.tensor([[[10.0, 10.0], [30.0, 30.0]]]))
+    env.set_state(
+        positions=torch.tensor([[[10.5, 10.0], [60.0, 60.0]]]),
+        evader_positions=torch.tensor([[[10.0, 10.0], [30.0, 30.0]]]),
+    )
     obs, reward, terminated, _, info = env.step(torch.zeros(1, 2, 2))
     assert info["caught"].item() == 1 and not terminated.item()
     assert env.evader_active.tolist() == [[False, True]]
@@ -410,23 +434,24 @@ def test_linear_evader_in_env_moves_at_evader_speed():
 
 def test_voronoi_evader_flees_into_its_cell():
     # one agent left of the evader: on a torus the evader's cell is the strip 45 < x < 95, centroid x = 70
-    env = swarm.make("pursuit", num_envs=2, num_agents=1, evader_policy="voronoi", voronoi_grid=50,
-                     dtype="float64")
+    env = swarm.make("pursuit", num_envs=2, num_agents=1, evader_policy="voronoi", voronoi_grid=50, dtype="float64")
     env.reset(seed=0)
-    env.set_state(positions=torch.tensor([[[40.0, 50.0]], [[50.0, 60.0]]]),
-                  evader_positions=torch.tensor([[[50.0, 50.0]], [[50.0, 50.0]]]))
+    env.set_state(
+        positions=torch.tensor([[[40.0, 50.0]], [[50.0, 60.0]]]),
+        evader_positions=torch.tensor([[[50.0, 50.0]], [[50.0, 50.0]]]),
+    )
     d = swarm.voronoi_directions(env.evader_positions, env.positions, 100.0, True, grid=50)
     assert d[0, 0, 0].item() == pytest.approx(20.0, abs=0.5) and abs(d[0, 0, 1].item()) < 0.5
     assert d[1, 0, 1].item() == pytest.approx(-20.0, abs=0.5) and abs(d[1, 0, 0].item()) < 0.5
     env.step(torch.zeros(2, 1, 2, dtype=torch.float64))
-    assert torch.allclose(env.evader_positions, torch.tensor([[[52.0, 50.0]], [[50.0, 48.0]]], dtype=torch.float64),
-                          atol=0.05)
+    assert torch.allclose(
+        env.evader_positions, torch.tensor([[[52.0, 50.0]], [[50.0, 48.0]]], dtype=torch.float64), atol=0.05
+    )
 
 
 def test_voronoi_evader_bordered_cell_is_bounded_by_walls():
     # agent right of the evader near the left wall: the cell is 0 < x < 15, centroid x = 7.5 (left)
-    d = swarm.voronoi_directions(torch.tensor([[[10.0, 50.0]]]), torch.tensor([[[20.0, 50.0]]]), 100.0, False,
-                                 grid=100)
+    d = swarm.voronoi_directions(torch.tensor([[[10.0, 50.0]]]), torch.tensor([[[20.0, 50.0]]]), 100.0, False, grid=100)
     assert d[0, 0, 0].item() == pytest.approx(-2.5, abs=0.3) and abs(d[0, 0, 1].item()) < 0.3
 
 
@@ -478,8 +503,9 @@ def test_rendezvous_success_distance_terminates():
 
 
 def test_evader_velocity_feature_and_single_agent_pursuit():
-    env = swarm.make("pursuit", num_envs=2, num_agents=1, evader_policy="linear", obs_velocity=True,
-                     culling="radius", radius=30.0)
+    env = swarm.make(
+        "pursuit", num_envs=2, num_agents=1, evader_policy="linear", obs_velocity=True, culling="radius", radius=30.0
+    )
     env.reset(seed=0)
     obs, *_ = env.step(torch.zeros(2, 1, 2))
     assert obs.nodes["evader"].shape == (2, 3)

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 import swarm
-from swarm.pursuit import AGENT_TO_AGENT as AA, EVADER_TO_AGENT as EA
+from swarm.pursuit import AGENT_TO_AGENT as AA
+from swarm.pursuit import EVADER_TO_AGENT as EA
 
 
 def reference_agent_edges(env):
@@ -14,18 +15,26 @@ def reference_agent_edges(env):
     if cfg.culling is None:
         s, r, n = swarm.full_edges(env.num_envs, env.num_agents)
     elif cfg.culling == "radius":
-        s, r, n = swarm.radius_edges(env.positions, cfg.radius, env.world_size, env.torus, cfg.radius_method,
-                                     cfg.cell_min_agents)
+        s, r, n = swarm.radius_edges(
+            env.positions, cfg.radius, env.world_size, env.torus, cfg.radius_method, cfg.cell_min_agents
+        )
     else:
         s, r, n = swarm.knn_edges(env.positions, cfg.k, env.world_size, env.torus, cfg.knn_method, cfg.cell_min_agents)
     return s, r, n, swarm.edge_features(flat, flat, s, r, env.world_size, env.torus)
 
 
-@pytest.mark.parametrize("options", [
-    dict(), dict(torus=False), dict(culling="radius", radius=3.0), dict(culling="knn", k=3),
-    dict(culling="radius", radius=2.0, radius_method="cells", num_agents=30),
-    dict(culling="knn", k=3, knn_method="cells", num_agents=30), dict(culling="knn", k=4, num_agents=300),
-])
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(),
+        dict(torus=False),
+        dict(culling="radius", radius=3.0),
+        dict(culling="knn", k=3),
+        dict(culling="radius", radius=2.0, radius_method="cells", num_agents=30),
+        dict(culling="knn", k=3, knn_method="cells", num_agents=30),
+        dict(culling="knn", k=4, num_agents=300),
+    ],
+)
 def test_homogeneous_observation_equals_reference_bit_for_bit(options):
     options = dict(dict(num_agents=9), **options)
     env = swarm.make("dispersion", num_envs=4, dispersion_fn="x", **options)
@@ -37,16 +46,31 @@ def test_homogeneous_observation_equals_reference_bit_for_bit(options):
     assert torch.equal(obs.edges, f)
 
 
-@pytest.mark.parametrize("options", [dict(), dict(culling="knn", k=1), dict(culling="radius", radius=30.0),
-                                     dict(num_evaders=3, respawn=False, catch_radius=15.0)])
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(),
+        dict(culling="knn", k=1),
+        dict(culling="radius", radius=30.0),
+        dict(num_evaders=3, respawn=False, catch_radius=15.0),
+    ],
+)
 def test_pursuit_evader_edges_equal_reference(options):
     env = swarm.make("pursuit", num_envs=3, num_agents=5, evader_policy="linear", **options)
     env.reset(seed=1)
     for _ in range(4):
         obs, *_ = env.step(torch.rand(3, 5, 2) * 2 - 1)
     cfg = env.config
-    s, r, n = swarm.bipartite_edges(env.evader_positions, env.positions, cfg.culling, 100.0, True,
-                                    radius=cfg.radius, k=cfg.k, src_active=env.evader_active)
+    s, r, n = swarm.bipartite_edges(
+        env.evader_positions,
+        env.positions,
+        cfg.culling,
+        100.0,
+        True,
+        radius=cfg.radius,
+        k=cfg.k,
+        src_active=env.evader_active,
+    )
     f = swarm.edge_features(env.evader_positions.reshape(-1, 2), env.positions.reshape(-1, 2), s, r, 100.0, True)
     assert torch.equal(obs.senders[EA], s) and torch.equal(obs.receivers[EA], r) and torch.equal(obs.edges[EA], f)
     s2, r2, n2, f2 = reference_agent_edges(env)
@@ -60,7 +84,9 @@ def test_rewards_match_reference_functions():
     _, reward, _, _, info = env.step(a)
     mpd = swarm.mean_pairwise_distance(env.positions, 12.0, False)
     assert torch.allclose(info["mean_pairwise_distance"], mpd)
-    assert torch.allclose(info["nearest_neighbor_distance"], swarm.nearest_neighbor_distance(env.positions, 12.0, False))
+    assert torch.allclose(
+        info["nearest_neighbor_distance"], swarm.nearest_neighbor_distance(env.positions, 12.0, False)
+    )
     assert torch.allclose(reward, -(0.1 * swarm.velocity_penalty(a.clamp(-1, 1)) + mpd))
 
 

@@ -15,8 +15,11 @@ sizes = st.sampled_from([1.0, 12.0, 100.0, 7.3])
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(finite, min_size=2, max_size=40).filter(lambda v: len(v) % 2 == 0), sizes,
-       st.sampled_from([torch.float32, torch.float64]))
+@given(
+    st.lists(finite, min_size=2, max_size=40).filter(lambda v: len(v) % 2 == 0),
+    sizes,
+    st.sampled_from([torch.float32, torch.float64]),
+)
 def test_torus_wrap_stays_in_half_open_world(values, W, dtype):
     p = torch.tensor(values, dtype=dtype).reshape(1, -1, 2)
     w = swarm.wrap(p, W, torus=True)
@@ -38,8 +41,11 @@ def test_bordered_wrap_clips():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(0, 1, exclude_max=True), min_size=4, max_size=40).filter(lambda v: len(v) % 4 == 0),
-       sizes, st.sampled_from([torch.float32, torch.float64]))
+@given(
+    st.lists(st.floats(0, 1, exclude_max=True), min_size=4, max_size=40).filter(lambda v: len(v) % 4 == 0),
+    sizes,
+    st.sampled_from([torch.float32, torch.float64]),
+)
 def test_minimum_image_within_half_world_and_odd(values, W, dtype):
     p = (torch.tensor(values, dtype=dtype) * W).reshape(1, -1, 2)
     v = swarm.pairwise_vectors(p, W, torus=True)
@@ -78,8 +84,9 @@ def test_circle_start_geometry():
     assert torch.allclose(r, torch.full_like(r, W / 4), atol=1e-5)  # diameter W / 2
     ang = torch.atan2(p[..., 1] - W / 2, p[..., 0] - W / 2)
     expected = torch.remainder(torch.arange(N, dtype=torch.float64) * 2 * math.pi / N + math.pi, 2 * math.pi) - math.pi
-    assert torch.allclose(torch.remainder(ang - expected + math.pi, 2 * math.pi) - math.pi,
-                          torch.zeros_like(ang), atol=1e-5)
+    assert torch.allclose(
+        torch.remainder(ang - expected + math.pi, 2 * math.pi) - math.pi, torch.zeros_like(ang), atol=1e-5
+    )
     assert torch.equal(env.positions[0], env.positions[2])  # deterministic: every world the same
 
 

@@ -74,8 +74,11 @@ def test_spread_policy_disperses_the_circle():
     """From the circle start the scripted repulsion beats standing still and random actions on every
     dispersion score (the baselines of docs/results.md, 6.3), at full speed."""
     scores = {}
-    for name, policy in [("still", lambda obs, env: torch.zeros(env.num_envs, env.num_agents, 2)),
-                         ("random", random_policy(0)), ("spread", spread_policy())]:
+    for name, policy in [
+        ("still", lambda obs, env: torch.zeros(env.num_envs, env.num_agents, 2)),
+        ("random", random_policy(0)),
+        ("spread", spread_policy()),
+    ]:
         env = swarm.make("dispersion", num_envs=4, num_agents=10, dispersion_fn="min")
         obs = env.reset(seed=0, start="circle")
         for _ in range(env.max_steps - 1):

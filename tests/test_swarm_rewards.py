@@ -34,8 +34,14 @@ def test_rendezvous_distance_penalty_345_triangle():
 
 
 def test_rendezvous_velocity_penalty_uses_clipped_action_and_coefficient():
-    env = env_at("rendezvous", [[1.0, 1.0], [4.0, 1.0], [1.0, 5.0]], torus=False, world_size=12.0,
-                 velocity_coef=0.5, distance_coef=2.0)
+    env = env_at(
+        "rendezvous",
+        [[1.0, 1.0], [4.0, 1.0], [1.0, 5.0]],
+        torus=False,
+        world_size=12.0,
+        velocity_coef=0.5,
+        distance_coef=2.0,
+    )
     a = torch.tensor([[[3.0, -0.5], [3.0, -0.5], [3.0, -0.5]]], dtype=torch.float64)  # clipped to (1, -0.5)
     _, reward, _, _, info = env.step(a)
     assert info["velocity_penalty"].item() == pytest.approx(1.25)
@@ -62,14 +68,17 @@ def test_default_velocity_coefficient():
 LINE = [[1.0, 6.0], [2.0, 6.0], [4.0, 6.0]]  # pair distances 1, 3, 2 (W = 12, bordered)
 
 
-@pytest.mark.parametrize("fn,expected", [
-    ("x", (1 + 3 + 2) / 3 / 12),
-    ("mean", (1 + 3 + 2) / 3 / 12),
-    ("x^2", (1 + 9 + 4) / 3 / 144),
-    ("sqrt", (math.sqrt(1 / 12) + math.sqrt(3 / 12) + math.sqrt(2 / 12)) / 3),
-    ("min", (1 + 1 + 2) / 3 / 12),  # nearest neighbours: 1, 1, 2
-    ("max", (3 + 2 + 3) / 3 / 12),  # farthest agents: 3, 2, 3
-])
+@pytest.mark.parametrize(
+    "fn,expected",
+    [
+        ("x", (1 + 3 + 2) / 3 / 12),
+        ("mean", (1 + 3 + 2) / 3 / 12),
+        ("x^2", (1 + 9 + 4) / 3 / 144),
+        ("sqrt", (math.sqrt(1 / 12) + math.sqrt(3 / 12) + math.sqrt(2 / 12)) / 3),
+        ("min", (1 + 1 + 2) / 3 / 12),  # nearest neighbours: 1, 1, 2
+        ("max", (3 + 2 + 3) / 3 / 12),  # farthest agents: 3, 2, 3
+    ],
+)
 def test_dispersion_scores_hand_built(fn, expected):
     env = env_at("dispersion", LINE, torus=False, world_size=12.0, dispersion_fn=fn)
     _, reward, _, _, info = env.step(zero(env))
@@ -86,8 +95,11 @@ def test_dispersion_min_ignores_self_distance():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1)), min_size=3, max_size=8, unique=True),
-       st.floats(1.1, 3.0), st.sampled_from(["x", "x^2", "sqrt", "min", "max"]))
+@given(
+    st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1)), min_size=3, max_size=8, unique=True),
+    st.floats(1.1, 3.0),
+    st.sampled_from(["x", "x^2", "sqrt", "min", "max"]),
+)
 def test_dispersion_reward_grows_with_spread(offsets, scale, fn):
     """Scaling a configuration up about the centre (more spread) never lowers any dispersion reward."""
     W = 100.0
@@ -99,8 +111,9 @@ def test_dispersion_reward_grows_with_spread(offsets, scale, fn):
     s_small = swarm.dispersion_score(small, W, False, fn)
     s_large = swarm.dispersion_score(large, W, False, fn)
     assert s_large.item() > s_small.item()
-    env = swarm.make("dispersion", num_envs=2, num_agents=len(offsets), world_size=W, torus=False,
-                     dispersion_fn=fn, dtype="float64")
+    env = swarm.make(
+        "dispersion", num_envs=2, num_agents=len(offsets), world_size=W, torus=False, dispersion_fn=fn, dtype="float64"
+    )
     env.reset(seed=0)
     env.set_state(positions=torch.cat([small, large]))
     _, reward, _, _, _ = env.step(torch.zeros(2, len(offsets), 2, dtype=torch.float64))
@@ -109,11 +122,13 @@ def test_dispersion_reward_grows_with_spread(offsets, scale, fn):
 
 @pytest.mark.parametrize("mode,expected", [("min", -0.1), ("mean", -0.2)])
 def test_single_pursuit_distance_penalty(mode, expected):
-    env = swarm.make("pursuit", num_envs=1, num_agents=2, dtype="float64", evader_speed_ratio=0.0,
-                     distance_penalty=mode, torus=False)
+    env = swarm.make(
+        "pursuit", num_envs=1, num_agents=2, dtype="float64", evader_speed_ratio=0.0, distance_penalty=mode, torus=False
+    )
     env.reset(seed=0)
-    env.set_state(positions=torch.tensor([[[60.0, 50.0], [50.0, 80.0]]]),
-                  evader_positions=torch.tensor([[[50.0, 50.0]]]))
+    env.set_state(
+        positions=torch.tensor([[[60.0, 50.0], [50.0, 80.0]]]), evader_positions=torch.tensor([[[50.0, 50.0]]])
+    )
     _, reward, terminated, _, info = env.step(torch.zeros(1, 2, 2, dtype=torch.float64))
     assert info["min_evader_distance"].item() == pytest.approx(0.1)
     assert info["mean_evader_distance"].item() == pytest.approx(0.2)
@@ -130,11 +145,14 @@ def test_pursuit_evader_distance_minimum_image():
 
 
 def test_multi_pursuit_reward_counts_catches_minus_velocity():
-    env = swarm.make("pursuit", num_envs=1, num_agents=2, num_evaders=3, dtype="float64",
-                     evader_speed_ratio=0.0, velocity_coef=0.5)
+    env = swarm.make(
+        "pursuit", num_envs=1, num_agents=2, num_evaders=3, dtype="float64", evader_speed_ratio=0.0, velocity_coef=0.5
+    )
     env.reset(seed=0)
-    env.set_state(positions=torch.tensor([[[10.0, 10.0], [30.0, 30.0]]]),
-                  evader_positions=torch.tensor([[[10.5, 10.0], [31.0, 30.0], [70.0, 70.0]]]))
+    env.set_state(
+        positions=torch.tensor([[[10.0, 10.0], [30.0, 30.0]]]),
+        evader_positions=torch.tensor([[[10.5, 10.0], [31.0, 30.0], [70.0, 70.0]]]),
+    )
     a = torch.zeros(1, 2, 2, dtype=torch.float64)
     a[0, 0, 0] = 0.5  # moves 0.5 * 1.0 = 0.5 units: onto evader 0
     _, reward, terminated, _, info = env.step(a)
@@ -164,18 +182,26 @@ def test_chunked_pair_means_equal_dense(torus, dtype, monkeypatch):
         assert torch.allclose(got[fn], dense, rtol=rtol, atol=0), fn
         assert got[fn].dtype == dtype
     assert torch.equal(got["max"], swarm.dispersion_score(p, 10.0, torus, "max"))  # a maximum: bit for bit
-    assert torch.allclose(swarm.mean_pairwise_distance(p, 10.0, torus, method="chunked"),
-                          swarm.mean_pairwise_distance(p, 10.0, torus), rtol=rtol, atol=0)
+    assert torch.allclose(
+        swarm.mean_pairwise_distance(p, 10.0, torus, method="chunked"),
+        swarm.mean_pairwise_distance(p, 10.0, torus),
+        rtol=rtol,
+        atol=0,
+    )
 
 
 @pytest.mark.parametrize("torus", [True, False])
 def test_nearest_neighbor_distance_cells_equal_dense_bit_for_bit(torus):
     for dtype in (torch.float32, torch.float64):
         p = positions(2, 300, 30.0, seed=2, dtype=dtype)
-        assert torch.equal(swarm.nearest_neighbor_distance(p, 30.0, torus, method="cells"),
-                           swarm.nearest_neighbor_distance(p, 30.0, torus))
-        assert torch.equal(swarm.dispersion_score(p, 30.0, torus, "min", method="chunked"),
-                           swarm.dispersion_score(p, 30.0, torus, "min"))
+        assert torch.equal(
+            swarm.nearest_neighbor_distance(p, 30.0, torus, method="cells"),
+            swarm.nearest_neighbor_distance(p, 30.0, torus),
+        )
+        assert torch.equal(
+            swarm.dispersion_score(p, 30.0, torus, "min", method="chunked"),
+            swarm.dispersion_score(p, 30.0, torus, "min"),
+        )
 
 
 def test_sample_pairs_balanced_distinct_pairs():

@@ -21,16 +21,19 @@ def stepped(task, steps=3, **options):
     return env, outs
 
 
-@pytest.mark.parametrize("options,expected", [
-    (dict(num_agents=10), "dense"),  # no culling: the observation builds the planes anyway
-    (dict(num_agents=300, culling="knn", k=8), "chunked"),
-    (dict(num_agents=300, culling="knn", k=8, knn_method="dense"), "dense"),
-    (dict(num_agents=300, culling="radius", radius=2.0), "chunked"),
-    (dict(num_agents=1448, culling="radius", radius=2.0), "chunked"),  # 1448 * 1447 / 2 <= 2^20 pairs
-    (dict(num_agents=1449, culling="radius", radius=2.0), "sampled"),
-    (dict(num_agents=300, culling="knn", k=8, pairwise_pairs=1000), "sampled"),
-    (dict(num_agents=10, pairwise_method="chunked"), "chunked"),
-])
+@pytest.mark.parametrize(
+    "options,expected",
+    [
+        (dict(num_agents=10), "dense"),  # no culling: the observation builds the planes anyway
+        (dict(num_agents=300, culling="knn", k=8), "chunked"),
+        (dict(num_agents=300, culling="knn", k=8, knn_method="dense"), "dense"),
+        (dict(num_agents=300, culling="radius", radius=2.0), "chunked"),
+        (dict(num_agents=1448, culling="radius", radius=2.0), "chunked"),  # 1448 * 1447 / 2 <= 2^20 pairs
+        (dict(num_agents=1449, culling="radius", radius=2.0), "sampled"),
+        (dict(num_agents=300, culling="knn", k=8, pairwise_pairs=1000), "sampled"),
+        (dict(num_agents=10, pairwise_method="chunked"), "chunked"),
+    ],
+)
 def test_pairwise_method_auto(options, expected):
     assert swarm.make("rendezvous", **options).pairwise_method == expected
 
@@ -38,25 +41,34 @@ def test_pairwise_method_auto(options, expected):
 def test_dispersion_max_stays_exact_under_auto():
     env = swarm.make("dispersion", num_agents=300, culling="knn", k=8, dispersion_fn="max", pairwise_pairs=10)
     assert env.pairwise_method == "chunked"
-    assert swarm.make("dispersion", num_agents=300, culling="knn", k=8, dispersion_fn="x",
-                      pairwise_pairs=10).pairwise_method == "sampled"
+    assert (
+        swarm.make(
+            "dispersion", num_agents=300, culling="knn", k=8, dispersion_fn="x", pairwise_pairs=10
+        ).pairwise_method
+        == "sampled"
+    )
 
 
 def test_sampled_partners_follow_the_pair_budget():
     assert swarm.make("rendezvous", num_agents=10000, pairwise_method="sampled").config.pairwise_partners == 105
     assert swarm.make("rendezvous", num_agents=21, pairwise_method="sampled").config.pairwise_partners == 10  # all
-    assert swarm.make("rendezvous", num_agents=1000, pairwise_method="sampled",
-                      pairwise_pairs=10).config.pairwise_partners == 1
+    assert (
+        swarm.make("rendezvous", num_agents=1000, pairwise_method="sampled", pairwise_pairs=10).config.pairwise_partners
+        == 1
+    )
 
 
-@pytest.mark.parametrize("options,match", [
-    (dict(pairwise_method="exact"), "pairwise_method"),
-    (dict(pairwise_method="sampled", dispersion_fn="max"), "pairwise_method"),
-    (dict(pairwise_method="sampled", num_agents=2), "pairwise_method"),
-    (dict(pairwise_pairs=0), "pairwise_pairs"),
-    (dict(pairwise_pairs=1.5), "pairwise_pairs"),
-    (dict(culling="knn", k=3, knn_method="tree"), "knn_method"),
-])
+@pytest.mark.parametrize(
+    "options,match",
+    [
+        (dict(pairwise_method="exact"), "pairwise_method"),
+        (dict(pairwise_method="sampled", dispersion_fn="max"), "pairwise_method"),
+        (dict(pairwise_method="sampled", num_agents=2), "pairwise_method"),
+        (dict(pairwise_pairs=0), "pairwise_pairs"),
+        (dict(pairwise_pairs=1.5), "pairwise_pairs"),
+        (dict(culling="knn", k=3, knn_method="tree"), "knn_method"),
+    ],
+)
 def test_bad_pairwise_options(options, match):
     with pytest.raises(swarm.ConfigError, match=match):
         swarm.make("dispersion", **dict(dict(num_agents=10), **options))
@@ -67,6 +79,7 @@ def test_bad_pairwise_options(options, match):
 def test_cell_list_envs_never_build_all_pairs(task, culling, monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("a [B, N, N] plane was built")
+
     monkeypatch.setattr(env_module, "pairwise_planes", forbidden)
     extra = dict(success_distance=0.5) if task == "rendezvous" else dict(dispersion_fn="x^2")
     env, outs = stepped(task, num_envs=2, num_agents=600, world_size=60.0, **culling, **extra)
@@ -124,8 +137,14 @@ def test_sampled_env_is_deterministic_and_resumable():
     assert torch.equal(r1, r2)
 
 
-@pytest.mark.parametrize("options", [dict(culling="knn", k=8), dict(culling="radius", radius=2.0),
-                                     dict(culling="knn", k=8, num_agents=600, success_distance=0.5)])
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(culling="knn", k=8),
+        dict(culling="radius", radius=2.0),
+        dict(culling="knn", k=8, num_agents=600, success_distance=0.5),
+    ],
+)
 def test_large_swarm_paths_put_every_tensor_on_the_env_device(options):
     # a constructor without an explicit device would create a meta tensor here and fail
     options = dict(dict(num_agents=1500), **options)  # 1500 agents: the sampled pair terms

@@ -12,12 +12,15 @@ CASES = {
     "rendezvous": dict(name="rendezvous", num_agents=4, max_steps=7),
     "dispersion-bordered": dict(name="dispersion", num_agents=4, max_steps=5, torus=False),
     "pursuit-voronoi": dict(name="pursuit", num_agents=5, max_steps=9, world_size=20.0, catch_radius=3.0),
-    "pursuit-linear-bordered": dict(name="pursuit", num_agents=3, max_steps=6, evader_policy="linear",
-                                    torus=False, catch_radius=4.0),
-    "multi-pursuit-respawn": dict(name="pursuit", num_agents=4, num_evaders=3, max_steps=8, world_size=10.0,
-                                  catch_radius=2.5),
-    "multi-pursuit-no-respawn": dict(name="pursuit", num_agents=4, num_evaders=3, max_steps=30, world_size=10.0,
-                                     catch_radius=2.0, respawn=False),
+    "pursuit-linear-bordered": dict(
+        name="pursuit", num_agents=3, max_steps=6, evader_policy="linear", torus=False, catch_radius=4.0
+    ),
+    "multi-pursuit-respawn": dict(
+        name="pursuit", num_agents=4, num_evaders=3, max_steps=8, world_size=10.0, catch_radius=2.5
+    ),
+    "multi-pursuit-no-respawn": dict(
+        name="pursuit", num_agents=4, num_evaders=3, max_steps=30, world_size=10.0, catch_radius=2.0, respawn=False
+    ),
 }
 
 
@@ -74,9 +77,19 @@ def test_state_saves_and_loads_through_torch_save(tmp_path) -> None:
     env.step(torch.ones(3, 4, 2))
     torch.save(env.get_state(), tmp_path / "s.pt")
     state = torch.load(tmp_path / "s.pt", weights_only=False)
-    assert set(state) >= {"positions", "velocities", "elapsed", "episode_return", "generator", "start",
-                          "evader_positions", "evader_headings", "evader_velocities", "evader_active",
-                          "episode_catches"}
+    assert set(state) >= {
+        "positions",
+        "velocities",
+        "elapsed",
+        "episode_return",
+        "generator",
+        "start",
+        "evader_positions",
+        "evader_headings",
+        "evader_velocities",
+        "evader_active",
+        "episode_catches",
+    }
     other = swarm.make("pursuit", num_envs=3, num_agents=4, num_evaders=2, max_steps=5, world_size=10.0)
     other.load_state(state)
     a = torch.rand(3, 4, 2) * 2 - 1

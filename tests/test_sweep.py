@@ -60,19 +60,22 @@ def tiny_spec(tmp_path, extra: str = "", seeds: str = "[0, 1]", name: str = "tin
 # ----------------------------------------------------------------------------- specs
 
 
-@pytest.mark.parametrize("body, key", [
-    ("bogus = 1\n", "bogus"),
-    ("[grid]\n\"policy.num_hop\" = [1, 2]\n", "policy.num_hop"),
-    ("[grid]\n\"policy.num_hops\" = []\n", "grid.policy.num_hops"),
-    ("[grid]\n\"policy.num_hops\" = 2\n", "grid.policy.num_hops"),
-    ("[grid]\n\"policy.num_hops\" = [1, 1]\n", "grid.policy.num_hops"),
-    ("[grid]\n\"train.seed\" = [1, 2]\n", "train.seed"),
-    ("[grid]\n\"nope.x\" = [1, 2]\n", "nope.x"),
-    ("[grid]\nobs = [{label = \"a\", \"env.options.k\" = 1}, 3]\n", "grid.obs"),
-    ("[base]\n\"ppo.not_a_key\" = 1\n", "ppo.not_a_key"),
-    ("[labels]\n\"policy.num_hops\" = \"hops\"\n", "labels.policy.num_hops"),
-    ("[evaluate]\nagents = []\n", "evaluate.agents"),
-])
+@pytest.mark.parametrize(
+    "body, key",
+    [
+        ("bogus = 1\n", "bogus"),
+        ('[grid]\n"policy.num_hop" = [1, 2]\n', "policy.num_hop"),
+        ('[grid]\n"policy.num_hops" = []\n', "grid.policy.num_hops"),
+        ('[grid]\n"policy.num_hops" = 2\n', "grid.policy.num_hops"),
+        ('[grid]\n"policy.num_hops" = [1, 1]\n', "grid.policy.num_hops"),
+        ('[grid]\n"train.seed" = [1, 2]\n', "train.seed"),
+        ('[grid]\n"nope.x" = [1, 2]\n', "nope.x"),
+        ('[grid]\nobs = [{label = "a", "env.options.k" = 1}, 3]\n', "grid.obs"),
+        ('[base]\n"ppo.not_a_key" = 1\n', "ppo.not_a_key"),
+        ('[labels]\n"policy.num_hops" = "hops"\n', "labels.policy.num_hops"),
+        ("[evaluate]\nagents = []\n", "evaluate.agents"),
+    ],
+)
 def test_bad_specs_name_the_key(tmp_path, body, key):
     with pytest.raises(SpecError, match=key.replace(".", r"\.")) as info:
         load_spec(write_spec(tmp_path, "seeds = [0]\n" + body))
@@ -84,13 +87,16 @@ def test_spec_file_names_with_underscores_name_the_sweep(tmp_path):
     assert spec.name == "my_sweep_v2" and spec.default_out == str(tmp_path / "runs" / "my_sweep_v2")
 
 
-@pytest.mark.parametrize("file_name, named, match", [
-    ("my sweep", None, r"file name 'my sweep' is not a sweep name .*set name = "),  # a space: set name =
-    (".hidden", None, r"file name '\.hidden' is not a sweep name"),  # a hidden default sweep directory
-    ("ok", '"a/b"', r"^name: expected a sweep name"),
-    ("ok", '".."', r"^name: expected a sweep name"),  # would put the runs next to the spec
-    ("my sweep", '"named_ok"', None),  # name = makes any file name fine
-])
+@pytest.mark.parametrize(
+    "file_name, named, match",
+    [
+        ("my sweep", None, r"file name 'my sweep' is not a sweep name .*set name = "),  # a space: set name =
+        (".hidden", None, r"file name '\.hidden' is not a sweep name"),  # a hidden default sweep directory
+        ("ok", '"a/b"', r"^name: expected a sweep name"),
+        ("ok", '".."', r"^name: expected a sweep name"),  # would put the runs next to the spec
+        ("my sweep", '"named_ok"', None),  # name = makes any file name fine
+    ],
+)
 def test_sweep_names_follow_one_documented_rule(tmp_path, file_name, named, match):
     body = (f"name = {named}\n" if named else "") + "seeds = [0]\n" + TINY_BASE
     path = write_spec(tmp_path, body, file_name)
@@ -101,10 +107,13 @@ def test_sweep_names_follow_one_documented_rule(tmp_path, file_name, named, matc
             load_spec(path)
 
 
-@pytest.mark.parametrize("content, match", [
-    (b"seeds = [0]\n\xff\xfe", "not a UTF-8 text file"),
-    (None, "no such spec file"),
-])
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        (b"seeds = [0]\n\xff\xfe", "not a UTF-8 text file"),
+        (None, "no such spec file"),
+    ],
+)
 def test_unreadable_specs_name_the_file(tmp_path, content, match):
     path = tmp_path / "spec.toml"
     if content is not None:
@@ -115,11 +124,14 @@ def test_unreadable_specs_name_the_file(tmp_path, content, match):
         load_spec(str(tmp_path))  # a directory
 
 
-@pytest.mark.parametrize("grid, key", [
-    ("\"policy.num_hops\" = [1, -1]", "policy.num_hops"),  # ppo's own range check
-    ("\"env.options.bogus_option\" = [1, 2]", "env.options.bogus_option"),  # not a swarm option
-    ("\"env.options.culling\" = [\"knn\"]", "env.options"),  # knn needs k (swarm's check)
-])
+@pytest.mark.parametrize(
+    "grid, key",
+    [
+        ('"policy.num_hops" = [1, -1]', "policy.num_hops"),  # ppo's own range check
+        ('"env.options.bogus_option" = [1, 2]', "env.options.bogus_option"),  # not a swarm option
+        ('"env.options.culling" = ["knn"]', "env.options"),  # knn needs k (swarm's check)
+    ],
+)
 def test_invalid_values_are_reported_when_resolving(tmp_path, grid, key):
     spec = load_spec(tiny_spec(tmp_path, f"[grid]\n{grid}\n"))
     with pytest.raises(SpecError, match=key.replace(".", r"\.")):
@@ -146,8 +158,9 @@ obs = [{label = "knn1", "env.options.culling" = "knn", "env.options.k" = 1}, {la
     assert "culling" not in plans[1].config.env.options
     # stable: the same spec gives the same names; another base value gives other hashes
     assert [p.name for p in expand_spec(load_spec(spec.path))] == [p.name for p in plans]
-    other = load_spec(write_spec(tmp_path, open(spec.path).read().replace('"ppo.num_steps" = 4', '"ppo.num_steps" = 8'),
-                                 "other"))
+    other = load_spec(
+        write_spec(tmp_path, open(spec.path).read().replace('"ppo.num_steps" = 4', '"ppo.num_steps" = 8'), "other")
+    )
     assert {p.hash for p in expand_spec(other)}.isdisjoint({p.hash for p in plans})
 
 
@@ -195,7 +208,14 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
     runs = find_runs(out)
     assert [r.status for r in runs] == ["done"] * 4
     first = runs[0].run_dir
-    for name in ("config.toml", "checkpoint.pt", "metrics.csv", DONE, "sweep_run.json", "sweep-eval-n2-circle-1ep.json"):
+    for name in (
+        "config.toml",
+        "checkpoint.pt",
+        "metrics.csv",
+        DONE,
+        "sweep_run.json",
+        "sweep-eval-n2-circle-1ep.json",
+    ):
         assert os.path.exists(os.path.join(first, name)), name
     assert not os.path.exists(os.path.join(first, LOCK))
     done = json.load(open(os.path.join(first, DONE)))
@@ -230,15 +250,23 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
     csv_path = write_summary(out)
     rows, columns = summary_rows(out)
     assert len(rows) == 4
-    for col in ("run", "seed", "policy.num_hops", "run_dir", "eval_final_reward",
-                "eval_n4_final_mean_pairwise_distance", "eval_n2_mean_return"):
+    for col in (
+        "run",
+        "seed",
+        "policy.num_hops",
+        "run_dir",
+        "eval_final_reward",
+        "eval_n4_final_mean_pairwise_distance",
+        "eval_n2_mean_return",
+    ):
         assert col in columns, col
     header = open(csv_path).readline().strip().split(",")
     assert header == columns
 
     # plots: mean +- standard error per group, and example episodes
-    from ppo.sweeps import aggregate_curves, plot_episodes, plot_sweep
     import numpy as np
+
+    from ppo.sweeps import aggregate_curves, plot_episodes, plot_sweep
 
     png = plot_sweep(out, y="eval_final_reward", group_by=["hops", "seed"], filters={"policy.num_hops": [1, 2]})
     assert os.path.getsize(png) > 1000 and png.endswith(".png")
@@ -247,7 +275,9 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
 
     drawn, draw = [], sweep_plots._draw_groups
     sweep_plots._draw_groups = lambda ax, members, curves, key, shown: (
-        drawn.append((sorted(r.params["policy.num_hops"] for r in members), key)), draw(ax, members, curves, key, shown))
+        drawn.append((sorted(r.params["policy.num_hops"] for r in members), key)),
+        draw(ax, members, curves, key, shown),
+    )
     try:
         png = plot_sweep(out, y="eval_final_reward", group_by=["seed"], panel_by="hops")
     finally:
@@ -262,8 +292,9 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
         plot_sweep(out, y="eval_final_reward", group_by=["nokey"])
     episodes = plot_episodes(out, [runs[0].name, runs[3].name[:20]], out=str(tmp_path / "ep.png"))
     assert os.path.getsize(episodes) > 1000
-    xs, mean, se, n = aggregate_curves([(np.array([1.0, 2.0]), np.array([1.0, 3.0])),
-                                        (np.array([1.0, 2.0]), np.array([3.0, 5.0]))])
+    xs, mean, se, n = aggregate_curves(
+        [(np.array([1.0, 2.0]), np.array([1.0, 3.0])), (np.array([1.0, 2.0]), np.array([3.0, 5.0]))]
+    )
     assert xs.tolist() == [1.0, 2.0] and mean.tolist() == [2.0, 4.0] and n.tolist() == [2, 2]
     assert np.allclose(se, np.sqrt(2.0) / np.sqrt(2.0))
 
@@ -351,7 +382,7 @@ def test_cli_commands(tmp_path, capsys):
     register_commands(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["plot", "x", "--y", "m", "--group-by", "hops", "--filter", "hops=2"])
     assert callable(args.func)
-    bad = write_spec(tmp_path, "seeds = [0]\n[grid]\n\"policy.num_hop\" = [1]\n", "bad")
+    bad = write_spec(tmp_path, 'seeds = [0]\n[grid]\n"policy.num_hop" = [1]\n', "bad")
     assert main(["sweep", bad, "--workers", "0"]) == 1
     assert "policy.num_hop" in capsys.readouterr().err
     path = tiny_spec(tmp_path, seeds="[0]")
@@ -375,4 +406,6 @@ def test_config_hash_names_only_what_differs_from_the_defaults():
     # added later with a default that keeps the old behaviour).
     assert config_hash(Config.from_dict({"ppo": {"gamma": Config().ppo.gamma}})) == default
     assert config_hash(Config.from_dict({"ppo": {"gamma": 0.9}})) != default
-    assert config_hash(Config.from_dict({"ppo": {"gamma": 0.9}})) == config_hash(Config.from_dict({"ppo": {"gamma": 0.9}}))
+    assert config_hash(Config.from_dict({"ppo": {"gamma": 0.9}})) == config_hash(
+        Config.from_dict({"ppo": {"gamma": 0.9}})
+    )

@@ -13,12 +13,11 @@ import sys
 import time
 
 import pytest
+from test_sweep import TINY_BASE
 
 from ppo.checkpoint import load_checkpoint
 from ppo.locks import lock_holder_alive
 from ppo.sweeps import DONE, LOCK, read_metrics, run_sweep
-
-from test_sweep import TINY_BASE
 
 pytestmark = pytest.mark.slow  # real processes: about 10-20 s each on 2 busy cores
 
@@ -34,15 +33,20 @@ def _env() -> dict:
 
 def test_sigkill_then_rerun_loses_nothing(tmp_path):
     iterations = 10
-    body = "seeds = [0, 1]\n" + TINY_BASE.replace('"train.num_iterations" = 2', f'"train.num_iterations" = {iterations}')
+    body = "seeds = [0, 1]\n" + TINY_BASE.replace(
+        '"train.num_iterations" = 2', f'"train.num_iterations" = {iterations}'
+    )
     body = body.replace('"train.eval_every" = 1', '"train.eval_every" = 0') + '"train.checkpoint_every" = 1\n'
     spec = tmp_path / "kill.toml"
     spec.write_text(body)
     out = tmp_path / "sweep"
-    code = f"from ppo.sweeps import main; import sys; sys.exit(main(['sweep', {str(spec)!r}, '--out', {str(out)!r}, " \
-           "'--workers', '1', '--no-progress']))"
-    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    code = (
+        f"from ppo.sweeps import main; import sys; sys.exit(main(['sweep', {str(spec)!r}, '--out', {str(out)!r}, "
+        "'--workers', '1', '--no-progress']))"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     finished = partial = None
     deadline = time.time() + 120
     try:
@@ -60,7 +64,9 @@ def test_sigkill_then_rerun_loses_nothing(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert finished and partial, f"no moment with one run done and one in progress: {proc.stderr.read().decode()[-2000:]}"
+    assert finished and partial, (
+        f"no moment with one run done and one in progress: {proc.stderr.read().decode()[-2000:]}"
+    )
 
     # the orphaned worker notices that the sweep died and stops; its lock is then stale
     deadline = time.time() + 20
@@ -83,10 +89,13 @@ def test_sigkill_then_rerun_loses_nothing(tmp_path):
     # every run done exactly once, with each iteration logged once
     for d in (finished, partial):
         assert json.load(open(os.path.join(d, DONE)))["iteration"] == iterations
-        assert [int(r["iteration"]) for r in read_metrics(os.path.join(d, "metrics.csv"))] == list(range(1, iterations + 1))
+        assert [int(r["iteration"]) for r in read_metrics(os.path.join(d, "metrics.csv"))] == list(
+            range(1, iterations + 1)
+        )
         assert not os.path.exists(os.path.join(d, LOCK))
-    assert sorted(os.listdir(out)) == sorted([os.path.basename(finished), os.path.basename(partial),
-                                             "spec.toml", "summary.csv", "sweep.json"])
+    assert sorted(os.listdir(out)) == sorted(
+        [os.path.basename(finished), os.path.basename(partial), "spec.toml", "summary.csv", "sweep.json"]
+    )
 
 
 def test_two_sweeps_on_one_spec_share_the_runs_and_both_report_all_done(tmp_path):
@@ -97,10 +106,18 @@ def test_two_sweeps_on_one_spec_share_the_runs_and_both_report_all_done(tmp_path
     out = tmp_path / "sweep"
 
     def sweep(workers: int) -> subprocess.Popen:
-        code = f"from ppo.sweeps import main; import sys; sys.exit(main(['sweep', {str(spec)!r}, '--out', " \
-               f"{str(out)!r}, '--workers', '{workers}', '--no-progress']))"
-        return subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True)
+        code = (
+            f"from ppo.sweeps import main; import sys; sys.exit(main(['sweep', {str(spec)!r}, '--out', "
+            f"{str(out)!r}, '--workers', '{workers}', '--no-progress']))"
+        )
+        return subprocess.Popen(
+            [sys.executable, "-c", code],
+            cwd=ROOT,
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
 
     def runs() -> list:
         return [d for d in out.iterdir() if d.is_dir()] if out.exists() else []
@@ -155,8 +172,14 @@ def test_submitit_backend_local_cluster(tmp_path, monkeypatch):
     spec = tmp_path / "slurm.toml"
     spec.write_text("seeds = [0]\n" + TINY_BASE.replace('"train.num_iterations" = 2', '"train.num_iterations" = 1'))
     out = tmp_path / "sweep"
-    options = {"cluster": "local", "time_min": 5, "cpus_per_task": 1, "mem_gb": 1, "partition": "debug",
-               "array_parallelism": 2}
+    options = {
+        "cluster": "local",
+        "time_min": 5,
+        "cpus_per_task": 1,
+        "mem_gb": 1,
+        "partition": "debug",
+        "array_parallelism": 2,
+    }
     result = run_sweep(str(spec), out=str(out), backend="slurm", slurm=options, progress=False)
     assert [r["status"] for r in result["runs"]] == ["done"]
     assert all(r["skipped"] is False for r in result["runs"])

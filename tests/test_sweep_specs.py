@@ -45,11 +45,20 @@ def test_spec_resolves(path, tmp_path):
     if spec.name.startswith("6.3"):
         assert {p.config.env.options["dispersion_fn"] for p in plans} == {"x", "x^2", "sqrt", "min", "max"}
     if spec.name.startswith("6.4"):
-        culling = {(p.config.env.options.get("culling"), p.config.env.options.get("k"), p.config.env.options.get("radius"))
-                   for p in plans}
+        culling = {
+            (p.config.env.options.get("culling"), p.config.env.options.get("k"), p.config.env.options.get("radius"))
+            for p in plans
+        }
         n, w = plans[0].config.env.num_agents, plans[0].config.env.options["world_size"]
-        assert culling == {(None, None, None), ("knn", n // 2, None), ("knn", n // 4, None), ("knn", n // 8, None),
-                           ("radius", None, w / 2), ("radius", None, w / 4), ("radius", None, w / 8)}
+        assert culling == {
+            (None, None, None),
+            ("knn", n // 2, None),
+            ("knn", n // 4, None),
+            ("knn", n // 8, None),
+            ("radius", None, w / 2),
+            ("radius", None, w / 4),
+            ("radius", None, w / 8),
+        }
     if spec.name.startswith("6.5"):
         import swarm
 

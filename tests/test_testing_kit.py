@@ -34,22 +34,30 @@ from graphblocks.testing import (
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
-
 def graph_network(reducer="max"):
     return gb.GraphNetwork(gb.MLP([6], 4), gb.MLP([6], 3), gb.MLP([6], 2), reducer=reducer, use_globals=True)
 
 
 def hetero_network(graph, reducer="sum"):
-    return gb.HeteroGraphNetwork({et: gb.MLP([4], 2) for et in graph.edge_types},
-                                 {t: gb.MLP([4], 3) for t in graph.node_types}, gb.MLP([4], 2), reducer=reducer)
+    return gb.HeteroGraphNetwork(
+        {et: gb.MLP([4], 2) for et in graph.edge_types},
+        {t: gb.MLP([4], 3) for t in graph.node_types},
+        gb.MLP([4], 2),
+        reducer=reducer,
+    )
 
 
 def edge_multiset(graph):
     """Edges as a sorted list of (sender features, receiver features, edge features): label-free."""
     rows = []
     for k in range(graph.num_edges):
-        rows.append(tuple(graph.nodes[graph.senders[k]].tolist() + graph.nodes[graph.receivers[k]].tolist()
-                          + graph.edges[k].tolist()))
+        rows.append(
+            tuple(
+                graph.nodes[graph.senders[k]].tolist()
+                + graph.nodes[graph.receivers[k]].tolist()
+                + graph.edges[k].tolist()
+            )
+        )
     return sorted(rows)
 
 
@@ -59,9 +67,18 @@ def edge_multiset(graph):
 def test_public_names():
     for name in kit.__all__:
         assert getattr(kit, name) is not None, name
-    assert {"graphs_tuples", "hetero_graphs_tuples", "permute_nodes", "permute_edges", "shuffle_graphs",
-            "assert_permutation_equivariant", "assert_graphs_close", "assert_graphs_equal",
-            "corner_case_batch", "hetero_corner_case_batch"} <= set(kit.__all__)
+    assert {
+        "graphs_tuples",
+        "hetero_graphs_tuples",
+        "permute_nodes",
+        "permute_edges",
+        "shuffle_graphs",
+        "assert_permutation_equivariant",
+        "assert_graphs_close",
+        "assert_graphs_equal",
+        "corner_case_batch",
+        "hetero_corner_case_batch",
+    } <= set(kit.__all__)
     assert "testing" not in gb.__all__
     with pytest.raises(AttributeError):
         kit.no_such_name  # noqa: B018
@@ -84,9 +101,20 @@ def test_kit_imports_without_hypothesis():
 
 
 @SETTINGS
-@given(graph=graphs_tuples(min_graphs=0, max_graphs=4, min_nodes=0, max_nodes=4, max_edges=5,
-                           node_size=st.integers(0, 3), with_nodes=None, with_edges=None, with_globals=None,
-                           dtype=st.sampled_from([torch.float32, torch.float64])))
+@given(
+    graph=graphs_tuples(
+        min_graphs=0,
+        max_graphs=4,
+        min_nodes=0,
+        max_nodes=4,
+        max_edges=5,
+        node_size=st.integers(0, 3),
+        with_nodes=None,
+        with_edges=None,
+        with_globals=None,
+        dtype=st.sampled_from([torch.float32, torch.float64]),
+    )
+)
 def test_graphs_tuples_are_valid_and_in_bounds(graph):
     graph.validate()
     assert 0 <= graph.num_graphs <= 4
@@ -114,8 +142,17 @@ def test_graphs_tuples_options():
     seen = {"self_loop": False, "multi_edge": False, "empty_graph": False, "isolated": False}
 
     @settings(max_examples=60, deadline=None)
-    @given(graph=graphs_tuples(max_nodes=3, max_edges=6, with_globals=False, node_size=1, edge_size=4,
-                               dtype=torch.float64, elements=st.floats(-1, 1)))
+    @given(
+        graph=graphs_tuples(
+            max_nodes=3,
+            max_edges=6,
+            with_globals=False,
+            node_size=1,
+            edge_size=4,
+            dtype=torch.float64,
+            elements=st.floats(-1, 1),
+        )
+    )
     def run(graph):
         assert graph.globals is None and graph.nodes.shape[1] == 1 and graph.edges.shape[1] == 4
         assert graph.nodes.dtype == torch.float64
@@ -134,43 +171,54 @@ def test_graphs_tuples_options():
 
 
 @SETTINGS
-@given(graph=graphs_tuples(node_size=4, edge_size=None, global_size=None),
-       hetero=hetero_graphs_tuples(node_size=None, edge_size=2, global_size=None))
+@given(
+    graph=graphs_tuples(node_size=4, edge_size=None, global_size=None),
+    hetero=hetero_graphs_tuples(node_size=None, edge_size=2, global_size=None),
+)
 def test_width_none_means_absent(graph, hetero):
     assert graph.edges is None and graph.globals is None and graph.nodes.shape[1] == 4
     assert all(hetero.nodes[t] is None for t in hetero.node_types) and hetero.globals is None
     assert all(hetero.edges[et].shape[1] == 2 for et in hetero.edge_types)
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"min_graphs": 3, "max_graphs": 2}, "min_graphs/max_graphs"),
-    ({"min_nodes": -1}, "min_nodes/max_nodes"),
-    ({"node_size": -2}, "node_size"),
-    ({"edge_size": {"a": 2}}, "edge_size"),
-    ({"with_globals": "maybe"}, "with_globals"),
-    ({"dtype": torch.int64}, "dtype"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"min_graphs": 3, "max_graphs": 2}, "min_graphs/max_graphs"),
+        ({"min_nodes": -1}, "min_nodes/max_nodes"),
+        ({"node_size": -2}, "node_size"),
+        ({"edge_size": {"a": 2}}, "edge_size"),
+        ({"with_globals": "maybe"}, "with_globals"),
+        ({"dtype": torch.int64}, "dtype"),
+    ],
+)
 def test_graphs_tuples_argument_errors(kwargs, message):
     with pytest.raises(ValueError, match=message):
         graphs_tuples(**kwargs)
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"edge_types": [("a", "b")]}, "give node_types too"),
-    ({"node_types": ["a"], "edge_types": [("a", "b")]}, "joins a node type not in node_types"),
-    ({"node_types": ["a", "a"]}, "node_types: expected distinct"),
-    ({"node_types": ["send_only"], "send_only_type": True}, "rename it"),
-    ({"max_node_types": 0}, "max_node_types"),
-    ({"min_edge_types": 3, "max_edge_types": 1}, "min_edge_types/max_edge_types"),
-])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"edge_types": [("a", "b")]}, "give node_types too"),
+        ({"node_types": ["a"], "edge_types": [("a", "b")]}, "joins a node type not in node_types"),
+        ({"node_types": ["a", "a"]}, "node_types: expected distinct"),
+        ({"node_types": ["send_only"], "send_only_type": True}, "rename it"),
+        ({"max_node_types": 0}, "max_node_types"),
+        ({"min_edge_types": 3, "max_edge_types": 1}, "min_edge_types/max_edge_types"),
+    ],
+)
 def test_hetero_graphs_tuples_argument_errors(kwargs, message):
     with pytest.raises(ValueError, match=message):
         hetero_graphs_tuples(**kwargs)
 
 
 @SETTINGS
-@given(graph=hetero_graphs_tuples(send_only_type=True, max_node_types=3, node_size=st.integers(1, 3),
-                                  with_edges=None, dtype=torch.float64))
+@given(
+    graph=hetero_graphs_tuples(
+        send_only_type=True, max_node_types=3, node_size=st.integers(1, 3), with_edges=None, dtype=torch.float64
+    )
+)
 def test_hetero_graphs_tuples_send_only_and_drawn_types(graph):
     graph.validate()
     assert "send_only" in graph.node_types
@@ -181,9 +229,17 @@ def test_hetero_graphs_tuples_send_only_and_drawn_types(graph):
 
 
 @SETTINGS
-@given(graph=hetero_graphs_tuples(node_types=["x", "y"], edge_types=[("x", "y"), ("y", "y", "r")],
-                                  node_size={"x": 1, "y": 4}, edge_size={("x", "y"): 2, ("y", "y", "r"): 5},
-                                  self_loops=False, multi_edges=False, with_globals=False))
+@given(
+    graph=hetero_graphs_tuples(
+        node_types=["x", "y"],
+        edge_types=[("x", "y"), ("y", "y", "r")],
+        node_size={"x": 1, "y": 4},
+        edge_size={("x", "y"): 2, ("y", "y", "r"): 5},
+        self_loops=False,
+        multi_edges=False,
+        with_globals=False,
+    )
+)
 def test_hetero_graphs_tuples_given_types(graph):
     assert graph.node_types == ("x", "y")
     assert graph.edge_types == (EdgeType("x", "y"), EdgeType("y", "y", "r"))
@@ -217,8 +273,10 @@ def test_permutations_round_trip_and_keep_the_graphs(graph, seed):
         assert_graphs_equal(gb.get_graph(shuffled, i), gb.get_graph(graph, j))
     assert_graphs_equal(shuffle_graphs(shuffled, torch.argsort(r)), graph)
     # generators and None
-    assert_graphs_equal(permute_nodes(graph, torch.Generator().manual_seed(seed)),
-                        permute_nodes(graph, torch.Generator().manual_seed(seed)))
+    assert_graphs_equal(
+        permute_nodes(graph, torch.Generator().manual_seed(seed)),
+        permute_nodes(graph, torch.Generator().manual_seed(seed)),
+    )
     permute_nodes(graph).validate()
     shuffle_graphs(graph).validate()
 
@@ -333,8 +391,9 @@ def test_tensor_outputs():
     with pytest.raises(AssertionError, match=r"output \(nodes\): .* elements differ"):
         assert_permutation_equivariant(lambda g: PositionalNodes()(g).nodes, graph)
     with pytest.raises(AssertionError, match=r"output\[1\] \(globals\)"):
-        assert_permutation_equivariant(lambda g: (net(g).nodes, FirstNodeGlobals()(g).globals), graph,
-                                       output_kinds=["nodes", "globals"])
+        assert_permutation_equivariant(
+            lambda g: (net(g).nodes, FirstNodeGlobals()(g).globals), graph, output_kinds=["nodes", "globals"]
+        )
     with pytest.raises(ValueError, match="expected 9 rows"):
         assert_permutation_equivariant(lambda g: net(g).edges, graph)  # edges read as nodes
     with pytest.raises(ValueError, match="output_kinds: expected one of"):
@@ -344,8 +403,12 @@ def test_tensor_outputs():
     h = hetero_corner_case_batch()
     hn = hetero_network(h)
     assert_permutation_equivariant(lambda g: hn(g).nodes["a"], h, output_kinds=("nodes", "a"))
-    assert_permutation_equivariant(lambda g: (hn(g).edges[EdgeType("a", "b")], hn(g).globals), h,
-                                   output_kinds=[("edges", ("a", "b")), "globals"], graphs=True)
+    assert_permutation_equivariant(
+        lambda g: (hn(g).edges[EdgeType("a", "b")], hn(g).globals),
+        h,
+        output_kinds=[("edges", ("a", "b")), "globals"],
+        graphs=True,
+    )
     with pytest.raises(ValueError, match="pass output_kinds"):
         assert_permutation_equivariant(lambda g: hn(g).nodes["a"], h)
 
@@ -421,8 +484,15 @@ def test_assert_graphs_equal_and_hetero_messages():
         assert_graphs_equal(h.replace(nodes={**h.nodes, "b": b}), h)
     with pytest.raises(AssertionError, match="edge types: actual"):
         aa = EdgeType("a", "a")
-        assert_graphs_equal(h.replace(edges={aa: h.edges[aa]}, senders={aa: h.senders[aa]},
-                                      receivers={aa: h.receivers[aa]}, n_edge={aa: h.n_edge[aa]}), h)
+        assert_graphs_equal(
+            h.replace(
+                edges={aa: h.edges[aa]},
+                senders={aa: h.senders[aa]},
+                receivers={aa: h.receivers[aa]},
+                n_edge={aa: h.n_edge[aa]},
+            ),
+            h,
+        )
     g = corner_case_batch()
     with pytest.raises(AssertionError, match="nodes: 27 of 27 elements differ"):
         assert_graphs_equal(g.map(lambda t: t + 1e-3), g)

@@ -31,12 +31,14 @@ hetero_batches = hetero_graphs_tuples(**HETERO_TYPES, with_nodes=None, with_edge
 any_batch = st.one_of(graphs_tuples(with_nodes=None, with_edges=None, with_globals=None), hetero_batches)
 
 
-
 def same_fields(graphs):
     """Keep only the batchable lists (every graph with the same fields present)."""
     first = graphs[0]
-    return [g for g in graphs if all((getattr(g, f) is None) == (getattr(first, f) is None)
-                                     for f in ("nodes", "edges", "globals"))]
+    return [
+        g
+        for g in graphs
+        if all((getattr(g, f) is None) == (getattr(first, f) is None) for f in ("nodes", "edges", "globals"))
+    ]
 
 
 # ----------------------------------------------------------------------------- batch / unbatch / get_graph
@@ -126,13 +128,15 @@ def test_batch_errors():
     with pytest.raises(GraphValidationError, match="^nodes: expected the same feature width"):
         gb.batch([g, g.replace(nodes=torch.zeros(g.num_nodes, 7))])
     h = hetero_corner_case_batch()
-    fewer = gb.HeteroGraphsTuple(nodes={"a": h.nodes["a"]}, n_node={"a": h.n_node["a"]}, edges={}, senders={},
-                                 receivers={}, n_edge={})
+    fewer = gb.HeteroGraphsTuple(
+        nodes={"a": h.nodes["a"]}, n_node={"a": h.n_node["a"]}, edges={}, senders={}, receivers={}, n_edge={}
+    )
     with pytest.raises(GraphValidationError, match="^n_node: graph 1 has node types"):
         gb.batch([h, fewer])
     aa = EdgeType("a", "a")
-    only_aa = h.replace(edges={aa: h.edges[aa]}, senders={aa: h.senders[aa]}, receivers={aa: h.receivers[aa]},
-                        n_edge={aa: h.n_edge[aa]})
+    only_aa = h.replace(
+        edges={aa: h.edges[aa]}, senders={aa: h.senders[aa]}, receivers={aa: h.receivers[aa]}, n_edge={aa: h.n_edge[aa]}
+    )
     with pytest.raises(GraphValidationError, match="^n_edge: graph 1 has edge types"):
         gb.batch([h, only_aa])
 
@@ -141,8 +145,10 @@ def test_batch_errors():
 
 
 @SETTINGS
-@given(graph=graphs_tuples(with_nodes=None, with_edges=None, with_globals=None),
-       extra=st.tuples(st.integers(1, 4), st.integers(0, 5), st.integers(1, 3)))
+@given(
+    graph=graphs_tuples(with_nodes=None, with_edges=None, with_globals=None),
+    extra=st.tuples(st.integers(1, 4), st.integers(0, 5), st.integers(1, 3)),
+)
 def test_pad_unpad_round_trip(graph, extra):
     extra_nodes, extra_edges, extra_graphs = extra
     target_nodes, target_edges = graph.num_nodes + extra_nodes, graph.num_edges + extra_edges
@@ -164,8 +170,10 @@ def test_padding_does_not_change_real_outputs(reducer):
     net = gb.GraphNetwork(gb.MLP([4], 2), gb.MLP([4], 3), gb.MLP([4], 2), reducer=reducer, use_globals=True)
     padded = gb.pad(graph, graph.num_nodes + 3, graph.num_edges + 4, graph.num_graphs + 2)
     out = net(padded.graph)
-    assert_graphs_close(gb.unpad(gb.utils.Padded(out, padded.graph_mask, padded.node_mask, padded.edge_mask,
-                                                 padded.num_graphs)), net(graph))
+    assert_graphs_close(
+        gb.unpad(gb.utils.Padded(out, padded.graph_mask, padded.node_mask, padded.edge_mask, padded.num_graphs)),
+        net(graph),
+    )
 
 
 @SETTINGS
@@ -218,10 +226,20 @@ def test_data_dicts_round_trip(graph):
 
 def test_from_data_dicts_homogeneous_inputs():
     dicts = [
-        {"nodes": np.ones((2, 3), dtype=np.float32), "edges": [[1.0], [2.0]], "senders": [0, 1], "receivers": [1, 1],
-         "globals": [0.5, 1.5]},
-        {"nodes": torch.zeros(1, 3), "edges": np.zeros((0, 1), dtype=np.float32), "senders": [], "receivers": [],
-         "globals": np.array([1.0, 2.0], dtype=np.float32)},
+        {
+            "nodes": np.ones((2, 3), dtype=np.float32),
+            "edges": [[1.0], [2.0]],
+            "senders": [0, 1],
+            "receivers": [1, 1],
+            "globals": [0.5, 1.5],
+        },
+        {
+            "nodes": torch.zeros(1, 3),
+            "edges": np.zeros((0, 1), dtype=np.float32),
+            "senders": [],
+            "receivers": [],
+            "globals": np.array([1.0, 2.0], dtype=np.float32),
+        },
     ]
     g = gb.from_data_dicts(dicts).validate()
     assert isinstance(g, GraphsTuple)
@@ -278,8 +296,9 @@ def as_lists(value):
 @given(graph=any_batch, data=st.data())
 def test_from_data_dicts_of_numpy_lists_and_tensors_equals_batch(graph, data):
     dicts = gb.to_data_dicts(graph)
-    kinds = data.draw(st.lists(st.sampled_from(["numpy", "tensor", "lists"]), min_size=len(dicts),
-                               max_size=len(dicts)), label="kinds")
+    kinds = data.draw(
+        st.lists(st.sampled_from(["numpy", "tensor", "lists"]), min_size=len(dicts), max_size=len(dicts)), label="kinds"
+    )
     convert = {"numpy": as_numpy, "tensor": lambda v: v, "lists": as_lists}
     mixed = [{k: convert[kind](v) for k, v in d.items()} for d, kind in zip(dicts, kinds)]
     if graph.num_graphs == 0:
@@ -308,28 +327,40 @@ def test_from_data_dicts_errors_name_the_field_and_dict():
     a_a, a_c = ("a", "a"), ("a", "c")
     one_a = {"a": [[1.0]]}
     cases = [
-        ([ok, {**ok, "nodes": np.ones(2, dtype=np.float32)}],
-         r"^nodes: expected a 2-d array \[rows, features\], got shape \(2,\) in dicts\[1\]"),
+        (
+            [ok, {**ok, "nodes": np.ones(2, dtype=np.float32)}],
+            r"^nodes: expected a 2-d array \[rows, features\], got shape \(2,\) in dicts\[1\]",
+        ),
         ([ok, {**ok, "n_node": 3}], r"^nodes: expected 3 rows in dicts\[1\], got 2 rows"),
         ([ok, {**ok, "receivers": [1, 0]}], r"^receivers: expected length 1 \(n_edge\) in dicts\[1\], got 2"),
-        ([ok, {**ok, "edges": np.ones((2, 1), dtype=np.float32)}],
-         r"^senders: expected length 2 \(n_edge\) in dicts\[1\]"),
+        (
+            [ok, {**ok, "edges": np.ones((2, 1), dtype=np.float32)}],
+            r"^senders: expected length 2 \(n_edge\) in dicts\[1\]",
+        ),
         ([{**ok, "n_node": -1, "nodes": None}], r"^n_node: expected non-negative counts, got -1 in dicts\[0\]"),
         ([{**ok, "n_node": 2.0}], r"^n_node: expected one int per graph, got 2.0 in dicts\[0\]"),
         ([{**ok, "n_node": [2, 2]}], r"^n_node: expected one int per graph, got \[2, 2\]"),
-        ([ok, {**ok, "nodes": np.ones((2, 3), dtype=np.float32)}],
-         r"^nodes: expected the same feature width in every graph, got \[1, 3\]"),
+        (
+            [ok, {**ok, "nodes": np.ones((2, 3), dtype=np.float32)}],
+            r"^nodes: expected the same feature width in every graph, got \[1, 3\]",
+        ),
         ([ok, {**ok, "globals": [1.0]}], r"^globals: expected every graph to have it or none, graphs \[0\] have None"),
         ([ok, {**ok, "nodes": np.array([["a"], ["b"]], dtype=object)}], "^nodes: expected an array-like, got ndarray"),
-        ([ok, {"nodes": one_a}],
-         r"^dicts: expected all homogeneous or all heterogeneous .* dicts\[1\] is heterogeneous, dicts\[0\] homo"),
+        (
+            [ok, {"nodes": one_a}],
+            r"^dicts: expected all homogeneous or all heterogeneous .* dicts\[1\] is heterogeneous, dicts\[0\] homo",
+        ),
         ([{"nodes": one_a, "receivers": {a_a: [0]}}], r"^receivers: expected edge types among \[\] .* in dicts\[0\]"),
-        ([{"nodes": one_a, "senders": {a_c: [0]}, "receivers": {a_c: [0]}}],
-         r"^n_edge\[a-\[to\]->c\]: expected node types among \['a'\], got 'c'"),
+        (
+            [{"nodes": one_a, "senders": {a_c: [0]}, "receivers": {a_c: [0]}}],
+            r"^n_edge\[a-\[to\]->c\]: expected node types among \['a'\], got 'c'",
+        ),
         ([{"nodes": one_a}, {"nodes": {"b": [[1.0]]}}], r"^n_node: graph 1 has node types \['b'\], graph 0 \['a'\]"),
         ([{"nodes": one_a, "n_edge": {a_a: 0}}, {"nodes": one_a}], r"^n_edge: graph 1 has edge types \[\]"),
-        ([{"nodes": one_a, "senders": {a_a: [0]}, "receivers": {a_a: []}}],
-         r"^receivers\[a-\[to\]->a\]: expected length 1"),
+        (
+            [{"nodes": one_a, "senders": {a_a: [0]}, "receivers": {a_a: []}}],
+            r"^receivers\[a-\[to\]->a\]: expected length 1",
+        ),
     ]
     for dicts, message in cases:
         with pytest.raises(GraphValidationError, match=message):
@@ -365,8 +396,9 @@ def test_fully_connect_matches_reference(graph, self_loops):
     s, r, n = all_pairs_reference(graph.n_node.tolist(), graph.n_node.tolist(), skip_self=not self_loops)
     assert full.senders.tolist() == s and full.receivers.tolist() == r and full.n_edge.tolist() == n
     assert full.edges is None
-    assert_graphs_equal(full.replace(senders=graph.senders, receivers=graph.receivers, n_edge=graph.n_edge,
-                                     edges=graph.edges), graph)  # nodes, globals, n_node unchanged
+    assert_graphs_equal(
+        full.replace(senders=graph.senders, receivers=graph.receivers, n_edge=graph.n_edge, edges=graph.edges), graph
+    )  # nodes, globals, n_node unchanged
     if graph.num_graphs:
         parts = [gb.fully_connect(p, self_loops=self_loops) for p in gb.unbatch(graph)]
         assert_graphs_equal(full, gb.batch(parts))
@@ -377,8 +409,9 @@ def test_fully_connect_matches_reference(graph, self_loops):
 def test_hetero_fully_connect_matches_reference(graph, self_loops):
     full = gb.fully_connect(graph, self_loops=self_loops).validate()
     for et in graph.edge_types:
-        s, r, n = all_pairs_reference(graph.n_node[et.src].tolist(), graph.n_node[et.dst].tolist(),
-                                      skip_self=et.src == et.dst and not self_loops)
+        s, r, n = all_pairs_reference(
+            graph.n_node[et.src].tolist(), graph.n_node[et.dst].tolist(), skip_self=et.src == et.dst and not self_loops
+        )
         assert full.senders[et].tolist() == s and full.receivers[et].tolist() == r and full.n_edge[et].tolist() == n
         assert full.edges[et] is None
     parts = [gb.fully_connect(p, self_loops=self_loops) for p in gb.unbatch(graph)]
@@ -407,8 +440,10 @@ def complete_graph_messages(graph):
 
 def hetero_complete_graph_sums(graph):
     full = gb.fully_connect(graph)
-    return tuple(gb.aggregate(graph.nodes[et.src][full.senders[et]], full.receivers[et], graph.num_nodes[et.dst],
-                              "sum") for et in graph.edge_types)
+    return tuple(
+        gb.aggregate(graph.nodes[et.src][full.senders[et]], full.receivers[et], graph.num_nodes[et.dst], "sum")
+        for et in graph.edge_types
+    )
 
 
 def test_fully_connect_passes_the_kit():

@@ -26,10 +26,12 @@ from swarm.render import chase_policy, gather_policy, random_policy  # noqa: E40
 def main() -> None:
     torch.set_num_threads(1)
     env = swarm.make("rendezvous", num_envs=1, num_agents=10)
-    swarm.render_episode(env, HERE / "rendezvous_random_circle.png", random_policy(0), start="circle", seed=0,
-                         figsize=(4.5, 4.5), dpi=90)
-    swarm.render_episode(env, HERE / "rendezvous_gather_circle.png", gather_policy(), start="circle", seed=0,
-                         figsize=(4.5, 4.5), dpi=90)
+    swarm.render_episode(
+        env, HERE / "rendezvous_random_circle.png", random_policy(0), start="circle", seed=0, figsize=(4.5, 4.5), dpi=90
+    )
+    swarm.render_episode(
+        env, HERE / "rendezvous_gather_circle.png", gather_policy(), start="circle", seed=0, figsize=(4.5, 4.5), dpi=90
+    )
     env = swarm.make("pursuit", num_envs=1, num_agents=10)
     traj = swarm.rollout(env, chase_policy(), start="random", seed=1, max_steps=120)
     swarm.render_episode(traj, HERE / "pursuit_chase.png", figsize=(4.5, 4.5), dpi=90)

@@ -194,11 +194,25 @@ def graph_mismatches(
     if out:
         return out
     for t in expected.node_types:
-        add(tensor_mismatch(f"nodes[{t!r}]", actual.nodes.get(t), expected.nodes.get(t),
-                            row_graph=expected.node_graph_index(t), **opts))
+        add(
+            tensor_mismatch(
+                f"nodes[{t!r}]",
+                actual.nodes.get(t),
+                expected.nodes.get(t),
+                row_graph=expected.node_graph_index(t),
+                **opts,
+            )
+        )
     for et in expected.edge_types:
-        add(tensor_mismatch(f"edges[{et}]", actual.edges.get(et), expected.edges.get(et),
-                            row_graph=expected.edge_graph_index(et), **opts))
+        add(
+            tensor_mismatch(
+                f"edges[{et}]",
+                actual.edges.get(et),
+                expected.edges.get(et),
+                row_graph=expected.edge_graph_index(et),
+                **opts,
+            )
+        )
     add(tensor_mismatch("globals", actual.globals, expected.globals, **opts))
     return out
 

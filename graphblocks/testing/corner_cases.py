@@ -77,21 +77,30 @@ def corner_case_batch(
     """
     gen = torch.Generator().manual_seed(seed)
     n_node, n_edge = [0, 3, 1, 5], [0, 0, 1, 5]
-    nodes = torch.cat([
-        _features(gen, 3, node_size, dtype, sign=-1),   # graph 1: all negative
-        _features(gen, 1, node_size, dtype),            # graph 2
-        _features(gen, 5, node_size, dtype, sign=+1),   # graph 3: all positive
-    ])
-    edges = torch.cat([
-        _features(gen, 1, edge_size, dtype, sign=+1),   # graph 2: all positive
-        _features(gen, 5, edge_size, dtype, sign=-1),   # graph 3: all negative
-    ])
+    nodes = torch.cat(
+        [
+            _features(gen, 3, node_size, dtype, sign=-1),  # graph 1: all negative
+            _features(gen, 1, node_size, dtype),  # graph 2
+            _features(gen, 5, node_size, dtype, sign=+1),  # graph 3: all positive
+        ]
+    )
+    edges = torch.cat(
+        [
+            _features(gen, 1, edge_size, dtype, sign=+1),  # graph 2: all positive
+            _features(gen, 5, edge_size, dtype, sign=-1),  # graph 3: all negative
+        ]
+    )
     # graph 2 is node 3; graph 3 holds nodes 4..8
     senders = _i64([3, 4 + 0, 4 + 0, 4 + 1, 4 + 2, 4 + 3])
     receivers = _i64([3, 4 + 1, 4 + 1, 4 + 2, 4 + 1, 4 + 3])
     graph = GraphsTuple(
-        nodes=nodes, edges=edges, senders=senders, receivers=receivers,
-        globals=_features(gen, 4, global_size, dtype), n_node=_i64(n_node), n_edge=_i64(n_edge),
+        nodes=nodes,
+        edges=edges,
+        senders=senders,
+        receivers=receivers,
+        globals=_features(gen, 4, global_size, dtype),
+        n_node=_i64(n_node),
+        n_edge=_i64(n_edge),
     )
     return graph.validate().to(device)
 
@@ -141,8 +150,10 @@ def hetero_corner_case_batch(
     nodes = {t: _features(gen, sum(c), node_size, dtype) for t, c in n_node.items()}
     edges = {et: _features(gen, sum(c), edge_size, dtype) for et, c in n_edge.items()}
     graph = HeteroGraphsTuple(
-        nodes=nodes, n_node={t: _i64(c) for t, c in n_node.items()},
-        edges=edges, senders={et: _i64(v) for et, v in senders.items()},
+        nodes=nodes,
+        n_node={t: _i64(c) for t, c in n_node.items()},
+        edges=edges,
+        senders={et: _i64(v) for et, v in senders.items()},
         receivers={et: _i64(v) for et, v in receivers.items()},
         n_edge={et: _i64(c) for et, c in n_edge.items()},
         globals=_features(gen, 4, global_size, dtype),

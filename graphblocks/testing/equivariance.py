@@ -68,7 +68,9 @@ def _normalize_kind(kind: OutputKind, graph: AnyGraph, what: str) -> tuple:
             return ("nodes", kind[1])
         et = EdgeType.coerce(kind[1])
         if et not in graph.n_edge:
-            raise ValueError(f"output_kinds: unknown edge type {et}; the graph has {[str(e) for e in graph.edge_types]}")
+            raise ValueError(
+                f"output_kinds: unknown edge type {et}; the graph has {[str(e) for e in graph.edge_types]}"
+            )
         return ("edges", et)
     if kind not in _KINDS:
         raise ValueError(f"output_kinds: expected one of {list(_KINDS)} or ('nodes'|'edges', type), got {kind!r}")
@@ -115,7 +117,9 @@ def _flatten_outputs(result: Any, output_kinds: Optional[Any], graph: AnyGraph) 
                 raise ValueError(f"output_kinds: {label} is a tensor, not a graph container")
             out.append((label, k, value))
         else:
-            raise ValueError(f"{label}: expected a graph container or a tensor from the module, got {type(value).__name__}")
+            raise ValueError(
+                f"{label}: expected a graph container or a tensor from the module, got {type(value).__name__}"
+            )
     return out
 
 
@@ -123,9 +127,12 @@ def _same_structure(label: str, out: AnyGraph, graph: AnyGraph) -> None:
     if isinstance(graph, GraphsTuple):
         same = torch.equal(out.n_node, graph.n_node) and torch.equal(out.n_edge, graph.n_edge)
     else:
-        same = (set(out.n_node) == set(graph.n_node) and set(out.n_edge) == set(graph.n_edge)
-                and all(torch.equal(out.n_node[t], graph.n_node[t]) for t in graph.n_node)
-                and all(torch.equal(out.n_edge[et], graph.n_edge[et]) for et in graph.n_edge))
+        same = (
+            set(out.n_node) == set(graph.n_node)
+            and set(out.n_edge) == set(graph.n_edge)
+            and all(torch.equal(out.n_node[t], graph.n_node[t]) for t in graph.n_node)
+            and all(torch.equal(out.n_edge[et], graph.n_edge[et]) for et in graph.n_edge)
+        )
     if not same:
         raise ValueError(
             f"{label}: the output graph has other node/edge counts (n_node, n_edge) than the input; "
@@ -191,9 +198,7 @@ class _Transform:
 
     def tensor(self, kind: tuple, value: Tensor) -> Tensor:
         k, t = kind
-        if self.kind == "nodes" and k == "nodes":
-            perm = self.perm[t] if t is not None else self.perm
-        elif self.kind == "edges" and k == "edges":
+        if self.kind == "nodes" and k == "nodes" or self.kind == "edges" and k == "edges":
             perm = self.perm[t] if t is not None else self.perm
         elif self.kind == "graphs":
             if k == "nodes":
@@ -219,7 +224,7 @@ def _avoid_identity(perm: Tensor, counts: Tensor) -> Tensor:
     start = 0
     for c in counts.tolist():
         if c >= 2:
-            shifted[start:start + c] = torch.roll(perm[start:start + c], -1)
+            shifted[start : start + c] = torch.roll(perm[start : start + c], -1)
         start += c
     return shifted
 
@@ -254,25 +259,34 @@ def _perm_summary(transform: _Transform) -> str:
 
 
 def _compare_outputs(
-    expected_outputs: list, actual_outputs: list, transform: _Transform, permuted: AnyGraph,
-    atol: Optional[float], rtol: Optional[float],
+    expected_outputs: list,
+    actual_outputs: list,
+    transform: _Transform,
+    permuted: AnyGraph,
+    atol: Optional[float],
+    rtol: Optional[float],
 ) -> list[str]:
     problems: list[str] = []
     for (label, kind, out), (_, _, out_p) in zip(expected_outputs, actual_outputs):
         if kind[0] == "graph":
             if type(out_p) is not type(out):
-                problems.append(f"{label}: a {type(out_p).__name__} on the permuted input, a {type(out).__name__} before")
+                problems.append(
+                    f"{label}: a {type(out_p).__name__} on the permuted input, a {type(out).__name__} before"
+                )
                 continue
             expected = transform.graph_in(out)
             problems += graph_mismatches(out_p, expected, atol=atol, rtol=rtol, prefix=f"{label} ")
         else:
             if not isinstance(out_p, Tensor) or tuple(out_p.shape) != tuple(out.shape):
                 shape = tuple(out_p.shape) if isinstance(out_p, Tensor) else type(out_p).__name__
-                problems.append(f"{_kind_label(label, kind)}: shape {shape} on the permuted input, {tuple(out.shape)} before")
+                problems.append(
+                    f"{_kind_label(label, kind)}: shape {shape} on the permuted input, {tuple(out.shape)} before"
+                )
                 continue
             _, row_graph = _rows(kind, permuted)
-            msg = tensor_mismatch(_kind_label(label, kind), out_p, transform.tensor(kind, out),
-                                  atol=atol, rtol=rtol, row_graph=row_graph)
+            msg = tensor_mismatch(
+                _kind_label(label, kind), out_p, transform.tensor(kind, out), atol=atol, rtol=rtol, row_graph=row_graph
+            )
             if msg is not None:
                 problems.append(msg)
     return problems

@@ -71,7 +71,9 @@ def _check_perm(field: str, perm: object, counts: Tensor) -> Tensor:
         try:
             perm = torch.as_tensor(perm, dtype=torch.int64)
         except Exception as e:  # noqa: BLE001 - re-raised with the field name
-            raise ValueError(f"{field}: expected a 1-d int64 permutation tensor, got {type(perm).__name__} ({e})") from None
+            raise ValueError(
+                f"{field}: expected a 1-d int64 permutation tensor, got {type(perm).__name__} ({e})"
+            ) from None
     if perm.dtype != torch.int64 or perm.dim() != 1 or perm.shape[0] != total:
         raise ValueError(
             f"{field}: expected an int64 permutation of shape [{total}], got dtype {perm.dtype} shape {tuple(perm.shape)}"
@@ -161,16 +163,24 @@ def permute_nodes(graph: AnyGraph, perm: Permutation = None) -> AnyGraph:
         inverse = {t: _inverse(p) for t, p in perms.items()}
         nodes = {t: _take(graph.nodes.get(t), perms[t]) for t in graph.node_types if t in graph.nodes}
         return HeteroGraphsTuple(
-            nodes=nodes, n_node=dict(graph.n_node), edges=dict(graph.edges),
+            nodes=nodes,
+            n_node=dict(graph.n_node),
+            edges=dict(graph.edges),
             senders={et: inverse[et.src][s] for et, s in graph.senders.items()},
             receivers={et: inverse[et.dst][r] for et, r in graph.receivers.items()},
-            n_edge=dict(graph.n_edge), globals=graph.globals,
+            n_edge=dict(graph.n_edge),
+            globals=graph.globals,
         )
     p = _resolve("perm", perm, graph.n_node)
     inv = _inverse(p)
     return GraphsTuple(
-        nodes=_take(graph.nodes, p), edges=graph.edges, senders=inv[graph.senders], receivers=inv[graph.receivers],
-        globals=graph.globals, n_node=graph.n_node, n_edge=graph.n_edge,
+        nodes=_take(graph.nodes, p),
+        edges=graph.edges,
+        senders=inv[graph.senders],
+        receivers=inv[graph.receivers],
+        globals=graph.globals,
+        n_node=graph.n_node,
+        n_edge=graph.n_edge,
     )
 
 
@@ -184,16 +194,23 @@ def permute_edges(graph: AnyGraph, perm: Permutation = None) -> AnyGraph:
     if isinstance(graph, HeteroGraphsTuple):
         perms = _resolve_mapping("perm", perm, graph.n_edge, coerce=EdgeType.coerce)
         return HeteroGraphsTuple(
-            nodes=dict(graph.nodes), n_node=dict(graph.n_node),
+            nodes=dict(graph.nodes),
+            n_node=dict(graph.n_node),
             edges={et: _take(e, perms[et]) for et, e in graph.edges.items()},
             senders={et: s[perms[et]] for et, s in graph.senders.items()},
             receivers={et: r[perms[et]] for et, r in graph.receivers.items()},
-            n_edge=dict(graph.n_edge), globals=graph.globals,
+            n_edge=dict(graph.n_edge),
+            globals=graph.globals,
         )
     p = _resolve("perm", perm, graph.n_edge)
     return GraphsTuple(
-        nodes=graph.nodes, edges=_take(graph.edges, p), senders=graph.senders[p], receivers=graph.receivers[p],
-        globals=graph.globals, n_node=graph.n_node, n_edge=graph.n_edge,
+        nodes=graph.nodes,
+        edges=_take(graph.edges, p),
+        senders=graph.senders[p],
+        receivers=graph.receivers[p],
+        globals=graph.globals,
+        n_node=graph.n_node,
+        n_edge=graph.n_edge,
     )
 
 
@@ -240,7 +257,11 @@ def shuffle_graphs(graph: AnyGraph, perm: Union[None, torch.Generator, Tensor] =
     edge_order = _graph_order(graph.n_edge, p)
     inv = _inverse(node_order)
     return GraphsTuple(
-        nodes=_take(graph.nodes, node_order), edges=_take(graph.edges, edge_order),
-        senders=inv[graph.senders[edge_order]], receivers=inv[graph.receivers[edge_order]],
-        globals=globals_, n_node=graph.n_node[p], n_edge=graph.n_edge[p],
+        nodes=_take(graph.nodes, node_order),
+        edges=_take(graph.edges, edge_order),
+        senders=inv[graph.senders[edge_order]],
+        receivers=inv[graph.receivers[edge_order]],
+        globals=globals_,
+        n_node=graph.n_node[p],
+        n_edge=graph.n_edge[p],
     )

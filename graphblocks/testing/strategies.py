@@ -101,8 +101,9 @@ def _draw_features(draw, rows: int, width: int, dtype: torch.dtype, elements: Op
     return torch.tensor(values, dtype=torch.float64).reshape(rows, width).to(dtype)
 
 
-def _draw_edges(draw, n_src: int, n_dst: int, min_edges: int, max_edges: int,
-                self_loops: bool, multi_edges: bool, same_type: bool) -> list[tuple[int, int]]:
+def _draw_edges(
+    draw, n_src: int, n_dst: int, min_edges: int, max_edges: int, self_loops: bool, multi_edges: bool, same_type: bool
+) -> list[tuple[int, int]]:
     """Local (sender, receiver) pairs of one graph and one edge type."""
     if n_src == 0 or n_dst == 0:
         return []
@@ -111,11 +112,18 @@ def _draw_edges(draw, n_src: int, n_dst: int, min_edges: int, max_edges: int,
         pairs = [(s, r) for s in range(n_src) for r in range(n_dst) if not (no_loops and s == r)]
         if not pairs:
             return []
-        return draw(st.lists(st.sampled_from(pairs), unique=True,
-                             min_size=min(min_edges, len(pairs)), max_size=min(max_edges, len(pairs))))
+        return draw(
+            st.lists(
+                st.sampled_from(pairs),
+                unique=True,
+                min_size=min(min_edges, len(pairs)),
+                max_size=min(max_edges, len(pairs)),
+            )
+        )
     if no_loops and n_src == 1 and n_dst == 1:
         return []
     if no_loops:
+
         def fix(pair: tuple[int, int]) -> tuple[int, int]:
             s, r = pair  # r drawn in [0, n_dst - 2], skipping s
             return s, (r + 1 if r >= s else r)
@@ -134,9 +142,25 @@ def _i64(values: Sequence[int]) -> torch.Tensor:
 
 
 @st.composite
-def _graphs_tuples(draw, min_graphs, max_graphs, min_nodes, max_nodes, min_edges, max_edges, self_loops,
-                   multi_edges, node_size, edge_size, global_size, with_nodes, with_edges, with_globals,
-                   dtype, elements) -> GraphsTuple:
+def _graphs_tuples(
+    draw,
+    min_graphs,
+    max_graphs,
+    min_nodes,
+    max_nodes,
+    min_edges,
+    max_edges,
+    self_loops,
+    multi_edges,
+    node_size,
+    edge_size,
+    global_size,
+    with_nodes,
+    with_edges,
+    with_globals,
+    dtype,
+    elements,
+) -> GraphsTuple:
     dtype_ = draw(dtype) if isinstance(dtype, SearchStrategy) else dtype
     num_graphs = draw(st.integers(min_graphs, max_graphs))
     n_node = [draw(st.integers(min_nodes, max_nodes)) for _ in range(num_graphs)]
@@ -151,12 +175,30 @@ def _graphs_tuples(draw, min_graphs, max_graphs, min_nodes, max_nodes, min_edges
         n_edge.append(len(pairs))
         offset += n
     N, E = sum(n_node), len(senders)
-    nodes = _draw_features(draw, N, _draw_int(draw, node_size), dtype_, elements) if _draw_present(draw, with_nodes) else None
-    edges = _draw_features(draw, E, _draw_int(draw, edge_size), dtype_, elements) if _draw_present(draw, with_edges) else None
-    globals_ = (_draw_features(draw, num_graphs, _draw_int(draw, global_size), dtype_, elements)
-                if _draw_present(draw, with_globals) else None)
-    graph = GraphsTuple(nodes=nodes, edges=edges, senders=_i64(senders), receivers=_i64(receivers),
-                        globals=globals_, n_node=_i64(n_node), n_edge=_i64(n_edge))
+    nodes = (
+        _draw_features(draw, N, _draw_int(draw, node_size), dtype_, elements)
+        if _draw_present(draw, with_nodes)
+        else None
+    )
+    edges = (
+        _draw_features(draw, E, _draw_int(draw, edge_size), dtype_, elements)
+        if _draw_present(draw, with_edges)
+        else None
+    )
+    globals_ = (
+        _draw_features(draw, num_graphs, _draw_int(draw, global_size), dtype_, elements)
+        if _draw_present(draw, with_globals)
+        else None
+    )
+    graph = GraphsTuple(
+        nodes=nodes,
+        edges=edges,
+        senders=_i64(senders),
+        receivers=_i64(receivers),
+        globals=globals_,
+        n_node=_i64(n_node),
+        n_edge=_i64(n_edge),
+    )
     return graph.validate()
 
 
@@ -208,8 +250,13 @@ def graphs_tuples(
     _check_range("nodes", min_nodes, max_nodes)
     _check_range("edges", min_edges, max_edges)
     with_nodes, with_edges, with_globals = (
-        _absent_if_no_size(n, size, presence) for n, size, presence in (
-            ("nodes", node_size, with_nodes), ("edges", edge_size, with_edges), ("globals", global_size, with_globals)))
+        _absent_if_no_size(n, size, presence)
+        for n, size, presence in (
+            ("nodes", node_size, with_nodes),
+            ("edges", edge_size, with_edges),
+            ("globals", global_size, with_globals),
+        )
+    )
     node_size, edge_size, global_size = (0 if s is None else s for s in (node_size, edge_size, global_size))
     for name, size in (("node_size", node_size), ("edge_size", edge_size), ("global_size", global_size)):
         if isinstance(size, Mapping):
@@ -218,9 +265,24 @@ def graphs_tuples(
     for name, value in (("with_nodes", with_nodes), ("with_edges", with_edges), ("with_globals", with_globals)):
         _check_presence(name, value)
     _check_dtype(dtype)
-    return _graphs_tuples(min_graphs, max_graphs, min_nodes, max_nodes, min_edges, max_edges, self_loops,
-                          multi_edges, node_size, edge_size, global_size, with_nodes, with_edges, with_globals,
-                          dtype, elements)
+    return _graphs_tuples(
+        min_graphs,
+        max_graphs,
+        min_nodes,
+        max_nodes,
+        min_edges,
+        max_edges,
+        self_loops,
+        multi_edges,
+        node_size,
+        edge_size,
+        global_size,
+        with_nodes,
+        with_edges,
+        with_globals,
+        dtype,
+        elements,
+    )
 
 
 # ----------------------------------------------------------------------------- heterogeneous
@@ -235,10 +297,31 @@ def _per_type(draw, size: Union[IntOrStrategy, Mapping], key: object, name: str)
 
 
 @st.composite
-def _hetero_graphs_tuples(draw, node_types, edge_types, max_node_types, min_edge_types, max_edge_types,
-                          send_only_type, min_graphs, max_graphs, min_nodes, max_nodes, min_edges, max_edges,
-                          self_loops, multi_edges, node_size, edge_size, global_size, with_nodes, with_edges,
-                          with_globals, dtype, elements) -> HeteroGraphsTuple:
+def _hetero_graphs_tuples(
+    draw,
+    node_types,
+    edge_types,
+    max_node_types,
+    min_edge_types,
+    max_edge_types,
+    send_only_type,
+    min_graphs,
+    max_graphs,
+    min_nodes,
+    max_nodes,
+    min_edges,
+    max_edges,
+    self_loops,
+    multi_edges,
+    node_size,
+    edge_size,
+    global_size,
+    with_nodes,
+    with_edges,
+    with_globals,
+    dtype,
+    elements,
+) -> HeteroGraphsTuple:
     dtype_ = draw(dtype) if isinstance(dtype, SearchStrategy) else dtype
     if node_types is None:
         types = [f"n{i}" for i in range(draw(st.integers(1, max_node_types)))]
@@ -266,8 +349,7 @@ def _hetero_graphs_tuples(draw, node_types, edge_types, max_node_types, min_edge
         off_s = off_r = 0
         for g in range(num_graphs):
             ns, nr = n_node[et.src][g], n_node[et.dst][g]
-            pairs = _draw_edges(draw, ns, nr, min_edges, max_edges, self_loops, multi_edges,
-                                same_type=et.src == et.dst)
+            pairs = _draw_edges(draw, ns, nr, min_edges, max_edges, self_loops, multi_edges, same_type=et.src == et.dst)
             s_all += [off_s + s for s, _ in pairs]
             r_all += [off_r + r for _, r in pairs]
             counts.append(len(pairs))
@@ -277,7 +359,9 @@ def _hetero_graphs_tuples(draw, node_types, edge_types, max_node_types, min_edge
     nodes = {}
     for t in types:
         if _draw_present(draw, with_nodes):
-            nodes[t] = _draw_features(draw, sum(n_node[t]), _per_type(draw, node_size, t, "node_size"), dtype_, elements)
+            nodes[t] = _draw_features(
+                draw, sum(n_node[t]), _per_type(draw, node_size, t, "node_size"), dtype_, elements
+            )
         else:
             nodes[t] = None
     edges = {}
@@ -287,10 +371,20 @@ def _hetero_graphs_tuples(draw, node_types, edge_types, max_node_types, min_edge
             edges[et] = _draw_features(draw, len(senders[et]), width, dtype_, elements)
         else:
             edges[et] = None
-    globals_ = (_draw_features(draw, num_graphs, _draw_int(draw, global_size), dtype_, elements)
-                if _draw_present(draw, with_globals) else None)
-    graph = HeteroGraphsTuple(nodes=nodes, n_node={t: _i64(c) for t, c in n_node.items()}, edges=edges,
-                              senders=senders, receivers=receivers, n_edge=n_edge, globals=globals_)
+    globals_ = (
+        _draw_features(draw, num_graphs, _draw_int(draw, global_size), dtype_, elements)
+        if _draw_present(draw, with_globals)
+        else None
+    )
+    graph = HeteroGraphsTuple(
+        nodes=nodes,
+        n_node={t: _i64(c) for t, c in n_node.items()},
+        edges=edges,
+        senders=senders,
+        receivers=receivers,
+        n_edge=n_edge,
+        globals=globals_,
+    )
     return graph.validate()
 
 
@@ -369,8 +463,13 @@ def hetero_graphs_tuples(
             if et.src not in node_types or et.dst not in node_types:
                 raise ValueError(f"edge_types: {et} joins a node type not in node_types {node_types}")
     with_nodes, with_edges, with_globals = (
-        _absent_if_no_size(n, size, presence) for n, size, presence in (
-            ("nodes", node_size, with_nodes), ("edges", edge_size, with_edges), ("globals", global_size, with_globals)))
+        _absent_if_no_size(n, size, presence)
+        for n, size, presence in (
+            ("nodes", node_size, with_nodes),
+            ("edges", edge_size, with_edges),
+            ("globals", global_size, with_globals),
+        )
+    )
     node_size, edge_size, global_size = (0 if s is None else s for s in (node_size, edge_size, global_size))
     for name, size in (("node_size", node_size), ("edge_size", edge_size), ("global_size", global_size)):
         _check_size(name, size)
@@ -381,7 +480,27 @@ def hetero_graphs_tuples(
     _check_dtype(dtype)
     if isinstance(edge_size, Mapping):
         edge_size = {EdgeType.coerce(k): v for k, v in edge_size.items()}
-    return _hetero_graphs_tuples(node_types, edge_types, max_node_types, min_edge_types, max_edge_types,
-                                 send_only_type, min_graphs, max_graphs, min_nodes, max_nodes, min_edges, max_edges,
-                                 self_loops, multi_edges, node_size, edge_size, global_size, with_nodes, with_edges,
-                                 with_globals, dtype, elements)
+    return _hetero_graphs_tuples(
+        node_types,
+        edge_types,
+        max_node_types,
+        min_edge_types,
+        max_edge_types,
+        send_only_type,
+        min_graphs,
+        max_graphs,
+        min_nodes,
+        max_nodes,
+        min_edges,
+        max_edges,
+        self_loops,
+        multi_edges,
+        node_size,
+        edge_size,
+        global_size,
+        with_nodes,
+        with_edges,
+        with_globals,
+        dtype,
+        elements,
+    )
