@@ -12,8 +12,8 @@ Every policy plays ``--episodes`` episodes (parallel worlds) of the run's own en
 - ``trained``: the checkpoint's policy, acting with the Gaussian mean (deterministic; from the fixed
   circle start all episodes are then the same one, so the rate is 0 or 1);
 - ``trained-sampled``: the same policy sampling its actions (the policy it was trained as);
-- ``random``: uniform actions in ``[-1, 1]^2`` (:func:`swarm.render.random_policy`);
-- ``chase``: every agent runs at full speed straight at the evader (:func:`swarm.render.chase_policy`).
+- ``random``: uniform actions in ``[-1, 1]^2`` (:func:`swarm.random_policy`);
+- ``chase``: every agent runs at full speed straight at the evader (:func:`swarm.chase_policy`).
 
 Metrics (see :mod:`ppo.evaluate`): ``capture_rate`` (fraction of episodes with a catch before the step
 limit), ``mean_capture_time`` (steps to the catch, over the caught episodes), ``mean_return``.
@@ -74,9 +74,9 @@ def main(argv=None) -> int:
                     seed=args.seed,
                 )
             elif name == "random":
-                r = evaluate_actions(swarm.render.random_policy(args.seed), env, start=start, seed=args.seed)
+                r = evaluate_actions(swarm.random_policy(args.seed), env, start=start, seed=args.seed)
             elif name == "chase":
-                r = evaluate_actions(swarm.render.chase_policy(), env, start=start, seed=args.seed)
+                r = evaluate_actions(swarm.chase_policy(), env, start=start, seed=args.seed)
             else:
                 p.error(f"unknown policy {name!r}")
             row = {"policy": name, "start": start, "episodes": args.episodes, **{k: r.get(k) for k in KEYS}}

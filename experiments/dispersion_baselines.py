@@ -1,5 +1,5 @@
 """Scripted baselines for the dispersion sweep (docs/results.md, 6.3): the final-step scores from the
-circle start of standing still, uniform random actions and :func:`swarm.render.spread_policy`, for
+circle start of standing still, uniform random actions and :func:`swarm.spread_policy`, for
 each reward function, evaluated exactly as the trained runs are (``ppo.evaluate_actions``, 8 worlds,
 seed 12345, the 6.3 spec's env: 10 agents, torus of side 12, 24 steps).
 
@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import swarm  # noqa: E402
 from ppo import evaluate_actions  # noqa: E402
-from swarm.render import random_policy, spread_policy  # noqa: E402
+from swarm import random_policy, spread_policy  # noqa: E402
 
 FUNCTIONS = ("x", "x^2", "sqrt", "min", "max")
 

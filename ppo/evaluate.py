@@ -13,13 +13,15 @@ saved with the model (never updated here). Metrics:
 - ``mean_episode_length``: steps per episode, averaged over episodes (``episode_length`` is the
   longest); ``terminated_rate``: the fraction of episodes that ended by ``terminated`` (task success:
   a catch in single-evader pursuit) rather than by the step limit;
-- pursuit (envs whose ``info`` has ``episode_catches``): ``capture_rate``, the fraction of episodes
-  with a catch before the step limit, and ``mean_capture_time``, the step of the first catch
-  (1-based: the episode length for single-evader pursuit) averaged over the episodes with a catch
-  (NaN when none was caught).
+- envs whose ``env.episode_success(info)`` is not None (pursuit: a catch; rendezvous: solved,
+  final mean pairwise distance <= 0.02 W): ``<success_name>_rate``, the fraction of episodes that
+  count as a success at their end, and ``mean_<success_name>_time``, the first step (1-based) at which
+  that held, averaged over those episodes (NaN when there are none). ``env.success_name``:
+  ``"capture"`` for pursuit (``capture_rate``, ``mean_capture_time``: the step of the first catch,
+  the episode length for single-evader pursuit), ``"solved"`` for rendezvous.
 
 :func:`evaluate_actions` runs the same episodes for any action function (scripted baselines such as
-``swarm.render.random_policy`` / ``chase_policy``: ``bench/eval_pursuit_baselines.py``).
+``swarm.random_policy`` / ``swarm.chase_policy``: ``bench/eval_pursuit_baselines.py``).
 :func:`policy_action_fn` is the trained policy as such a function; pictures of its episodes are drawn
 by ``swarm.render_episode`` (:meth:`ppo.train.Trainer.render_episode`).
 """
@@ -110,8 +112,10 @@ def evaluate_actions(
     final_reward = torch.zeros(B, dtype=torch.float64, device=device)
     lengths = torch.zeros(B, dtype=torch.float64, device=device)
     ended_by_termination = torch.zeros(B, dtype=torch.bool, device=device)
-    first_catch = torch.full((B,), float("nan"), dtype=torch.float64, device=device)
-    has_catches = False
+    first_success = torch.full((B,), float("nan"), dtype=torch.float64, device=device)
+    succeeded = torch.zeros(B, dtype=torch.bool, device=device)
+    episode_success = getattr(env, "episode_success", None)  # optional in the env contract (docs/CONTRACTS.md)
+    success_name = getattr(env, "success_name", None) if callable(episode_success) else None
     final_metrics: dict[str, Tensor] = {}
     steps = 0
     while not bool(finished.all()):
@@ -125,11 +129,11 @@ def evaluate_actions(
         final_reward = torch.where(done, reward, final_reward)
         lengths = torch.where(done, torch.full_like(lengths, float(steps)), lengths)
         ended_by_termination |= terminated & done
-        catches = info.get("episode_catches")
-        if isinstance(catches, Tensor):
-            has_catches = True
-            new_catch = active & (catches.detach() > 0) & torch.isnan(first_catch)
-            first_catch = torch.where(new_catch, torch.full_like(first_catch, float(steps)), first_catch)
+        if success_name is not None:
+            success = episode_success(info).detach()
+            new_success = active & success & torch.isnan(first_success)
+            first_success = torch.where(new_success, torch.full_like(first_success, float(steps)), first_success)
+            succeeded = torch.where(done, success, succeeded)
         for key, value in info_metrics(info, B).items():
             previous = final_metrics.get(key, torch.zeros(B, dtype=torch.float64, device=device))
             final_metrics[key] = torch.where(done, value, previous)
@@ -146,10 +150,10 @@ def evaluate_actions(
         "mean_return": float(returns.mean()),
         "final_reward": float(final_reward.mean()),
     }
-    if has_catches:
-        caught = ~torch.isnan(first_catch)
-        result["capture_rate"] = float(caught.double().mean())
-        result["mean_capture_time"] = float(first_catch[caught].mean()) if bool(caught.any()) else float("nan")
+    if success_name is not None:
+        times = first_success[succeeded]
+        result[f"{success_name}_rate"] = float(succeeded.double().mean())
+        result[f"mean_{success_name}_time"] = float(times.mean()) if bool(succeeded.any()) else float("nan")
     for key, value in final_metrics.items():
         result[f"final_{key}"] = float(value.mean())
     return result

@@ -15,17 +15,19 @@ Quick start::
     obs = env.reset(seed=0)                      # GraphsTuple of 64 graphs
     obs, reward, terminated, truncated, info = env.step(torch.zeros(64, 10, 2))
 
-Module map: :mod:`swarm.env` (base class, dynamics, autoreset rule), :mod:`swarm.tasks` (rendezvous,
-dispersion), :mod:`swarm.pursuit`, :mod:`swarm.evaders` (linear and voronoi evaders),
+Module map: :mod:`swarm.env` (base class, dynamics, autoreset rule, task hooks), :mod:`swarm.tasks`
+(rendezvous, dispersion), :mod:`swarm.pursuit`, :mod:`swarm.evaders` (linear and voronoi evaders),
 :mod:`swarm.culling` (neighbour graphs: full, radius with a cell list, kNN), :mod:`swarm.rewards`
 (reward terms as pure functions), :mod:`swarm.geometry` (torus, minimum image), :mod:`swarm.config`
-(options and defaults), :mod:`swarm.registry` (:func:`make`), :mod:`swarm.render` (episode pictures,
-GIFs), :mod:`swarm.gym_env` (gymnasium ids ``swarm/Rendezvous-v0``, ``swarm/Dispersion-v0``,
-``swarm/Pursuit-v0``, ``swarm/MultiPursuit-v0``, registered on import), :mod:`swarm.pettingzoo_env`
-(``ParallelEnv``; needs the optional pettingzoo). User guide: ``docs/swarm.md``.
+(options and defaults), :mod:`swarm.registry` (:func:`make`), :mod:`swarm.baselines` (scripted
+policies), :mod:`swarm.render` (episode pictures, GIFs), :mod:`swarm.gym_env` (gymnasium ids
+``swarm/Rendezvous-v0``, ``swarm/Dispersion-v0``, ``swarm/Pursuit-v0``, ``swarm/MultiPursuit-v0``,
+registered on import), :mod:`swarm.pettingzoo_env` (``ParallelEnv``; needs the optional pettingzoo).
+User guide: ``docs/swarm.md``.
 """
 
-from . import render
+from . import baselines, render
+from .baselines import Policy, chase_policy, gather_policy, random_policy, spread_policy
 from .config import (
     DISPERSION_FUNCTIONS,
     EVADER_POLICIES,
@@ -195,6 +197,13 @@ __all__ = [
     "graph_instance",
     "graph_space",
     "parallel_env",
+    # scripted baselines
+    "Policy",
+    "baselines",
+    "chase_policy",
+    "gather_policy",
+    "random_policy",
+    "spread_policy",
     # rendering
     "Trajectory",
     "render",

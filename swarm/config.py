@@ -62,6 +62,8 @@ _DISPERSION_ALIASES = {"mean": "x", "linear": "x", "x2": "x^2", "square": "x^2",
 EVADER_POLICIES = ("linear", "voronoi")
 PURSUIT_DISTANCES = ("min", "mean")
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+#: Names that once meant an option (as resolved values): passing one says which option to set instead.
+RENAMED_OPTIONS = {"velocity_weight": "velocity_coef", "catch_distance": "catch_radius"}
 
 
 def _is_int(x: Any) -> bool:
@@ -177,9 +179,9 @@ class SwarmConfig:
         return float(self.max_speed) if self.max_speed is not None else self.default_speed_fraction * self.world_size
 
     @property
-    def velocity_weight(self) -> float:
-        """The velocity penalty coefficient in use."""
-        return 0.1 if self.velocity_coef is None else float(self.velocity_coef)
+    def default_velocity_coef(self) -> float:
+        """The task's ``velocity_coef`` when the option is ``None`` (the env's ``velocity_coef`` is the one in use)."""
+        return 0.1
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -337,10 +339,10 @@ class PursuitConfig(SwarmConfig):
         return self.num_evaders > 1
 
     @property
-    def catch_distance(self) -> float:
-        """Catch radius in use, world units."""
-        if self.catch_radius is not None:
-            return float(self.catch_radius)
+    def default_catch_radius(self) -> float:
+        """``catch_radius`` when the option is ``None``: 0.01 W single, 0.02 W multi.
+
+        The env's ``catch_radius`` is the one in use."""
         return (0.02 if self.multi else 0.01) * self.world_size
 
     @property
@@ -349,15 +351,16 @@ class PursuitConfig(SwarmConfig):
         return float(self.evader_speed_ratio) * self.speed
 
     @property
-    def velocity_weight(self) -> float:
-        if self.velocity_coef is not None:
-            return float(self.velocity_coef)
+    def default_velocity_coef(self) -> float:
         return 0.01 if self.multi else 0.1
 
 
 def build_config(config_class: type[SwarmConfig], name: str, options: dict[str, Any]) -> SwarmConfig:
     """Instantiate ``config_class(**options)``; unknown options raise :class:`ConfigError` listing the valid ones."""
     valid = config_class.option_names()
+    for old, new in RENAMED_OPTIONS.items():
+        if old in options and old not in valid:
+            raise ConfigError(f"{old}: not an option of {name!r}; the option is called {new!r}")
     unknown = [k for k in options if k not in valid]
     if unknown:
         hints = []

@@ -22,8 +22,9 @@ Step and autoreset rule (gymnasium vector envs, "same-step" autoreset)
    episode so far, including this step (the final values for worlds that ended now);
 6. if some world ended (``done = terminated | truncated``): ``info["final_obs"]`` is the observation
    of all B worlds *before* resetting, ``info["final_mask"] = done``, ``info["final_positions"]``
-   ``[B, N, 2]`` the agent positions before resetting (pursuit adds ``info["final_evader_positions"]``
-   ``[B, M, 2]``); then every ended world is reset
+   ``[B, N, 2]`` the agent positions before resetting (and ``info["final_<type>_positions"]`` of the
+   task's bodies, :meth:`SwarmEnv.task_positions`: pursuit ``final_evader_positions [B, M, 2]``); then
+   every ended world is reset
    (fresh start of the same ``start`` mode as the last :meth:`reset`, drawn from the env's generator);
 7. the returned ``obs`` is observed after the resets: rows of ended worlds already show the new episode.
 
@@ -86,11 +87,15 @@ def _same_device(a: torch.device, b: torch.device) -> bool:
 class SwarmEnv:
     """Base class of the batched swarm environments (``B`` worlds x ``N`` agents).
 
-    Subclasses implement ``_task_reset(mask)``, ``_task_pre_move()``, ``_task_evaluate(actions)``
-    and ``_observe()``. Public attributes: ``config``, ``num_envs``, ``num_agents``,
-    ``action_size`` (2), ``max_steps``, ``world_size``, ``torus``, ``max_speed``, ``is_hetero``,
-    ``agent_type``, ``device``, ``dtype``, ``positions [B, N, 2]``, ``velocities [B, N, 2]``,
-    ``elapsed [B]``.
+    Tasks subclass it and override the task hooks (the last section of the class; docs/swarm.md,
+    "Writing a new task"): :meth:`task_outcome` (required), :meth:`task_reset`, :meth:`task_pre_move`,
+    :meth:`observe`, :attr:`metric_names`, :meth:`episode_success`, :meth:`task_positions` and the
+    state hooks :meth:`task_state`, :meth:`task_state_shapes`, :meth:`load_task_state`,
+    :meth:`set_task_state`. Public attributes: ``config``, ``num_envs``, ``num_agents``,
+    ``action_size`` (2), ``max_steps``, ``world_size``, ``torus``, ``max_speed``, ``velocity_coef``
+    (the velocity penalty coefficient in use), ``catch_radius`` (world units; ``None`` for tasks
+    without catches), ``is_hetero``, ``agent_type``, ``device``, ``dtype``, ``positions [B, N, 2]``,
+    ``velocities [B, N, 2]``, ``elapsed [B]``.
     """
 
     name: str = "swarm"
@@ -98,6 +103,9 @@ class SwarmEnv:
     is_hetero: bool = False
     agent_type: Optional[str] = None
     action_size: int = 2
+    catch_radius: Optional[float] = None
+    #: The name evaluations give the task's success (``<name>_rate``; ``None`` with no :meth:`episode_success`).
+    success_name: Optional[str] = None
 
     def __init__(self, config: Optional[SwarmConfig] = None, **options: Any) -> None:
         if config is None:
@@ -113,6 +121,9 @@ class SwarmEnv:
         self.torus: bool = config.torus
         self.max_steps: int = config.max_steps
         self.max_speed: float = config.speed
+        self.velocity_coef: float = float(
+            config.default_velocity_coef if config.velocity_coef is None else config.velocity_coef
+        )
         self.device = torch.device(config.device)
         self.dtype: torch.dtype = config.torch_dtype
         self._generator = torch.Generator(device=self.device)
@@ -168,7 +179,7 @@ class SwarmEnv:
         self._start = start
         self._reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         self._ready = True
-        return self._observe()
+        return self.observe()
 
     def step(self, actions: Tensor) -> tuple[Any, Tensor, Tensor, Tensor, dict[str, Any]]:
         """Advance all worlds one step (see the module docstring for the order and the autoreset rule).
@@ -180,10 +191,10 @@ class SwarmEnv:
         if not self._ready:
             raise RuntimeError(f"{type(self).__name__}.step called before reset()")
         a = self._check_actions(actions)
-        self._task_pre_move()
+        self.task_pre_move()
         self.positions = wrap(self.positions + self.max_speed * a, self.world_size, self.torus)
         self.velocities = a
-        reward, terminated, info = self._task_evaluate(a)
+        reward, terminated, info = self.task_outcome(a)
         self.elapsed = self.elapsed + 1
         truncated = (self.elapsed >= self.max_steps) & ~terminated
         self._return = self._return + reward
@@ -191,15 +202,13 @@ class SwarmEnv:
         info["episode_length"] = self.elapsed.clone()
         done = terminated | truncated
         if bool(done.any()):
-            info["final_obs"] = self._observe()
+            info["final_obs"] = self.observe()
             info["final_mask"] = done
-            self._add_final_state(info)
+            info["final_positions"] = self.positions  # replaced, never written in place, by the reset
+            for body, positions in self.task_positions().items():
+                info[f"final_{body}_positions"] = positions
             self._reset_worlds(done)
-        return self._observe(), reward, terminated, truncated, info
-
-    def observe(self) -> Any:
-        """The observation graph of the current state (B graphs), without stepping."""
-        return self._observe()
+        return self.observe(), reward, terminated, truncated, info
 
     def get_state(self) -> dict[str, Any]:
         """A copy of everything that determines the future steps, for :meth:`load_state`.
@@ -225,7 +234,7 @@ class SwarmEnv:
             "elapsed": self.elapsed.clone(),
             "episode_return": self._return.clone(),
         }
-        state.update({k: v.clone() for k, v in self._get_task_state().items()})
+        state.update({k: v.clone() for k, v in self.task_state().items()})
         return state
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -243,7 +252,7 @@ class SwarmEnv:
             raise ConfigError(f"load_state: start: expected one of {START_MODES}, got {state['start']!r}")
         B, N = self.num_envs, self.num_agents
         fields = {"positions": (B, N, 2), "velocities": (B, N, 2), "elapsed": (B,), "episode_return": (B,)}
-        fields.update(self._task_state_shapes())
+        fields.update(self.task_state_shapes())
         missing = sorted(k for k in fields if k not in state)
         if missing:
             raise ConfigError(f"load_state: missing field(s) {missing}")
@@ -260,7 +269,7 @@ class SwarmEnv:
         self.velocities = values.pop("velocities").to(self.dtype)
         self.elapsed = values.pop("elapsed").to(torch.int64)
         self._return = values.pop("episode_return").to(self.dtype)
-        self._load_task_state(values)
+        self.load_task_state(values)
         self._ready = bool(state.get("ready", True))
 
     def set_state(
@@ -296,7 +305,7 @@ class SwarmEnv:
             if e.shape != (B,):
                 raise ConfigError(f"elapsed: expected shape {(B,)}, got {tuple(e.shape)}")
             self.elapsed = e.to(torch.int64)
-        self._set_task_state(**task_state)
+        self.set_task_state(**task_state)
         self._ready = True
 
     def __repr__(self) -> str:
@@ -368,7 +377,7 @@ class SwarmEnv:
         self.velocities = torch.where(m, torch.zeros_like(self.velocities), self.velocities)
         self.elapsed = torch.where(mask, torch.zeros_like(self.elapsed), self.elapsed)
         self._return = torch.where(mask, torch.zeros_like(self._return), self._return)
-        self._task_reset(mask)
+        self.task_reset(mask)
 
     def _memo(self, key: str, inputs: tuple[Tensor, ...], compute: Any) -> Any:
         """``compute()``, cached while the ``inputs`` are the same tensor objects, unmodified.
@@ -500,35 +509,82 @@ class SwarmEnv:
             n_edge=n,
         )
 
-    def _add_final_state(self, info: dict[str, Any]) -> None:
-        """Before an autoreset: the state the ended episodes stopped in (for plots and scripted evaluation)."""
-        info["final_positions"] = self.positions  # replaced, never written in place, by the reset
-
     # ------------------------------------------------------------------ task hooks
-    def _task_reset(self, mask: Tensor) -> None:
-        """Reset task state of the worlds in ``mask [B]`` (positions are already reset)."""
+    # A task subclasses SwarmEnv and overrides these (docs/swarm.md, "Writing a new task"). Only
+    # task_outcome is required; the others default to a task without state beyond the agents.
+    # B = num_envs, N = num_agents; every tensor lives on ``self.device``.
 
-    def _task_pre_move(self) -> None:
-        """Move non-learning parts before the agents move (pursuit: evaders)."""
+    def task_reset(self, mask: Tensor) -> None:
+        """Reset the task's own state in the worlds where ``mask [B]`` (bool) is True.
 
-    def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
-        """``reward [B]``, ``terminated [B]`` and the info metrics after the agents moved."""
-        raise NotImplementedError
+        Called by :meth:`reset` (all worlds) and by the autoreset of ``step`` (the ended worlds), after
+        the agents' positions, velocities, ``elapsed`` and returns were reset. Random draws must come from
+        ``self.generator``; the start mode of the episode is ``self._start`` (``"random"`` | ``"circle"``).
+        """
 
-    def _set_task_state(self, **task_state: Tensor) -> None:
-        if task_state:
-            raise ConfigError(f"set_state: unknown state field(s) {sorted(task_state)} for {self.name}")
+    def task_pre_move(self) -> None:
+        """Move the task's non-learning parts before the agents move (pursuit: the evaders).
 
-    def _get_task_state(self) -> dict[str, Tensor]:
-        """Task state tensors for :meth:`get_state` (pursuit: the evaders and catch counters)."""
+        Sees the agents' positions of the last step (as ma_envs). Default: nothing moves.
+        """
+
+    def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
+        """The outcome of the step, after the agents moved to ``self.positions``.
+
+        ``actions [B, N, 2]``: the clipped actions of the step. Returns ``reward [B]`` (``self.dtype``),
+        ``terminated [B]`` bool (the task ended the episode) and the task metrics ``{name: [B]}``, the
+        keys of :attr:`metric_names` (``step`` adds them to ``info``).
+        """
+        raise NotImplementedError(f"{type(self).__name__} must implement task_outcome(actions)")
+
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        """The keys of the ``[B]`` task metrics that ``step`` puts in ``info`` (those of :meth:`task_outcome`)."""
+        return ()
+
+    def episode_success(self, info: dict[str, Any]) -> Optional[Tensor]:
+        """``[B]`` bool: whether each world's episode counts as a success if it ends at this step.
+
+        ``info``: the dict ``step`` returned (its metrics describe the step just taken, also for worlds
+        that were reset). ``None``: the task defines no success (the default). A task that defines one
+        also names it (:attr:`success_name`). Evaluations read it at the step an episode ends (and the
+        first step it holds: the time to success).
+        """
+        return None
+
+    def task_positions(self) -> dict[str, Tensor]:
+        """Positions ``[B, M, 2]`` of the task's non-agent bodies, by node type (pursuit: ``{"evader": ...}``).
+
+        ``swarm.render`` draws them; when worlds end, ``step`` puts them into ``info`` as
+        ``final_<type>_positions`` (their state before the autoreset). Default: no bodies.
+        """
         return {}
 
-    def _task_state_shapes(self) -> dict[str, tuple[int, ...]]:
-        """Shapes of the :meth:`_get_task_state` fields."""
-        return {}
+    def observe(self) -> Any:
+        """The observation graph of the current state (B graphs), without stepping.
 
-    def _load_task_state(self, values: dict[str, Tensor]) -> None:
-        """Restore the :meth:`_get_task_state` fields (already shape-checked clones)."""
-
-    def _observe(self) -> Any:
+        Default: a :class:`graphblocks.GraphsTuple` of the agents (node features of
+        :attr:`node_feature_size` columns, agent -> agent edges by the configured culling). Tasks with
+        other bodies override it (pursuit: a :class:`graphblocks.HeteroGraphsTuple`).
+        """
         return self._homogeneous_observation()
+
+    def task_state(self) -> dict[str, Tensor]:
+        """The task's own state tensors for :meth:`get_state` (cloned there), by field name. Default: none."""
+        return {}
+
+    def task_state_shapes(self) -> dict[str, tuple[int, ...]]:
+        """The shape of each :meth:`task_state` field (checked by :meth:`load_state`)."""
+        return {}
+
+    def load_task_state(self, values: dict[str, Tensor]) -> None:
+        """Restore the :meth:`task_state` fields exactly (``values``: shape-checked clones on the env's device)."""
+
+    def set_task_state(self, **fields: Tensor) -> None:
+        """The task's keywords of :meth:`set_state` (pursuit: ``evader_positions``, ...).
+
+        Overrides take their fields and pass the rest on (``super().set_task_state(**rest)``), which
+        rejects unknown ones.
+        """
+        if fields:
+            raise ConfigError(f"set_state: unknown state field(s) {sorted(fields)} for {self.name}")

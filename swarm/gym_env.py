@@ -24,10 +24,12 @@ Spaces
   * rendezvous / dispersion: nodes are the N agents with the batched env's node features
     (``1``, [position / W], [velocity / max speed]); edges are its agent -> agent edges with
     features ``(dx, dy, d) / W`` (``(dx, dy) = p_sender - p_receiver``, minimum image).
-  * pursuit: the heterogeneous graph flattened into one graph. Nodes ``0 .. N-1`` are the agents,
-    ``N .. N+M-1`` the evaders; node features are ``[is_agent, is_evader, *features]`` (a one-hot
-    type, then the batched env's columns). Edges: all agent -> agent edges, then all evader -> agent
-    edges, with features ``[is_agent_to_agent, is_evader_to_agent, dx, dy, d]``.
+  * heterogeneous graphs (pursuit): flattened into one graph. The node types follow one another in
+    the graph's order (pursuit: nodes ``0 .. N-1`` are the agents, ``N .. N+M-1`` the evaders); node
+    features are a one-hot node type, then the batched env's columns (pursuit:
+    ``[is_agent, is_evader, *features]``). Edges: the edge types in the graph's order, each with a
+    one-hot edge type in front (pursuit: agent -> agent, then evader -> agent edges, with features
+    ``[is_agent_to_agent, is_evader_to_agent, dx, dy, d]``).
 
 Episodes: ``step`` returns the observation the episode ended in (the batched env resets the world
 at once; call ``reset()`` after ``terminated or truncated`` as usual). ``info`` holds the task metrics
@@ -48,7 +50,6 @@ from gymnasium import spaces
 
 from .env import SwarmEnv
 from .errors import ActionError
-from .pursuit import AGENT_TO_AGENT, EVADER_TO_AGENT
 from .registry import make
 
 __all__ = ["SwarmGymEnv", "graph_instance", "graph_space", "world_arrays"]
@@ -76,9 +77,10 @@ def graph_space(env: SwarmEnv) -> spaces.Graph:
     """The ``spaces.Graph`` of one world's observation of the batched ``env`` (see the module docstring)."""
     nlow, nhigh = _feature_bounds(env)
     elow, ehigh = _edge_bounds(env)
-    if env.is_hetero:
-        nlow, nhigh = [0.0, 0.0] + nlow, [1.0, 1.0] + nhigh
-        elow, ehigh = [0.0, 0.0] + elow, [1.0, 1.0] + ehigh
+    if env.is_hetero:  # one-hot type columns in front (world_arrays)
+        nt, et = len(env.node_feature_sizes), len(env.edge_feature_sizes)
+        nlow, nhigh = [0.0] * nt + nlow, [1.0] * nt + nhigh
+        elow, ehigh = [0.0] * et + elow, [1.0] * et + ehigh
     node_space = spaces.Box(np.array(nlow, np.float32), np.array(nhigh, np.float32), dtype=np.float32)
     edge_space = spaces.Box(np.array(elow, np.float32), np.array(ehigh, np.float32), dtype=np.float32)
     return spaces.Graph(node_space=node_space, edge_space=edge_space)
@@ -92,8 +94,8 @@ def _segment(counts: torch.Tensor, world: int) -> tuple[int, int]:
 def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World ``world`` of a batched observation as ``(nodes [n, Fn], edges [e, Fe], edge_links [e, 2])`` numpy arrays.
 
-    Homogeneous graphs keep their features; heterogeneous pursuit graphs are flattened (agents first,
-    then evaders; one-hot type columns in front; see the module docstring). Node indices in
+    Homogeneous graphs keep their features; heterogeneous graphs are flattened (node types in the
+    graph's order, one-hot type columns in front; see the module docstring). Node indices in
     ``edge_links`` are local to the world.
     """
     if not hasattr(obs, "node_types"):
@@ -105,30 +107,44 @@ def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.n
             obs.edges[e0:e1].detach().cpu().numpy().astype(np.float32),
             links.cpu().numpy().astype(np.int64),
         )
-    a0, a1 = _segment(obs.n_node["agent"], world)
-    v0, v1 = _segment(obs.n_node["evader"], world)
-    na, nv = a1 - a0, v1 - v0
-    agent_nodes, evader_nodes = obs.nodes["agent"][a0:a1], obs.nodes["evader"][v0:v1]
-    onehot = lambda n, k: torch.nn.functional.one_hot(  # noqa: E731
-        torch.full((n,), k, device=agent_nodes.device), 2
-    ).to(agent_nodes.dtype)
-    nodes = torch.cat([torch.cat([onehot(na, 0), agent_nodes], 1), torch.cat([onehot(nv, 1), evader_nodes], 1)], 0)
+    # Node types stacked in the graph's order (agents first), each shifted past the types before it.
+    node_types, edge_types = obs.node_types, obs.edge_types
+    first, shift, blocks = {}, {}, []
+    for k, t in enumerate(node_types):
+        n0, n1 = _segment(obs.n_node[t], world)
+        first[t], shift[t] = n0, sum(b.shape[0] for b in blocks)
+        x = obs.nodes[t][n0:n1]
+        blocks.append(torch.cat([_one_hot(n1 - n0, k, len(node_types), x), x], 1))
     edges, links = [], []
-    for k, (et, src0, src_shift) in enumerate([(AGENT_TO_AGENT, a0, 0), (EVADER_TO_AGENT, v0, na)]):
+    for k, et in enumerate(edge_types):
         e0, e1 = _segment(obs.n_edge[et], world)
         f = obs.edges[et][e0:e1]
-        edges.append(torch.cat([onehot(e1 - e0, k).to(f.dtype), f], 1))
-        links.append(torch.stack([obs.senders[et][e0:e1] - src0 + src_shift, obs.receivers[et][e0:e1] - a0], 1))
+        edges.append(torch.cat([_one_hot(e1 - e0, k, len(edge_types), f), f], 1))
+        senders = obs.senders[et][e0:e1] - first[et.src] + shift[et.src]
+        receivers = obs.receivers[et][e0:e1] - first[et.dst] + shift[et.dst]
+        links.append(torch.stack([senders, receivers], 1))
     return (
-        nodes.detach().cpu().numpy().astype(np.float32),
+        torch.cat(blocks, 0).detach().cpu().numpy().astype(np.float32),
         torch.cat(edges, 0).detach().cpu().numpy().astype(np.float32),
         torch.cat(links, 0).cpu().numpy().astype(np.int64),
     )
 
 
+def _one_hot(rows: int, k: int, size: int, like: torch.Tensor) -> torch.Tensor:
+    """``[rows, size]`` rows of the one-hot vector of ``k``, in ``like``'s dtype and device."""
+    out = torch.zeros(rows, size, dtype=like.dtype, device=like.device)
+    out[:, k] = 1
+    return out
+
+
 def graph_instance(obs: Any, world: int = 0) -> spaces.GraphInstance:
     """World ``world`` of a batched observation as a ``spaces.GraphInstance`` (see :func:`world_arrays`)."""
     return spaces.GraphInstance(*world_arrays(obs, world))
+
+
+def final_positions(info: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """The ``final_*_positions`` entries of a step's ``info`` (the state :func:`swarm.render.render_frame` draws)."""
+    return {k: v for k, v in info.items() if k.startswith("final_") and k.endswith("_positions")}
 
 
 def _scalar(value: Any) -> Any:
@@ -187,7 +203,7 @@ class SwarmGymEnv(gymnasium.Env):
             if isinstance(v, torch.Tensor) and v.dim() == 1 and k != "final_mask"
         }
         if "final_positions" in info:
-            self._final_state = {k: info[k] for k in ("final_positions", "final_evader_positions") if k in info}
+            self._final_state = final_positions(info)
         else:
             self._final_state = None
         return graph_instance(shown), float(reward[0]), bool(terminated[0]), bool(truncated[0]), out_info

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from .gym_env import _scalar, graph_space, world_arrays
+from .gym_env import _scalar, final_positions, graph_space, world_arrays
 from .registry import make
 
 try:  # optional dependency
@@ -113,11 +113,7 @@ class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  #
             torch.as_tensor(a, dtype=self.swarm_env.dtype, device=self.swarm_env.device).reshape(1, N, 2)
         )
         shown = info["final_obs"] if "final_obs" in info else obs
-        self._final_state = (
-            {k: info[k] for k in ("final_positions", "final_evader_positions") if k in info}
-            if "final_positions" in info
-            else None
-        )
+        self._final_state = final_positions(info) if "final_positions" in info else None
         metrics = {
             k: _scalar(v[0])
             for k, v in info.items()

@@ -72,6 +72,7 @@ class PursuitEnv(SwarmEnv):
     config_class = PursuitConfig
     is_hetero = True
     agent_type = AGENT
+    success_name = "capture"
 
     def __init__(self, config: PursuitConfig | None = None, **options: Any) -> None:
         super().__init__(config, **options)
@@ -80,7 +81,7 @@ class PursuitEnv(SwarmEnv):
         self.num_evaders: int = M
         self.multi: bool = cfg.multi
         self.evader_speed: float = cfg.evader_speed
-        self.catch_radius: float = cfg.catch_distance
+        self.catch_radius: float = float(cfg.default_catch_radius if cfg.catch_radius is None else cfg.catch_radius)
         self.evader_positions = torch.zeros(B, M, 2, device=self.device, dtype=self.dtype)
         self.evader_headings = torch.zeros_like(self.evader_positions)
         self.evader_headings[..., 0] = 1.0
@@ -117,7 +118,7 @@ class PursuitEnv(SwarmEnv):
         )
         return pos, self._random_headings((B, M))
 
-    def _task_reset(self, mask: Tensor) -> None:
+    def task_reset(self, mask: Tensor) -> None:
         B, M = self.num_envs, self.num_evaders
         if self._start == "circle":
             if M == 1:
@@ -138,7 +139,7 @@ class PursuitEnv(SwarmEnv):
         self.evader_active = torch.where(mask[:, None], torch.ones_like(self.evader_active), self.evader_active)
         self._catches = torch.where(mask, torch.zeros_like(self._catches), self._catches)
 
-    def _task_pre_move(self) -> None:
+    def task_pre_move(self) -> None:
         cfg = self.config
         old = self.evader_positions
         if self.evader_speed == 0:
@@ -170,7 +171,7 @@ class PursuitEnv(SwarmEnv):
         self.evader_velocities = disp / self.max_speed
         self.evader_positions = new
 
-    def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
+    def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
         cfg = self.config
         d = self._source_planes(self.evader_positions)[1]  # [B, N, M], as evader_distances; memoized for the edges
         active = self.evader_active  # [B, M]
@@ -195,11 +196,11 @@ class PursuitEnv(SwarmEnv):
         }
         if not self.multi:
             dp = min_d if cfg.distance_penalty == "min" else mean_d
-            reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
+            reward = -(self.velocity_coef * vp + cfg.distance_coef * dp)
             terminated = n_caught > 0
             info["distance_penalty"] = dp
         else:
-            reward = n_caught.to(self.dtype) - cfg.velocity_weight * vp
+            reward = n_caught.to(self.dtype) - self.velocity_coef * vp
             if cfg.respawn:
                 pos, head = self._spawn()
                 c = caught[..., None]
@@ -216,7 +217,7 @@ class PursuitEnv(SwarmEnv):
         info["episode_catches"] = self._catches.clone()
         return reward, terminated, info
 
-    def _get_task_state(self) -> dict[str, Tensor]:
+    def task_state(self) -> dict[str, Tensor]:
         return {
             "evader_positions": self.evader_positions,
             "evader_headings": self.evader_headings,
@@ -225,7 +226,7 @@ class PursuitEnv(SwarmEnv):
             "episode_catches": self._catches,
         }
 
-    def _task_state_shapes(self) -> dict[str, tuple[int, ...]]:
+    def task_state_shapes(self) -> dict[str, tuple[int, ...]]:
         B, M = self.num_envs, self.num_evaders
         return {
             "evader_positions": (B, M, 2),
@@ -235,14 +236,14 @@ class PursuitEnv(SwarmEnv):
             "episode_catches": (B,),
         }
 
-    def _load_task_state(self, values: dict[str, Tensor]) -> None:
+    def load_task_state(self, values: dict[str, Tensor]) -> None:
         self.evader_positions = values["evader_positions"].to(self.dtype)
         self.evader_headings = values["evader_headings"].to(self.dtype)
         self.evader_velocities = values["evader_velocities"].to(self.dtype)
         self.evader_active = values["evader_active"].to(torch.bool)
         self._catches = values["episode_catches"].to(torch.int64)
 
-    def _set_task_state(
+    def set_task_state(
         self,
         evader_positions: Tensor | None = None,
         evader_headings: Tensor | None = None,
@@ -252,7 +253,7 @@ class PursuitEnv(SwarmEnv):
     ) -> None:
         """Pursuit state: ``evader_positions [B, M, 2]``, ``evader_headings [B, M, 2]``,
         ``evader_velocities [B, M, 2]`` (last displacement / the agents' max speed), ``evader_active [B, M]``."""
-        super()._set_task_state(**rest)
+        super().set_task_state(**rest)
         B, M = self.num_envs, self.num_evaders
         if evader_velocities is not None:
             self.evader_velocities = self._state_tensor("evader_velocities", evader_velocities, (B, M, 2))
@@ -271,9 +272,17 @@ class PursuitEnv(SwarmEnv):
                 )
             self.evader_active = a.clone()
 
-    def _add_final_state(self, info: dict[str, Any]) -> None:
-        super()._add_final_state(info)
-        info["final_evader_positions"] = self.evader_positions
+    @property
+    def metric_names(self) -> tuple[str, ...]:
+        single = () if self.multi else ("distance_penalty",)
+        return ("min_evader_distance", "mean_evader_distance", "caught", "velocity_penalty", *single, "episode_catches")
+
+    def episode_success(self, info: dict[str, Any]) -> Tensor:
+        """A catch within the episode (``info["episode_catches"] > 0``)."""
+        return info["episode_catches"] > 0
+
+    def task_positions(self) -> dict[str, Tensor]:
+        return {EVADER: self.evader_positions}
 
     # ------------------------------------------------------------------ observation
     def _evader_nodes(self) -> Tensor:
@@ -285,7 +294,7 @@ class PursuitEnv(SwarmEnv):
             cols.append(self.evader_velocities.reshape(B * M, 2))
         return torch.cat(cols, dim=1)
 
-    def _observe(self) -> HeteroGraphsTuple:
+    def observe(self) -> HeteroGraphsTuple:
         s, r, n, f = self._agent_edges()
         es, er, en, ef = self._bipartite(self.evader_positions, self.evader_active)
         return HeteroGraphsTuple(

@@ -1,21 +1,20 @@
 """Pictures and animations of swarm episodes (matplotlib Agg, no display needed; pillow writes GIFs).
 
 - :func:`rollout` runs one episode of world ``world`` of a batched env and records a :class:`Trajectory`
-  (agent positions ``[T+1, N, 2]``, evader positions ``[T+1, M, 2]`` for pursuit, rewards ``[T]``).
+  (agent positions ``[T+1, N, 2]``, the task's body positions ``[T+1, M, 2]`` by type, rewards ``[T]``).
 - :func:`render_episode` draws a trajectory as one picture (like the thesis figures 5.1-5.4): a line per
-  agent (evaders in red), open circles at the start, filled dots at the end (evaders: ``x`` at the
+  agent (task bodies in red), open circles at the start, filled dots at the end (bodies: ``x`` at the
   start, a star at the end). On a torus, a path that leaves the world on one side continues on the
   other: each path is unwrapped (minimum-image steps) and drawn with the periodic copies that cross
   the world, clipped to the world square, so no line streaks across the picture.
 - :func:`render_animation` writes an animated GIF, one frame per ``every`` steps (plus the last step).
 - :func:`render_frame` draws the current state of an env as an RGB array (the adapters' ``render()``).
-- Scripted policies for examples: :func:`random_policy`, :func:`gather_policy` (each agent heads for
-  the mean position of the others, minimum image), :func:`chase_policy` (each agent heads for its
-  nearest evader at full speed), :func:`spread_policy` (each agent runs away from the others, inverse
-  square weighted: a dispersion baseline).
 
+The task's non-agent bodies (``env.task_positions()``, pursuit: the evaders) are drawn in red, with a
+circle of ``env.catch_radius`` around each where the task has one. Policies
+(``policy(obs, env) -> actions [B, N, 2]``) and the scripted baselines are in :mod:`swarm.baselines`.
 Files are written atomically: to a temporary file next to the target, then ``os.replace``.
-A policy is a callable ``policy(obs, env) -> actions [B, N, 2]``. Matplotlib is imported on first use.
+Matplotlib is imported on first use.
 """
 
 from __future__ import annotations
@@ -23,29 +22,14 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Optional, Union
+from typing import Any, Optional, Union
 
 import numpy as np
 import torch
-from torch import Tensor
 
-from .geometry import minimum_image
+from .baselines import Policy, random_policy
 
-__all__ = [
-    "Policy",
-    "Trajectory",
-    "animation_frames",
-    "chase_policy",
-    "gather_policy",
-    "random_policy",
-    "render_animation",
-    "render_episode",
-    "render_frame",
-    "rollout",
-    "spread_policy",
-]
-
-Policy = Callable[[Any, Any], Tensor]
+__all__ = ["Trajectory", "animation_frames", "render_animation", "render_episode", "render_frame", "rollout"]
 
 
 @dataclass
@@ -53,9 +37,10 @@ class Trajectory:
     """One recorded episode of one world.
 
     ``positions [T+1, N, 2]`` agent positions from the start to the end of the episode (world units);
-    ``evader_positions [T+1, M, 2]`` or ``None``; ``rewards [T]``; ``caught [T]`` evaders caught per step
-    (pursuit) or ``None``; ``world_size``, ``torus``, ``task`` (env name), ``catch_radius`` (pursuit),
-    ``terminated`` (the episode ended by the task, not by the step limit).
+    ``task_positions``: node type -> ``[T+1, M, 2]`` positions of the task's other bodies (pursuit:
+    ``{"evader": ...}``; empty for rendezvous and dispersion); ``rewards [T]``; ``caught [T]`` bodies caught
+    per step (tasks whose info has ``caught``) or ``None``; ``world_size``, ``torus``, ``task`` (env name),
+    ``catch_radius`` (tasks with catches), ``terminated`` (the episode ended by the task, not by the step limit).
     """
 
     positions: np.ndarray
@@ -63,7 +48,7 @@ class Trajectory:
     world_size: float
     torus: bool
     task: str = "swarm"
-    evader_positions: Optional[np.ndarray] = None
+    task_positions: dict[str, np.ndarray] = field(default_factory=dict)
     caught: Optional[np.ndarray] = None
     catch_radius: Optional[float] = None
     terminated: bool = False
@@ -77,72 +62,6 @@ class Trajectory:
     @property
     def episode_return(self) -> float:
         return float(self.rewards.sum())
-
-
-# ----------------------------------------------------------------------------- policies
-
-
-def random_policy(seed: int = 0) -> Policy:
-    """Uniform random actions in ``[-1, 1]^2`` from a private generator seeded with ``seed``.
-
-    Drawn on the CPU (the same actions whatever the env's device), then moved to the env's device."""
-    g = torch.Generator(device="cpu").manual_seed(seed)
-
-    def policy(obs: Any, env: Any) -> Tensor:
-        u = torch.rand(env.num_envs, env.num_agents, 2, generator=g, dtype=env.dtype, device="cpu")
-        return (u * 2 - 1).to(env.device)
-
-    return policy
-
-
-def _unit(v: Tensor) -> Tensor:
-    n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
-    return torch.where(n > 1e-9, v / n.clamp(min=1e-9), torch.zeros_like(v))
-
-
-def gather_policy(gain: float = 1.0) -> Policy:
-    """Each agent moves toward the mean minimum-image offset of the other agents (rendezvous baseline).
-
-    Speed ``min(1, gain * |offset| / max_speed)`` so the swarm does not overshoot its meeting point.
-    """
-
-    def policy(obs: Any, env: Any) -> Tensor:
-        p = env.positions
-        v = minimum_image(p[:, None, :, :] - p[:, :, None, :], env.world_size, env.torus)  # [B, N, N, 2]
-        offset = v.sum(2) / max(1, env.num_agents - 1)
-        speed = (gain * torch.linalg.vector_norm(offset, dim=-1, keepdim=True) / env.max_speed).clamp(max=1.0)
-        return _unit(offset) * speed
-
-    return policy
-
-
-def spread_policy() -> Policy:
-    """Each agent runs at full speed away from the others, weighted by inverse square distance
-    (minimum image): a scripted dispersion baseline."""
-
-    def policy(obs: Any, env: Any) -> Tensor:
-        p = env.positions
-        v = minimum_image(p[:, None, :, :] - p[:, :, None, :], env.world_size, env.torus)  # [B, N, N, 2]: i -> j
-        d2 = (v * v).sum(-1, keepdim=True)
-        push = -(v / d2.clamp(min=1e-9).pow(1.5)).sum(2)  # self-offsets are 0 and add nothing
-        return _unit(push)
-
-    return policy
-
-
-def chase_policy() -> Policy:
-    """Pursuit baseline: every agent runs at full speed toward its nearest (active) evader."""
-
-    def policy(obs: Any, env: Any) -> Tensor:
-        v = minimum_image(
-            env.evader_positions[:, None, :, :] - env.positions[:, :, None, :], env.world_size, env.torus
-        )  # [B, N, M, 2]
-        d = torch.linalg.vector_norm(v, dim=-1).masked_fill(~env.evader_active[:, None, :], float("inf"))
-        idx = d.argmin(-1)  # [B, N]
-        target = torch.gather(v, 2, idx[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
-        return _unit(target)
-
-    return policy
 
 
 # ----------------------------------------------------------------------------- recording
@@ -167,10 +86,9 @@ def rollout(
     if not 0 <= world < env.num_envs:
         raise ValueError(f"world: expected an index in [0, {env.num_envs}), got {world}")
     limit = env.max_steps if max_steps is None else int(max_steps)
-    hetero = bool(getattr(env, "is_hetero", False))
     obs = env.reset(seed=seed, start=start)
     pos = [env.positions[world].detach().cpu().numpy().copy()]
-    evs = [env.evader_positions[world].detach().cpu().numpy().copy()] if hetero else None
+    bodies = {kind: [p[world].detach().cpu().numpy().copy()] for kind, p in env.task_positions().items()}
     rewards, caught = [], []
     terminated = False
     with torch.no_grad():
@@ -183,9 +101,10 @@ def rollout(
             ended = bool(term[world] | trunc[world])
             p = info["final_positions"] if ended else env.positions
             pos.append(p[world].detach().cpu().numpy().copy())
-            if evs is not None:
-                e = info["final_evader_positions"] if ended else env.evader_positions
-                evs.append(e[world].detach().cpu().numpy().copy())
+            now = env.task_positions()
+            for kind, track in bodies.items():
+                p = info[f"final_{kind}_positions"] if ended else now[kind]
+                track.append(p[world].detach().cpu().numpy().copy())
             if ended:
                 terminated = bool(term[world])
                 break
@@ -195,9 +114,9 @@ def rollout(
         world_size=float(env.world_size),
         torus=bool(env.torus),
         task=getattr(env, "name", "swarm"),
-        evader_positions=None if evs is None else np.stack(evs),
+        task_positions={kind: np.stack(track) for kind, track in bodies.items()},
         caught=np.asarray(caught, dtype=np.int64) if caught else None,
-        catch_radius=getattr(env, "catch_radius", None),
+        catch_radius=env.catch_radius,
         terminated=terminated,
     )
 
@@ -265,9 +184,9 @@ def _draw_paths(ax: Any, traj: Trajectory, upto: Optional[int] = None, tail: Opt
     for i in range(N):
         for seg in _torus_copies(traj.positions[begin:end, i], W, torus):
             ax.plot(seg[:, 0], seg[:, 1], color=colors[i], lw=lw, alpha=0.8, solid_capstyle="round")
-    if traj.evader_positions is not None:
-        for m in range(traj.evader_positions.shape[1]):
-            for seg in _torus_copies(traj.evader_positions[begin:end, m], W, torus):
+    for track in traj.task_positions.values():
+        for m in range(track.shape[1]):
+            for seg in _torus_copies(track[begin:end, m], W, torus):
                 ax.plot(seg[:, 0], seg[:, 1], color="tab:red", lw=1.6, alpha=0.9)
 
 
@@ -289,11 +208,11 @@ def _draw_markers(ax: Any, traj: Trajectory, t_end: int, show_start: bool) -> No
         )
     pt = traj.positions[t_end]
     ax.scatter(pt[:, 0], pt[:, 1], s=size, c=colors, edgecolors="black", linewidths=0.4, label="agent end", zorder=4)
-    if traj.evader_positions is not None:
+    for kind, track in traj.task_positions.items():
         if show_start:
-            e0 = traj.evader_positions[0]
-            ax.scatter(e0[:, 0], e0[:, 1], s=40, marker="x", c="tab:red", label="evader start", zorder=3)
-        et = traj.evader_positions[t_end]
+            e0 = track[0]
+            ax.scatter(e0[:, 0], e0[:, 1], s=40, marker="x", c="tab:red", label=f"{kind} start", zorder=3)
+        et = track[t_end]
         ax.scatter(
             et[:, 0],
             et[:, 1],
@@ -302,7 +221,7 @@ def _draw_markers(ax: Any, traj: Trajectory, t_end: int, show_start: bool) -> No
             c="tab:red",
             edgecolors="black",
             linewidths=0.4,
-            label="evader end",
+            label=f"{kind} end",
             zorder=5,
         )
         if traj.catch_radius:
@@ -436,23 +355,26 @@ def render_frame(
     figsize: tuple[float, float] = (4.0, 4.0),
     dpi: int = 80,
 ) -> np.ndarray:
-    """``[H, W, 3]`` uint8 picture of world ``world`` of ``env`` now (agents, evaders).
+    """``[H, W, 3]`` uint8 picture of world ``world`` of ``env`` now (agents, task bodies).
 
-    ``final_state``: ``{"final_positions": [B, N, 2], "final_evader_positions": [B, M, 2]}`` to draw
-    instead of the current state (the adapters pass it right after an episode ended).
+    ``final_state``: ``{"final_positions": [B, N, 2], "final_<type>_positions": [B, M, 2], ...}`` (the
+    ``final_*_positions`` of a step's ``info``) to draw instead of the current state (the adapters pass it
+    right after an episode ended).
     """
-    pos = (final_state or {}).get("final_positions", env.positions)[world].detach().cpu().numpy()
-    evs = None
-    if getattr(env, "is_hetero", False):
-        evs = (final_state or {}).get("final_evader_positions", env.evader_positions)[world].detach().cpu().numpy()
+    final = final_state or {}
+    pos = final.get("final_positions", env.positions)[world].detach().cpu().numpy()
+    bodies = {
+        kind: final.get(f"final_{kind}_positions", p)[world].detach().cpu().numpy()[None]
+        for kind, p in env.task_positions().items()
+    }
     traj = Trajectory(
         positions=pos[None],
         rewards=np.zeros(0),
         world_size=float(env.world_size),
         torus=bool(env.torus),
         task=getattr(env, "name", "swarm"),
-        evader_positions=None if evs is None else evs[None],
-        catch_radius=getattr(env, "catch_radius", None),
+        task_positions=bodies,
+        catch_radius=env.catch_radius,
     )
     fig = _figure(figsize, dpi)
     ax = fig.add_subplot(1, 1, 1)

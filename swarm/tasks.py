@@ -14,8 +14,10 @@ Rewards (see :mod:`swarm.rewards`), shared by the swarm, one per world:
 - dispersion: ``reward = -(c_v v_p + c_d d_p)`` with ``d_p = -S``, ``S`` the spread score of
   ``dispersion_fn``; episodes only end at ``max_steps``.
 
-Info metrics ``[B]``: ``mean_pairwise_distance`` and ``nearest_neighbor_distance`` (units of W),
-``velocity_penalty`` (``v_p``), ``distance_penalty`` (``d_p``); dispersion adds ``dispersion_score`` (``S``).
+Info metrics ``[B]`` (``env.metric_names``): ``mean_pairwise_distance`` and ``nearest_neighbor_distance``
+(units of W), ``velocity_penalty`` (``v_p``), ``distance_penalty`` (``d_p``); dispersion adds
+``dispersion_score`` (``S``). ``env.episode_success(info)``: rendezvous is solved when the mean pairwise
+distance is at most ``RendezvousEnv.solved_distance = 0.02`` (W); dispersion defines no success (``None``).
 """
 
 from __future__ import annotations
@@ -110,13 +112,22 @@ class RendezvousEnv(AllPairsEnv):
 
     name = "rendezvous"
     config_class = RendezvousConfig
+    #: An episode is solved when its final mean pairwise distance is at most this (units of W), the
+    #: criterion of the thesis' proof of concept (:meth:`episode_success`).
+    solved_distance = 0.02
+    success_name = "solved"
+    metric_names = ("mean_pairwise_distance", "nearest_neighbor_distance", "velocity_penalty", "distance_penalty")
 
-    def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
+    def episode_success(self, info: dict[str, Any]) -> Tensor:
+        """Solved: the mean pairwise distance is at most :attr:`solved_distance` (0.02 W)."""
+        return info["mean_pairwise_distance"] <= self.solved_distance
+
+    def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
         cfg = self.config
         mean, nn, _ = self._distance_metrics()
         vp = velocity_penalty(actions)
         dp = mean
-        reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
+        reward = -(self.velocity_coef * vp + cfg.distance_coef * dp)
         if cfg.success_distance is not None and self.pairwise_method == "dense":
             terminated = self._pair_planes()[2].amax(dim=(1, 2)) / self.world_size < cfg.success_distance
         elif cfg.success_distance is not None:
@@ -141,16 +152,18 @@ class DispersionEnv(AllPairsEnv):
 
     name = "dispersion"
     config_class = DispersionConfig
+    # No success criterion (episode_success is None): the spread score has no target value to reach.
+    metric_names = RendezvousEnv.metric_names + ("dispersion_score",)
 
     def _needs_exact_pairs(self) -> bool:
         return self.config.dispersion_fn == "max"
 
-    def _task_evaluate(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Any]]:
+    def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
         cfg = self.config
         mean, nn, score = self._distance_metrics(cfg.dispersion_fn)
         vp = velocity_penalty(actions)
         dp = -score
-        reward = -(cfg.velocity_weight * vp + cfg.distance_coef * dp)
+        reward = -(self.velocity_coef * vp + cfg.distance_coef * dp)
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         info = {
             "mean_pairwise_distance": mean,

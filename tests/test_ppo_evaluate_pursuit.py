@@ -15,7 +15,7 @@ def _env(num_envs: int = 4, **options):
 
 
 def test_chase_from_the_circle_catches_and_times_the_capture() -> None:
-    r = evaluate_actions(swarm.render.chase_policy(), _env(), start="circle", seed=0)
+    r = evaluate_actions(swarm.chase_policy(), _env(), start="circle", seed=0)
     assert r["capture_rate"] == 1.0 and r["terminated_rate"] == 1.0
     assert 1 <= r["mean_capture_time"] < 60 and r["mean_capture_time"] == r["mean_episode_length"]
 

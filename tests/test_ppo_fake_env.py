@@ -37,6 +37,7 @@ class FakeRendezvous:
     is_hetero = False
     agent_type: Optional[str] = None
     action_size = 2
+    catch_radius: Optional[float] = None
 
     def __init__(
         self,
@@ -93,6 +94,9 @@ class FakeRendezvous:
             n_edge=torch.full((B,), N * (N - 1)),
         )
 
+    def task_positions(self) -> dict[str, Tensor]:
+        return {}
+
     def _mean_distance(self) -> Tensor:
         d = self.positions[:, :, None] - self.positions[:, None]
         d = d - self.world_size * torch.round(d / self.world_size)
@@ -115,8 +119,8 @@ class FakeRendezvous:
             info["final_obs"] = self._observe()
             info["final_mask"] = truncated.clone()
             info["final_positions"] = self.positions.clone()  # the swarm contract: the state before the reset
-            if self.is_hetero:
-                info["final_evader_positions"] = self.evader_positions.clone()
+            for body, positions in self.task_positions().items():
+                info[f"final_{body}_positions"] = positions.clone()
             new = self._start_positions()
             self.positions = torch.where(truncated[:, None, None], new, self.positions)
             self.elapsed = torch.where(truncated, torch.zeros_like(self.elapsed), self.elapsed)
@@ -152,10 +156,9 @@ class FakePursuit(FakeRendezvous):
             n_edge={AA: homo.n_edge, EA: torch.full((B,), N)},
         )
 
-    @property
-    def evader_positions(self) -> Tensor:
-        """``[B, 1, 2]``, as the swarm pursuit env (``swarm.rollout`` records it)."""
-        return self.evader
+    def task_positions(self) -> dict[str, Tensor]:
+        """``{"evader": [B, 1, 2]}``, as the swarm pursuit env (``swarm.rollout`` records it)."""
+        return {"evader": self.evader}
 
     def _reward(self, a: Tensor) -> tuple[Tensor, dict]:
         d = self.positions - self.evader

@@ -365,7 +365,7 @@ def test_render_episode_draws_the_evaluated_episode(tmp_path, monkeypatch) -> No
     path = trainer.render_episode(str(tmp_path / "episode.png"), start="random")
     assert Path(path).stat().st_size > 0 and len(recorded) == 1
     traj = recorded[0]
-    assert traj.evader_positions is not None and traj.positions.shape[1] == 3
+    assert set(traj.task_positions) == {"evader"} and traj.positions.shape[1] == 3
     expected = trainer.evaluate(start="random")
     assert traj.episode_return == pytest.approx(expected["mean_return"], rel=1e-5)
     assert traj.num_steps == expected["episode_length"]

@@ -8,13 +8,14 @@ import torch
 from PIL import Image
 
 import swarm
-from swarm.render import _torus_copies, animation_frames, chase_policy, gather_policy, random_policy, spread_policy
+from swarm import chase_policy, gather_policy, random_policy, spread_policy
+from swarm.render import _torus_copies, animation_frames
 
 
 def test_rollout_records_one_episode_with_end_state():
     env = swarm.make("rendezvous", num_envs=3, num_agents=4, max_steps=7)
     traj = swarm.rollout(env, random_policy(0), world=1, start="circle", seed=0)
-    assert traj.positions.shape == (8, 4, 2) and traj.rewards.shape == (7,) and traj.evader_positions is None
+    assert traj.positions.shape == (8, 4, 2) and traj.rewards.shape == (7,) and traj.task_positions == {}
     circle = swarm.circle_positions(4, 12.0, 6.0, torch.device("cpu"), torch.float32).numpy()
     np.testing.assert_allclose(traj.positions[0], circle)
     # the last entry is the end state of the episode, not the autoreset start
@@ -28,9 +29,10 @@ def test_rollout_pursuit_stops_at_catch():
     env = swarm.make("pursuit", num_envs=2, num_agents=6, evader_policy="linear", catch_radius=8.0)
     traj = swarm.rollout(env, chase_policy(), start="random", seed=3)
     assert traj.terminated and traj.num_steps < env.max_steps
-    assert traj.evader_positions.shape == (traj.num_steps + 1, 1, 2) and traj.caught[-1] == 1
-    d = np.linalg.norm(traj.positions[-1] - traj.evader_positions[-1], axis=-1)
-    d = np.minimum(d, np.linalg.norm(100.0 - np.abs(traj.positions[-1] - traj.evader_positions[-1]), axis=-1))
+    evaders = traj.task_positions["evader"]
+    assert evaders.shape == (traj.num_steps + 1, 1, 2) and traj.caught[-1] == 1
+    d = np.linalg.norm(traj.positions[-1] - evaders[-1], axis=-1)
+    d = np.minimum(d, np.linalg.norm(100.0 - np.abs(traj.positions[-1] - evaders[-1]), axis=-1))
     assert d.min() < 8.0
 
 

@@ -2,10 +2,10 @@
 
 - ``rendezvous_random_circle.png``: rendezvous (10 agents, W = 12, torus, 24 steps) from the circle
   start under uniform random actions (seed 0): what an untrained policy does.
-- ``rendezvous_gather_circle.png``: the same start under :func:`swarm.render.gather_policy` (each
+- ``rendezvous_gather_circle.png``: the same start under :func:`swarm.gather_policy` (each
   agent heads for the mean minimum-image offset of the others): the swarm meets.
 - ``pursuit_chase.png``: single-evader pursuit (10 agents, voronoi evader at twice their speed, W = 100,
-  torus) from a random start (seed 1) under :func:`swarm.render.chase_policy` (everyone runs at its
+  torus) from a random start (seed 1) under :func:`swarm.chase_policy` (everyone runs at its
   nearest evader), at most 120 steps.
 """
 
@@ -20,7 +20,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
 import swarm  # noqa: E402
-from swarm.render import chase_policy, gather_policy, random_policy  # noqa: E402
+from swarm import chase_policy, gather_policy, random_policy  # noqa: E402
 
 
 def main() -> None:

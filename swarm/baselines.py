@@ -1,0 +1,88 @@
+"""Scripted baseline policies: the reference points learned policies are compared with.
+
+A policy is a callable ``policy(obs, env) -> actions [B, N, 2]`` (:data:`Policy`), the shape
+:func:`swarm.rollout`, :func:`swarm.render_episode` and ``ppo.evaluate_actions`` take. The baselines
+read the env's state (positions, evaders) rather than the observation graph:
+
+- :func:`random_policy`: uniform random actions (any task);
+- :func:`gather_policy`: each agent heads for the mean minimum-image offset of the others (rendezvous);
+- :func:`spread_policy`: each agent runs away from the others, inverse-square weighted (dispersion);
+- :func:`chase_policy`: each agent runs at full speed toward its nearest active evader (pursuit).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import torch
+from torch import Tensor
+
+from .geometry import minimum_image
+
+__all__ = ["Policy", "chase_policy", "gather_policy", "random_policy", "spread_policy"]
+
+#: ``policy(obs, env) -> actions [B, N, 2]``.
+Policy = Callable[[Any, Any], Tensor]
+
+
+def random_policy(seed: int = 0) -> Policy:
+    """Uniform random actions in ``[-1, 1]^2`` from a private generator seeded with ``seed``.
+
+    Drawn on the CPU (the same actions whatever the env's device), then moved to the env's device."""
+    g = torch.Generator(device="cpu").manual_seed(seed)
+
+    def policy(obs: Any, env: Any) -> Tensor:
+        u = torch.rand(env.num_envs, env.num_agents, 2, generator=g, dtype=env.dtype, device="cpu")
+        return (u * 2 - 1).to(env.device)
+
+    return policy
+
+
+def _unit(v: Tensor) -> Tensor:
+    n = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+    return torch.where(n > 1e-9, v / n.clamp(min=1e-9), torch.zeros_like(v))
+
+
+def gather_policy(gain: float = 1.0) -> Policy:
+    """Each agent moves toward the mean minimum-image offset of the other agents (rendezvous baseline).
+
+    Speed ``min(1, gain * |offset| / max_speed)`` so the swarm does not overshoot its meeting point.
+    """
+
+    def policy(obs: Any, env: Any) -> Tensor:
+        p = env.positions
+        v = minimum_image(p[:, None, :, :] - p[:, :, None, :], env.world_size, env.torus)  # [B, N, N, 2]
+        offset = v.sum(2) / max(1, env.num_agents - 1)
+        speed = (gain * torch.linalg.vector_norm(offset, dim=-1, keepdim=True) / env.max_speed).clamp(max=1.0)
+        return _unit(offset) * speed
+
+    return policy
+
+
+def spread_policy() -> Policy:
+    """Each agent runs at full speed away from the others, weighted by inverse square distance
+    (minimum image): a scripted dispersion baseline."""
+
+    def policy(obs: Any, env: Any) -> Tensor:
+        p = env.positions
+        v = minimum_image(p[:, None, :, :] - p[:, :, None, :], env.world_size, env.torus)  # [B, N, N, 2]: i -> j
+        d2 = (v * v).sum(-1, keepdim=True)
+        push = -(v / d2.clamp(min=1e-9).pow(1.5)).sum(2)  # self-offsets are 0 and add nothing
+        return _unit(push)
+
+    return policy
+
+
+def chase_policy() -> Policy:
+    """Pursuit baseline: every agent runs at full speed toward its nearest (active) evader."""
+
+    def policy(obs: Any, env: Any) -> Tensor:
+        v = minimum_image(
+            env.evader_positions[:, None, :, :] - env.positions[:, :, None, :], env.world_size, env.torus
+        )  # [B, N, M, 2]
+        d = torch.linalg.vector_norm(v, dim=-1).masked_fill(~env.evader_active[:, None, :], float("inf"))
+        idx = d.argmin(-1)  # [B, N]
+        target = torch.gather(v, 2, idx[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+        return _unit(target)
+
+    return policy
