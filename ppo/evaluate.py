@@ -63,7 +63,7 @@ def policy_action_fn(
 ) -> Callable[[Any, Any], Tensor]:
     """``act(obs, env) -> actions [B, N, 2]`` of a trained policy: the Gaussian mean (or a sample with a
     generator seeded by ``seed`` when ``deterministic=False``) of the observations normalized with the
-    saved statistics (never updated). The shape of a ``swarm.render.Policy``, so it also drives
+    saved statistics (never updated). The shape of a ``swarm.Policy``, so it also drives
     ``swarm.rollout`` / ``swarm.render_episode``. The generator lives on the policy's device (so sampled
     evaluations on CUDA differ from those on the CPU; deterministic ones agree up to float rounding)."""
     device = policy.log_std.device

@@ -32,7 +32,8 @@ heading at angle ``pi / 4 + 2 pi m / M``: all fixed.
 Info metrics ``[B]``: ``min_evader_distance`` (min over agents and active evaders, units of W; NaN
 when no evader is active), ``mean_evader_distance`` (mean over agents and active evaders, units of W),
 ``caught`` (int64, evaders caught this step), ``episode_catches`` (int64, this episode so far, this
-step included), ``velocity_penalty``, ``distance_penalty`` (single evader).
+step included), ``velocity_penalty``, ``distance_penalty`` (single evader). Episode success
+(``env.episode_success``, ``success_name = "capture"``): a catch within the episode.
 """
 
 from __future__ import annotations

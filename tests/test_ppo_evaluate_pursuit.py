@@ -1,4 +1,5 @@
-"""Pursuit evaluation metrics: capture_rate and mean_capture_time of ppo.evaluate_actions."""
+"""Episode-success metrics of ppo.evaluate_actions: capture_rate and mean_capture_time (pursuit),
+solved_rate (rendezvous), none for dispersion."""
 
 from __future__ import annotations
 
@@ -36,3 +37,17 @@ def test_rendezvous_has_no_capture_metrics() -> None:
     env = swarm.make("rendezvous", num_envs=2, num_agents=3, max_steps=5)
     r = evaluate_actions(lambda obs, env: torch.zeros(2, 3, 2), env, start="circle", seed=0)
     assert "capture_rate" not in r and r["mean_episode_length"] == 5.0
+    assert r["solved_rate"] == 0.0 and math.isnan(r["mean_solved_time"])  # standing still on the circle
+
+
+def test_rendezvous_gathering_is_solved() -> None:
+    env = swarm.make("rendezvous", num_envs=2, num_agents=3, max_steps=24)
+    r = evaluate_actions(swarm.gather_policy(), env, start="circle", seed=0)
+    assert r["solved_rate"] == 1.0 and 1 < r["mean_solved_time"] <= 24
+    assert r["final_mean_pairwise_distance"] <= 0.02
+
+
+def test_dispersion_reports_no_success() -> None:
+    env = swarm.make("dispersion", num_envs=2, num_agents=3, max_steps=3)
+    r = evaluate_actions(swarm.spread_policy(), env, start="circle", seed=0)
+    assert not any(k.endswith("_rate") and k != "terminated_rate" for k in r)
