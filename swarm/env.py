@@ -158,6 +158,11 @@ class SwarmEnv:
         return EDGE_FEATURE_SIZE
 
     @property
+    def start_mode(self) -> str:
+        """The start mode of the last :meth:`reset`, used by the autoresets: ``"random"`` or ``"circle"``."""
+        return self._start
+
+    @property
     def generator(self) -> torch.Generator:
         """The env's random generator (reseeded by ``reset(seed=...)``)."""
         return self._generator
@@ -519,7 +524,7 @@ class SwarmEnv:
 
         Called by :meth:`reset` (all worlds) and by the autoreset of ``step`` (the ended worlds), after
         the agents' positions, velocities, ``elapsed`` and returns were reset. Random draws must come from
-        ``self.generator``; the start mode of the episode is ``self._start`` (``"random"`` | ``"circle"``).
+        ``self.generator``; the episode's start mode is :attr:`start_mode`.
         """
 
     def task_pre_move(self) -> None:

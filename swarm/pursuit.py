@@ -121,7 +121,7 @@ class PursuitEnv(SwarmEnv):
 
     def task_reset(self, mask: Tensor) -> None:
         B, M = self.num_envs, self.num_evaders
-        if self._start == "circle":
+        if self.start_mode == "circle":
             if M == 1:
                 pos = torch.full((1, 2), 0.5 * self.world_size, device=self.device, dtype=self.dtype)
             else:
