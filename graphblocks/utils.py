@@ -4,7 +4,9 @@ Each function takes a :class:`~graphblocks.GraphsTuple` or a :class:`~graphblock
 
 - ``batch([g_1, ..., g_k])``: one container with all graphs, features concatenated and edge
   indices offset (graph_nets layout). ``unbatch(g)`` is its inverse: a list of one-graph containers.
-- ``get_graph(g, i)`` / ``get_graph(g, slice(a, b))``: the graphs ``i`` or ``a..b-1`` as a container.
+- ``get_graph(g, i)`` / ``get_graph(g, slice(a, b))`` / ``get_graph(g, ids)``: the graphs ``i``, ``a..b-1``
+  or ``ids`` (any order, repeats allowed) as a container.
+- ``feature_fields(g)`` / ``replace_features(g, fields)``: the feature tensors by a stable name, and back.
 - ``pad(g, num_nodes, num_edges, num_graphs)`` adds padding nodes, edges and graphs so every
   batch has the same static shapes (torch.compile, CUDA graphs); it returns a :class:`Padded`
   holding the padded graph and boolean masks of the real rows. ``unpad(padded)`` removes them.
@@ -31,7 +33,10 @@ __all__ = [
     "from_data_dicts",
     "fully_connect",
     "get_graph",
+    "feature_fields",
     "pad",
+    "replace_features",
+    "segment_rows",
     "set_zero_edge_features",
     "set_zero_global_features",
     "set_zero_node_features",
@@ -171,8 +176,97 @@ def _slice_rows(t: Optional[Tensor], lo: int, hi: int) -> Optional[Tensor]:
     return None if t is None else t[lo:hi]
 
 
-def get_graph(graph: AnyGraph, index: Union[int, slice]) -> AnyGraph:
-    """The graphs ``index`` (an int, or a slice with step 1) of a batch, as a container."""
+def segment_rows(starts: Tensor, counts: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Rows of the segments ``[starts[i], starts[i] + counts[i])``, concatenated in order.
+
+    ``starts, counts [m]`` int64. Returns ``(rows [R], segment [R], new_starts [m])``: the source rows
+    (``R = counts.sum()``), the position ``i`` of the segment each row came from, and where each
+    segment starts in the output. The rows of graphs ``ids`` of a batch are
+    ``segment_rows(starts[ids], counts[ids])`` with ``starts = cumsum(counts) - counts``.
+    """
+    new_starts = torch.cumsum(counts, 0) - counts
+    total = int(counts.sum())
+    device = counts.device
+    segment = torch.repeat_interleave(torch.arange(counts.shape[0], device=device), counts, output_size=total)
+    rows = starts.index_select(0, segment) + torch.arange(total, device=device) - new_starts.index_select(0, segment)
+    return rows, segment, new_starts
+
+
+def _graph_ids(index: Any, num_graphs: int, device: torch.device) -> Tensor:
+    """``index`` (a 1-d integer tensor or a sequence of ints) as checked int64 graph ids on ``device``."""
+    if isinstance(index, Tensor):
+        if index.dim() != 1 or index.dtype in (torch.bool, torch.uint8) or index.is_floating_point():
+            raise GraphValidationError(
+                f"index: expected a 1-d integer tensor of graph ids, got {index.dtype} of shape {tuple(index.shape)}"
+            )
+        ids = index.to(device=device, dtype=torch.int64)
+    else:
+        if not all(isinstance(i, int) and not isinstance(i, bool) for i in index):
+            raise GraphValidationError("index: expected a sequence of int graph ids")
+        ids = torch.as_tensor(list(index), dtype=torch.int64, device=device)
+    if ids.numel() and bool(((ids < 0) | (ids >= num_graphs)).any()):
+        raise GraphValidationError(f"index: expected graph ids in [0, {num_graphs}), got {ids.tolist()}")
+    return ids
+
+
+def _select_rows(counts: Tensor, ids: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """For the graphs ``ids``: ``(counts [m], rows [R], segment [R], new_starts [m], old_starts [m])``."""
+    starts = (torch.cumsum(counts, 0) - counts).index_select(0, ids)
+    picked = counts.index_select(0, ids)
+    rows, segment, new_starts = segment_rows(starts, picked)
+    return picked, rows, segment, new_starts, starts
+
+
+def _take_rows(t: Optional[Tensor], rows: Tensor) -> Optional[Tensor]:
+    return None if t is None else t.index_select(0, rows)
+
+
+def _select_graphs(graph: AnyGraph, ids: Tensor) -> AnyGraph:
+    """The graphs ``ids [m]`` (any order, repeats allowed) of a batch, batched in that order."""
+    globals_ = _take_rows(graph.globals, ids)
+    if isinstance(graph, GraphsTuple):
+        n_node, node_rows, _, node_new, node_old = _select_rows(graph.n_node, ids)
+        n_edge, edge_rows, edge_graph, _, _ = _select_rows(graph.n_edge, ids)
+        shift = (node_new - node_old).index_select(0, edge_graph)  # old node row -> new node row, per edge
+        return GraphsTuple(
+            nodes=_take_rows(graph.nodes, node_rows),
+            edges=_take_rows(graph.edges, edge_rows),
+            senders=graph.senders.index_select(0, edge_rows) + shift,
+            receivers=graph.receivers.index_select(0, edge_rows) + shift,
+            globals=globals_,
+            n_node=n_node,
+            n_edge=n_edge,
+        )
+    nodes, n_node, node_shift = {}, {}, {}
+    for t in graph.node_types:
+        n_node[t], rows, _, new, old = _select_rows(graph.n_node[t], ids)
+        nodes[t] = _take_rows(graph.nodes.get(t), rows)
+        node_shift[t] = new - old
+    edges, senders, receivers, n_edge = {}, {}, {}, {}
+    for et in graph.edge_types:
+        n_edge[et], rows, edge_graph, _, _ = _select_rows(graph.n_edge[et], ids)
+        edges[et] = _take_rows(graph.edges.get(et), rows)
+        senders[et] = graph.senders[et].index_select(0, rows) + node_shift[et.src].index_select(0, edge_graph)
+        receivers[et] = graph.receivers[et].index_select(0, rows) + node_shift[et.dst].index_select(0, edge_graph)
+    return HeteroGraphsTuple(
+        nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers, n_edge=n_edge, globals=globals_
+    )
+
+
+def get_graph(graph: AnyGraph, index: Union[int, slice, Tensor, Sequence[int]]) -> AnyGraph:
+    """Graphs of a batch, as a container with local edge indices.
+
+    ``index``: an int (graph ``i``, negative counts from the end), a slice with step 1 (graphs
+    ``a..b-1``), or graph ids ``[m]`` (a 1-d integer tensor or a sequence of ints in ``[0, G)``; any
+    order, repeats allowed): the batch of those graphs in that order, the same as
+    ``batch([get_graph(graph, i) for i in ids])`` in a few ``index_select`` calls (rollout minibatches,
+    one world of a batched observation). Bad indices raise :class:`GraphValidationError`.
+    """
+    if not isinstance(index, (int, slice)):
+        if isinstance(index, Tensor) and index.dim() == 0:
+            raise GraphValidationError("index: expected an int, a slice or 1-d graph ids, got a 0-d tensor")
+        if isinstance(index, (Tensor, abc.Sequence)) and not isinstance(index, str):
+            return _select_graphs(graph, _graph_ids(index, graph.num_graphs, graph.device))
     a, b = _graph_range(index, graph.num_graphs)
     if isinstance(graph, GraphsTuple):
         n_lo, n_hi = _row_range(graph.n_node, a, b)
@@ -717,12 +811,51 @@ def fully_connect(graph: AnyGraph, self_loops: bool = False) -> AnyGraph:
     )
 
 
-def _feature_tensors(graph: AnyGraph) -> list[Tensor]:
+def _edge_type_name(et: EdgeType) -> str:
+    return f"edges/{et.src}-{et.rel}->{et.dst}"
+
+
+def feature_fields(graph: AnyGraph) -> dict[str, Optional[Tensor]]:
+    """The feature tensors of a graph (``None`` where absent) by a stable name, in a fixed order.
+
+    ``GraphsTuple``: ``"nodes"``, ``"edges"``, ``"globals"``. ``HeteroGraphsTuple``: ``"nodes/<type>"``
+    for each node type, ``"edges/<src>-<rel>-><dst>"`` for each edge type (the graph's type order),
+    then ``"globals"``. The names are plain strings, so they can key saved state (per-field running
+    statistics, checkpoints); :func:`replace_features` takes them back.
+    """
     if isinstance(graph, GraphsTuple):
-        values = [graph.nodes, graph.edges, graph.globals]
-    else:
-        values = [*graph.nodes.values(), *graph.edges.values(), graph.globals]
-    return [v for v in values if v is not None]
+        return {"nodes": graph.nodes, "edges": graph.edges, "globals": graph.globals}
+    _check_graph(graph)
+    fields: dict[str, Optional[Tensor]] = {f"nodes/{t}": graph.nodes.get(t) for t in graph.node_types}
+    fields.update({_edge_type_name(et): graph.edges.get(et) for et in graph.edge_types})
+    fields["globals"] = graph.globals
+    return fields
+
+
+def replace_features(graph: AnyGraph, fields: Mapping[str, Optional[Tensor]]) -> AnyGraph:
+    """A copy of ``graph`` with the named feature tensors replaced (names of :func:`feature_fields`).
+
+    Fields not named keep their tensors; the structure (and its cache) is kept. An unknown name raises
+    :class:`GraphValidationError` listing the valid ones.
+    """
+    valid = feature_fields(graph)
+    unknown = [name for name in fields if name not in valid]
+    if unknown:
+        raise GraphValidationError(f"replace_features: unknown field(s) {unknown}; fields are {list(valid)}")
+    if isinstance(graph, GraphsTuple):
+        return graph.replace(**fields)
+    out: dict[str, Any] = {}
+    if any(name.startswith("nodes/") for name in fields):
+        out["nodes"] = {t: fields.get(f"nodes/{t}", graph.nodes.get(t)) for t in graph.node_types}
+    if any(name.startswith("edges/") for name in fields):
+        out["edges"] = {et: fields.get(_edge_type_name(et), graph.edges.get(et)) for et in graph.edge_types}
+    if "globals" in fields:
+        out["globals"] = fields["globals"]
+    return graph.replace(**out)
+
+
+def _feature_tensors(graph: AnyGraph) -> list[Tensor]:
+    return [v for v in feature_fields(graph).values() if v is not None]
 
 
 def _zeros_dtype(graph: AnyGraph, dtype: Optional[torch.dtype]) -> torch.dtype:

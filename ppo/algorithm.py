@@ -13,47 +13,32 @@ per-agent clipped surrogates (each agent's ratio ``pi(a_i|o)/pi_old(a_i|o)``, no
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Union
+from typing import Optional, Sequence
 
 import torch
 from torch import Tensor
 
-from graphblocks import GraphsTuple, HeteroGraphsTuple, batch
+from graphblocks import AnyGraph, GraphsTuple, HeteroGraphsTuple, batch, get_graph
 
-__all__ = ["GraphStore", "compute_gae", "normalize_advantages", "ppo_loss", "segment_rows"]
-
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
+__all__ = ["GraphStore", "compute_gae", "normalize_advantages", "ppo_loss"]
 
 
 # ----------------------------------------------------------------------------- rollout storage
 
 
-def segment_rows(starts: Tensor, counts: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Rows of the segments ``[starts[i], starts[i] + counts[i])``, concatenated in order.
-
-    Returns ``(rows [R], segment [R], new_offsets [m])``: the source rows, the position ``i`` of
-    the segment each row came from, and where each segment starts in the output.
-    """
-    new_offsets = torch.cumsum(counts, 0) - counts
-    total = int(counts.sum())
-    device = counts.device
-    segment = torch.repeat_interleave(torch.arange(counts.shape[0], device=device), counts, output_size=total)
-    rows = starts.index_select(0, segment) + torch.arange(total, device=device) - new_offsets.index_select(0, segment)
-    return rows, segment, new_offsets
-
-
 class GraphStore:
     """The observation graphs of a rollout, kept as one batch of ``T * B`` graphs.
 
-    Graph ``t * B + b`` is world ``b`` at step ``t``. Edge indices are stored local to their own
-    graph, so :meth:`select` builds the batched minibatch graph of any list of graph ids with a
-    few ``index_select`` calls, whatever the structure of each graph (culled or fully connected).
-    Graphs of equal sizes are gathered as blocks, and graphs of one structure (fully connected) share
-    one minibatch structure per minibatch size; the result is the same in every case.
+    Graph ``t * B + b`` is world ``b`` at step ``t``. :meth:`select` builds the batched minibatch graph
+    of any list of graph ids: :func:`graphblocks.get_graph` (a few ``index_select`` calls) for graphs of
+    any sizes (culled); graphs of equal sizes are gathered as blocks (edge indices are stored local to
+    their own graph for that), and graphs of one structure (fully connected) share one minibatch
+    structure per minibatch size. The result is the same in every case.
     """
 
     def __init__(self, graphs: Sequence[AnyGraph]) -> None:
         big = batch(list(graphs))
+        self.graph = big
         self.hetero = isinstance(big, HeteroGraphsTuple)
         self.num_graphs = big.num_graphs
         self.globals = big.globals
@@ -123,27 +108,8 @@ class GraphStore:
         return structure.replace(nodes=nodes, edges=edges, globals=globals_)
 
     def _select_any(self, ids: Tensor) -> AnyGraph:
-        """:meth:`select` for graphs of any sizes: the rows of each graph from its start and count."""
-        nodes, n_node, new_node_offsets = {}, {}, {}
-        for t, x in self.nodes.items():
-            counts = self.n_node[t].index_select(0, ids)
-            rows, _, offsets = segment_rows(self.node_start[t].index_select(0, ids), counts)
-            nodes[t] = None if x is None else x.index_select(0, rows)
-            n_node[t] = counts
-            new_node_offsets[t] = offsets
-        edges, senders, receivers, n_edge = {}, {}, {}, {}
-        for k, e in self.edges.items():
-            src, dst = self._src_dst[k]
-            counts = self.n_edge[k].index_select(0, ids)
-            rows, segment, _ = segment_rows(self.edge_start[k].index_select(0, ids), counts)
-            edges[k] = None if e is None else e.index_select(0, rows)
-            senders[k] = self.local_senders[k].index_select(0, rows) + new_node_offsets[src].index_select(0, segment)
-            receivers[k] = self.local_receivers[k].index_select(0, rows) + new_node_offsets[dst].index_select(
-                0, segment
-            )
-            n_edge[k] = counts
-        globals_ = None if self.globals is None else self.globals.index_select(0, ids)
-        return self._container(nodes, n_node, edges, senders, receivers, n_edge, globals_)
+        """:meth:`select` for graphs of any sizes (radius-culled observations)."""
+        return get_graph(self.graph, ids)
 
     def _select_features(self, ids: Tensor) -> tuple[dict, dict, Optional[Tensor]]:
         """Node, edge and global features of the graphs ``ids`` when every graph has the same sizes."""

@@ -28,19 +28,15 @@ by ``swarm.render_episode`` (:meth:`ppo.train.Trainer.render_episode`).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Union
+from typing import Any, Callable
 
 import torch
 from torch import Tensor
-
-from graphblocks import GraphsTuple, HeteroGraphsTuple
 
 from .normalization import GraphNormalizer
 from .policy import GNNActorCritic
 
 __all__ = ["evaluate_actions", "evaluate_policy", "info_metrics", "policy_action_fn"]
-
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
 
 def info_metrics(info: dict, num_envs: int) -> dict[str, Tensor]:

@@ -26,11 +26,9 @@ from typing import Any, Optional, Union
 import torch
 from torch import Tensor
 
-from graphblocks import GraphsTuple, HeteroGraphsTuple
+from graphblocks import AnyGraph, feature_fields, replace_features
 
 __all__ = ["GraphNormalizer", "RewardScaler", "RunningMeanStd", "ValueNormalizer"]
-
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
 
 class RunningMeanStd:
@@ -75,25 +73,6 @@ class RunningMeanStd:
         self.count = float(state["count"])
 
 
-def _graph_fields(graph: AnyGraph) -> dict[str, Optional[Tensor]]:
-    """Feature tensors of a graph keyed by a stable name: ``nodes``, ``edges``, ``globals``, or
-    ``nodes/<type>``, ``edges/<src>-<rel>-><dst>`` for heterogeneous graphs."""
-    if isinstance(graph, HeteroGraphsTuple):
-        fields: dict[str, Optional[Tensor]] = {f"nodes/{t}": graph.nodes.get(t) for t in graph.node_types}
-        fields.update({f"edges/{et.src}-{et.rel}->{et.dst}": graph.edges.get(et) for et in graph.edge_types})
-        fields["globals"] = graph.globals
-        return fields
-    return {"nodes": graph.nodes, "edges": graph.edges, "globals": graph.globals}
-
-
-def _replace_fields(graph: AnyGraph, values: dict[str, Optional[Tensor]]) -> AnyGraph:
-    if isinstance(graph, HeteroGraphsTuple):
-        nodes = {t: values[f"nodes/{t}"] for t in graph.node_types}
-        edges = {et: values[f"edges/{et.src}-{et.rel}->{et.dst}"] for et in graph.edge_types}
-        return graph.replace(nodes=nodes, edges=edges, globals=values["globals"])
-    return graph.replace(nodes=values["nodes"], edges=values["edges"], globals=values["globals"])
-
-
 class GraphNormalizer:
     """Normalize every feature field of observation graphs with its own running statistics.
 
@@ -108,14 +87,14 @@ class GraphNormalizer:
         # The statistics live where the observations do (the example's device).
         self.stats: dict[str, RunningMeanStd] = {
             name: RunningMeanStd((x.shape[-1],), device=x.device)
-            for name, x in _graph_fields(example).items()
+            for name, x in feature_fields(example).items()
             if x is not None
         }
 
     def normalize(self, graph: AnyGraph, update: bool = True) -> AnyGraph:
         if not self.enabled:
             return graph
-        fields = _graph_fields(graph)
+        fields = feature_fields(graph)
         out: dict[str, Optional[Tensor]] = {}
         for name, x in fields.items():
             if x is None or name not in self.stats:
@@ -127,7 +106,7 @@ class GraphNormalizer:
             mean = rms.mean.to(x.dtype)
             std = torch.sqrt(rms.var + self.epsilon).to(x.dtype)
             out[name] = ((x - mean) / std).clamp(-self.clip, self.clip)
-        return _replace_fields(graph, out)
+        return replace_features(graph, out)
 
     def state_dict(self) -> dict[str, Any]:
         return {name: rms.state_dict() for name, rms in self.stats.items()}

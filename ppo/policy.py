@@ -28,16 +28,16 @@ trunks in ``torch.compile`` (``nn.Module.compile``: parameter names and checkpoi
 from __future__ import annotations
 
 import math
-from typing import Optional, Union
+from typing import Optional
 
 import torch
 from torch import Tensor, nn
 
 from graphblocks import (
     MLP,
+    AnyGraph,
     GraphIndependent,
     GraphNetwork,
-    GraphsTuple,
     HeteroGraphIndependent,
     HeteroGraphNetwork,
     HeteroGraphsTuple,
@@ -49,7 +49,6 @@ from .config import PolicyConfig
 
 __all__ = ["GNNActorCritic", "GraphTrunk", "gaussian_entropy", "gaussian_log_prob"]
 
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 

@@ -41,13 +41,13 @@ import os
 import random
 import time
 import warnings
-from typing import Any, Callable, Optional, Union
+from typing import Any, Callable, Optional
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from graphblocks import GraphsTuple, HeteroGraphsTuple, InputError
+from graphblocks import AnyGraph, InputError, feature_fields
 
 from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
 from .checkpoint import atomic_write_text, read_checkpoint, remove_stale_temporaries, save_checkpoint
@@ -59,7 +59,6 @@ from .policy import GNNActorCritic
 
 __all__ = ["NonFiniteError", "Trainer", "generator_seed", "make_env", "reset_seed", "resolve_device", "train"]
 
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 EnvFactory = Callable[..., Any]
 
 CHECKPOINT = "checkpoint.pt"
@@ -171,13 +170,7 @@ def generator_seed(seed: int, iteration: int) -> int:
 
 def check_finite_graph(graph: AnyGraph, what: str) -> None:
     """Raise :class:`NonFiniteError` naming the field of ``graph`` that holds NaN/inf."""
-    if isinstance(graph, HeteroGraphsTuple):
-        fields = {f"nodes[{t!r}]": x for t, x in graph.nodes.items()}
-        fields.update({f"edges[{et}]": e for et, e in graph.edges.items()})
-    else:
-        fields = {"nodes": graph.nodes, "edges": graph.edges}
-    fields["globals"] = graph.globals
-    for name, x in fields.items():
+    for name, x in feature_fields(graph).items():
         if x is not None and x.numel() and not bool(torch.isfinite(x).all()):
             raise NonFiniteError(f"non-finite value in the {what} ({name})")
 

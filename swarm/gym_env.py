@@ -48,6 +48,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from graphblocks import GraphsTuple, get_graph
+
 from .env import SwarmEnv
 from .errors import ActionError
 from .registry import make
@@ -86,11 +88,6 @@ def graph_space(env: SwarmEnv) -> spaces.Graph:
     return spaces.Graph(node_space=node_space, edge_space=edge_space)
 
 
-def _segment(counts: torch.Tensor, world: int) -> tuple[int, int]:
-    start = int(counts[:world].sum())
-    return start, start + int(counts[world])
-
-
 def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World ``world`` of a batched observation as ``(nodes [n, Fn], edges [e, Fe], edge_links [e, 2])`` numpy arrays.
 
@@ -98,35 +95,33 @@ def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.n
     graph's order, one-hot type columns in front; see the module docstring). Node indices in
     ``edge_links`` are local to the world.
     """
-    if not hasattr(obs, "node_types"):
-        n0, n1 = _segment(obs.n_node, world)
-        e0, e1 = _segment(obs.n_edge, world)
-        links = torch.stack([obs.senders[e0:e1] - n0, obs.receivers[e0:e1] - n0], dim=1)
-        return (
-            obs.nodes[n0:n1].detach().cpu().numpy().astype(np.float32),
-            obs.edges[e0:e1].detach().cpu().numpy().astype(np.float32),
-            links.cpu().numpy().astype(np.int64),
+    g = get_graph(obs, world)  # local edge indices
+    if isinstance(g, GraphsTuple):
+        nodes, edges, links = g.nodes, g.edges, torch.stack([g.senders, g.receivers], dim=1)
+    else:
+        # Node types stacked in the graph's order (agents first), each shifted past the types before it.
+        node_types, edge_types = g.node_types, g.edge_types
+        counts = [int(g.n_node[t].sum()) for t in node_types]
+        shift = dict(zip(node_types, np.cumsum([0] + counts[:-1]).tolist()))
+        nodes = torch.cat(
+            [
+                torch.cat([_one_hot(g.nodes[t].shape[0], k, len(node_types), g.nodes[t]), g.nodes[t]], 1)
+                for k, t in enumerate(node_types)
+            ]
         )
-    # Node types stacked in the graph's order (agents first), each shifted past the types before it.
-    node_types, edge_types = obs.node_types, obs.edge_types
-    first, shift, blocks = {}, {}, []
-    for k, t in enumerate(node_types):
-        n0, n1 = _segment(obs.n_node[t], world)
-        first[t], shift[t] = n0, sum(b.shape[0] for b in blocks)
-        x = obs.nodes[t][n0:n1]
-        blocks.append(torch.cat([_one_hot(n1 - n0, k, len(node_types), x), x], 1))
-    edges, links = [], []
-    for k, et in enumerate(edge_types):
-        e0, e1 = _segment(obs.n_edge[et], world)
-        f = obs.edges[et][e0:e1]
-        edges.append(torch.cat([_one_hot(e1 - e0, k, len(edge_types), f), f], 1))
-        senders = obs.senders[et][e0:e1] - first[et.src] + shift[et.src]
-        receivers = obs.receivers[et][e0:e1] - first[et.dst] + shift[et.dst]
-        links.append(torch.stack([senders, receivers], 1))
+        edges = torch.cat(
+            [
+                torch.cat([_one_hot(g.edges[et].shape[0], k, len(edge_types), g.edges[et]), g.edges[et]], 1)
+                for k, et in enumerate(edge_types)
+            ]
+        )
+        links = torch.cat(
+            [torch.stack([g.senders[et] + shift[et.src], g.receivers[et] + shift[et.dst]], 1) for et in edge_types]
+        )
     return (
-        torch.cat(blocks, 0).detach().cpu().numpy().astype(np.float32),
-        torch.cat(edges, 0).detach().cpu().numpy().astype(np.float32),
-        torch.cat(links, 0).cpu().numpy().astype(np.int64),
+        nodes.detach().cpu().numpy().astype(np.float32),
+        edges.detach().cpu().numpy().astype(np.float32),
+        links.cpu().numpy().astype(np.int64),
     )
 
 
@@ -196,7 +191,7 @@ class SwarmGymEnv(gymnasium.Env):
         a = a.reshape(1, self.num_agents, 2)
         obs, reward, terminated, truncated, info = self.swarm_env.step(a)
         self._obs = obs
-        shown = info["final_obs"] if "final_obs" in info else obs
+        shown = info.get("final_obs", obs)
         out_info = {
             k: _scalar(v[0])
             for k, v in info.items()

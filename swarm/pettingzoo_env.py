@@ -112,7 +112,7 @@ class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  #
         obs, reward, terminated, truncated, info = self.swarm_env.step(
             torch.as_tensor(a, dtype=self.swarm_env.dtype, device=self.swarm_env.device).reshape(1, N, 2)
         )
-        shown = info["final_obs"] if "final_obs" in info else obs
+        shown = info.get("final_obs", obs)
         self._final_state = final_positions(info) if "final_positions" in info else None
         metrics = {
             k: _scalar(v[0])

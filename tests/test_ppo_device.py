@@ -20,7 +20,7 @@ import torch
 from test_ppo_fake_env import make as fake_make
 from test_ppo_train import TINY, TINY_PURSUIT
 
-import ppo.algorithm as ppo_algorithm
+import graphblocks.utils
 import ppo.checkpoint as ppo_checkpoint
 import ppo.train as ppo_train
 from ppo.checkpoint import load_checkpoint, save_checkpoint
@@ -106,7 +106,7 @@ def test_the_meta_check_catches_a_stray_constructor(tmp_path, monkeypatch) -> No
         stray = torch.arange(total)  # no device
         return starts.index_select(0, segment) + stray - new_offsets.index_select(0, segment), segment, new_offsets
 
-    monkeypatch.setattr(ppo_algorithm, "segment_rows", segment_rows_with_a_stray_arange)
+    monkeypatch.setattr(graphblocks.utils, "segment_rows", segment_rows_with_a_stray_arange)  # GraphStore's path
     task, overrides = RUNS["rendezvous-radius"]
     one_iteration(task, overrides, str(tmp_path / "plain"))  # harmless outside the meta block
     with torch.device("meta"), pytest.raises(RuntimeError, match="meta"):

@@ -1,4 +1,4 @@
-"""batch / unbatch / get_graph / pad / unpad / from_data_dicts / to_data_dicts."""
+"""batch / unbatch / get_graph / feature_fields / pad / unpad / from_data_dicts / to_data_dicts."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from graphblocks.testing import (
     graphs_tuples,
     hetero_corner_case_batch,
     hetero_graphs_tuples,
+    shuffle_graphs,
 )
 
 SETTINGS = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -115,6 +116,60 @@ def test_get_graph_of_corner_cases():
     h = gb.unbatch(hetero_corner_case_batch())
     assert h[2].senders[EdgeType("source", "a")].tolist() == [0, 0]
     assert h[3].receivers[EdgeType("a", "b")].tolist() == [0, 0]
+
+
+@pytest.mark.parametrize("make", [corner_case_batch, hetero_corner_case_batch])
+@pytest.mark.parametrize("ids", [[3, 0, 2, 1], [0], [0, 0], [3, 3, 1], [2, 0], []])
+def test_get_graph_of_ids_is_the_batch_of_those_graphs(make, ids):
+    """Graph ids in any order, with repeats and the empty graph 0: the batch of the single graphs."""
+    g = make()
+    selected = gb.get_graph(g, torch.tensor(ids, dtype=torch.int64))
+    assert selected.num_graphs == len(ids)
+    selected.validate()
+    if ids:
+        assert_graphs_equal(selected, gb.batch([gb.get_graph(g, i) for i in ids]))
+        assert_graphs_equal(gb.get_graph(g, ids), selected)  # a list of ints is the same
+    else:
+        assert gb.feature_fields(selected)["globals"].shape == (0, 2)
+
+
+@SETTINGS
+@given(graph=any_batch, data=st.data())
+def test_get_graph_of_a_permutation_is_shuffle_graphs(graph, data):
+    perm = torch.tensor(data.draw(st.permutations(range(graph.num_graphs))), dtype=torch.int64)
+    assert_graphs_equal(gb.get_graph(graph, perm), shuffle_graphs(graph, perm))
+
+
+def test_get_graph_of_ids_errors():
+    g = corner_case_batch()
+    with pytest.raises(GraphValidationError, match=r"index: expected graph ids in \[0, 4\), got \[1, 4\]"):
+        gb.get_graph(g, torch.tensor([1, 4]))
+    with pytest.raises(GraphValidationError, match="graph ids in"):
+        gb.get_graph(g, [-1])
+    with pytest.raises(GraphValidationError, match="1-d integer tensor"):
+        gb.get_graph(g, torch.tensor([[0, 1]]))
+    with pytest.raises(GraphValidationError, match="1-d integer tensor"):
+        gb.get_graph(g, torch.tensor([True, False, True, False]))
+    with pytest.raises(GraphValidationError, match="0-d tensor"):
+        gb.get_graph(g, torch.tensor(1))
+    with pytest.raises(GraphValidationError, match="sequence of int"):
+        gb.get_graph(g, [0, 1.0])
+
+
+def test_feature_fields_names_and_round_trip():
+    g = corner_case_batch()
+    assert list(gb.feature_fields(g)) == ["nodes", "edges", "globals"]
+    h = hetero_corner_case_batch()
+    names = list(gb.feature_fields(h))
+    assert names[0] == "nodes/a" and "edges/a-to->b" in names and names[-1] == "globals"
+    doubled = gb.replace_features(h, {k: None if v is None else 2 * v for k, v in gb.feature_fields(h).items()})
+    for (name, x), y in zip(gb.feature_fields(h).items(), gb.feature_fields(doubled).values()):
+        assert (x is None and y is None) or torch.equal(2 * x, y), name
+    assert_graphs_equal(gb.replace_features(h, {}), h)
+    only_globals = gb.replace_features(g, {"globals": None})
+    assert only_globals.globals is None and torch.equal(only_globals.nodes, g.nodes)
+    with pytest.raises(GraphValidationError, match=r"unknown field\(s\) \['nodes/zz'\]"):
+        gb.replace_features(h, {"nodes/zz": None})
 
 
 def test_batch_errors():

@@ -16,16 +16,15 @@ mismatch they raise one ``AssertionError`` that lists every differing field, for
 
 from __future__ import annotations
 
-from typing import Optional, Union
+from typing import Optional
 
 import torch
 from torch import Tensor
 
-from ..graphs import GraphsTuple, HeteroGraphsTuple
+from ..graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
 
 __all__ = ["assert_graphs_close", "assert_graphs_equal", "default_tolerances", "tensor_mismatch"]
 
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 
 _TOLERANCES = {
     torch.float16: (1e-3, 1e-3),

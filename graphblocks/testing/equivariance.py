@@ -33,7 +33,7 @@ from typing import Any, Callable, Optional, Union
 import torch
 from torch import Tensor
 
-from ..graphs import EdgeType, GraphsTuple, HeteroGraphsTuple
+from ..graphs import AnyGraph, EdgeType, GraphsTuple, HeteroGraphsTuple
 from .compare import graph_mismatches, tensor_mismatch
 from .permutations import (
     _graph_order,
@@ -47,7 +47,6 @@ from .permutations import (
 
 __all__ = ["OutputKind", "assert_batch_consistent", "assert_permutation_equivariant"]
 
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 #: ``"graph" | "nodes" | "edges" | "globals" | ("nodes", node_type) | ("edges", edge_type)``
 OutputKind = Union[str, tuple]
 

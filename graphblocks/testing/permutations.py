@@ -25,7 +25,7 @@ from typing import Mapping, Optional, Union
 import torch
 from torch import Tensor
 
-from ..graphs import EdgeType, GraphsTuple, HeteroGraphsTuple
+from ..graphs import AnyGraph, EdgeType, GraphsTuple, HeteroGraphsTuple
 
 __all__ = [
     "Permutation",
@@ -37,7 +37,6 @@ __all__ = [
     "shuffle_graphs",
 ]
 
-AnyGraph = Union[GraphsTuple, HeteroGraphsTuple]
 #: ``[R]`` int64 tensor, a ``{type: tensor}`` mapping for hetero containers, a generator or ``None``.
 Permutation = Union[None, torch.Generator, Tensor, Mapping]
 
