@@ -204,14 +204,17 @@ def _graph_ids(index: Any, num_graphs: int, device: torch.device) -> Tensor:
         if not all(isinstance(i, int) and not isinstance(i, bool) for i in index):
             raise GraphValidationError("index: expected a sequence of int graph ids")
         ids = torch.as_tensor(list(index), dtype=torch.int64, device=device)
-    if ids.numel() and bool(((ids < 0) | (ids >= num_graphs)).any()):
+    if ids.numel() and not (0 <= int(ids.min()) and int(ids.max()) < num_graphs):
         raise GraphValidationError(f"index: expected graph ids in [0, {num_graphs}), got {ids.tolist()}")
     return ids
 
 
-def _select_rows(counts: Tensor, ids: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """For the graphs ``ids``: ``(counts [m], rows [R], segment [R], new_starts [m], old_starts [m])``."""
-    starts = (torch.cumsum(counts, 0) - counts).index_select(0, ids)
+def _select_rows(graph: AnyGraph, key: Any, counts: Tensor, ids: Tensor) -> tuple[Tensor, ...]:
+    """For the graphs ``ids``: ``(counts [m], rows [R], segment [R], new_starts [m], old_starts [m])``.
+
+    The first row of every graph (``key``: the field or type of ``counts``) is kept in the structure cache.
+    """
+    starts = graph.cached(("graph_starts", key), lambda: torch.cumsum(counts, 0) - counts).index_select(0, ids)
     picked = counts.index_select(0, ids)
     rows, segment, new_starts = segment_rows(starts, picked)
     return picked, rows, segment, new_starts, starts
@@ -225,8 +228,8 @@ def _select_graphs(graph: AnyGraph, ids: Tensor) -> AnyGraph:
     """The graphs ``ids [m]`` (any order, repeats allowed) of a batch, batched in that order."""
     globals_ = _take_rows(graph.globals, ids)
     if isinstance(graph, GraphsTuple):
-        n_node, node_rows, _, node_new, node_old = _select_rows(graph.n_node, ids)
-        n_edge, edge_rows, edge_graph, _, _ = _select_rows(graph.n_edge, ids)
+        n_node, node_rows, _, node_new, node_old = _select_rows(graph, "nodes", graph.n_node, ids)
+        n_edge, edge_rows, edge_graph, _, _ = _select_rows(graph, "edges", graph.n_edge, ids)
         shift = (node_new - node_old).index_select(0, edge_graph)  # old node row -> new node row, per edge
         return GraphsTuple(
             nodes=_take_rows(graph.nodes, node_rows),
@@ -239,12 +242,12 @@ def _select_graphs(graph: AnyGraph, ids: Tensor) -> AnyGraph:
         )
     nodes, n_node, node_shift = {}, {}, {}
     for t in graph.node_types:
-        n_node[t], rows, _, new, old = _select_rows(graph.n_node[t], ids)
+        n_node[t], rows, _, new, old = _select_rows(graph, t, graph.n_node[t], ids)
         nodes[t] = _take_rows(graph.nodes.get(t), rows)
         node_shift[t] = new - old
     edges, senders, receivers, n_edge = {}, {}, {}, {}
     for et in graph.edge_types:
-        n_edge[et], rows, edge_graph, _, _ = _select_rows(graph.n_edge[et], ids)
+        n_edge[et], rows, edge_graph, _, _ = _select_rows(graph, et, graph.n_edge[et], ids)
         edges[et] = _take_rows(graph.edges.get(et), rows)
         senders[et] = graph.senders[et].index_select(0, rows) + node_shift[et.src].index_select(0, edge_graph)
         receivers[et] = graph.receivers[et].index_select(0, rows) + node_shift[et.dst].index_select(0, edge_graph)
