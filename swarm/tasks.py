@@ -68,9 +68,26 @@ class AllPairsEnv(SwarmEnv):
             else None
         )
 
+    metric_names = ("mean_pairwise_distance", "nearest_neighbor_distance", "velocity_penalty", "distance_penalty")
+
     def _needs_exact_pairs(self) -> bool:
         """Whether a pair term of this task has no sampled form (dispersion "max")."""
         return False
+
+    def _outcome(
+        self, actions: Tensor, mean: Tensor, nn: Tensor, dp: Tensor, terminated: Tensor, **extra: Tensor
+    ) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
+        """``reward = -(c_v v_p + c_d d_p)``, ``terminated`` and the metrics (:attr:`metric_names`)."""
+        vp = velocity_penalty(actions)
+        reward = -(self.velocity_coef * vp + self.config.distance_coef * dp)
+        info = {
+            "mean_pairwise_distance": mean,
+            "nearest_neighbor_distance": nn,
+            "velocity_penalty": vp,
+            "distance_penalty": dp,
+            **extra,
+        }
+        return reward, terminated, info
 
     def _distance_metrics(self, fn: Optional[str] = None) -> tuple[Tensor, Tensor, Optional[Tensor]]:
         """``[B]`` mean over pairs / W, mean nearest-neighbour distance / W, and the dispersion score of ``fn``.
@@ -116,7 +133,6 @@ class RendezvousEnv(AllPairsEnv):
     #: criterion of the thesis' proof of concept (:meth:`episode_success`).
     solved_distance = 0.02
     success_name = "solved"
-    metric_names = ("mean_pairwise_distance", "nearest_neighbor_distance", "velocity_penalty", "distance_penalty")
 
     def episode_success(self, info: dict[str, Any]) -> Tensor:
         """Solved: the mean pairwise distance is at most :attr:`solved_distance` (0.02 W)."""
@@ -125,22 +141,13 @@ class RendezvousEnv(AllPairsEnv):
     def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
         cfg = self.config
         mean, nn, _ = self._distance_metrics()
-        vp = velocity_penalty(actions)
-        dp = mean
-        reward = -(self.velocity_coef * vp + cfg.distance_coef * dp)
         if cfg.success_distance is not None and self.pairwise_method == "dense":
             terminated = self._pair_planes()[2].amax(dim=(1, 2)) / self.world_size < cfg.success_distance
         elif cfg.success_distance is not None:
             terminated = all_pairs_closer(self.positions, self.world_size, self.torus, cfg.success_distance)
         else:
             terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        info = {
-            "mean_pairwise_distance": mean,
-            "nearest_neighbor_distance": nn,
-            "velocity_penalty": vp,
-            "distance_penalty": dp,
-        }
-        return reward, terminated, info
+        return self._outcome(actions, mean, nn, mean, terminated)
 
 
 class DispersionEnv(AllPairsEnv):
@@ -153,23 +160,12 @@ class DispersionEnv(AllPairsEnv):
     name = "dispersion"
     config_class = DispersionConfig
     # No success criterion (episode_success is None): the spread score has no target value to reach.
-    metric_names = RendezvousEnv.metric_names + ("dispersion_score",)
+    metric_names = AllPairsEnv.metric_names + ("dispersion_score",)
 
     def _needs_exact_pairs(self) -> bool:
         return self.config.dispersion_fn == "max"
 
     def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
-        cfg = self.config
-        mean, nn, score = self._distance_metrics(cfg.dispersion_fn)
-        vp = velocity_penalty(actions)
-        dp = -score
-        reward = -(self.velocity_coef * vp + cfg.distance_coef * dp)
+        mean, nn, score = self._distance_metrics(self.config.dispersion_fn)
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        info = {
-            "mean_pairwise_distance": mean,
-            "nearest_neighbor_distance": nn,
-            "velocity_penalty": vp,
-            "distance_penalty": dp,
-            "dispersion_score": score,
-        }
-        return reward, terminated, info
+        return self._outcome(actions, mean, nn, -score, terminated, dispersion_score=score)
