@@ -3,7 +3,8 @@
 - :class:`RunningMeanStd`: mean 0, var 1, count ``1e-4`` at the start; parallel (Chan et al.)
   update from a batch's mean, variance and count.
 - :class:`GraphNormalizer`: one :class:`RunningMeanStd` per feature field (nodes, edges, globals;
-  per node type and edge type for heterogeneous graphs). Statistics are shared over all agents
+  per node type and edge type for heterogeneous graphs), keyed by the names of
+  :func:`graphblocks.feature_fields`. Statistics are shared over all agents
   (every row of a field is one sample); features become ``clip((x - mean) / sqrt(var + eps), +-clip)``.
 - :class:`RewardScaler`: one discounted-return accumulator per world,
   ``ret = gamma * ret + r``; the return statistics are updated with ``ret`` and the reward is
