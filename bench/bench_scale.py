@@ -6,8 +6,10 @@ Shapes (the rendezvous preset: 24 steps, 4 epochs, 2 hops, latent 16, separate a
 - ``kNN``: one world of ``--agents`` agents, kNN culling ``k = 8``;
 - ``radius``: the same with radius culling ``r = 2`` at the PoC's density (``W = 12 sqrt(N / 10)`` for both),
 
-the large ones with each ``--minibatches`` count (4 is the preset: 6 graphs of 10,000 agents per minibatch;
-24 puts one world in a minibatch). Timing: every shape's trainer runs one iteration in turn (interleaved,
+the large ones with the defaults (``ppo.max_minibatch_agents`` = 16384: the preset's 4 minibatches of 6
+graphs of 10,000 agents become 24 minibatches of one graph; ``eval.max_batch_agents`` = 16384: the
+evaluation's policy acts on one world at a time) and, with ``--no-limits``, also without these limits
+(both 0: the behaviour before them). Timing: every shape's trainer runs one iteration in turn (interleaved,
 after one warm-up round), timed by wall clock and by this process's CPU time (which a shared machine
 disturbs less); medians, and the ratio of each shape's agent-steps/s to the PoC's.
 
@@ -19,7 +21,7 @@ Usage::
 
     python -m bench.bench_scale                       # interleaved timing, 4 rounds, 1 thread
     python -m bench.bench_scale --memory              # peak memory of each shape's run
-    python -m bench.bench_scale --memory --eval-episodes 1
+    python -m bench.bench_scale --memory --no-limits   # also the rows without the memory limits
     python -m bench.bench_scale --agents 1000 --rounds 3
 """
 
@@ -40,8 +42,11 @@ import torch
 import ppo
 from bench.bench_ppo import timing_overrides
 
+#: The memory limits off: every minibatch of T*B/num_minibatches graphs, every evaluation world at once.
+NO_LIMITS = ["ppo.max_minibatch_agents=0", "eval.max_batch_agents=0"]
 
-def shapes(agents: int, minibatches: list[int]) -> dict[str, tuple[int, int, list[str]]]:
+
+def shapes(agents: int, no_limits: bool = False) -> dict[str, tuple[int, int, list[str]]]:
     """Shape name -> (agents, worlds, config overrides)."""
     world = f"env.options.world_size={12.0 * math.sqrt(agents / 10)}"
     cullings = {
@@ -50,8 +55,9 @@ def shapes(agents: int, minibatches: list[int]) -> dict[str, tuple[int, int, lis
     }
     out = {"N=10 PoC": (10, 64, [])}
     for culling, options in cullings.items():
-        for m in minibatches:
-            out[f"N={agents} {culling}, {m} minibatches"] = (agents, 1, options + [f"ppo.num_minibatches={m}"])
+        out[f"N={agents} {culling}"] = (agents, 1, options)
+        if no_limits:
+            out[f"N={agents} {culling}, no limits"] = (agents, 1, options + NO_LIMITS)
     return out
 
 
@@ -129,7 +135,7 @@ def memory(
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--agents", type=int, default=10000, help="N of the one-world shapes (default 10000)")
-    p.add_argument("--minibatches", type=int, nargs="+", default=[4, 24], help="ppo.num_minibatches of those")
+    p.add_argument("--no-limits", action="store_true", help="also the large shapes without the memory limits")
     p.add_argument("--rounds", type=int, default=4, help="timed rounds after the warm-up round")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--memory", action="store_true", help="peak memory of a whole run per shape instead of timing")
@@ -137,13 +143,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-episodes", type=int, default=None, help="eval.episodes of the --memory runs")
     p.add_argument("--one", default=None, help=argparse.SUPPRESS)  # internal: one --memory run, JSON job
     args = p.parse_args(argv)
-    if args.agents < 2 or args.rounds < 1 or args.iterations < 1 or min(args.minibatches) < 1:
-        raise SystemExit("--agents must be >= 2; --rounds, --iterations and --minibatches >= 1")
+    if args.agents < 2 or args.rounds < 1 or args.iterations < 1:
+        raise SystemExit("--agents must be >= 2; --rounds and --iterations >= 1")
     torch.set_num_threads(args.threads)
     if args.one is not None:
         print(json.dumps(one_run(*json.loads(args.one))))
         return
-    table = shapes(args.agents, args.minibatches)
+    table = shapes(args.agents, args.no_limits)
     if args.memory:
         memory(table, args.iterations, args.threads, args.eval_episodes)
     else:

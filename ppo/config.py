@@ -183,6 +183,14 @@ class PPOConfig:
     adam_eps: float = opt(1e-5, "Adam epsilon", gt=0.0)
     update_epochs: int = opt(10, "passes over the rollout per iteration", ge=1)
     num_minibatches: int = opt(32, "minibatches per epoch (of whole graphs: world x time step)", ge=1)
+    max_minibatch_agents: int = opt(
+        16384,
+        "the most agent-samples (graph nodes of the agents) in one minibatch: where T*B/num_minibatches "
+        "graphs would hold more, the minibatches are smaller and more (at least one graph each), so the "
+        "update's memory does not grow with N (the PoC's 384 graphs of 10 agents are far below it; "
+        "0: no limit)",
+        ge=0,
+    )
     clip_coef: float = opt(0.2, "surrogate clipping coefficient epsilon", gt=0.0)
     clip_vloss: bool = opt(True, "clip the value loss around the old values (by clip_coef)")
     vf_coef: float = opt(0.5, "value loss coefficient", ge=0.0)
@@ -247,6 +255,13 @@ class EvalConfig:
     start: str = opt("circle", "start formation of evaluation episodes", choices=("circle", "random"))
     deterministic: bool = opt(True, "act with the Gaussian mean (False: sample)")
     seed: int = opt(12345, "seed of the evaluation env", ge=0)
+    max_batch_agents: int = opt(
+        16384,
+        "the policy acts on at most this many agents at once (whole worlds, at least one): the "
+        "evaluation worlds are split into chunks of the policy's forward pass, so its memory does not "
+        "grow with episodes x N (0: all worlds at once)",
+        ge=0,
+    )
     agent_counts: list = opt(
         (),
         "also evaluate on these agent counts at every evaluation, logged as "

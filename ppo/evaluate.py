@@ -33,6 +33,7 @@ from typing import Any, Callable
 import torch
 from torch import Tensor
 
+from .algorithm import GraphStore
 from .normalization import GraphNormalizer
 from .policy import GNNActorCritic
 
@@ -55,19 +56,37 @@ def info_metrics(info: dict, num_envs: int) -> dict[str, Tensor]:
 
 
 def policy_action_fn(
-    policy: GNNActorCritic, normalizer: GraphNormalizer, deterministic: bool = True, seed: int = 0
+    policy: GNNActorCritic,
+    normalizer: GraphNormalizer,
+    deterministic: bool = True,
+    seed: int = 0,
+    max_batch_agents: int = 0,
 ) -> Callable[[Any, Any], Tensor]:
     """``act(obs, env) -> actions [B, N, 2]`` of a trained policy: the Gaussian mean (or a sample with a
     generator seeded by ``seed`` when ``deterministic=False``) of the observations normalized with the
     saved statistics (never updated). The shape of a ``swarm.Policy``, so it also drives
     ``swarm.rollout`` / ``swarm.render_episode``. The generator lives on the policy's device (so sampled
-    evaluations on CUDA differ from those on the CPU; deterministic ones agree up to float rounding)."""
+    evaluations on CUDA differ from those on the CPU; deterministic ones agree up to float rounding).
+    ``max_batch_agents > 0``: the GNN runs on chunks of whole worlds of at most that many agents (at least
+    one world), so its memory does not grow with the number of worlds; each world's actions are the same."""
     device = policy.log_std.device
     generator = torch.Generator(device=device).manual_seed(seed)
 
+    def action_mean(obs: Any, env: Any) -> Tensor:
+        worlds = max(1, max_batch_agents // env.num_agents)
+        if max_batch_agents <= 0 or worlds >= env.num_envs:
+            return policy.action_mean(normalizer.normalize(obs, update=False))
+        store = GraphStore([obs])
+        ids = torch.arange(env.num_envs, device=device)
+        means = [
+            policy.action_mean(normalizer.normalize(store.select(ids[i : i + worlds]), update=False))
+            for i in range(0, env.num_envs, worlds)
+        ]
+        return torch.cat(means)
+
     @torch.no_grad()
     def act(obs: Any, env: Any) -> Tensor:
-        mean = policy.action_mean(normalizer.normalize(obs, update=False))
+        mean = action_mean(obs, env)
         if not deterministic:
             noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=device)
             mean = mean + torch.exp(policy.log_std) * noise
@@ -83,9 +102,12 @@ def evaluate_policy(
     start: str = "circle",
     deterministic: bool = True,
     seed: int = 0,
+    max_batch_agents: int = 0,
 ) -> dict[str, Any]:
     """One episode in each of the env's worlds with :func:`policy_action_fn`; returns the metrics."""
-    act = policy_action_fn(policy, normalizer, deterministic=deterministic, seed=seed)
+    act = policy_action_fn(
+        policy, normalizer, deterministic=deterministic, seed=seed, max_batch_agents=max_batch_agents
+    )
     result = evaluate_actions(act, env, start=start, seed=seed)
     result["deterministic"] = deterministic
     return result

@@ -57,7 +57,16 @@ from .evaluate import evaluate_policy, info_metrics, policy_action_fn
 from .normalization import GraphNormalizer, RewardScaler, ValueNormalizer
 from .policy import GNNActorCritic
 
-__all__ = ["NonFiniteError", "Trainer", "generator_seed", "make_env", "reset_seed", "resolve_device", "train"]
+__all__ = [
+    "NonFiniteError",
+    "Trainer",
+    "generator_seed",
+    "make_env",
+    "minibatch_graphs",
+    "reset_seed",
+    "resolve_device",
+    "train",
+]
 
 EnvFactory = Callable[..., Any]
 
@@ -81,6 +90,7 @@ RESUMABLE_CHANGES = {
     "train.stop_below",
     "eval.episodes",
     "eval.agent_counts",
+    "eval.max_batch_agents",
     "train.device",
     "train.num_threads",
     "policy.compile",
@@ -166,6 +176,15 @@ def generator_seed(seed: int, iteration: int) -> int:
     """The training generator's seed after ``iteration`` when its saved state cannot be restored (a
     checkpoint from another kind of device); a stream apart from the env's :func:`reset_seed`."""
     return int(np.random.SeedSequence([seed, iteration, 1]).generate_state(1)[0])
+
+
+def minibatch_graphs(num_graphs: int, num_agents: int, num_minibatches: int, max_agents: int) -> int:
+    """Graphs per PPO minibatch: ``num_graphs // num_minibatches``, fewer where that many graphs of
+    ``num_agents`` agents would hold more than ``max_agents`` agent-samples (0: no limit); at least 1."""
+    size = max(1, num_graphs // num_minibatches)
+    if max_agents > 0:
+        size = max(1, min(size, max_agents // num_agents))
+    return size
 
 
 def check_finite_graph(graph: AnyGraph, what: str) -> None:
@@ -284,6 +303,14 @@ class Trainer:
                 "episodes across iterations"
             )
         self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, 0), start=c.train.start)
+        graphs = c.ppo.num_steps * self.num_envs
+        size = minibatch_graphs(graphs, self.num_agents, c.ppo.num_minibatches, c.ppo.max_minibatch_agents)
+        if size < max(1, graphs // c.ppo.num_minibatches):  # say so: the count of Adam steps changes
+            self.log(
+                f"ppo.max_minibatch_agents = {c.ppo.max_minibatch_agents}: {math.ceil(graphs / size)} minibatches "
+                f"of {size} graph(s) of {self.num_agents} agents per epoch instead of ppo.num_minibatches = "
+                f"{c.ppo.num_minibatches}"
+            )
 
         # ---- model (initialized on the CPU, then moved), optimizer, normalizers
         self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy, agent_type=self.env.agent_type).to(
@@ -603,7 +630,7 @@ class Trainer:
         b_advantages = advantages.reshape(G, -1)
         b_returns = self.value_normalizer.normalize(returns).reshape(G, -1)
 
-        minibatch_size = max(1, G // c.num_minibatches)
+        minibatch_size = minibatch_graphs(G, N, c.num_minibatches, c.max_minibatch_agents)
         params = [p for p in self.policy.parameters()]
         max_norm = c.max_grad_norm if c.max_grad_norm > 0 else math.inf
         # The diagnostics stay tensors until the end of the update (one host sync per minibatch, for
@@ -673,7 +700,13 @@ class Trainer:
             device=self.device,
         )
         return evaluate_policy(
-            self.policy, self.obs_normalizer, env, start=start or e.start, deterministic=e.deterministic, seed=e.seed
+            self.policy,
+            self.obs_normalizer,
+            env,
+            start=start or e.start,
+            deterministic=e.deterministic,
+            seed=e.seed,
+            max_batch_agents=e.max_batch_agents,
         )
 
     def render_episode(
@@ -685,7 +718,13 @@ class Trainer:
 
         e = self.config.eval
         env = make_env(self.config, num_envs=1, num_agents=num_agents, factory=self.env_factory, device=self.device)
-        act = policy_action_fn(self.policy, self.obs_normalizer, deterministic=e.deterministic, seed=e.seed)
+        act = policy_action_fn(
+            self.policy,
+            self.obs_normalizer,
+            deterministic=e.deterministic,
+            seed=e.seed,
+            max_batch_agents=e.max_batch_agents,
+        )
         start = start or e.start
         if title is None:
             title = f"{self.config.env.task}: {env.num_agents} agents, {start} start, iteration {self.iteration}"

@@ -11,8 +11,8 @@ def small_poc(monkeypatch):
     """The PoC row with 2 worlds instead of 64, so the smoke tests stay fast."""
     shapes = bench_scale.shapes
 
-    def smaller(agents, minibatches):
-        table = shapes(agents, minibatches)
+    def smaller(agents, no_limits=False):
+        table = shapes(agents, no_limits)
         table["N=10 PoC"] = (10, 2, [])
         return table
 
@@ -21,16 +21,24 @@ def small_poc(monkeypatch):
 
 def test_timing_table_lists_every_shape(capsys, monkeypatch):
     small_poc(monkeypatch)
-    bench_scale.main(["--agents", "20", "--rounds", "1", "--minibatches", "1"])
+    bench_scale.main(["--agents", "20", "--rounds", "1", "--no-limits"])
     out = capsys.readouterr().out
-    for shape in ("| N=10 PoC | ", "| N=20 kNN, 1 minibatches | ", "| N=20 radius, 1 minibatches | "):
+    for shape in ("| N=10 PoC | ", "| N=20 kNN | ", "| N=20 radius | ", "| N=20 kNN, no limits | "):
         assert shape in out, out
     assert "| N=10 PoC | " in out and " | 1.00 | " in out  # the PoC is the reference of the ratios
 
 
 def test_shapes_use_the_poc_density():
-    table = bench_scale.shapes(10000, [4])
-    N, B, overrides = table["N=10000 radius, 4 minibatches"]
+    table = bench_scale.shapes(10000, no_limits=True)
+    assert list(table) == [
+        "N=10 PoC",
+        "N=10000 kNN",
+        "N=10000 kNN, no limits",
+        "N=10000 radius",
+        "N=10000 radius, no limits",
+    ]
+    assert table["N=10000 kNN, no limits"][2][-2:] == bench_scale.NO_LIMITS
+    N, B, overrides = table["N=10000 radius"]
     assert (N, B) == (10000, 1)
     assert "env.options.world_size=379.4733192202055" in overrides and "env.options.radius=2.0" in overrides
 
@@ -43,6 +51,6 @@ def test_bad_arguments_are_one_line_errors():
 @pytest.mark.slow
 def test_memory_table_runs_each_shape_in_its_own_process(capsys, monkeypatch):
     small_poc(monkeypatch)
-    bench_scale.main(["--memory", "--agents", "20", "--iterations", "1", "--minibatches", "1", "--eval-episodes", "1"])
+    bench_scale.main(["--memory", "--agents", "20", "--iterations", "1", "--eval-episodes", "1"])
     out = capsys.readouterr().out
     assert out.count(" | 1 | ") == 3, out  # three shapes, one evaluation world each

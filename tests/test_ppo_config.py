@@ -70,6 +70,8 @@ def test_file_then_overrides(tmp_path) -> None:
         (["ppo.clip_coef=-0.1"], "ppo.clip_coef: expected a value > 0"),
         (["ppo.gamma=1.5"], "ppo.gamma: expected a value <= 1"),
         (["ppo.num_steps=2.5"], "ppo.num_steps: expected an int"),
+        (["ppo.max_minibatch_agents=-1"], "ppo.max_minibatch_agents: expected a value >= 0"),
+        (["eval.max_batch_agents=1.5"], "eval.max_batch_agents: expected an int"),
         (["ppo.num_steps=true"], "ppo.num_steps: expected an int"),
         (["ppo.norm_adv=1"], "ppo.norm_adv: expected a bool"),
         (["policy.value_mode=sum"], "policy.value_mode: expected one of"),
