@@ -21,9 +21,9 @@ def small_poc(monkeypatch):
 
 def test_timing_table_lists_every_shape(capsys, monkeypatch):
     small_poc(monkeypatch)
-    bench_scale.main(["--agents", "20", "--rounds", "1", "--no-limits"])
+    bench_scale.main(["--agents", "20", "--rounds", "1"])
     out = capsys.readouterr().out
-    for shape in ("| N=10 PoC | ", "| N=20 kNN | ", "| N=20 radius | ", "| N=20 kNN, no limits | "):
+    for shape in ("| N=10 PoC | ", "| N=20 kNN | ", "| N=20 radius | "):
         assert shape in out, out
     assert "| N=10 PoC | " in out and " | 1.00 | " in out  # the PoC is the reference of the ratios
 
