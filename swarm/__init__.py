@@ -6,7 +6,8 @@ loop over worlds or agents in ``step``). Tasks (after the thesis, section 5.2, a
 - ``"rendezvous"``: gather at one point; ``"dispersion"``: spread out (homogeneous
   :class:`graphblocks.GraphsTuple` observations);
 - ``"pursuit"``: catch one (or several, ``num_evaders > 1``) faster scripted evaders
-  (:class:`graphblocks.HeteroGraphsTuple` observations, node types ``"agent"``/``"evader"``).
+  (:class:`graphblocks.HeteroGraphsTuple` observations, node types ``"agent"``/``"evader"``);
+- ``"box_clustering"``: push boxes of C clusters together (node types ``"agent"``/``"box"``).
 
 Quick start::
 
@@ -16,24 +17,27 @@ Quick start::
     obs, reward, terminated, truncated, info = env.step(torch.zeros(64, 10, 2))
 
 Module map: :mod:`swarm.env` (base class, dynamics, autoreset rule, task hooks), :mod:`swarm.tasks`
-(rendezvous, dispersion), :mod:`swarm.pursuit`, :mod:`swarm.evaders` (linear and voronoi evaders),
+(rendezvous, dispersion), :mod:`swarm.pursuit`, :mod:`swarm.boxes` (box clustering), :mod:`swarm.evaders` (linear and voronoi evaders),
 :mod:`swarm.culling` (neighbour graphs: full, radius with a cell list, kNN), :mod:`swarm.rewards`
 (reward terms as pure functions), :mod:`swarm.geometry` (torus, minimum image), :mod:`swarm.config`
 (options and defaults), :mod:`swarm.registry` (:func:`make`), :mod:`swarm.baselines` (scripted
 policies), :mod:`swarm.render` (episode pictures, GIFs), :mod:`swarm.gym_env` (gymnasium ids
 ``swarm/Rendezvous-v0``, ``swarm/Dispersion-v0``, ``swarm/Pursuit-v0``, ``swarm/MultiPursuit-v0``,
+``swarm/BoxClustering-v0``,
 registered on import), :mod:`swarm.pettingzoo_env` (``ParallelEnv``; needs the optional pettingzoo).
 User guide: ``docs/swarm.md``.
 """
 
 from . import baselines, render
-from .baselines import Policy, chase_policy, gather_policy, random_policy, spread_policy
+from .baselines import Policy, chase_policy, gather_policy, herd_policy, random_policy, spread_policy
+from .boxes import BOX, BOX_TO_AGENT, BoxClusteringEnv, box_pushes, cluster_mean_distances
 from .config import (
     DISPERSION_FUNCTIONS,
     EVADER_POLICIES,
     PURSUIT_DISTANCES,
     START_MODES,
     AllPairsConfig,
+    BoxClusteringConfig,
     DispersionConfig,
     PursuitConfig,
     RendezvousConfig,
@@ -124,12 +128,14 @@ __all__ = [
     "make",
     # envs
     "AllPairsEnv",
+    "BoxClusteringEnv",
     "DispersionEnv",
     "PursuitEnv",
     "RendezvousEnv",
     "SwarmEnv",
     # configs and option values
     "AllPairsConfig",
+    "BoxClusteringConfig",
     "DISPERSION_FUNCTIONS",
     "DispersionConfig",
     "EVADER_POLICIES",
@@ -145,6 +151,8 @@ __all__ = [
     # observation graph layout
     "AGENT",
     "AGENT_TO_AGENT",
+    "BOX",
+    "BOX_TO_AGENT",
     "EDGE_FEATURE_SIZE",
     "EVADER",
     "EVADER_TO_AGENT",
@@ -169,6 +177,8 @@ __all__ = [
     "wrap",
     # rewards and evaders
     "all_pairs_closer",
+    "box_pushes",
+    "cluster_mean_distances",
     "dispersion_score",
     "dispersion_score_from_distances",
     "evader_distances",
@@ -202,6 +212,7 @@ __all__ = [
     "baselines",
     "chase_policy",
     "gather_policy",
+    "herd_policy",
     "random_policy",
     "spread_policy",
     # rendering

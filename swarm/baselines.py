@@ -7,7 +7,8 @@ read the env's state (positions, evaders) rather than the observation graph:
 - :func:`random_policy`: uniform random actions (any task);
 - :func:`gather_policy`: each agent heads for the mean minimum-image offset of the others (rendezvous);
 - :func:`spread_policy`: each agent runs away from the others, inverse-square weighted (dispersion);
-- :func:`chase_policy`: each agent runs at full speed toward its nearest active evader (pursuit).
+- :func:`chase_policy`: each agent runs at full speed toward its nearest active evader (pursuit);
+- :func:`herd_policy`: each agent pushes its nearest stray box toward its cluster's centroid (box clustering).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from torch import Tensor
 
 from .geometry import minimum_image
 
-__all__ = ["Policy", "chase_policy", "gather_policy", "random_policy", "spread_policy"]
+__all__ = ["Policy", "chase_policy", "gather_policy", "herd_policy", "random_policy", "spread_policy"]
 
 #: ``policy(obs, env) -> actions [B, N, 2]``.
 Policy = Callable[[Any, Any], Tensor]
@@ -84,5 +85,51 @@ def chase_policy() -> Policy:
         idx = d.argmin(-1)  # [B, N]
         target = torch.gather(v, 2, idx[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
         return _unit(target)
+
+    return policy
+
+
+def _cluster_centroids(env: Any) -> Tensor:
+    """``[B, C, 2]`` centroid of each cluster's boxes (torus: the circular mean of each coordinate)."""
+    q, W = env.box_positions, env.world_size
+    one_hot = torch.nn.functional.one_hot(env.box_clusters, env.num_clusters).to(q.dtype)  # [M, C]
+    weights = one_hot / one_hot.sum(0)
+    if not env.torus:
+        return torch.einsum("bmx,mc->bcx", q, weights)
+    angle = q * (2 * torch.pi / W)
+    mean_cos = torch.einsum("bmx,mc->bcx", torch.cos(angle), weights)
+    mean_sin = torch.einsum("bmx,mc->bcx", torch.sin(angle), weights)
+    return torch.remainder(torch.atan2(mean_sin, mean_cos) * (W / (2 * torch.pi)), W)
+
+
+def herd_policy() -> Policy:
+    """Box clustering baseline: each agent herds its nearest stray box toward the box's cluster centroid.
+
+    A box is stray while it is more than ``box_radius`` from its cluster's centroid. The agent heads for
+    the point half a radius behind the box (seen from the centroid) and, once within a quarter radius of
+    it, moves toward the centroid, so that it pushes the box straight at it. Agents with no stray box
+    left stand still. Several agents may herd the same box.
+    """
+
+    def policy(obs: Any, env: Any) -> Tensor:
+        W, torus, r = env.world_size, env.torus, env.box_radius
+        q = env.box_positions  # [B, M, 2]
+        goal = minimum_image(_cluster_centroids(env)[:, env.box_clusters] - q, W, torus)  # box -> centroid
+        goal_distance = torch.linalg.vector_norm(goal, dim=-1)  # [B, M]
+        behind = q - 0.5 * r * _unit(goal)  # where to stand to push the box at its centroid
+        to_behind = minimum_image(behind[:, None] - env.positions[:, :, None], W, torus)  # [B, N, M, 2]
+        d = torch.linalg.vector_norm(to_behind, dim=-1).masked_fill(~(goal_distance > r)[:, None], float("inf"))
+        target = d.argmin(-1, keepdim=True)  # [B, N, 1]
+        has_target = torch.isfinite(d.gather(-1, target)).squeeze(-1)[..., None]  # [B, N, 1]
+        pick = target[..., None].expand(-1, -1, 1, 2)
+        approach = to_behind.gather(2, pick).squeeze(2)  # [B, N, 2]
+        push = goal[:, None].expand(-1, env.num_agents, -1, -1).gather(2, pick).squeeze(2)
+        approach_len = torch.linalg.vector_norm(approach, dim=-1, keepdim=True)
+        push_len = torch.linalg.vector_norm(push, dim=-1, keepdim=True)
+        pushing = approach_len < 0.25 * r
+        # no overshoot: slow down for the last step to the approach point or to the centroid
+        step = torch.where(pushing, push_len, approach_len)
+        action = torch.where(pushing, _unit(push), _unit(approach)) * (step / env.max_speed).clamp(max=1.0)
+        return torch.where(has_target, action, torch.zeros_like(action))
 
     return policy

@@ -44,6 +44,7 @@ from .rewards import PAIRWISE_METHODS
 
 __all__ = [
     "AllPairsConfig",
+    "BoxClusteringConfig",
     "DISPERSION_FUNCTIONS",
     "DispersionConfig",
     "EVADER_POLICIES",
@@ -353,6 +354,50 @@ class PursuitConfig(SwarmConfig):
     @property
     def default_velocity_coef(self) -> float:
         return 0.01 if self.multi else 0.1
+
+
+@attrs.frozen(kw_only=True)
+class BoxClusteringConfig(SwarmConfig):
+    """Box clustering (Ruede et al. 2021; thesis 7.2): agents push boxes of ``num_clusters`` clusters together.
+
+    - ``num_boxes`` M, ``num_clusters`` C: box ``j`` belongs to cluster ``j % C``; every cluster needs
+      at least 2 boxes (``M >= 2 C``).
+    - ``box_radius`` (world units): boxes are discs; an agent pushes a box it is closer than this to
+      (``None``: 0.04 W, twice the agents' default step, so an agent cannot jump over a box).
+    - ``success_distance`` (units of W): an episode counts as a success when it ends with every
+      cluster's mean pairwise box distance ``<= success_distance`` (default 0.1).
+    """
+
+    max_steps: int = 200
+    min_agents = 1
+
+    num_boxes: int = 6
+    num_clusters: int = 2
+    box_radius: Optional[float] = None
+    success_distance: float = 0.1
+
+    def _check(self) -> None:
+        super()._check()
+        if not (_is_int(self.num_clusters) and self.num_clusters >= 1):
+            raise ConfigError(f"num_clusters: expected an int >= 1, got {self.num_clusters!r}")
+        if not (_is_int(self.num_boxes) and self.num_boxes >= 2 * self.num_clusters):
+            raise ConfigError(
+                f"num_boxes: expected an int >= 2 * num_clusters = {2 * self.num_clusters} "
+                f"(2 boxes per cluster), got {self.num_boxes!r}"
+            )
+        if self.box_radius is not None and not (_is_num(self.box_radius) and self.box_radius > 0):
+            raise ConfigError(
+                f"box_radius: expected None or a finite number > 0 (world units), got {self.box_radius!r}"
+            )
+        if not (_is_num(self.success_distance) and self.success_distance > 0):
+            raise ConfigError(
+                f"success_distance: expected a finite number > 0 (units of W), got {self.success_distance!r}"
+            )
+
+    @property
+    def default_box_radius(self) -> float:
+        """``box_radius`` when the option is ``None``: 0.04 W (the env's ``box_radius`` is the one in use)."""
+        return 0.04 * self.world_size
 
 
 def build_config(config_class: type[SwarmConfig], name: str, options: dict[str, Any]) -> SwarmConfig:

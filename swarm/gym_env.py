@@ -9,6 +9,7 @@ id                          env
 ``swarm/Dispersion-v0``     ``swarm.make("dispersion", num_agents=10)``
 ``swarm/Pursuit-v0``        ``swarm.make("pursuit", num_agents=10)`` (1 voronoi evader, W = 100, 1024 steps)
 ``swarm/MultiPursuit-v0``   ``swarm.make("pursuit", num_agents=50, num_evaders=5)``
+``swarm/BoxClustering-v0``  ``swarm.make("box_clustering", num_agents=10)`` (6 boxes, 2 clusters, 200 steps)
 ==========================  ===============================================================
 
 Keyword arguments of ``gymnasium.make`` go to :class:`SwarmGymEnv` and from there to :func:`swarm.make`
@@ -60,7 +61,8 @@ __all__ = ["SwarmGymEnv", "graph_instance", "graph_space", "world_arrays"]
 def _feature_bounds(env: SwarmEnv) -> tuple[list[float], list[float]]:
     """Per-column bounds of the batched env's node features (shared by agents and evaders)."""
     vmax = max(1.0, float(getattr(env.config, "evader_speed_ratio", 1.0)))
-    low, high = [0.0], [1.0]  # the constant 1
+    flags = int(getattr(env, "node_flag_columns", 0))  # 0/1 columns after the constant (box clusters)
+    low, high = [0.0] * (1 + flags), [1.0] * (1 + flags)  # the constant 1, then the flags
     if env.config.obs_positions:
         low += [0.0, 0.0]
         high += [1.0, 1.0]

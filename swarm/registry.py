@@ -12,6 +12,7 @@ from typing import Any
 
 import attrs
 
+from .boxes import BoxClusteringEnv
 from .config import build_config
 from .env import SwarmEnv
 from .errors import ConfigError
@@ -25,6 +26,7 @@ ENVS: dict[str, type[SwarmEnv]] = {
     "rendezvous": RendezvousEnv,
     "dispersion": DispersionEnv,
     "pursuit": PursuitEnv,
+    "box_clustering": BoxClusteringEnv,
 }
 
 
@@ -34,6 +36,7 @@ GYM_IDS: dict[str, dict[str, Any]] = {
     "swarm/Dispersion-v0": {"task": "dispersion", "num_agents": 10},
     "swarm/Pursuit-v0": {"task": "pursuit", "num_agents": 10},
     "swarm/MultiPursuit-v0": {"task": "pursuit", "num_agents": 50, "num_evaders": 5},
+    "swarm/BoxClustering-v0": {"task": "box_clustering", "num_agents": 10},
 }
 
 
@@ -54,10 +57,10 @@ def register_gym_envs() -> bool:
 
 
 def make(name: str, num_envs: int = 1, num_agents: int = 10, **options: Any) -> SwarmEnv:
-    """Build the batched env ``name`` ("rendezvous", "dispersion", "pursuit") with B = ``num_envs`` worlds of N = ``num_agents`` agents.
+    """Build the batched env ``name`` ("rendezvous", "dispersion", "pursuit", "box_clustering") with B = ``num_envs`` worlds of N = ``num_agents`` agents.
 
     ``options`` are the fields of the task's config class (:class:`swarm.RendezvousConfig`,
-    :class:`swarm.DispersionConfig`, :class:`swarm.PursuitConfig`), e.g. ``world_size``, ``torus``,
+    :class:`swarm.DispersionConfig`, :class:`swarm.PursuitConfig`, :class:`swarm.BoxClusteringConfig`), e.g. ``world_size``, ``torus``,
     ``max_steps``, ``culling``, ``radius``, ``k``. Observations of the returned env are graphs of B
     graphs; actions are ``[B, N, 2]``.
     """

@@ -14,7 +14,13 @@ from gymnasium.utils.env_checker import check_env
 
 import swarm
 
-IDS = ["swarm/Rendezvous-v0", "swarm/Dispersion-v0", "swarm/Pursuit-v0", "swarm/MultiPursuit-v0"]
+IDS = [
+    "swarm/Rendezvous-v0",
+    "swarm/Dispersion-v0",
+    "swarm/Pursuit-v0",
+    "swarm/MultiPursuit-v0",
+    "swarm/BoxClustering-v0",
+]
 
 
 def test_ids_are_registered_on_import():

@@ -1,0 +1,226 @@
+"""Box clustering (Ruede et al. 2021; thesis 7.2): agents push boxes so that each cluster's boxes meet.
+
+State: agents as in :class:`swarm.env.SwarmEnv`, plus ``box_positions [B, M, 2]`` and
+``box_velocities [B, M, 2]`` (last displacement / the agents' max speed). Box ``j`` belongs to cluster
+``j % C`` (``box_clusters [M]``, fixed), so clusters differ in size by at most one box.
+
+Push model (simple contact dynamics, vectorized over worlds, agents and boxes): boxes are discs of
+radius ``r = box_radius``, agents are points. After the agents moved by ``delta_i`` (their actual
+displacement, minimum image), agent ``i`` pushes box ``m`` when its new position is inside the disc
+(``d_im < r``, ``u_im`` the unit vector agent -> box centre) and it moved toward the centre: the push
+is ``max(0, delta_i . u_im) u_im``. A box moves by the sum of its pushes, clipped to the agents' max
+speed, and wraps (torus) or is clipped to the world (bordered) like the agents. Boxes do not push or
+block boxes (they may overlap), agents pass through boxes, and an agent exactly at a centre or
+standing still pushes nothing. With ``r`` above half the agents' step an agent cannot jump over a box
+in one step.
+
+Reward (shared by the agents of a world):
+
+    reward = -(c_v * mean_i |a_i|^2 + c_d * sum_c mean_{j<k in c} d_jk / W)
+
+with ``d_jk`` the (minimum-image) distance of boxes ``j`` and ``k`` after the push.
+
+Observation: one :class:`graphblocks.HeteroGraphsTuple` with node types ``"agent"`` and ``"box"``, both
+with the columns ``[1, one-hot cluster (C), [position / W], [velocity / max speed]]`` (agents: a zero
+one-hot), and edge types ``EdgeType("agent", "agent")`` (culled as in rendezvous) and
+``EdgeType("box", "agent")`` (an agent receives from all boxes, those within ``radius``, or its
+``min(k, M)`` nearest boxes), edge features ``(p_sender - p_receiver) / W`` and distance / W.
+
+Start: ``"random"``: boxes uniform in ``[m W, (1-m) W]^2`` like the agents; ``"circle"``: boxes evenly on a
+circle of diameter W/4 (box ``j`` at angle ``pi / M + 2 pi j / M``, so neighbours belong to different
+clusters), fixed.
+
+Info metrics ``[B]``: ``cluster_distance`` (``sum_c`` of the mean pairwise box distance, units of W),
+``max_cluster_distance`` (the largest cluster's mean), ``velocity_penalty``. Episodes end at
+``max_steps``; success (``success_name = "clustered"``): the episode ends with
+``max_cluster_distance <= success_distance``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from graphblocks import EdgeType, HeteroGraphsTuple
+
+from .config import BoxClusteringConfig
+from .env import SwarmEnv
+from .pursuit import AGENT, AGENT_TO_AGENT
+from .geometry import circle_positions, minimum_image, pairwise_distances, uniform_positions, vector_norm, wrap
+from .rewards import velocity_penalty
+
+__all__ = ["BOX", "BOX_TO_AGENT", "BoxClusteringEnv", "box_pushes", "cluster_mean_distances"]
+
+BOX = "box"
+BOX_TO_AGENT = EdgeType(BOX, AGENT)
+
+
+def box_pushes(offsets: Tensor, displacements: Tensor, box_radius: float, max_speed: float) -> Tensor:
+    """``[B, M, 2]`` box displacements of the push model (module docstring), clipped to ``max_speed``.
+
+    ``offsets [B, N, M, 2]``: box centre - agent position (minimum image, after the agents moved);
+    ``displacements [B, N, 2]``: the agents' displacement of this step.
+    """
+    d = vector_norm(offsets)  # [B, N, M]
+    touching = (d < box_radius) & (d > 0)
+    unit = offsets / d.clamp(min=1e-12)[..., None]
+    along = (displacements[:, :, None, :] * unit).sum(-1).clamp(min=0) * touching  # [B, N, M]
+    push = (along[..., None] * unit).sum(1)  # [B, M, 2]
+    length = vector_norm(push)[..., None]
+    return push * (length.clamp(max=max_speed) / length.clamp(min=1e-12))
+
+
+def cluster_mean_distances(distances: Tensor, clusters: Tensor, num_clusters: int) -> Tensor:
+    """``[B, C]`` mean pairwise distance of each cluster's boxes.
+
+    ``distances [B, M, M]`` (zero diagonal), ``clusters [M]`` int64 in ``[0, C)``, every cluster with >= 2 boxes.
+    """
+    one_hot = torch.nn.functional.one_hot(clusters, num_clusters).to(distances.dtype)  # [M, C]
+    sums = torch.einsum("bjk,jc,kc->bc", distances, one_hot, one_hot) / 2  # each pair counted twice
+    sizes = one_hot.sum(0)
+    return sums / (sizes * (sizes - 1) / 2)
+
+
+class BoxClusteringEnv(SwarmEnv):
+    """Box clustering with N agents and ``M = num_boxes`` boxes of ``C = num_clusters`` clusters.
+
+    Extra attributes: ``num_boxes``, ``num_clusters``, ``box_radius`` (world units), ``box_clusters [M]``,
+    ``box_positions [B, M, 2]``, ``box_velocities [B, M, 2]``.
+    """
+
+    name = "box_clustering"
+    config_class = BoxClusteringConfig
+    is_hetero = True
+    agent_type = AGENT
+    success_name = "clustered"
+    metric_names = ("cluster_distance", "max_cluster_distance", "velocity_penalty")
+
+    def __init__(self, config: BoxClusteringConfig | None = None, **options: Any) -> None:
+        super().__init__(config, **options)
+        cfg = self.config
+        B, M = self.num_envs, cfg.num_boxes
+        self.num_boxes: int = M
+        self.num_clusters: int = cfg.num_clusters
+        self.box_radius: float = float(cfg.default_box_radius if cfg.box_radius is None else cfg.box_radius)
+        self.box_clusters = torch.arange(M, device=self.device) % self.num_clusters
+        self.box_positions = torch.zeros(B, M, 2, device=self.device, dtype=self.dtype)
+        self.box_velocities = torch.zeros_like(self.box_positions)
+        self._moved_from = self.positions  # the agents' positions before this step's move
+        self._n_box_nodes = torch.full((B,), M, dtype=torch.int64, device=self.device)
+        self._box_one_hot = torch.nn.functional.one_hot(self.box_clusters, self.num_clusters).to(self.dtype)
+
+    @property
+    def node_feature_size(self) -> int:
+        """Columns of the node features (agents and boxes): 1 + C (+2 positions) (+2 velocities)."""
+        return super().node_feature_size + self.num_clusters
+
+    @property
+    def node_feature_sizes(self) -> dict[str, int]:
+        return {AGENT: self.node_feature_size, BOX: self.node_feature_size}
+
+    @property
+    def edge_feature_sizes(self) -> dict[EdgeType, int]:
+        return {AGENT_TO_AGENT: self.edge_feature_size, BOX_TO_AGENT: self.edge_feature_size}
+
+    @property
+    def node_flag_columns(self) -> int:
+        """Node feature columns after the constant 1 that are 0/1 flags (the cluster one-hot; for the adapters' bounds)."""
+        return self.num_clusters
+
+    # ------------------------------------------------------------------ task hooks
+    def task_reset(self, mask: Tensor) -> None:
+        B, M = self.num_envs, self.num_boxes
+        if self.start_mode == "circle":
+            pos = circle_positions(
+                M, self.world_size, 0.25 * self.world_size, self.device, self.dtype, angle_offset=math.pi / M
+            ).expand(B, M, 2)
+        else:
+            pos = uniform_positions(
+                (B, M), self.world_size, self.config.spawn_margin, self._generator, self.device, self.dtype
+            )
+        m = mask[:, None, None]
+        self.box_positions = torch.where(m, pos, self.box_positions)
+        self.box_velocities = torch.where(m, torch.zeros_like(self.box_velocities), self.box_velocities)
+
+    def task_pre_move(self) -> None:
+        self._moved_from = self.positions
+
+    def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
+        displacements = minimum_image(self.positions - self._moved_from, self.world_size, self.torus)
+        offsets = self._source_planes(self.box_positions)[0]  # box - agent [B, N, M, 2]
+        push = box_pushes(offsets, displacements, self.box_radius, self.max_speed)
+        old = self.box_positions
+        self.box_positions = wrap(old + push, self.world_size, self.torus)
+        # the actual displacement (a bordered world clips it at the walls)
+        self.box_velocities = minimum_image(self.box_positions - old, self.world_size, self.torus) / self.max_speed
+        per_cluster = self.cluster_distances()
+        distance = per_cluster.sum(-1)
+        vp = velocity_penalty(actions)
+        reward = -(self.velocity_coef * vp + self.config.distance_coef * distance)
+        info = {"cluster_distance": distance, "max_cluster_distance": per_cluster.amax(-1), "velocity_penalty": vp}
+        return reward, torch.zeros_like(distance, dtype=torch.bool), info
+
+    def cluster_distances(self) -> Tensor:
+        """``[B, C]`` mean pairwise distance of each cluster's boxes now, units of W."""
+        d = pairwise_distances(self.box_positions, self.world_size, self.torus) / self.world_size
+        return cluster_mean_distances(d, self.box_clusters, self.num_clusters)
+
+    def episode_success(self, info: dict[str, Any]) -> Tensor:
+        """Every cluster's mean pairwise box distance ``<= success_distance`` (units of W)."""
+        return info["max_cluster_distance"] <= self.config.success_distance
+
+    def task_positions(self) -> dict[str, Tensor]:
+        return {BOX: self.box_positions}
+
+    def task_state(self) -> dict[str, Tensor]:
+        return {"box_positions": self.box_positions, "box_velocities": self.box_velocities}
+
+    def task_state_shapes(self) -> dict[str, tuple[int, ...]]:
+        shape = (self.num_envs, self.num_boxes, 2)
+        return {"box_positions": shape, "box_velocities": shape}
+
+    def load_task_state(self, values: dict[str, Tensor]) -> None:
+        self.box_positions = values["box_positions"].to(self.dtype)
+        self.box_velocities = values["box_velocities"].to(self.dtype)
+
+    def set_task_state(
+        self, box_positions: Tensor | None = None, box_velocities: Tensor | None = None, **rest: Tensor
+    ) -> None:
+        """Box state: ``box_positions [B, M, 2]`` (wrapped/clipped into the world), ``box_velocities [B, M, 2]``."""
+        super().set_task_state(**rest)
+        shape = (self.num_envs, self.num_boxes, 2)
+        if box_positions is not None:
+            self.box_positions = wrap(
+                self._state_tensor("box_positions", box_positions, shape), self.world_size, self.torus
+            )
+        if box_velocities is not None:
+            self.box_velocities = self._state_tensor("box_velocities", box_velocities, shape)
+
+    # ------------------------------------------------------------------ observation
+    def _nodes(self, one_hot: Tensor, positions: Tensor, velocities: Tensor) -> Tensor:
+        """``[B K, 1 + C (+2) (+2)]`` node features of K bodies per world (``one_hot [B K, C]``)."""
+        cols = [torch.ones(one_hot.shape[0], 1, device=self.device, dtype=self.dtype), one_hot]
+        if self.config.obs_positions:
+            cols.append(positions.reshape(-1, 2) / self.world_size)
+        if self.config.obs_velocity:
+            cols.append(velocities.reshape(-1, 2))
+        return torch.cat(cols, dim=1)
+
+    def observe(self) -> HeteroGraphsTuple:
+        B, N, C = self.num_envs, self.num_agents, self.num_clusters
+        s, r, n, f = self._agent_edges()
+        bs, br, bn, bf = self._bipartite(self.box_positions)
+        agent_nodes = self._nodes(self.positions.new_zeros(B * N, C), self.positions, self.velocities)
+        box_nodes = self._nodes(self._box_one_hot.repeat(B, 1), self.box_positions, self.box_velocities)
+        return HeteroGraphsTuple(
+            nodes={AGENT: agent_nodes, BOX: box_nodes},
+            n_node={AGENT: self._n_agent_nodes, BOX: self._n_box_nodes},
+            edges={AGENT_TO_AGENT: f, BOX_TO_AGENT: bf},
+            senders={AGENT_TO_AGENT: s, BOX_TO_AGENT: bs},
+            receivers={AGENT_TO_AGENT: r, BOX_TO_AGENT: br},
+            n_edge={AGENT_TO_AGENT: n, BOX_TO_AGENT: bn},
+            globals=None,
+        )
