@@ -17,7 +17,8 @@ Quick start::
     obs, reward, terminated, truncated, info = env.step(torch.zeros(64, 10, 2))
 
 Module map: :mod:`swarm.env` (base class, dynamics, autoreset rule, task hooks), :mod:`swarm.tasks`
-(rendezvous, dispersion), :mod:`swarm.pursuit`, :mod:`swarm.boxes` (box clustering), :mod:`swarm.evaders` (linear and voronoi evaders),
+(rendezvous, dispersion), :mod:`swarm.pursuit`, :mod:`swarm.boxes` (box clustering), :mod:`swarm.evaders`
+(linear and voronoi evaders),
 :mod:`swarm.culling` (neighbour graphs: full, radius with a cell list, kNN), :mod:`swarm.rewards`
 (reward terms as pure functions), :mod:`swarm.geometry` (torus, minimum image), :mod:`swarm.config`
 (options and defaults), :mod:`swarm.registry` (:func:`make`), :mod:`swarm.baselines` (scripted

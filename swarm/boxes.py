@@ -48,8 +48,8 @@ from graphblocks import EdgeType, HeteroGraphsTuple
 
 from .config import BoxClusteringConfig
 from .env import SwarmEnv
-from .pursuit import AGENT, AGENT_TO_AGENT
 from .geometry import circle_positions, minimum_image, pairwise_distances, uniform_positions, vector_norm, wrap
+from .pursuit import AGENT, AGENT_TO_AGENT
 from .rewards import velocity_penalty
 
 __all__ = ["BOX", "BOX_TO_AGENT", "BoxClusteringEnv", "box_pushes", "cluster_mean_distances"]
@@ -127,7 +127,7 @@ class BoxClusteringEnv(SwarmEnv):
 
     @property
     def node_flag_columns(self) -> int:
-        """Node feature columns after the constant 1 that are 0/1 flags (the cluster one-hot; for the adapters' bounds)."""
+        """Node feature columns after the constant 1 that are 0/1 flags: the cluster one-hot (the adapters' bounds)."""
         return self.num_clusters
 
     # ------------------------------------------------------------------ task hooks

@@ -57,12 +57,12 @@ def register_gym_envs() -> bool:
 
 
 def make(name: str, num_envs: int = 1, num_agents: int = 10, **options: Any) -> SwarmEnv:
-    """Build the batched env ``name`` ("rendezvous", "dispersion", "pursuit", "box_clustering") with B = ``num_envs`` worlds of N = ``num_agents`` agents.
+    """Build the batched env ``name`` (a key of :data:`ENVS`) with B = ``num_envs`` worlds of N = ``num_agents`` agents.
 
     ``options`` are the fields of the task's config class (:class:`swarm.RendezvousConfig`,
-    :class:`swarm.DispersionConfig`, :class:`swarm.PursuitConfig`, :class:`swarm.BoxClusteringConfig`), e.g. ``world_size``, ``torus``,
-    ``max_steps``, ``culling``, ``radius``, ``k``. Observations of the returned env are graphs of B
-    graphs; actions are ``[B, N, 2]``.
+    :class:`swarm.DispersionConfig`, :class:`swarm.PursuitConfig`, :class:`swarm.BoxClusteringConfig`), e.g.
+    ``world_size``, ``torus``, ``max_steps``, ``culling``, ``radius``, ``k``. Observations of the returned
+    env are graphs of B graphs; actions are ``[B, N, 2]``.
     """
     if not isinstance(name, str) or name not in ENVS:
         raise ConfigError(f"unknown env {name!r}; valid names: {', '.join(sorted(ENVS))}")
