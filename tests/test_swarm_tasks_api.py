@@ -14,6 +14,7 @@ TASKS = [
     ("dispersion", dict(world_size=12.0)),
     ("pursuit", dict(world_size=20.0, catch_radius=3.0)),
     ("pursuit", dict(world_size=10.0, num_evaders=3, catch_radius=2.0)),
+    ("box_clustering", dict(num_boxes=5, num_clusters=2)),
 ]
 
 
