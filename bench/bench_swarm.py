@@ -15,7 +15,8 @@ all-pairs reward (``pairwise_method="auto"``).
 Rows per (B, N): swarm ``dispersion`` with each culling mode (``none``: everyone sees everyone,
 ``radius`` with ``r`` chosen so that an agent has about 8 neighbours on average, ``knn`` with ``k = 8``),
 swarm ``pursuit`` (1 voronoi evader, no culling; its default sampled 32 x 32 cell, and ``exact cell``:
-``voronoi_grid=None``) and VMAS. The variants of one (B, N) are built
+``voronoi_grid=None``), swarm ``box_clustering`` ("boxes": 6 boxes of 2 clusters, no culling and radius
+culling; the push model, the cluster reward and the agent/box graph) and VMAS. The variants of one (B, N) are built
 together and timed interleaved (repetition by repetition), and medians are reported, so the ratios
 compare like with like on a noisy machine. ``--compare-with DIR`` adds the rows of another copy
 of the ``swarm`` package (e.g. a ``git worktree`` of an older commit) for before/after numbers.
@@ -194,6 +195,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     p.add_argument("--agents", type=int, nargs="*", default=None, help="numbers of agents N (default 10 20 100)")
     p.add_argument("--cullings", nargs="*", default=["none", "radius", "knn"], choices=["none", "radius", "knn"])
     p.add_argument("--no-pursuit", action="store_true", help="leave out the pursuit rows")
+    p.add_argument("--no-boxes", action="store_true", help="leave out the box clustering rows")
     p.add_argument("--no-large", action="store_true", help="leave out the N = 1000 radius rows and the --scale rows")
     p.add_argument(
         "--scale",
@@ -267,6 +269,9 @@ def main(argv: Optional[list[str]] = None) -> None:
             )
             if baseline is not None:
                 variants.append(swarm_variant(baseline, "  before: pursuit none", "pursuit", B, N, "none", args.seed))
+        if not args.no_boxes and N <= 100:
+            for c in ("none", "radius"):
+                variants.append(swarm_variant(swarm, f"swarm boxes {c}", "box_clustering", B, N, c, args.seed))
         vm = None
         if not args.no_vmas and args.vmas_max_agents >= N:
             vm = vmas_variant(B, N, args.seed, args.vmas_max_seconds)
