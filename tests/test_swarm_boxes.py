@@ -285,3 +285,15 @@ def test_render_png(tmp_path):
     env = swarm.make("box_clustering", num_envs=1, num_agents=4, num_boxes=4, max_steps=10)
     out = swarm.render_episode(env, tmp_path / "boxes.png", swarm.herd_policy(), seed=0)
     assert out.is_file() and out.stat().st_size > 5_000
+
+
+def test_ppo_gnn_policy_acts_on_the_box_graph():
+    from ppo import GNNActorCritic
+    from ppo.config import PolicyConfig
+
+    env = swarm.make("box_clustering", num_envs=3, num_agents=4, culling="radius", radius=3.0, obs_velocity=True)
+    obs = env.reset(seed=0)
+    policy = GNNActorCritic(obs, 2, PolicyConfig(num_hops=3), agent_type=env.agent_type)
+    action, log_prob, value = policy.act(obs)
+    assert action.shape == (12, 2) and log_prob.shape == (12,) and value.shape == (3,)
+    env.step(action.reshape(3, 4, 2).detach())
