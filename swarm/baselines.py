@@ -102,13 +102,29 @@ def _cluster_centroids(env: Any) -> Tensor:
     return torch.remainder(torch.atan2(mean_sin, mean_cos) * (W / (2 * torch.pi)), W)
 
 
-def herd_policy() -> Policy:
+def _detour(to_behind: Tensor, goal: Tensor, behind_offset: float, r: float) -> Tensor:
+    """``to_behind [B, N, 2]`` (agent -> the point behind its box), replaced by a step around the box's disc
+    where the agent is within ``1.3 r`` of the box and not behind it (``goal``: box -> centroid)."""
+    g = _unit(goal)
+    to_box = to_behind + behind_offset * g  # agent -> box centre
+    dist = torch.linalg.vector_norm(to_box, dim=-1, keepdim=True)
+    u = _unit(to_box)
+    behind = (u * g).sum(-1, keepdim=True) > 0.9  # on the far side from the centroid: pushing is fine
+    tangent = torch.stack([-u[..., 1], u[..., 0]], dim=-1)
+    tangent = torch.where((tangent * to_behind).sum(-1, keepdim=True) < 0, -tangent, tangent)
+    around = tangent * r + u * (dist - 1.2 * r)  # along the disc, pulled to 1.2 r from its centre
+    return torch.where((dist < 1.3 * r) & ~behind, around, to_behind)
+
+
+def herd_policy(detour: bool = True) -> Policy:
     """Box clustering baseline: each agent herds its nearest stray box toward the box's cluster centroid.
 
     A box is stray while it is more than ``box_radius`` from its cluster's centroid. The agent heads for
     the point half a radius behind the box (seen from the centroid) and, once within a quarter radius of
-    it, moves toward the centroid, so that it pushes the box straight at it. Agents with no stray box
-    left stand still. Several agents may herd the same box.
+    it, moves toward the centroid, so that it pushes the box straight at it. With ``detour`` an agent
+    that comes within 1.3 box radii of its box from the wrong side circles around the disc (just outside
+    it, so it does not push) instead of crossing it, which would push the box away. Agents with no stray
+    box left stand still. Several agents may herd the same box.
     """
 
     def policy(obs: Any, env: Any) -> Tensor:
@@ -124,6 +140,8 @@ def herd_policy() -> Policy:
         pick = target[..., None].expand(-1, -1, 1, 2)
         approach = to_behind.gather(2, pick).squeeze(2)  # [B, N, 2]
         push = goal[:, None].expand(-1, env.num_agents, -1, -1).gather(2, pick).squeeze(2)
+        if detour:
+            approach = _detour(approach, push, 0.5 * r, r)
         approach_len = torch.linalg.vector_norm(approach, dim=-1, keepdim=True)
         push_len = torch.linalg.vector_norm(push, dim=-1, keepdim=True)
         pushing = approach_len < 0.25 * r

@@ -175,6 +175,10 @@ class BoxClusteringEnv(SwarmEnv):
     def task_positions(self) -> dict[str, Tensor]:
         return {BOX: self.box_positions}
 
+    def task_body_groups(self) -> dict[str, Tensor]:
+        """Each box's cluster ``{"box": [M]}`` (:mod:`swarm.render` draws one colour per cluster)."""
+        return {BOX: self.box_clusters}
+
     def task_state(self) -> dict[str, Tensor]:
         return {"box_positions": self.box_positions, "box_velocities": self.box_velocities}
 

@@ -11,7 +11,9 @@
 - :func:`render_frame` draws the current state of an env as an RGB array (the adapters' ``render()``).
 
 The task's non-agent bodies (``env.task_positions()``, pursuit: the evaders) are drawn in red, with a
-circle of ``env.catch_radius`` around each where the task has one. Policies
+circle of ``env.catch_radius`` around each where the task has one; a task with an optional
+``task_body_groups() -> {node type: [M] int}`` (box clustering: each box's cluster) has its bodies
+drawn in one colour per group. Policies
 (``policy(obs, env) -> actions [B, N, 2]``) and the scripted baselines are in :mod:`swarm.baselines`.
 Files are written atomically: to a temporary file next to the target, then ``os.replace``.
 Matplotlib is imported on first use.
@@ -40,7 +42,8 @@ class Trajectory:
     ``task_positions``: node type -> ``[T+1, M, 2]`` positions of the task's other bodies (pursuit:
     ``{"evader": ...}``; empty for rendezvous and dispersion); ``rewards [T]``; ``caught [T]`` bodies caught
     per step (tasks whose info has ``caught``) or ``None``; ``world_size``, ``torus``, ``task`` (env name),
-    ``catch_radius`` (tasks with catches), ``terminated`` (the episode ended by the task, not by the step limit).
+    ``catch_radius`` (tasks with catches), ``terminated`` (the episode ended by the task, not by the step limit),
+    ``body_groups``: node type -> ``[M]`` colour group of each body (box clustering: the box's cluster).
     """
 
     positions: np.ndarray
@@ -53,6 +56,7 @@ class Trajectory:
     catch_radius: Optional[float] = None
     terminated: bool = False
     extra: dict = field(default_factory=dict)
+    body_groups: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def num_steps(self) -> int:
@@ -118,6 +122,7 @@ def rollout(
         caught=np.asarray(caught, dtype=np.int64) if caught else None,
         catch_radius=env.catch_radius,
         terminated=terminated,
+        body_groups=_body_groups(env),
     )
 
 
@@ -184,10 +189,30 @@ def _draw_paths(ax: Any, traj: Trajectory, upto: Optional[int] = None, tail: Opt
     for i in range(N):
         for seg in _torus_copies(traj.positions[begin:end, i], W, torus):
             ax.plot(seg[:, 0], seg[:, 1], color=colors[i], lw=lw, alpha=0.8, solid_capstyle="round")
-    for track in traj.task_positions.values():
+    for kind, track in traj.task_positions.items():
+        body_colors = _body_colors(traj, kind, track.shape[1])
         for m in range(track.shape[1]):
             for seg in _torus_copies(track[begin:end, m], W, torus):
-                ax.plot(seg[:, 0], seg[:, 1], color="tab:red", lw=1.6, alpha=0.9)
+                ax.plot(seg[:, 0], seg[:, 1], color=body_colors[m], lw=1.6, alpha=0.9)
+
+
+_GROUP_COLORS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink")
+
+
+def _body_groups(env: Any) -> dict[str, np.ndarray]:
+    """``env.task_body_groups()`` as numpy arrays (``{}`` for tasks without the optional hook)."""
+    groups = getattr(env, "task_body_groups", None)
+    if not callable(groups):
+        return {}
+    return {kind: g.detach().cpu().numpy() for kind, g in groups().items()}
+
+
+def _body_colors(traj: Trajectory, kind: str, num: int) -> list:
+    """One colour per body of type ``kind``: red, or the colour of its group."""
+    groups = traj.body_groups.get(kind)
+    if groups is None:
+        return ["tab:red"] * num
+    return [_GROUP_COLORS[int(g) % len(_GROUP_COLORS)] for g in groups]
 
 
 def _draw_markers(ax: Any, traj: Trajectory, t_end: int, show_start: bool) -> None:
@@ -209,16 +234,17 @@ def _draw_markers(ax: Any, traj: Trajectory, t_end: int, show_start: bool) -> No
     pt = traj.positions[t_end]
     ax.scatter(pt[:, 0], pt[:, 1], s=size, c=colors, edgecolors="black", linewidths=0.4, label="agent end", zorder=4)
     for kind, track in traj.task_positions.items():
+        body_colors = _body_colors(traj, kind, track.shape[1])
         if show_start:
             e0 = track[0]
-            ax.scatter(e0[:, 0], e0[:, 1], s=40, marker="x", c="tab:red", label=f"{kind} start", zorder=3)
+            ax.scatter(e0[:, 0], e0[:, 1], s=40, marker="x", c=body_colors, label=f"{kind} start", zorder=3)
         et = track[t_end]
         ax.scatter(
             et[:, 0],
             et[:, 1],
             s=90,
             marker="*",
-            c="tab:red",
+            c=body_colors,
             edgecolors="black",
             linewidths=0.4,
             label=f"{kind} end",
@@ -375,6 +401,7 @@ def render_frame(
         task=getattr(env, "name", "swarm"),
         task_positions=bodies,
         catch_radius=env.catch_radius,
+        body_groups=_body_groups(env),
     )
     fig = _figure(figsize, dpi)
     ax = fig.add_subplot(1, 1, 1)

@@ -281,10 +281,19 @@ def test_gym_flattening_puts_boxes_after_agents():
     assert env.observation_space.contains(obs)
 
 
-def test_render_png(tmp_path):
+def test_render_png_colours_boxes_by_cluster(tmp_path):
+    from swarm.render import _body_colors
+
     env = swarm.make("box_clustering", num_envs=1, num_agents=4, num_boxes=4, max_steps=10)
-    out = swarm.render_episode(env, tmp_path / "boxes.png", swarm.herd_policy(), seed=0)
+    traj = swarm.rollout(env, swarm.herd_policy(), seed=0)
+    assert traj.body_groups[BOX].tolist() == [0, 1, 0, 1] and traj.task_positions[BOX].shape == (11, 4, 2)
+    colours = _body_colors(traj, BOX, 4)
+    assert colours[0] == colours[2] != colours[1] == colours[3]
+    assert swarm.rollout(swarm.make("pursuit", num_envs=1, num_agents=2, max_steps=2)).body_groups == {}
+    out = swarm.render_episode(traj, tmp_path / "boxes.png")
     assert out.is_file() and out.stat().st_size > 5_000
+    frame = swarm.render.render_frame(env)
+    assert frame.ndim == 3 and frame.shape[2] == 3
 
 
 def test_ppo_gnn_policy_acts_on_the_box_graph():

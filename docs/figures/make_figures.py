@@ -7,6 +7,8 @@
 - ``pursuit_chase.png``: single-evader pursuit (10 agents, voronoi evader at twice their speed, W = 100,
   torus) from a random start (seed 1) under :func:`swarm.chase_policy` (everyone runs at its
   nearest evader), at most 120 steps.
+- ``boxes_herd.png``: box clustering (6 agents, 9 boxes of 3 clusters, W = 12, torus, 150 steps) from a
+  random start (seed 2) under :func:`swarm.herd_policy`; boxes are coloured by cluster.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
 import swarm  # noqa: E402
-from swarm import chase_policy, gather_policy, random_policy  # noqa: E402
+from swarm import chase_policy, gather_policy, herd_policy, random_policy  # noqa: E402
 
 
 def main() -> None:
@@ -35,8 +37,16 @@ def main() -> None:
     env = swarm.make("pursuit", num_envs=1, num_agents=10)
     traj = swarm.rollout(env, chase_policy(), start="random", seed=1, max_steps=120)
     swarm.render_episode(traj, HERE / "pursuit_chase.png", figsize=(4.5, 4.5), dpi=90)
+    boxes_figure()
     for p in sorted(HERE.glob("*.png")):
         print(f"{p.relative_to(HERE.parents[1])}: {p.stat().st_size / 1024:.0f} KiB")
+
+
+def boxes_figure() -> None:
+    env = swarm.make("box_clustering", num_envs=1, num_agents=6, num_boxes=9, num_clusters=3, max_steps=150)
+    swarm.render_episode(
+        env, HERE / "boxes_herd.png", herd_policy(), start="random", seed=2, figsize=(4.5, 4.5), dpi=90
+    )
 
 
 if __name__ == "__main__":
