@@ -93,6 +93,7 @@ class BoxClusteringEnv(SwarmEnv):
 
     name = "box_clustering"
     config_class = BoxClusteringConfig
+    config: BoxClusteringConfig
     is_hetero = True
     agent_type = AGENT
     success_name = "clustered"
