@@ -306,3 +306,31 @@ def test_ppo_gnn_policy_acts_on_the_box_graph():
     action, log_prob, value = policy.act(obs)
     assert action.shape == (12, 2) and log_prob.shape == (12,) and value.shape == (3,)
     env.step(action.reshape(3, 4, 2).detach())
+
+
+@pytest.mark.parametrize("options", [{}, {"culling": "radius", "radius": 3.0}], ids=["full", "radius"])
+def test_ppo_graph_store_selects_box_graphs_exactly(options):
+    from graphblocks import batch, get_graph
+    from graphblocks.testing import assert_graphs_equal
+    from ppo.algorithm import GraphStore
+
+    env = swarm.make("box_clustering", num_envs=3, num_agents=4, max_steps=5, **options)
+    steps = [env.reset(seed=0)]
+    policy = swarm.herd_policy()
+    for _ in range(5):
+        steps.append(env.step(policy(steps[-1], env))[0])
+    store, big = GraphStore(steps), batch(steps)
+    for ids in ([5, 0, 11, 3], [2, 2, 17, 1], list(range(18))[::-1]):
+        expected = batch([get_graph(big, i) for i in ids])
+        assert_graphs_equal(store.select(torch.tensor(ids)), expected)
+
+
+def test_autoreset_reports_the_final_box_positions_and_draws_new_boxes():
+    env = swarm.make("box_clustering", num_envs=2, num_agents=2, max_steps=2, seed=0)
+    env.reset(seed=0)
+    env.step(torch.zeros(2, 2, 2))
+    before = env.box_positions
+    _, _, _, truncated, info = env.step(torch.zeros(2, 2, 2))  # nothing pushed: the boxes did not move
+    assert truncated.all() and torch.equal(info["final_box_positions"], before)
+    assert not torch.equal(env.box_positions, before)
+    assert env.box_velocities.eq(0).all()
