@@ -139,7 +139,8 @@ def segment_counts(index: Tensor, num_segments: int, dtype: torch.dtype) -> Tens
     return torch.zeros(num_segments, dtype=dtype, device=index.device).index_add_(0, index, ones)
 
 
-def _segment_sum(values: Tensor, index: Tensor, num_segments: int, counts: Optional[Tensor]) -> Tensor:
+# Every built-in segment reducer takes the same arguments (see _Builtin); sum needs no counts.
+def _segment_sum(values: Tensor, index: Tensor, num_segments: int, counts: Optional[Tensor]) -> Tensor:  # noqa: ARG001
     return values.new_zeros((num_segments,) + tuple(values.shape[1:])).index_add_(0, index, values)
 
 

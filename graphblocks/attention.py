@@ -513,7 +513,7 @@ class HeteroAttentionBlock(nn.Module):
         self.node_use_globals = node_use_globals
         self.attention_dropout = float(attention_dropout)
 
-    def _edge_types_into(self, graph: HeteroGraphsTuple, node_type: str) -> list[EdgeType]:
+    def _edge_types_into(self, node_type: str) -> list[EdgeType]:
         return [et for et in sorted(self._keys) if et.dst == node_type]
 
     def _check_types(self, graph: HeteroGraphsTuple) -> None:
@@ -541,7 +541,7 @@ class HeteroAttentionBlock(nn.Module):
         self._check_types(graph)
         weights: dict[EdgeType, Tensor] = {}
         for t in sorted({et.dst for et in self._keys}):
-            incoming = self._edge_types_into(graph, t)
+            incoming = self._edge_types_into(t)
             joint = self._joint_weights(graph, t, incoming)
             weights.update(zip(incoming, joint.split([graph.num_edges[et] for et in incoming])))
         return weights
@@ -576,7 +576,7 @@ class HeteroAttentionBlock(nn.Module):
         nodes = dict(graph.nodes)
         name = "HeteroAttentionBlock"
         for t in sorted({et.dst for et in self._keys} | set(self.node_models)):
-            incoming = self._edge_types_into(graph, t)
+            incoming = self._edge_types_into(t)
             attended = self._attended(graph, t, incoming) if incoming else None
             if t not in self.node_models:
                 nodes[t] = attended

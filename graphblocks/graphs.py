@@ -645,7 +645,10 @@ class HeteroGraphsTuple(_Frozen):
         return self._cache[key]
 
     def peek_cached(self, key: Any, default: Any = None) -> Any:
-        """The cached value of ``key``, or ``default`` without computing anything (see :meth:`GraphsTuple.peek_cached`)."""
+        """The cached value of ``key``, or ``default`` without computing anything.
+
+        See :meth:`GraphsTuple.peek_cached`.
+        """
         return self._cache.get(key, default)
 
     # ---- functional updates

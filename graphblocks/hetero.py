@@ -280,7 +280,7 @@ class HeteroGlobalBlock(nn.Module):
                         graph.node_graph_index(t),
                         G,
                         self.reducer,
-                        lambda: graph.n_node[t].to(x.dtype),
+                        lambda t=t, x=x: graph.n_node[t].to(x.dtype),
                     )
                 )
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "nodes per graph")]
@@ -296,7 +296,7 @@ class HeteroGlobalBlock(nn.Module):
                         graph.edge_graph_index(et),
                         G,
                         self.reducer,
-                        lambda: graph.n_edge[et].to(e.dtype),
+                        lambda et=et, e=e: graph.n_edge[et].to(e.dtype),
                     )
                 )
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "edges per graph")]

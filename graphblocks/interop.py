@@ -329,7 +329,7 @@ def _from_pyg_hetero(data: Any, batched: bool, globals_attr: str, drop_extra: bo
         raise GraphValidationError("data: expected at least one node type, got none")
     edge_types = {key: _edge_type(key, node_types) for key in data.edge_types}
     typed = {id(store) for store in [*data.node_stores, *data.edge_stores]}
-    global_keys = [k for store in data.stores if id(store) not in typed for k in store.keys()]
+    global_keys = [k for store in data.stores if id(store) not in typed for k in store]
     _check_extra("data", global_keys, frozenset({globals_attr}), drop_extra)
     G = data.num_graphs if batched else 1
     device = _device([*(data[t].get("x") for t in node_types), *(data[k].get("edge_index") for k in edge_types)])

@@ -107,7 +107,8 @@ def _same_types(graphs: Sequence[HeteroGraphsTuple]) -> None:
             )
         if set(g.edge_types) != set(first.edge_types):
             raise GraphValidationError(
-                f"n_edge: graph {i} has edge types {sorted(map(str, g.edge_types))}, graph 0 {sorted(map(str, first.edge_types))}"
+                f"n_edge: graph {i} has edge types {sorted(map(str, g.edge_types))}, "
+                f"graph 0 {sorted(map(str, first.edge_types))}"
             )
 
 
@@ -358,7 +359,8 @@ def pad(
         num_graphs = graph.num_graphs + 1
     if num_graphs <= graph.num_graphs:
         raise GraphValidationError(
-            f"num_graphs: expected more than the {graph.num_graphs} real graphs (room for a padding graph), got {num_graphs}"
+            f"num_graphs: expected more than the {graph.num_graphs} real graphs (room for a padding graph), "
+            f"got {num_graphs}"
         )
     G, device = graph.num_graphs, graph.device
     extra_graphs = num_graphs - G
@@ -395,7 +397,8 @@ def pad(
     ):
         if set(budget) != set(types):
             raise GraphValidationError(
-                f"{name}: expected a target for exactly the types {sorted(map(str, types))}, got {sorted(map(str, budget))}"
+                f"{name}: expected a target for exactly the types {sorted(map(str, types))}, "
+                f"got {sorted(map(str, budget))}"
             )
     extra_nodes = {t: _check_budget(f"num_nodes[{t!r}]", graph.num_nodes[t], num_nodes[t]) for t in graph.node_types}
     nodes, n_node, node_mask = {}, {}, {}

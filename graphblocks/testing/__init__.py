@@ -68,7 +68,7 @@ _STRATEGIES = ("graphs_tuples", "hetero_graphs_tuples")
 
 
 def _missing_hypothesis(name: str, error: ImportError) -> Any:
-    def strategy(*args: Any, **kwargs: Any) -> Any:
+    def strategy(*args: Any, **kwargs: Any) -> Any:  # noqa: ARG001 (stands in for any strategy's signature)
         raise ImportError(
             f"graphblocks.testing.{name} needs the hypothesis package (pip install 'torch-graphblocks[testing]' "
             f"or pip install hypothesis): {error}"

@@ -165,8 +165,9 @@ def _kind_label(label: str, kind: tuple) -> str:
 def _check_rows(label: str, kind: tuple, value: Tensor, graph: AnyGraph) -> None:
     rows, _ = _rows(kind, graph)
     if value.dim() == 0 or value.shape[0] != rows:
+        row = kind[0][:-1] if kind[0] != "globals" else "graph"
         raise ValueError(
-            f"{_kind_label(label, kind)}: expected {rows} rows (one per {kind[0][:-1] if kind[0] != 'globals' else 'graph'}), "
+            f"{_kind_label(label, kind)}: expected {rows} rows (one per {row}), "
             f"got shape {tuple(value.shape)}; pass output_kinds to say what the output is"
         )
 
@@ -366,7 +367,7 @@ def assert_permutation_equivariant(
         raise AssertionError(f"{name} is not permutation equivariant on {graph!r}:\n  " + "\n  ".join(failures))
 
 
-def _batch_outputs(outputs_per_graph: list[list], graph: AnyGraph) -> list:
+def _batch_outputs(outputs_per_graph: list[list]) -> list:
     from ..utils import batch
 
     merged = []
@@ -398,7 +399,7 @@ def assert_batch_consistent(
         return
     reference = _call(module, graph, output_kinds)
     singles = [_call(module, get_graph(graph, i), output_kinds) for i in range(graph.num_graphs)]
-    merged = _batch_outputs(singles, graph)
+    merged = _batch_outputs(singles)
     problems: list[str] = []
     for (label, kind, out), (_, _, expected) in zip(reference, merged):
         if kind[0] == "graph":

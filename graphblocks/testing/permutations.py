@@ -75,7 +75,8 @@ def _check_perm(field: str, perm: object, counts: Tensor) -> Tensor:
             ) from None
     if perm.dtype != torch.int64 or perm.dim() != 1 or perm.shape[0] != total:
         raise ValueError(
-            f"{field}: expected an int64 permutation of shape [{total}], got dtype {perm.dtype} shape {tuple(perm.shape)}"
+            f"{field}: expected an int64 permutation of shape [{total}], "
+            f"got dtype {perm.dtype} shape {tuple(perm.shape)}"
         )
     perm = perm.to(counts.device)
     if total and not torch.equal(torch.sort(perm).values, torch.arange(total, device=perm.device)):

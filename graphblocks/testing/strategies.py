@@ -66,7 +66,7 @@ def _check_presence(name: str, value: object) -> None:
         raise ValueError(f"{name}: expected True (always), False (never) or None (drawn), got {value!r}")
 
 
-def _absent_if_no_size(field: str, size: object, presence: Presence) -> Presence:
+def _absent_if_no_size(size: object, presence: Presence) -> Presence:
     """A width of ``None`` means the field is always ``None`` (same as ``with_<field>=False``)."""
     return presence if size is not None else False
 
@@ -249,14 +249,9 @@ def graphs_tuples(
     _check_range("graphs", min_graphs, max_graphs)
     _check_range("nodes", min_nodes, max_nodes)
     _check_range("edges", min_edges, max_edges)
-    with_nodes, with_edges, with_globals = (
-        _absent_if_no_size(n, size, presence)
-        for n, size, presence in (
-            ("nodes", node_size, with_nodes),
-            ("edges", edge_size, with_edges),
-            ("globals", global_size, with_globals),
-        )
-    )
+    with_nodes = _absent_if_no_size(node_size, with_nodes)
+    with_edges = _absent_if_no_size(edge_size, with_edges)
+    with_globals = _absent_if_no_size(global_size, with_globals)
     node_size, edge_size, global_size = (0 if s is None else s for s in (node_size, edge_size, global_size))
     for name, size in (("node_size", node_size), ("edge_size", edge_size), ("global_size", global_size)):
         if isinstance(size, Mapping):
@@ -462,14 +457,9 @@ def hetero_graphs_tuples(
         for et in edge_types:
             if et.src not in node_types or et.dst not in node_types:
                 raise ValueError(f"edge_types: {et} joins a node type not in node_types {node_types}")
-    with_nodes, with_edges, with_globals = (
-        _absent_if_no_size(n, size, presence)
-        for n, size, presence in (
-            ("nodes", node_size, with_nodes),
-            ("edges", edge_size, with_edges),
-            ("globals", global_size, with_globals),
-        )
-    )
+    with_nodes = _absent_if_no_size(node_size, with_nodes)
+    with_edges = _absent_if_no_size(edge_size, with_edges)
+    with_globals = _absent_if_no_size(global_size, with_globals)
     node_size, edge_size, global_size = (0 if s is None else s for s in (node_size, edge_size, global_size))
     for name, size in (("node_size", node_size), ("edge_size", edge_size), ("global_size", global_size)):
         _check_size(name, size)
