@@ -458,7 +458,10 @@ def bipartite_edges_from_distances(
     k: Optional[int] = None,
     src_active: Optional[Tensor] = None,
 ) -> EdgeList:
-    """:func:`bipartite_edges` on precomputed distances ``d [B, N_dst, M_src]`` (``d[b, i, m]``: source ``m`` to receiver ``i``)."""
+    """:func:`bipartite_edges` on precomputed distances ``d [B, N_dst, M_src]``.
+
+    ``d[b, i, m]`` is the distance from source ``m`` to receiver ``i``.
+    """
     B, N, M = d.shape
     active = torch.ones(B, 1, M, dtype=torch.bool, device=d.device) if src_active is None else src_active[:, None, :]
     if culling is None:

@@ -443,7 +443,9 @@ class SwarmEnv:
         )
 
     def _agent_edges(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Agent -> agent edges by the configured culling: ``senders, receivers [E]``, ``n_edge [B]``, features ``[E, 3]``.
+        """Agent -> agent edges by the configured culling.
+
+        Returns ``senders, receivers [E]``, ``n_edge [B]`` and features ``[E, 3]``.
 
         Features come from the memoized pairwise planes (the same numbers :func:`swarm.edge_features`
         gives, bit for bit), except on the cell-list paths, which never build the N^2 planes.

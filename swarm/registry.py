@@ -57,7 +57,9 @@ def register_gym_envs() -> bool:
 
 
 def make(name: str, num_envs: int = 1, num_agents: int = 10, **options: Any) -> SwarmEnv:
-    """Build the batched env ``name`` (a key of :data:`ENVS`) with B = ``num_envs`` worlds of N = ``num_agents`` agents.
+    """Build the batched env ``name`` (a key of :data:`ENVS`).
+
+    It has B = ``num_envs`` worlds of N = ``num_agents`` agents.
 
     ``options`` are the fields of the task's config class (:class:`swarm.RendezvousConfig`,
     :class:`swarm.DispersionConfig`, :class:`swarm.PursuitConfig`, :class:`swarm.BoxClusteringConfig`), e.g.
