@@ -6,8 +6,8 @@ seed 12345, the 6.3 spec's env: 10 agents, torus of side 12, 24 steps).
     python experiments/dispersion_baselines.py
 
 Prints a markdown table: per reward function and policy, the episode return, the final reward
-(``c_d S - c_v v_p``), the final spread score ``S`` of that reward function, the mean nearest-neighbour distance and the mean
-pairwise distance (units of W).
+(``c_d S - c_v v_p``), the final spread score ``S`` of that reward function, the mean nearest-neighbour
+distance and the mean pairwise distance (units of W).
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ def main() -> None:
             )
             r = evaluate_actions(policy, env, start="circle", seed=12345)
             print(
-                f"| {fn} | {name} | {r['mean_return']:.3f} | {r['final_reward']:.4f} | {r['final_dispersion_score']:.4f} | "
+                f"| {fn} | {name} | {r['mean_return']:.3f} | {r['final_reward']:.4f} | "
+                f"{r['final_dispersion_score']:.4f} | "
                 f"{r['final_nearest_neighbor_distance']:.4f} | {r['final_mean_pairwise_distance']:.4f} |"
             )
 

@@ -4,7 +4,8 @@ Reads ``SWEEP/summary.csv`` (``python -m ppo summarize SWEEP``) and each run's `
 
     python experiments/table.py SWEEP --group-by policy.num_hops policy.latent_size \\
         --metric eval_final_mean_pairwise_distance --solved-below 0.02
-    python experiments/table.py SWEEP --group-by env.num_agents policy.num_hops --metric eval_n5_final_mean_pairwise_distance \\
+    python experiments/table.py SWEEP --group-by env.num_agents policy.num_hops \\
+        --metric eval_n5_final_mean_pairwise_distance \\
         --columns eval_n10_final_mean_pairwise_distance eval_n20_final_mean_pairwise_distance --solved-below 0.02
     python experiments/table.py SWEEP --group-by policy.num_hops --metric eval_capture_rate --solved-above 1.0
 
