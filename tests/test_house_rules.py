@@ -52,11 +52,15 @@ def violations(path: Path, package: str, allowed: set[str]) -> list[str]:
                     if a.name not in allowed:
                         found.append(f"{path.relative_to(ROOT)}:{node.lineno}: {a.name} is not in {package}.__all__")
     for node in ast.walk(tree):
-        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
-            if node.attr not in allowed:
-                found.append(
-                    f"{path.relative_to(ROOT)}:{node.lineno}: {node.value.id}.{node.attr} is not in {package}.__all__"
-                )
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in aliases
+            and node.attr not in allowed
+        ):
+            found.append(
+                f"{path.relative_to(ROOT)}:{node.lineno}: {node.value.id}.{node.attr} is not in {package}.__all__"
+            )
     return found
 
 
@@ -102,7 +106,10 @@ def test_checker_catches_a_private_import(tmp_path: Path) -> None:
     # The checker itself must be able to fail.
     f = ROOT / "tests" / "_tmp_rule_probe.py"
     f.write_text(
-        "import graphblocks as gb\nfrom graphblocks.graphs import GraphsTuple\nfrom graphblocks import _private\ngb.secret\n"
+        "import graphblocks as gb\n"
+        "from graphblocks.graphs import GraphsTuple\n"
+        "from graphblocks import _private\n"
+        "gb.secret\n"
     )
     try:
         bad = violations(f, "graphblocks", public_names("graphblocks"))
@@ -156,7 +163,8 @@ def test_importing_graphblocks_imports_no_rl_or_optional_package():
 
     probe = (
         "import sys, json, torch; before = set(sys.modules); import graphblocks, graphblocks.testing; "
-        f"print(json.dumps(sorted({{m.split('.')[0] for m in set(sys.modules) - before}} & set({list(NOT_IMPORTED_BY_GRAPHBLOCKS)!r}))))"
+        "new = {m.split('.')[0] for m in set(sys.modules) - before}; "
+        f"print(json.dumps(sorted(new & set({list(NOT_IMPORTED_BY_GRAPHBLOCKS)!r}))))"
     )
     out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=True)
     assert json.loads(out.stdout) == [], f"import graphblocks imported {out.stdout.strip()}"

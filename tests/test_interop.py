@@ -94,7 +94,7 @@ def test_pyg_fields_by_hand(pyg):
     one = gb.to_pyg(gb.get_graph(graph, 3), batched=True)
     assert isinstance(one, pyg.Batch) and one.num_graphs == 1
     renamed = gb.to_pyg(graph, globals_attr="globals")
-    assert torch.equal(renamed.globals, graph.globals) and "u" not in renamed.keys()
+    assert torch.equal(renamed.globals, graph.globals) and "u" not in renamed
     assert_graphs_equal(gb.from_pyg(renamed, globals_attr="globals"), graph)
 
 

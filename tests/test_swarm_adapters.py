@@ -64,7 +64,7 @@ def test_gym_pursuit_flattening_and_episode_end():
     aa, ea = obs.edges[:, 0] == 1, obs.edges[:, 1] == 1
     assert aa.sum() == 3 and ea.sum() == 3 and (obs.edge_links[ea, 0] == 3).all()
     assert (obs.edge_links[:, 1] < 3).all()  # only agents receive
-    for t in range(4):
+    for _ in range(4):
         obs, r, term, trunc, info = env.step(np.zeros((3, 2), np.float32))
         if term or trunc:
             break

@@ -26,7 +26,7 @@ def test_thesis_proof_of_concept_defaults():
     assert obs.nodes.shape == (640, 1) and obs.edges.shape == (64 * 90, 3)
     obs.validate()
     # heading straight for the centre at full speed, the circle start meets within 24 steps
-    for t in range(24):
+    for _ in range(24):
         to_centre = 6.0 - env.positions
         a = to_centre / env.max_speed
         a = a / a.norm(dim=-1, keepdim=True).clamp(min=1.0)
@@ -226,7 +226,7 @@ def test_episode_return_accumulates_and_resets():
     env = swarm.make("rendezvous", num_envs=2, num_agents=3, max_steps=2)
     env.reset(seed=0)
     total = torch.zeros(2)
-    for t in range(2):
+    for _ in range(2):
         _, reward, _, truncated, info = env.step(torch.zeros(2, 3, 2))
         total += reward
     assert torch.allclose(info["episode_return"], total) and bool(truncated.all())
