@@ -121,7 +121,10 @@ def check_reducer(reducer: ReducerLike, argument: str = "reducer") -> ReducerLik
 
 def reducer_needs_counts(reducer: ReducerLike) -> bool:
     """Whether a built-in reducer uses the rows per segment (mean, max, min); user callables count themselves."""
-    return isinstance(reducer, str) and _REDUCER_TABLE[check_reducer(reducer)].needs_counts
+    if not isinstance(reducer, str):
+        return False
+    check_reducer(reducer)
+    return _REDUCER_TABLE[reducer].needs_counts
 
 
 def reducer_name(reducer: ReducerLike) -> str:
@@ -183,7 +186,8 @@ REDUCERS: tuple[str, ...] = tuple(_REDUCER_TABLE)
 def _scatter_aggregate(values: Tensor, index: Tensor, num_segments: int, reduce: str) -> Tensor:
     import torch_scatter
 
-    return torch_scatter.scatter(values, index, dim=0, dim_size=num_segments, reduce=reduce)
+    out: Tensor = torch_scatter.scatter(values, index, dim=0, dim_size=num_segments, reduce=reduce)
+    return out
 
 
 def aggregate(

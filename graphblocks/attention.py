@@ -34,7 +34,7 @@ from .aggregation import aggregate
 from .blocks import Model, require_field
 from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .hetero import _edge_models, _node_models
-from .mlp import Part, call_model
+from .mlp import Part, call_model, gather_part
 from .segment_ops import segment_softmax
 
 __all__ = ["AttentionBlock", "GAT", "GATLogits", "HEAD_COMBINES", "HeteroAttentionBlock", "SelfAttention", "attend"]
@@ -285,19 +285,15 @@ class GATLogits(nn.Module):
         if self.version == 1:
             dst = (self._heads(dst_nodes) * self.att_dst).sum(-1)  # [N, H], scored per node
             src = (self._heads(src_nodes) * self.att_src).sum(-1)
-            logits = _gather(dst, dst_index) + _gather(src, src_index)  # [E, H]
+            logits = gather_part((dst, dst_index)) + gather_part((src, src_index))  # [E, H]
             return F.leaky_relu(logits, self.negative_slope)
-        hidden = _gather(dst_nodes[:, HF:], dst_index) + _gather(src_nodes[:, :HF], src_index)  # t_r + z_s
+        hidden = gather_part((dst_nodes[:, HF:], dst_index)) + gather_part((src_nodes[:, :HF], src_index))  # t_r + z_s
         return (self._heads(F.leaky_relu(hidden, self.negative_slope)) * self.att).sum(-1)
 
     def forward(self, x: Tensor) -> Tensor:
         """On the concatenation ``[receiver nodes, sender nodes]`` (equal halves)."""
         half = x.shape[-1] // 2
         return self.forward_parts([(x[:, :half], None), (x[:, half:], None)])
-
-
-def _gather(values: Tensor, index: Optional[Tensor]) -> Tensor:
-    return values if index is None else values.index_select(0, index)
 
 
 class _LeadingColumns(nn.Module):
@@ -309,7 +305,7 @@ class _LeadingColumns(nn.Module):
 
     def forward_parts(self, parts: Sequence[Part]) -> Tensor:
         ((values, index),) = parts
-        return _gather(values[:, : self.width], index)
+        return gather_part((values[:, : self.width], index))
 
     def forward(self, x: Tensor) -> Tensor:
         return x[:, : self.width]
@@ -408,7 +404,9 @@ class GAT(nn.Module):
 
     @property
     def logits(self) -> GATLogits:
-        return self.attention.logit_model
+        logits = self.attention.logit_model
+        assert isinstance(logits, GATLogits)  # built so in __init__
+        return logits
 
     def _attention_graph(self, graph: GraphsTuple) -> GraphsTuple:
         if graph.nodes is None:

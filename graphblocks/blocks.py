@@ -116,9 +116,10 @@ def reduce_segments(
 
     ``counts()`` gives the rows per segment for ``mean`` (called only where needed).
     """
-    times = graph_repeat_count(graph, name, index, num_segments) if isinstance(reducer, str) else None
-    if times is not None:
-        return aggregate_repeated(values, times, reducer)
+    if isinstance(reducer, str):
+        times = graph_repeat_count(graph, name, index, num_segments)
+        if times is not None:
+            return aggregate_repeated(values, times, reducer)
     return aggregate(values, index, num_segments, reducer, counts=counts() if reducer_needs_counts(reducer) else None)
 
 

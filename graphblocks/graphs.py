@@ -28,7 +28,7 @@ finite features). Every failure raises :class:`GraphValidationError`, a ``ValueE
 from __future__ import annotations
 
 import json
-from typing import Any, Callable, Iterable, Mapping, NamedTuple, Optional, Union
+from typing import Any, Callable, Iterable, Mapping, NamedTuple, Optional, TypeVar, Union
 
 import torch
 import torch._subclasses.fake_tensor as _fake_tensor
@@ -45,6 +45,8 @@ __all__ = [
     "HeteroGraphsTuple",
     "NODE_FIELDS",
 ]
+
+_T = TypeVar("_T")
 
 FEATURE_FIELDS = ("nodes", "edges", "globals")
 NODE_FIELDS = FEATURE_FIELDS  # kept for the public name: the fields ``map`` applies to by default.
@@ -334,11 +336,13 @@ class GraphsTuple(_Frozen):
 
     @property
     def num_nodes(self) -> int:
-        return self._cache["num_nodes"]
+        count: int = self._cache["num_nodes"]
+        return count
 
     @property
     def num_edges(self) -> int:
-        return self._cache["num_edges"]
+        count: int = self._cache["num_edges"]
+        return count
 
     @property
     def device(self) -> torch.device:
@@ -353,14 +357,15 @@ class GraphsTuple(_Frozen):
         """``[E]`` int64: the graph each edge belongs to."""
         return self.cached("edge_graph", lambda: _segment_ids(self.n_edge, self.num_edges))
 
-    def cached(self, key: Any, compute: Callable[[], Any]) -> Any:
+    def cached(self, key: Any, compute: Callable[[], _T]) -> _T:
         """A value derived from the structure (senders, receivers, counts) only, computed once.
 
         Blocks use it for segment counts; it survives :meth:`replace` of feature fields.
         """
         if key not in self._cache:
             self._cache[key] = compute()
-        return self._cache[key]
+        value: _T = self._cache[key]
+        return value
 
     def peek_cached(self, key: Any, default: Any = None) -> Any:
         """The cached value of ``key``, or ``default`` without computing anything.
@@ -542,7 +547,7 @@ class HeteroGraphsTuple(_Frozen):
         """Rows per node type and per edge type: from the shapes while tracing, else one host sync."""
         if is_tracing(next(iter(self.n_node.values()))):
             num_nodes = {
-                t: (self.nodes[t].shape[0] if self.nodes.get(t) is not None else int(c.sum()))
+                t: (x.shape[0] if (x := self.nodes.get(t)) is not None else int(c.sum()))
                 for t, c in self.n_node.items()
             }
             return num_nodes, {et: self.senders[et].shape[0] for et in self.n_edge}
@@ -638,11 +643,12 @@ class HeteroGraphsTuple(_Frozen):
         et = EdgeType.coerce(edge_type)
         return self.cached(("edge_graph", et), lambda: _segment_ids(self.n_edge[et], self._cache["num_edges"][et]))
 
-    def cached(self, key: Any, compute: Callable[[], Any]) -> Any:
+    def cached(self, key: Any, compute: Callable[[], _T]) -> _T:
         """A value derived from the structure only, computed once (see :meth:`GraphsTuple.cached`)."""
         if key not in self._cache:
             self._cache[key] = compute()
-        return self._cache[key]
+        value: _T = self._cache[key]
+        return value
 
     def peek_cached(self, key: Any, default: Any = None) -> Any:
         """The cached value of ``key``, or ``default`` without computing anything.

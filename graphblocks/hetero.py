@@ -49,7 +49,8 @@ class _Callable(nn.Module):
         self.fn = fn
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.fn(x)
+        out: Tensor = self.fn(x)
+        return out
 
 
 def _as_module(model: Model) -> nn.Module:
@@ -280,7 +281,7 @@ class HeteroGlobalBlock(nn.Module):
                         graph.node_graph_index(t),
                         G,
                         self.reducer,
-                        lambda t=t, x=x: graph.n_node[t].to(x.dtype),
+                        _counts_as(graph.n_node[t], x),
                     )
                 )
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "nodes per graph")]
@@ -296,13 +297,18 @@ class HeteroGlobalBlock(nn.Module):
                         graph.edge_graph_index(et),
                         G,
                         self.reducer,
-                        lambda et=et, e=e: graph.n_edge[et].to(e.dtype),
+                        _counts_as(graph.n_edge[et], e),
                     )
                 )
             parts += [(a, None) for a in combine_types(aggs, self.type_combine, "edges per graph")]
         if self.use_globals:
             parts.append((require_field(graph.globals, name, "use_globals", "globals"), None))
         return graph.replace(globals=call_model(self.model, parts))
+
+
+def _counts_as(counts: Tensor, like: Tensor) -> Callable[[], Tensor]:
+    """``counts`` in ``like``'s dtype, converted only when a reducer asks (bound now, safe in a loop)."""
+    return lambda: counts.to(like.dtype)
 
 
 class HeteroGraphNetwork(nn.Module):

@@ -120,22 +120,22 @@ def _hetero_examples(graph: HeteroGraphsTuple, pyg: Any, globals_attr: str) -> l
     G = graph.num_graphs
     out = [pyg.HeteroData() for _ in range(G)]
     for t in graph.node_types:
-        counts = graph.n_node[t].tolist()
-        for data, x, n in zip(out, _split(graph.nodes.get(t), counts), counts):
+        node_counts = graph.n_node[t].tolist()
+        for data, x, n in zip(out, _split(graph.nodes.get(t), node_counts), node_counts):
             data[t].num_nodes = n
             if x is not None:
                 data[t].x = x
     for et in graph.edge_types:
-        counts = graph.n_edge[et]
+        edge_counts = graph.n_edge[et]
         edge_index = _local_edge_index(
             graph.senders[et],
             graph.receivers[et],
             graph.n_node[et.src],
             graph.n_node[et.dst],
-            counts,
+            edge_counts,
             graph.num_edges[et],
         )
-        for data, ei, edge_attr in zip(out, edge_index, _split(graph.edges.get(et), counts.tolist())):
+        for data, ei, edge_attr in zip(out, edge_index, _split(graph.edges.get(et), edge_counts.tolist())):
             store = data[et.src, et.rel, et.dst]
             store.edge_index = ei
             if edge_attr is not None:
@@ -165,11 +165,7 @@ def to_pyg(graph: AnyGraph, *, batched: Optional[bool] = None, globals_attr: str
     """
     pyg = _pyg("to_pyg")
     globals_attr = _check_globals_attr(globals_attr)
-    if isinstance(graph, GraphsTuple):
-        kind = _homogeneous_examples
-    elif isinstance(graph, HeteroGraphsTuple):
-        kind = _hetero_examples
-    else:
+    if not isinstance(graph, (GraphsTuple, HeteroGraphsTuple)):
         raise TypeError(f"graph: expected a GraphsTuple or a HeteroGraphsTuple, got {type(graph).__name__}")
     if batched not in (None, True, False):
         raise TypeError(f"batched: expected None, True or False, got {batched!r}")
@@ -178,7 +174,10 @@ def to_pyg(graph: AnyGraph, *, batched: Optional[bool] = None, globals_attr: str
         raise GraphValidationError("graph: expected at least one graph; PyG has no batch of 0 graphs")
     if batched is False and G != 1:
         raise GraphValidationError(f"graph: batched=False needs a container of one graph, got {G} graphs")
-    examples = kind(graph, pyg, globals_attr)
+    if isinstance(graph, GraphsTuple):
+        examples = _homogeneous_examples(graph, pyg, globals_attr)
+    else:
+        examples = _hetero_examples(graph, pyg, globals_attr)
     if batched or (batched is None and G != 1):
         return pyg.Batch.from_data_list(examples)
     return examples[0]

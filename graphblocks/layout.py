@@ -36,7 +36,7 @@ from typing import Any, Iterator, NamedTuple, Optional
 import torch
 from torch import Tensor
 
-from .graphs import is_tracing
+from .graphs import AnyGraph, GraphsTuple, is_tracing
 
 __all__ = [
     "BlockLayout",
@@ -89,7 +89,7 @@ def repeat_count(index: Tensor, num_segments: int) -> Optional[int]:
     return k if bool((index.reshape(num_segments, k) == owners).all()) else None
 
 
-def graph_repeat_count(graph: Any, name: Any, index: Tensor, num_segments: int) -> Optional[int]:
+def graph_repeat_count(graph: AnyGraph, name: Any, index: Tensor, num_segments: int) -> Optional[int]:
     """:func:`repeat_count` of one index of ``graph``, cached on its structure under ``("repeat_count", name)``.
 
     ``name`` identifies the index (``"receivers"``, ``("receivers", edge_type)``...). ``None`` when the
@@ -100,7 +100,8 @@ def graph_repeat_count(graph: Any, name: Any, index: Tensor, num_segments: int) 
     key = ("repeat_count", name)
     if is_tracing(index):
         # Look the layout up without computing it: the detection is a host sync.
-        return graph.peek_cached(key)
+        times: Optional[int] = graph.peek_cached(key)
+        return times
     return graph.cached(key, lambda: repeat_count(index, num_segments))
 
 
@@ -138,7 +139,7 @@ def block_layout(
     return BlockLayout(nodes, local_receivers[0].clone(), local_senders[0].clone()) if bool(same) else None
 
 
-def graph_block_layout(graph: Any) -> Optional[BlockLayout]:
+def graph_block_layout(graph: GraphsTuple) -> Optional[BlockLayout]:
     """:func:`block_layout` of ``graph``, cached on its structure under ``("block_layout",)``.
 
     ``None`` when the fast paths are off, and under ``torch.compile`` unless an eager call already
@@ -148,7 +149,8 @@ def graph_block_layout(graph: Any) -> Optional[BlockLayout]:
         return None
     key = ("block_layout",)
     if is_tracing(graph.senders):
-        return graph.peek_cached(key)
+        layout: Optional[BlockLayout] = graph.peek_cached(key)
+        return layout
     return graph.cached(
         key, lambda: block_layout(graph.senders, graph.receivers, graph.n_node, graph.n_edge, graph.num_nodes)
     )

@@ -27,7 +27,7 @@ models whose ``accepts_block_index`` attribute is true receive it; others get th
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional, Sequence, Union
+from typing import Any, Callable, NamedTuple, Optional, Sequence, Union
 
 import torch
 import torch.nn.functional as F
@@ -56,7 +56,7 @@ class RepeatIndex(NamedTuple):
     models that gather explicitly; ``rows = R * times``.
     """
 
-    index: Tensor
+    index: Tensor  # type: ignore[assignment]  # the field shadows tuple.index (a method); it is public API
     times: int
 
 
@@ -69,7 +69,7 @@ class BlockIndex(NamedTuple):
     is set where that index is also a :class:`RepeatIndex` (``local = arange(size).repeat_interleave(times)``).
     """
 
-    index: Tensor
+    index: Tensor  # type: ignore[assignment]  # the field shadows tuple.index (a method); it is public API
     local: Tensor
     size: int
     times: Optional[int] = None
@@ -124,12 +124,14 @@ def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
     """Run ``model`` on ``parts``: ``forward_parts`` where the model has it, else on the concat."""
     forward_parts = getattr(model, "forward_parts", None)
     if forward_parts is None:
-        return model(concat_parts(parts))
+        out: Tensor = model(concat_parts(parts))
+        return out
     # A forward_parts written against the plain protocol gets tensor indices only.
     repeat = getattr(model, "accepts_repeat_index", False)
     block = getattr(model, "accepts_block_index", False)
     parts = [(v, _plain_index(i, repeat, block)) for v, i in parts]
-    return forward_parts(parts)
+    out = forward_parts(parts)
+    return out
 
 
 def _plain_index(
@@ -177,7 +179,7 @@ class ConcatLinear(nn.Linear):
         # The bias goes into the first projection made: every term reaches every output row once.
         if sum(i.size for _, i in parts if isinstance(i, BlockIndex)) > ONE_HOT_MAX_COLUMNS:
             parts = [(v, _plain_index(i, True, False)) for v, i in parts]
-        bias = self.bias
+        bias: Optional[Tensor] = self.bias
         gathered: list[Tensor] = []
         plain: list[tuple[Tensor, Tensor]] = []
         repeated: list[tuple[Tensor, int]] = []
@@ -222,7 +224,8 @@ def _gather_blocks(projected: list[tuple[Tensor, BlockIndex]], plain: list[tuple
         index.local.unsqueeze(1) == torch.arange(index.size, device=index.local.device) for _, index in projected
     ]
     one_hot = (columns[0] if len(columns) == 1 else torch.cat(columns, dim=1)).to(first.dtype)
-    return _OneHotGather.apply(one_hot, stacked, *[t for pair in plain for t in pair])
+    gathered: Tensor = _OneHotGather.apply(one_hot, stacked, *[t for pair in plain for t in pair])
+    return gathered
 
 
 class _OneHotGather(torch.autograd.Function):
@@ -235,7 +238,7 @@ class _OneHotGather(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, one_hot: Tensor, stacked: Tensor, *plain: Tensor) -> Tensor:
+    def forward(ctx: Any, one_hot: Tensor, stacked: Tensor, *plain: Tensor) -> Tensor:
         groups, _, width = stacked.shape
         rows = one_hot.shape[0]
         out = stacked.new_empty((groups * rows, width))
@@ -246,7 +249,7 @@ class _OneHotGather(torch.autograd.Function):
         return out
 
     @staticmethod
-    def backward(ctx, grad: Tensor):
+    def backward(ctx: Any, grad: Tensor) -> tuple[Optional[Tensor], ...]:
         one_hot, *plain = ctx.saved_tensors
         rows = one_hot.shape[0]
         grad_stacked = None
@@ -297,13 +300,19 @@ class LazyConcatLinear(LazyModuleMixin, ConcatLinear):
     weight: UninitializedParameter
     bias: UninitializedParameter  # type: ignore[assignment]
 
-    def __init__(self, out_features: int, bias: bool = True, device=None, dtype=None) -> None:
-        factory = {"device": device, "dtype": dtype}
+    def __init__(
+        self,
+        out_features: int,
+        bias: bool = True,
+        device: Optional[torch.device] = None,
+        dtype: Optional[torch.dtype] = None,
+    ) -> None:
         super().__init__(0, 0, False)
-        self.weight = UninitializedParameter(**factory)
+        # torch's stub of UninitializedParameter lacks the device/dtype arguments its __new__ takes.
+        self.weight = UninitializedParameter(device=device, dtype=dtype)  # type: ignore[call-arg]
         self.out_features = out_features
         if bias:
-            self.bias = UninitializedParameter(**factory)
+            self.bias = UninitializedParameter(device=device, dtype=dtype)  # type: ignore[call-arg]
 
     def reset_parameters(self) -> None:
         if not self.has_uninitialized_params() and self.in_features != 0:
@@ -424,7 +433,9 @@ class MLP(nn.Module):
         return [self.first] + [m for m in self.rest if isinstance(m, nn.Linear)]
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.rest(self.first(x))
+        out: Tensor = self.rest(self.first(x))
+        return out
 
     def forward_parts(self, parts: Sequence[Part]) -> Tensor:
-        return self.rest(self.first.forward_parts(parts))
+        out: Tensor = self.rest(self.first.forward_parts(parts))
+        return out

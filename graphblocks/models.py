@@ -28,14 +28,14 @@ feature-axis concatenation it uses (graph_nets' ``utils_tf.concat(graphs, axis=1
 
 from __future__ import annotations
 
-from typing import Optional, Sequence, Union
+from typing import Optional, Sequence, Union, cast
 
 import torch
 from torch import Tensor, nn
 
 from .aggregation import ReducerLike
 from .blocks import EdgeBlock, GlobalBlock, Model, NodeBlock
-from .graphs import AnyGraph, GraphsTuple
+from .graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
 from .mlp import MLP
 from .modules import GraphIndependent, GraphNetwork
 
@@ -68,7 +68,8 @@ class InteractionNetwork(nn.Module):
         self.node_block = NodeBlock(node_model, use_sent_edges=False, use_globals=False, reducer=reducer)
 
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
-        return self.node_block(self.edge_block(graph))
+        out: GraphsTuple = self.node_block(self.edge_block(graph))
+        return out
 
 
 class RelationNetwork(nn.Module):
@@ -122,7 +123,8 @@ class DeepSets(nn.Module):
         self.global_block = GlobalBlock(global_model, use_edges=False, use_globals=False, reducer=reducer)
 
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
-        return self.global_block(self.node_block(graph))
+        out: GraphsTuple = self.global_block(self.node_block(graph))
+        return out
 
 
 class CommNet(nn.Module):
@@ -194,16 +196,18 @@ def concat_features(graphs: Sequence[AnyGraph]) -> AnyGraph:
         raise TypeError(f"graphs: expected containers of one kind, got {[type(g).__name__ for g in graphs]}")
     globals_ = _concat_field("globals", [g.globals for g in graphs])
     if isinstance(first, GraphsTuple):
+        homogeneous = cast(list[GraphsTuple], graphs)  # all of first's type (checked above)
         return first.replace(
-            nodes=_concat_field("nodes", [g.nodes for g in graphs]),
-            edges=_concat_field("edges", [g.edges for g in graphs]),
+            nodes=_concat_field("nodes", [g.nodes for g in homogeneous]),
+            edges=_concat_field("edges", [g.edges for g in homogeneous]),
             globals=globals_,
         )
-    for g in graphs[1:]:
+    hetero = cast(list[HeteroGraphsTuple], graphs)
+    for g in hetero[1:]:
         if set(g.node_types) != set(first.node_types) or set(g.edge_types) != set(first.edge_types):
             raise ValueError("graphs: concat_features needs hetero graphs with the same node and edge types")
-    nodes = {t: _concat_field(f"nodes[{t!r}]", [g.nodes.get(t) for g in graphs]) for t in first.node_types}
-    edges = {et: _concat_field(f"edges[{et}]", [g.edges.get(et) for g in graphs]) for et in first.edge_types}
+    nodes = {t: _concat_field(f"nodes[{t!r}]", [g.nodes.get(t) for g in hetero]) for t in first.node_types}
+    edges = {et: _concat_field(f"edges[{et}]", [g.edges.get(et) for g in hetero]) for et in first.edge_types}
     return first.replace(
         nodes={t: v for t, v in nodes.items() if v is not None},
         edges={et: v for et, v in edges.items() if v is not None},
@@ -300,7 +304,7 @@ class EncodeProcessDecode(nn.Module):
         return cls(independent(), core, independent(), output, num_processing_steps, return_all)
 
     def _decode(self, latent: AnyGraph) -> AnyGraph:
-        decoded = self.decoder(latent)
+        decoded: AnyGraph = self.decoder(latent)
         return decoded if self.output_transform is None else self.output_transform(decoded)
 
     def forward(self, graph: AnyGraph, num_processing_steps: Optional[int] = None) -> Union[list, AnyGraph]:

@@ -117,6 +117,7 @@ def residual_add(out: AnyGraph, inp: AnyGraph) -> AnyGraph:
             edges={et: _add_if_same_shape(v, inp.edges.get(et)) for et, v in out.edges.items()},
             globals=_add_if_same_shape(out.globals, inp.globals),
         )
+    assert isinstance(inp, GraphsTuple)
     return out.replace(
         nodes=_add_if_same_shape(out.nodes, inp.nodes),
         edges=_add_if_same_shape(out.edges, inp.edges),

@@ -60,7 +60,7 @@ def _present(field: str, values: Sequence[Any]) -> bool:
 
 
 def _check_one_width(field: str, values: Sequence[Any]) -> int:
-    widths = {v.shape[-1] for v in values}
+    widths: set[int] = {v.shape[-1] for v in values}
     if len(widths) != 1:
         raise GraphValidationError(f"{field}: expected the same feature width in every graph, got {sorted(widths)}")
     return widths.pop()
@@ -400,16 +400,16 @@ def pad(
                 f"{name}: expected a target for exactly the types {sorted(map(str, types))}, "
                 f"got {sorted(map(str, budget))}"
             )
-    extra_nodes = {t: _check_budget(f"num_nodes[{t!r}]", graph.num_nodes[t], num_nodes[t]) for t in graph.node_types}
+    extra_nodes_of = {t: _check_budget(f"num_nodes[{t!r}]", graph.num_nodes[t], num_nodes[t]) for t in graph.node_types}
     nodes, n_node, node_mask = {}, {}, {}
     for t in graph.node_types:
-        nodes[t] = _pad_rows(graph.nodes.get(t), extra_nodes[t])
-        n_node[t] = torch.cat([graph.n_node[t], _padding_counts(G, extra_nodes[t], num_graphs, device)])
+        nodes[t] = _pad_rows(graph.nodes.get(t), extra_nodes_of[t])
+        n_node[t] = torch.cat([graph.n_node[t], _padding_counts(G, extra_nodes_of[t], num_graphs, device)])
         node_mask[t] = _mask(graph.num_nodes[t], num_nodes[t], device)
     edges, senders, receivers, n_edge, edge_mask = {}, {}, {}, {}, {}
     for et in graph.edge_types:
         extra = _check_budget(f"num_edges[{et}]", graph.num_edges[et], edge_budget[et])
-        if extra and not (extra_nodes[et.src] and extra_nodes[et.dst]):
+        if extra and not (extra_nodes_of[et.src] and extra_nodes_of[et.dst]):
             raise GraphValidationError(
                 f"num_nodes: padding edges of {et} need a padding node of types {et.src!r} and {et.dst!r}"
             )
@@ -544,7 +544,8 @@ def _count(field: str, explicit: Any, rows: Any, i: int) -> int:
     if explicit is None:
         if rows is None:
             raise GraphValidationError(f"{field}: give it (an int) when the features are None; dicts[{i}] has neither")
-        return rows.shape[0]
+        n: int = rows.shape[0]
+        return n
     if isinstance(explicit, int) and not isinstance(explicit, bool):
         count = explicit
     else:
@@ -578,9 +579,11 @@ def _rows(field: str, count_field: str, features: Any, explicit: Any, i: int, in
     """
     if explicit is None:  # the common case first: the count is the rows of what was given
         if features is not None and features.ndim == 2:
-            return features.shape[0]
+            n: int = features.shape[0]
+            return n
         if features is None and index is not None:
-            return index.shape[0]
+            n = index.shape[0]
+            return n
     rows = _count(count_field, explicit, features if features is not None else index, i)
     _check_rows(field, features, rows, i)
     return rows
@@ -640,15 +643,13 @@ def _homogeneous_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> GraphsTuple:
         globals_.append(_array("globals", d.get("globals")))
         n_node.append(n)
         n_edge.append(m)
-    fields = {
-        "nodes": _join_features("nodes", nodes),
-        "edges": _join_features("edges", edges),
-        "globals": _join_globals(globals_),
-    }
+    nodes_, edges_, globals_t = _join_features("nodes", nodes), _join_features("edges", edges), _join_globals(globals_)
     senders_ = _offset_cat(_join_index("senders", senders), n_node, n_edge)
-    device = _first_device([*fields.values(), senders_])  # counts go where the data is
+    device = _first_device([nodes_, edges_, globals_t, senders_])  # counts go where the data is
     return GraphsTuple(
-        **fields,
+        nodes=nodes_,
+        edges=edges_,
+        globals=globals_t,
         senders=senders_.to(device),
         receivers=_offset_cat(_join_index("receivers", receivers), n_node, n_edge).to(device),
         n_node=torch.tensor(n_node, dtype=torch.int64, device=device),
@@ -740,7 +741,7 @@ def _hetero_from_dicts(dicts: Sequence[Mapping[str, Any]]) -> HeteroGraphsTuple:
 
 def to_data_dicts(graph: AnyGraph) -> list[dict[str, Any]]:
     """One dict of tensors per graph (the inverse of :func:`from_data_dicts`); globals as ``[Fg]``."""
-    out = []
+    out: list[dict[str, Any]] = []
     for g in unbatch(graph):
         globals_ = None if g.globals is None else g.globals[0]
         if isinstance(g, GraphsTuple):
@@ -808,7 +809,13 @@ def fully_connect(graph: AnyGraph, self_loops: bool = False) -> AnyGraph:
         return graph.replace(edges=None, senders=senders, receivers=receivers, n_edge=n_edge)
     if not isinstance(graph, HeteroGraphsTuple):
         raise TypeError(f"graph: expected a GraphsTuple or a HeteroGraphsTuple, got {type(graph).__name__}")
-    senders, receivers, n_edge = {}, {}, {}
+    return _fully_connect_hetero(graph, self_loops)
+
+
+def _fully_connect_hetero(graph: HeteroGraphsTuple, self_loops: bool) -> HeteroGraphsTuple:
+    senders: dict[EdgeType, Tensor] = {}
+    receivers: dict[EdgeType, Tensor] = {}
+    n_edge: dict[EdgeType, Tensor] = {}
     for et in graph.edge_types:
         skip_self = et.src == et.dst and not self_loops
         senders[et], receivers[et], n_edge[et] = _all_pairs(graph.n_node[et.src], graph.n_node[et.dst], skip_self)

@@ -16,7 +16,8 @@ mismatch they raise one ``AssertionError`` that lists every differing field, for
 
 from __future__ import annotations
 
-from typing import Optional
+import functools
+from typing import Optional, Union
 
 import torch
 from torch import Tensor
@@ -86,7 +87,8 @@ def tensor_mismatch(
     if actual is None or expected is None:
         return f"{name}: actual is {_describe(actual)}, expected {_describe(expected)}"
     if not isinstance(actual, Tensor) or not isinstance(expected, Tensor):
-        return f"{name}: expected tensors, got {type(actual).__name__} and {type(expected).__name__}"
+        # Untyped callers pass arrays and lists too.
+        return f"{name}: expected tensors, got {type(actual).__name__} and {type(expected).__name__}"  # type: ignore[unreachable]
     if tuple(actual.shape) != tuple(expected.shape):
         return f"{name}: actual has shape {tuple(actual.shape)}, expected shape {tuple(expected.shape)}"
     if check_dtype and actual.dtype != expected.dtype:
@@ -156,7 +158,7 @@ def graph_mismatches(
     if type(actual) is not type(expected):
         return [f"{prefix}container: actual is a {type(actual).__name__}, expected a {type(expected).__name__}"]
     out: list[str] = []
-    opts = {"atol": atol, "rtol": rtol, "exact": exact, "check_dtype": check_dtype}
+    mismatch = functools.partial(tensor_mismatch, atol=atol, rtol=rtol, exact=exact, check_dtype=check_dtype)
 
     def add(msg: Optional[str]) -> None:
         if msg is not None:
@@ -169,9 +171,9 @@ def graph_mismatches(
         if out:  # structure differs: feature rows would not line up
             return out
         node_graph, edge_graph = expected.node_graph_index(), expected.edge_graph_index()
-        add(tensor_mismatch("nodes", actual.nodes, expected.nodes, row_graph=node_graph, **opts))
-        add(tensor_mismatch("edges", actual.edges, expected.edges, row_graph=edge_graph, **opts))
-        add(tensor_mismatch("globals", actual.globals, expected.globals, **opts))
+        add(mismatch("nodes", actual.nodes, expected.nodes, row_graph=node_graph))
+        add(mismatch("edges", actual.edges, expected.edges, row_graph=edge_graph))
+        add(mismatch("globals", actual.globals, expected.globals))
         return out
 
     assert isinstance(actual, HeteroGraphsTuple) and isinstance(expected, HeteroGraphsTuple)
@@ -194,25 +196,17 @@ def graph_mismatches(
         return out
     for t in expected.node_types:
         add(
-            tensor_mismatch(
-                f"nodes[{t!r}]",
-                actual.nodes.get(t),
-                expected.nodes.get(t),
-                row_graph=expected.node_graph_index(t),
-                **opts,
+            mismatch(
+                f"nodes[{t!r}]", actual.nodes.get(t), expected.nodes.get(t), row_graph=expected.node_graph_index(t)
             )
         )
     for et in expected.edge_types:
         add(
-            tensor_mismatch(
-                f"edges[{et}]",
-                actual.edges.get(et),
-                expected.edges.get(et),
-                row_graph=expected.edge_graph_index(et),
-                **opts,
+            mismatch(
+                f"edges[{et}]", actual.edges.get(et), expected.edges.get(et), row_graph=expected.edge_graph_index(et)
             )
         )
-    add(tensor_mismatch("globals", actual.globals, expected.globals, **opts))
+    add(mismatch("globals", actual.globals, expected.globals))
     return out
 
 

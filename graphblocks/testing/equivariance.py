@@ -86,7 +86,7 @@ def _normalize_kind(kind: OutputKind, graph: AnyGraph, what: str) -> tuple:
 
 def _flatten_outputs(result: Any, output_kinds: Optional[Any], graph: AnyGraph) -> list[tuple[str, tuple, Any]]:
     """``[(label, (kind, type), value)]`` for each output of the module."""
-    if isinstance(result, (tuple, list)) and not isinstance(result, (GraphsTuple, HeteroGraphsTuple)):
+    if isinstance(result, (tuple, list)):  # graph containers are not tuples
         values = list(result)
         if output_kinds is None:
             kinds = [None] * len(values)
@@ -102,7 +102,7 @@ def _flatten_outputs(result: Any, output_kinds: Optional[Any], graph: AnyGraph) 
         labels = [f"output[{i}]" for i in range(len(values))]
     else:
         values, kinds, labels = [result], [output_kinds], ["output"]
-    out = []
+    out: list[tuple[str, tuple, Any]] = []
     for label, kind, value in zip(labels, kinds, values):
         if isinstance(value, (GraphsTuple, HeteroGraphsTuple)):
             if kind not in (None, "graph"):
@@ -124,8 +124,10 @@ def _flatten_outputs(result: Any, output_kinds: Optional[Any], graph: AnyGraph) 
 
 def _same_structure(label: str, out: AnyGraph, graph: AnyGraph) -> None:
     if isinstance(graph, GraphsTuple):
+        assert isinstance(out, GraphsTuple)  # _flatten_outputs checked the container type
         same = torch.equal(out.n_node, graph.n_node) and torch.equal(out.n_edge, graph.n_edge)
     else:
+        assert isinstance(out, HeteroGraphsTuple)
         same = (
             set(out.n_node) == set(graph.n_node)
             and set(out.n_edge) == set(graph.n_edge)
@@ -182,6 +184,9 @@ class _Transform:
         self.name, self.graph, self.kind, self.perm = name, graph, kind, perm
         if kind == "graphs":
             self.graph_perm = perm
+            # The new row order of each node/edge kind: one [rows] tensor, or one per type (hetero).
+            self.node_order: Any
+            self.edge_order: Any
             if isinstance(graph, HeteroGraphsTuple):
                 self.node_order = {t: _graph_order(c, perm) for t, c in graph.n_node.items()}
                 self.edge_order = {et: _graph_order(c, perm) for et, c in graph.n_edge.items()}

@@ -20,7 +20,7 @@ used, draw it first with :func:`random_node_permutation` / :func:`random_edge_pe
 
 from __future__ import annotations
 
-from typing import Mapping, Optional, Union
+from typing import Any, Callable, Mapping, Optional, Union
 
 import torch
 from torch import Tensor
@@ -98,7 +98,9 @@ def _resolve(field: str, perm: Permutation, counts: Tensor) -> Tensor:
     return _check_perm(field, perm, counts)
 
 
-def _resolve_mapping(field: str, perm: Permutation, counts: Mapping, coerce=None) -> dict:
+def _resolve_mapping(
+    field: str, perm: Permutation, counts: Mapping, coerce: Optional[Callable[[Any], Any]] = None
+) -> dict:
     """Per-type permutations for hetero containers (types left out: identity)."""
     if perm is None or isinstance(perm, torch.Generator):
         return {k: _within_segments(c, perm) for k, c in counts.items()}
@@ -253,14 +255,14 @@ def shuffle_graphs(graph: AnyGraph, perm: Union[None, torch.Generator, Tensor] =
             n_edge={et: c[p] for et, c in graph.n_edge.items()},
             globals=globals_,
         )
-    node_order = _graph_order(graph.n_node, p)
-    edge_order = _graph_order(graph.n_edge, p)
-    inv = _inverse(node_order)
+    rows = _graph_order(graph.n_node, p)
+    edge_rows = _graph_order(graph.n_edge, p)
+    inv = _inverse(rows)
     return GraphsTuple(
-        nodes=_take(graph.nodes, node_order),
-        edges=_take(graph.edges, edge_order),
-        senders=inv[graph.senders[edge_order]],
-        receivers=inv[graph.receivers[edge_order]],
+        nodes=_take(graph.nodes, rows),
+        edges=_take(graph.edges, edge_rows),
+        senders=inv[graph.senders[edge_rows]],
+        receivers=inv[graph.receivers[edge_rows]],
         globals=globals_,
         n_node=graph.n_node[p],
         n_edge=graph.n_edge[p],

@@ -81,18 +81,20 @@ def _check_dtype(dtype: object) -> None:
 # ----------------------------------------------------------------------------- drawing helpers
 
 
-def _draw_int(draw, value: IntOrStrategy) -> int:
+def _draw_int(draw: st.DrawFn, value: IntOrStrategy) -> int:
     out = draw(value) if isinstance(value, SearchStrategy) else value
     if not isinstance(out, int) or out < 0:
         raise ValueError(f"a feature width strategy drew {out!r}; expected a non-negative int")
     return out
 
 
-def _draw_present(draw, presence: Presence) -> bool:
+def _draw_present(draw: st.DrawFn, presence: Presence) -> bool:
     return draw(st.booleans()) if presence is None else bool(presence)
 
 
-def _draw_features(draw, rows: int, width: int, dtype: torch.dtype, elements: Optional[SearchStrategy]) -> torch.Tensor:
+def _draw_features(
+    draw: st.DrawFn, rows: int, width: int, dtype: torch.dtype, elements: Optional[SearchStrategy]
+) -> torch.Tensor:
     if elements is None:
         seed = draw(st.integers(0, 2**31 - 1))
         gen = torch.Generator().manual_seed(seed)
@@ -102,7 +104,14 @@ def _draw_features(draw, rows: int, width: int, dtype: torch.dtype, elements: Op
 
 
 def _draw_edges(
-    draw, n_src: int, n_dst: int, min_edges: int, max_edges: int, self_loops: bool, multi_edges: bool, same_type: bool
+    draw: st.DrawFn,
+    n_src: int,
+    n_dst: int,
+    min_edges: int,
+    max_edges: int,
+    self_loops: bool,
+    multi_edges: bool,
+    same_type: bool,
 ) -> list[tuple[int, int]]:
     """Local (sender, receiver) pairs of one graph and one edge type."""
     if n_src == 0 or n_dst == 0:
@@ -112,7 +121,7 @@ def _draw_edges(
         pairs = [(s, r) for s in range(n_src) for r in range(n_dst) if not (no_loops and s == r)]
         if not pairs:
             return []
-        return draw(
+        drawn: list[tuple[int, int]] = draw(
             st.lists(
                 st.sampled_from(pairs),
                 unique=True,
@@ -120,6 +129,7 @@ def _draw_edges(
                 max_size=min(max_edges, len(pairs)),
             )
         )
+        return drawn
     if no_loops and n_src == 1 and n_dst == 1:
         return []
     if no_loops:
@@ -143,23 +153,23 @@ def _i64(values: Sequence[int]) -> torch.Tensor:
 
 @st.composite
 def _graphs_tuples(
-    draw,
-    min_graphs,
-    max_graphs,
-    min_nodes,
-    max_nodes,
-    min_edges,
-    max_edges,
-    self_loops,
-    multi_edges,
-    node_size,
-    edge_size,
-    global_size,
-    with_nodes,
-    with_edges,
-    with_globals,
-    dtype,
-    elements,
+    draw: st.DrawFn,
+    min_graphs: int,
+    max_graphs: int,
+    min_nodes: int,
+    max_nodes: int,
+    min_edges: int,
+    max_edges: int,
+    self_loops: bool,
+    multi_edges: bool,
+    node_size: IntOrStrategy,
+    edge_size: IntOrStrategy,
+    global_size: IntOrStrategy,
+    with_nodes: Presence,
+    with_edges: Presence,
+    with_globals: Presence,
+    dtype: DtypeOrStrategy,
+    elements: Optional[SearchStrategy],
 ) -> GraphsTuple:
     dtype_ = draw(dtype) if isinstance(dtype, SearchStrategy) else dtype
     num_graphs = draw(st.integers(min_graphs, max_graphs))
@@ -212,9 +222,9 @@ def graphs_tuples(
     max_edges: int = 8,
     self_loops: bool = True,
     multi_edges: bool = True,
-    node_size: IntOrStrategy = 3,
-    edge_size: IntOrStrategy = 2,
-    global_size: IntOrStrategy = 2,
+    node_size: Optional[IntOrStrategy] = 3,
+    edge_size: Optional[IntOrStrategy] = 2,
+    global_size: Optional[IntOrStrategy] = 2,
     with_nodes: Presence = True,
     with_edges: Presence = True,
     with_globals: Presence = True,
@@ -252,7 +262,9 @@ def graphs_tuples(
     with_nodes = _absent_if_no_size(node_size, with_nodes)
     with_edges = _absent_if_no_size(edge_size, with_edges)
     with_globals = _absent_if_no_size(global_size, with_globals)
-    node_size, edge_size, global_size = (0 if s is None else s for s in (node_size, edge_size, global_size))
+    node_size = 0 if node_size is None else node_size
+    edge_size = 0 if edge_size is None else edge_size
+    global_size = 0 if global_size is None else global_size
     for name, size in (("node_size", node_size), ("edge_size", edge_size), ("global_size", global_size)):
         if isinstance(size, Mapping):
             raise ValueError(f"{name}: a mapping of widths is for hetero_graphs_tuples; expected an int or a strategy")
@@ -283,7 +295,7 @@ def graphs_tuples(
 # ----------------------------------------------------------------------------- heterogeneous
 
 
-def _per_type(draw, size: Union[IntOrStrategy, Mapping], key: object, name: str) -> int:
+def _per_type(draw: st.DrawFn, size: Union[IntOrStrategy, Mapping], key: object, name: str) -> int:
     if isinstance(size, Mapping):
         if key not in size:
             raise ValueError(f"{name}: no width for type {key!s}; the mapping has {sorted(map(str, size))}")
@@ -293,29 +305,29 @@ def _per_type(draw, size: Union[IntOrStrategy, Mapping], key: object, name: str)
 
 @st.composite
 def _hetero_graphs_tuples(
-    draw,
-    node_types,
-    edge_types,
-    max_node_types,
-    min_edge_types,
-    max_edge_types,
-    send_only_type,
-    min_graphs,
-    max_graphs,
-    min_nodes,
-    max_nodes,
-    min_edges,
-    max_edges,
-    self_loops,
-    multi_edges,
-    node_size,
-    edge_size,
-    global_size,
-    with_nodes,
-    with_edges,
-    with_globals,
-    dtype,
-    elements,
+    draw: st.DrawFn,
+    node_types: Optional[Sequence[str]],
+    edge_types: Optional[Sequence[EdgeType]],
+    max_node_types: int,
+    min_edge_types: int,
+    max_edge_types: int,
+    send_only_type: bool,
+    min_graphs: int,
+    max_graphs: int,
+    min_nodes: int,
+    max_nodes: int,
+    min_edges: int,
+    max_edges: int,
+    self_loops: bool,
+    multi_edges: bool,
+    node_size: Union[IntOrStrategy, Mapping[str, IntOrStrategy]],
+    edge_size: Union[IntOrStrategy, Mapping[EdgeType, IntOrStrategy]],
+    global_size: IntOrStrategy,
+    with_nodes: Presence,
+    with_edges: Presence,
+    with_globals: Presence,
+    dtype: DtypeOrStrategy,
+    elements: Optional[SearchStrategy],
 ) -> HeteroGraphsTuple:
     dtype_ = draw(dtype) if isinstance(dtype, SearchStrategy) else dtype
     if node_types is None:
@@ -351,7 +363,7 @@ def _hetero_graphs_tuples(
             off_s += ns
             off_r += nr
         senders[et], receivers[et], n_edge[et] = _i64(s_all), _i64(r_all), _i64(counts)
-    nodes = {}
+    nodes: dict[str, Optional[torch.Tensor]] = {}
     for t in types:
         if _draw_present(draw, with_nodes):
             nodes[t] = _draw_features(
@@ -359,7 +371,7 @@ def _hetero_graphs_tuples(
             )
         else:
             nodes[t] = None
-    edges = {}
+    edges: dict[EdgeType, Optional[torch.Tensor]] = {}
     for et in ets:
         if _draw_present(draw, with_edges):
             width = _per_type(draw, edge_size, et, "edge_size")
@@ -399,9 +411,9 @@ def hetero_graphs_tuples(
     max_edges: int = 6,
     self_loops: bool = True,
     multi_edges: bool = True,
-    node_size: Union[IntOrStrategy, Mapping[str, IntOrStrategy]] = 3,
-    edge_size: Union[IntOrStrategy, Mapping] = 2,
-    global_size: IntOrStrategy = 2,
+    node_size: Union[IntOrStrategy, Mapping[str, IntOrStrategy], None] = 3,
+    edge_size: Union[IntOrStrategy, Mapping, None] = 2,
+    global_size: Optional[IntOrStrategy] = 2,
     with_nodes: Presence = True,
     with_edges: Presence = True,
     with_globals: Presence = True,
@@ -450,17 +462,20 @@ def hetero_graphs_tuples(
             raise ValueError(f"node_types: expected distinct str names, at least one, got {node_types!r}")
         if send_only_type and SEND_ONLY_TYPE in node_types:
             raise ValueError(f"node_types: {SEND_ONLY_TYPE!r} is the name send_only_type=True adds; rename it")
+    edge_list: Optional[list[EdgeType]] = None
     if edge_types is not None:
-        edge_types = [EdgeType.coerce(e) for e in edge_types]
+        edge_list = [EdgeType.coerce(e) for e in edge_types]
         if node_types is None:
             raise ValueError("edge_types: give node_types too when giving edge_types")
-        for et in edge_types:
+        for et in edge_list:
             if et.src not in node_types or et.dst not in node_types:
                 raise ValueError(f"edge_types: {et} joins a node type not in node_types {node_types}")
     with_nodes = _absent_if_no_size(node_size, with_nodes)
     with_edges = _absent_if_no_size(edge_size, with_edges)
     with_globals = _absent_if_no_size(global_size, with_globals)
-    node_size, edge_size, global_size = (0 if s is None else s for s in (node_size, edge_size, global_size))
+    node_size = 0 if node_size is None else node_size
+    edge_size = 0 if edge_size is None else edge_size
+    global_size = 0 if global_size is None else global_size
     for name, size in (("node_size", node_size), ("edge_size", edge_size), ("global_size", global_size)):
         _check_size(name, size)
     if isinstance(global_size, Mapping):
@@ -472,7 +487,7 @@ def hetero_graphs_tuples(
         edge_size = {EdgeType.coerce(k): v for k, v in edge_size.items()}
     return _hetero_graphs_tuples(
         node_types,
-        edge_types,
+        edge_list,
         max_node_types,
         min_edge_types,
         max_edge_types,
