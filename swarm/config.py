@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from typing import Any, Optional
+from typing import Any, Optional, TypeGuard
 
 import attrs
 import torch
@@ -67,11 +67,11 @@ DTYPES = {"float32": torch.float32, "float64": torch.float64}
 RENAMED_OPTIONS = {"velocity_weight": "velocity_coef", "catch_distance": "catch_radius"}
 
 
-def _is_int(x: Any) -> bool:
+def _is_int(x: Any) -> TypeGuard[int]:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _is_num(x: Any) -> bool:
+def _is_num(x: Any) -> TypeGuard[float]:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 

@@ -467,8 +467,12 @@ def bipartite_edges_from_distances(
     if culling is None:
         mask = active.expand(B, N, M)
     elif culling == "radius":
+        if radius is None:
+            raise ValueError("radius: needed with culling='radius', got None")
         mask = (d < radius) & active
     elif culling == "knn":
+        if k is None:
+            raise ValueError("k: needed with culling='knn', got None")
         kk = min(int(k), M)
         mask = torch.zeros(B, N, M, dtype=torch.bool, device=d.device)
         if kk > 0:

@@ -407,7 +407,11 @@ class SwarmEnv:
             # views), so the three [B, N, N] buffers are reused from state to state.
             if self._plane_buffers is None:
                 B, N = self.num_envs, self.num_agents
-                self._plane_buffers = tuple(self.positions.new_empty(B, N, N) for _ in range(3))
+                self._plane_buffers = (
+                    self.positions.new_empty(B, N, N),
+                    self.positions.new_empty(B, N, N),
+                    self.positions.new_empty(B, N, N),
+                )
             return pairwise_planes(self.positions, self.world_size, self.torus, out=self._plane_buffers)
 
         return self._memo("agent_pairs", (self.positions,), compute)
@@ -429,6 +433,7 @@ class SwarmEnv:
         """Whether the observation builds the agent-agent ``[B, N, N]`` planes (no culling or a dense culling path)."""
         cfg, N = self.config, self.num_agents
         if cfg.culling == "radius":
+            assert cfg.radius is not None  # SwarmConfig checks it is set with culling='radius'
             return not uses_cell_list(
                 N, cfg.radius, self.world_size, self.torus, cfg.radius_method, cfg.cell_min_agents
             )
@@ -452,14 +457,14 @@ class SwarmEnv:
         """
         cfg = self.config
         N, W = self.num_agents, self.world_size
+        # SwarmConfig checks that radius / k are set where culling uses them.
+        radius, k = cfg.radius or 0.0, cfg.k or 0
         if not self._uses_pair_planes():
             flat = self.positions.reshape(-1, 2)
             if cfg.culling == "radius":
-                s, r, n = radius_edges(
-                    self.positions, cfg.radius, W, self.torus, cfg.radius_method, cfg.cell_min_agents
-                )
+                s, r, n = radius_edges(self.positions, radius, W, self.torus, cfg.radius_method, cfg.cell_min_agents)
             else:
-                s, r, n = knn_edges_from_neighbors(self._knn(cfg.k)[0])
+                s, r, n = knn_edges_from_neighbors(self._knn(k)[0])
             return s, r, n, edge_features(flat, flat, s, r, W, self.torus)
         dx, dy, d = self._pair_planes()
         if cfg.culling is None:
@@ -471,9 +476,9 @@ class SwarmEnv:
             f = stack_columns([off_diagonal_view(dx), off_diagonal_view(dy), off_diagonal_view(d)])
             return s, r, n, f.div_(W)
         if cfg.culling == "radius":
-            s, r, n = radius_edges_from_distances(d, cfg.radius)
+            s, r, n = radius_edges_from_distances(d, radius)
         else:
-            s, r, n = knn_edges_from_distances(d, cfg.k)
+            s, r, n = knn_edges_from_distances(d, k)
         idx = r * N + s % N  # row-major index of (world, receiver, sender) in the planes
         f = stack_columns([dx.reshape(-1)[idx], dy.reshape(-1)[idx], d.reshape(-1)[idx]])
         return s, r, n, f.div_(W)

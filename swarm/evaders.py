@@ -112,7 +112,7 @@ def voronoi_cell_centroids(
     if torus:
         images = _torus_images(p, world_size)  # [R, N, 9, 2], nearest first per agent
         box = p.new_full((R, 4), 0.5 * world_size)
-        image_levels = _IMAGE_LEVELS
+        image_levels: tuple[int, ...] = _IMAGE_LEVELS
     else:
         images = p[:, :, None, :]
         e = evader_positions.reshape(R, 2)
@@ -304,18 +304,12 @@ def voronoi_directions(
         agent_offsets = relative_vectors(
             agent_positions[:, None, :, :], evader_positions[:, :, None, :], world_size, torus
         )
-    if grid is None and axis is None:
+    if axis is None and grid is not None:
+        axis = voronoi_grid(grid, world_size, evader_positions.device, evader_positions.dtype)
+    if axis is None:
         centroid, nonempty = voronoi_cell_centroids(evader_positions, agent_offsets, world_size, torus)
     else:
-        centroid, nonempty = _grid_centroids(
-            evader_positions,
-            agent_positions,
-            world_size,
-            torus,
-            axis
-            if axis is not None
-            else voronoi_grid(grid, world_size, evader_positions.device, evader_positions.dtype),
-        )
+        centroid, nonempty = _grid_centroids(evader_positions, agent_positions, world_size, torus, axis)
     # Fallback: flee from the nearest agent (minimum_image is odd, so -offset is exactly evader - agent).
     away = -agent_offsets
     nearest = vector_norm(away).argmin(dim=-1)  # [B, M]

@@ -56,7 +56,12 @@ class SwarmParallelEnv(_ParallelEnv if _ParallelEnv is not None else object):  #
     ``options`` go to :func:`swarm.make` (``num_envs`` is always 1). Attribute ``swarm_env``: the batched env.
     """
 
-    metadata = {"name": "swarm_v0", "render_modes": ["rgb_array"], "is_parallelizable": True, "render_fps": 10}
+    metadata: dict[str, Any] = {
+        "name": "swarm_v0",
+        "render_modes": ["rgb_array"],
+        "is_parallelizable": True,
+        "render_fps": 10,
+    }
 
     def __init__(
         self,

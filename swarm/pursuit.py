@@ -71,6 +71,7 @@ class PursuitEnv(SwarmEnv):
 
     name = "pursuit"
     config_class = PursuitConfig
+    config: PursuitConfig
     is_hetero = True
     agent_type = AGENT
     success_name = "capture"

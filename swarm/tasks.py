@@ -49,6 +49,8 @@ class AllPairsEnv(SwarmEnv):
     ``"sampled"``, see :class:`swarm.AllPairsConfig`) says how the all-pairs terms are computed.
     """
 
+    config: AllPairsConfig
+
     def __init__(self, config: Optional[AllPairsConfig] = None, **options: Any) -> None:
         super().__init__(config, **options)
         cfg = self.config
@@ -110,12 +112,13 @@ class AllPairsEnv(SwarmEnv):
             else:
                 score = dispersion_score_from_distances(d / W, fn)
             return mean, nn, score
-        k = self.config.k if self.config.culling == "knn" and not self._uses_pair_planes() else 1
+        k = (self.config.k or 1) if self.config.culling == "knn" and not self._uses_pair_planes() else 1
         nn = (self._knn(k)[1][..., 0] / W).mean(-1)
         fns = ("x",) if fn in (None, "min", "x") else ("x", fn)
         if self.pairwise_method == "chunked":
             means = pair_means_chunked(self.positions, W, self.torus, fns)
         else:
+            assert self._pairs is not None  # drawn in __init__ for the sampled method
             means = pair_means_sampled(self.positions, W, self.torus, fns, self._pairs)
         score = None if fn is None else nn if fn == "min" else means[fn]
         return means["x"], nn, score
@@ -129,6 +132,7 @@ class RendezvousEnv(AllPairsEnv):
 
     name = "rendezvous"
     config_class = RendezvousConfig
+    config: RendezvousConfig
     #: An episode is solved when its final mean pairwise distance is at most this (units of W), the
     #: criterion of the thesis' proof of concept (:meth:`episode_success`).
     solved_distance = 0.02
@@ -159,6 +163,7 @@ class DispersionEnv(AllPairsEnv):
 
     name = "dispersion"
     config_class = DispersionConfig
+    config: DispersionConfig
     # No success criterion (episode_success is None): the spread score has no target value to reach.
     metric_names = AllPairsEnv.metric_names + ("dispersion_score",)
 
@@ -167,5 +172,6 @@ class DispersionEnv(AllPairsEnv):
 
     def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
         mean, nn, score = self._distance_metrics(self.config.dispersion_fn)
+        assert score is not None  # a dispersion_fn always gives a score
         terminated = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         return self._outcome(actions, mean, nn, -score, terminated, dispersion_score=score)
