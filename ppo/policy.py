@@ -88,10 +88,11 @@ class GraphTrunk(nn.Module):
         hops = config.num_hops
         self.hetero = isinstance(example, HeteroGraphsTuple)
         has_globals = example.globals is not None
-        global_encoder = _linear(example.globals.shape[-1], L) if has_globals and hops > 0 else None
+        global_encoder = _linear(example.globals.shape[-1], L) if example.globals is not None and hops > 0 else None
         g_in = L if has_globals else 0  # width of the globals part of a block input
 
-        if not self.hetero:
+        self.encoder: nn.Module
+        if isinstance(example, GraphsTuple):
             self.encoder = GraphIndependent(
                 edge_model=_linear(_feature_width(example.edges, "edges"), L) if hops > 0 else None,
                 node_model=_linear(_feature_width(example.nodes, "nodes"), L),
@@ -199,11 +200,18 @@ class GNNActorCritic(nn.Module):
     # ---- pieces
     def agent_latent(self, latent: AnyGraph) -> Tensor:
         """``[A, L]``: the latent features of the agent nodes."""
-        return latent.nodes[self.agent_type] if self.agent_type is not None else latent.nodes
+        if isinstance(latent, HeteroGraphsTuple):
+            assert self.agent_type is not None  # set for hetero observations
+            nodes = latent.nodes[self.agent_type]
+        else:
+            nodes = latent.nodes
+        assert nodes is not None  # the trunk's encoder gives every agent node a latent
+        return nodes
 
     def agent_graph_index(self, graph: AnyGraph) -> Tensor:
         """``[A]`` int64: the graph (world) of each agent node."""
-        if self.agent_type is not None:
+        if isinstance(graph, HeteroGraphsTuple):
+            assert self.agent_type is not None  # set for hetero observations
             return graph.node_graph_index(self.agent_type)
         return graph.node_graph_index()
 

@@ -676,6 +676,7 @@ class Trainer:
                 approx_kls.append(stats["approx_kl"])
             if c.target_kl > 0 and np.mean(torch.stack(approx_kls).tolist()) > c.target_kl:
                 break
+        assert sums is not None  # every epoch runs at least one minibatch
         out = {k: v / count for k, v in zip(names, sums.tolist())}
         y_pred, y_true = data["values"].reshape(-1), returns.reshape(-1)
         var_y = float(y_true.var())
