@@ -40,7 +40,7 @@ from .blocks import (
     sent_edges_to_nodes,
 )
 from .errors import InputError
-from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple, edge_type_key
 from .hetero import (
     TYPE_COMBINES,
     HeteroEdgeBlock,
@@ -85,6 +85,7 @@ __all__ = [
     # containers
     "AnyGraph",
     "EdgeType",
+    "edge_type_key",
     "GraphValidationError",
     "InputError",
     "GraphsTuple",

@@ -67,6 +67,9 @@ class EdgeType(NamedTuple):
 
     ``rel`` tells apart several relations between the same two node types.
     A plain ``(src, dst)`` or ``(src, dst, rel)`` tuple is accepted wherever an edge type is.
+    ``EdgeType`` is the one form of an edge type in every mapping and argument; its one string form,
+    ``"src->rel->dst"`` (:func:`edge_type_key`), is what ``str()`` prints and what module and
+    ``state_dict`` keys use (PyG spells it ``(src, rel, dst)``, see :func:`graphblocks.to_pyg`).
     """
 
     src: str
@@ -89,7 +92,16 @@ class EdgeType(NamedTuple):
         return EdgeType(self.dst, self.src, rel if rel is not None else f"rev_{self.rel}")
 
     def __str__(self) -> str:
-        return f"{self.src}-[{self.rel}]->{self.dst}"
+        return edge_type_key(self)
+
+
+def edge_type_key(edge_type: EdgeType) -> str:
+    """The string form of an edge type, ``"src->rel->dst"``.
+
+    The key of its model in a ``ModuleDict`` (so in ``state_dict`` keys), in other string-keyed state,
+    and how messages print it.
+    """
+    return f"{edge_type.src}->{edge_type.rel}->{edge_type.dst}"
 
 
 # ----------------------------------------------------------------------------- checks

@@ -22,7 +22,7 @@ from torch import Tensor, nn
 
 from .aggregation import REDUCERS, ReducerLike, check_reducer, combine, segment_counts
 from .blocks import Model, part_index, reduce_segments, require_field
-from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple, edge_type_key
 from .mlp import Part, call_model
 
 __all__ = [
@@ -55,11 +55,6 @@ class _Callable(nn.Module):
 
 def _as_module(model: Model) -> nn.Module:
     return model if isinstance(model, nn.Module) else _Callable(model)
-
-
-def edge_type_key(et: EdgeType) -> str:
-    """The ``ModuleDict`` key of an edge type: ``"src->rel->dst"``."""
-    return f"{et.src}->{et.rel}->{et.dst}"
 
 
 def _edge_models(models: Mapping[EdgeTypeLike, Model]) -> tuple[nn.ModuleDict, dict[EdgeType, str]]:

@@ -136,7 +136,7 @@ def test_empty_batch_and_empty_graphs():
 
 def test_edge_type():
     et = EdgeType("a", "b")
-    assert et.rel == "to" and str(et) == "a-[to]->b"
+    assert et.rel == "to" and str(et) == "a->to->b" == gb.edge_type_key(et)
     assert EdgeType.coerce(("a", "b")) == et and EdgeType.coerce(("a", "b", "to")) == et
     assert et.reversed() == EdgeType("b", "a", "rev_to") and et.reversed("back") == EdgeType("b", "a", "back")
     for bad in ["a", ("a",), ("a", 1), ("a", "b", "c", "d"), ["a", "b"]]:
@@ -174,7 +174,7 @@ def test_hetero_valid():
     assert h.edge_graph_index(("b", "b")).tolist() == [1]
     plain = hetero(edges={("a", "b"): torch.randn(2, 3), ("b", "b", "to"): torch.randn(1, 3)})
     assert set(plain.edges) == {AB, BB}  # tuples normalized to EdgeType
-    assert "a-[to]->b: [2, 3]" in repr(h)
+    assert "a->to->b: [2, 3]" in repr(h)
 
 
 @pytest.mark.parametrize(

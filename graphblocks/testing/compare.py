@@ -74,7 +74,7 @@ def tensor_mismatch(
     """A one-paragraph description of how ``actual`` differs from ``expected``, or ``None``.
 
     Args:
-        name: what is compared (``"nodes"``, ``"edges['a'-[to]->'b']"``...), the first word.
+        name: what is compared (``"nodes"``, ``"edges[a->to->b]"``...), the first word.
         actual, expected: tensors of the same shape, or ``None``.
         atol, rtol: elementwise tolerance ``|actual - expected| <= atol + rtol * |expected|``;
             ``None``: :func:`default_tolerances` of ``expected``'s dtype.
