@@ -25,7 +25,7 @@ from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence, Union
 import torch
 from torch import Tensor
 
-from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple, edge_type_key
 
 __all__ = [
     "Padded",
@@ -825,15 +825,15 @@ def _fully_connect_hetero(graph: HeteroGraphsTuple, self_loops: bool) -> HeteroG
 
 
 def _edge_type_name(et: EdgeType) -> str:
-    return f"edges/{et.src}-{et.rel}->{et.dst}"
+    return f"edges/{edge_type_key(et)}"
 
 
 def feature_fields(graph: AnyGraph) -> dict[str, Optional[Tensor]]:
     """The feature tensors of a graph (``None`` where absent) by a stable name, in a fixed order.
 
     ``GraphsTuple``: ``"nodes"``, ``"edges"``, ``"globals"``. ``HeteroGraphsTuple``: ``"nodes/<type>"``
-    for each node type, ``"edges/<src>-<rel>-><dst>"`` for each edge type (the graph's type order),
-    then ``"globals"``. The names are plain strings, so they can key saved state (per-field running
+    for each node type, ``"edges/<src>-><rel>-><dst>"`` (:func:`edge_type_key`) for each edge type (the
+    graph's type order), then ``"globals"``. The names are plain strings, so they can key saved state (per-field running
     statistics, checkpoints); :func:`replace_features` takes them back.
     """
     if isinstance(graph, GraphsTuple):

@@ -27,7 +27,7 @@ from typing import Any, Optional, Union
 import torch
 from torch import Tensor
 
-from graphblocks import AnyGraph, feature_fields, replace_features
+from graphblocks import AnyGraph, HeteroGraphsTuple, edge_type_key, feature_fields, replace_features
 
 __all__ = ["GraphNormalizer", "RewardScaler", "RunningMeanStd", "ValueNormalizer"]
 
@@ -91,6 +91,12 @@ class GraphNormalizer:
             for name, x in feature_fields(example).items()
             if x is not None
         }
+        # Checkpoints written before feature_fields used edge_type_key spelled edges "edges/src-rel->dst".
+        self._legacy_keys = (
+            {f"edges/{et.src}-{et.rel}->{et.dst}": f"edges/{edge_type_key(et)}" for et in example.edge_types}
+            if isinstance(example, HeteroGraphsTuple)
+            else {}
+        )
 
     def normalize(self, graph: AnyGraph, update: bool = True) -> AnyGraph:
         if not self.enabled:
@@ -113,6 +119,7 @@ class GraphNormalizer:
         return {name: rms.state_dict() for name, rms in self.stats.items()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        state = {self._legacy_keys.get(name, name): value for name, value in state.items()}
         missing = set(self.stats) ^ set(state)
         if missing:
             raise ValueError(f"normalizer state: feature fields differ: {sorted(missing)}")

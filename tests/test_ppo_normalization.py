@@ -7,6 +7,7 @@ import io
 import torch
 from test_ppo_fake_env import make as fake_make
 
+import graphblocks as gb
 from graphblocks.testing import hetero_corner_case_batch
 from ppo.normalization import GraphNormalizer, RewardScaler, RunningMeanStd, ValueNormalizer
 
@@ -56,6 +57,22 @@ def test_graph_normalizer_hetero_and_state_round_trip() -> None:
     a, b = norm.normalize(g, update=False), other.normalize(g, update=False)
     for t in g.node_types:
         assert torch.equal(a.nodes[t], b.nodes[t])
+    for et in g.edge_types:
+        assert torch.equal(a.edges[et], b.edges[et])
+
+
+def test_graph_normalizer_edge_keys_are_edge_type_keys_and_old_checkpoints_load() -> None:
+    g = hetero_corner_case_batch()
+    norm = GraphNormalizer(g)
+    norm.normalize(g)
+    assert {f"edges/{gb.edge_type_key(et)}" for et in g.edge_types if g.edges.get(et) is not None} <= set(norm.stats)
+    # a checkpoint from before: edges spelled "edges/src-rel->dst"
+    new_to_old = {f"edges/{gb.edge_type_key(et)}": f"edges/{et.src}-{et.rel}->{et.dst}" for et in g.edge_types}
+    old = {new_to_old.get(name, name): value for name, value in norm.state_dict().items()}
+    assert set(old) != set(norm.state_dict())
+    other = GraphNormalizer(g)
+    other.load_state_dict(old)
+    a, b = norm.normalize(g, update=False), other.normalize(g, update=False)
     for et in g.edge_types:
         assert torch.equal(a.edges[et], b.edges[et])
 
