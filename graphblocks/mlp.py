@@ -224,7 +224,8 @@ def _gather_blocks(projected: list[tuple[Tensor, BlockIndex]], plain: list[tuple
         index.local.unsqueeze(1) == torch.arange(index.size, device=index.local.device) for _, index in projected
     ]
     one_hot = (columns[0] if len(columns) == 1 else torch.cat(columns, dim=1)).to(first.dtype)
-    gathered: Tensor = _OneHotGather.apply(one_hot, stacked, *[t for pair in plain for t in pair])
+    # torch's stub leaves Function.apply unannotated (it takes what forward takes)
+    gathered: Tensor = _OneHotGather.apply(one_hot, stacked, *[t for pair in plain for t in pair])  # type: ignore[no-untyped-call]
     return gathered
 
 

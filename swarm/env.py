@@ -79,7 +79,8 @@ def _same_device(a: torch.device, b: torch.device) -> bool:
     if a.type != b.type:
         return False
     if a.index is None or b.index is None:
-        current = torch.cuda.current_device() if a.type == "cuda" else 0
+        # torch's stub types device.index as int; it is None for a bare "cuda"
+        current = torch.cuda.current_device() if a.type == "cuda" else 0  # type: ignore[unreachable]
         return (a.index if a.index is not None else current) == (b.index if b.index is not None else current)
     return a.index == b.index
 
