@@ -205,7 +205,7 @@ def _graph_ids(index: Any, num_graphs: int, device: torch.device) -> Tensor:
         if not all(isinstance(i, int) and not isinstance(i, bool) for i in index):
             raise GraphValidationError("index: expected a sequence of int graph ids")
         ids = torch.as_tensor(list(index), dtype=torch.int64, device=device)
-    if ids.numel() and not (0 <= int(ids.min()) and int(ids.max()) < num_graphs):
+    if ids.numel() and not (int(ids.min()) >= 0 and int(ids.max()) < num_graphs):
         raise GraphValidationError(f"index: expected graph ids in [0, {num_graphs}), got {ids.tolist()}")
     return ids
 

@@ -38,6 +38,7 @@ from graphblocks import (
     AnyGraph,
     GraphIndependent,
     GraphNetwork,
+    GraphsTuple,
     HeteroGraphIndependent,
     HeteroGraphNetwork,
     HeteroGraphsTuple,

@@ -17,7 +17,7 @@ mismatch they raise one ``AssertionError`` that lists every differing field, for
 from __future__ import annotations
 
 import functools
-from typing import Optional, Union
+from typing import Optional
 
 import torch
 from torch import Tensor
