@@ -154,7 +154,7 @@ def batch(graphs: Sequence[AnyGraph]) -> AnyGraph:
 # ----------------------------------------------------------------------------- slicing
 
 
-def _graph_range(index: Union[int, slice], num_graphs: int) -> tuple[int, int]:
+def _graph_range(index: object, num_graphs: int) -> tuple[int, int]:
     if isinstance(index, slice):
         start, stop, step = index.indices(num_graphs)
         if step != 1:
@@ -241,12 +241,21 @@ def _select_graphs(graph: AnyGraph, ids: Tensor) -> AnyGraph:
             n_node=n_node,
             n_edge=n_edge,
         )
-    nodes, n_node, node_shift = {}, {}, {}
+    return _select_hetero_graphs(graph, ids, globals_)
+
+
+def _select_hetero_graphs(graph: HeteroGraphsTuple, ids: Tensor, globals_: Optional[Tensor]) -> HeteroGraphsTuple:
+    nodes: dict[str, Optional[Tensor]] = {}
+    n_node: dict[str, Tensor] = {}
+    node_shift: dict[str, Tensor] = {}
     for t in graph.node_types:
         n_node[t], rows, _, new, old = _select_rows(graph, t, graph.n_node[t], ids)
         nodes[t] = _take_rows(graph.nodes.get(t), rows)
         node_shift[t] = new - old
-    edges, senders, receivers, n_edge = {}, {}, {}, {}
+    edges: dict[EdgeType, Optional[Tensor]] = {}
+    senders: dict[EdgeType, Tensor] = {}
+    receivers: dict[EdgeType, Tensor] = {}
+    n_edge: dict[EdgeType, Tensor] = {}
     for et in graph.edge_types:
         n_edge[et], rows, edge_graph, _, _ = _select_rows(graph, et, graph.n_edge[et], ids)
         edges[et] = _take_rows(graph.edges.get(et), rows)
@@ -255,6 +264,11 @@ def _select_graphs(graph: AnyGraph, ids: Tensor) -> AnyGraph:
     return HeteroGraphsTuple(
         nodes=nodes, n_node=n_node, edges=edges, senders=senders, receivers=receivers, n_edge=n_edge, globals=globals_
     )
+
+
+def _is_id_list(index: object) -> bool:
+    """A tensor or sequence of graph ids (a str is a sequence too, but of characters)."""
+    return isinstance(index, (Tensor, abc.Sequence)) and not isinstance(index, str)
 
 
 def get_graph(graph: AnyGraph, index: Union[int, slice, Tensor, Sequence[int]]) -> AnyGraph:
@@ -269,7 +283,7 @@ def get_graph(graph: AnyGraph, index: Union[int, slice, Tensor, Sequence[int]]) 
     if not isinstance(index, (int, slice)):
         if isinstance(index, Tensor) and index.dim() == 0:
             raise GraphValidationError("index: expected an int, a slice or 1-d graph ids, got a 0-d tensor")
-        if isinstance(index, (Tensor, abc.Sequence)) and not isinstance(index, str):
+        if _is_id_list(index):
             return _select_graphs(graph, _graph_ids(index, graph.num_graphs, graph.device))
     a, b = _graph_range(index, graph.num_graphs)
     if isinstance(graph, GraphsTuple):

@@ -13,7 +13,7 @@ per-agent clipped surrogates (each agent's ratio ``pi(a_i|o)/pi_old(a_i|o)``, no
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import torch
 from torch import Tensor
@@ -42,7 +42,18 @@ class GraphStore:
         self.hetero = isinstance(big, HeteroGraphsTuple)
         self.num_graphs = big.num_graphs
         self.globals = big.globals
-        if not self.hetero:
+        # Keyed by node type / edge type; a homogeneous batch has the one key None / (None, None, None).
+        self.nodes: dict[Any, Optional[Tensor]]
+        self.n_node: dict[Any, Tensor]
+        self._src_dst: dict[Any, tuple[Any, Any]]
+        self._edge_graph: dict[Any, Tensor]
+        node_start: dict[Any, Tensor]
+        edge_keys: list[Any]
+        edges: dict[Any, Optional[Tensor]]
+        senders: dict[Any, Tensor]
+        receivers: dict[Any, Tensor]
+        n_edge: dict[Any, Tensor]
+        if isinstance(big, GraphsTuple):
             self.nodes = {None: big.nodes}
             self.n_node = {None: big.n_node}
             node_start = {None: torch.cumsum(big.n_node, 0) - big.n_node}
@@ -71,7 +82,8 @@ class GraphStore:
         self.n_edge = n_edge
         self.edge_start = {k: torch.cumsum(c, 0) - c for k, c in n_edge.items()}
         # Edge endpoints relative to the first node of their own graph.
-        self.local_senders, self.local_receivers = {}, {}
+        self.local_senders: dict[Any, Tensor] = {}
+        self.local_receivers: dict[Any, Tensor] = {}
         for k in edge_keys:
             src, dst = self._src_dst[k]
             g = self._edge_graph[k]
@@ -83,12 +95,16 @@ class GraphStore:
         # m graphs has the same structure, so it is built once per m and reused, with its structure cache
         # (layout detection, segment counts), by all later minibatches of that size.
         self.node_size = _common_size(self.n_node)
-        self.edge_size = _common_size(self.n_edge)
-        self.uniform = self.node_size is not None and self.edge_size is not None
-        self.same_structure = self.uniform and all(
-            _same_rows(index[k], self.num_graphs, self.edge_size[k])
-            for index in (self.local_senders, self.local_receivers)
-            for k in edge_keys
+        self.edge_size = edge_size = _common_size(self.n_edge)
+        self.uniform = self.node_size is not None and edge_size is not None
+        self.same_structure = (
+            edge_size is not None
+            and self.uniform
+            and all(
+                _same_rows(index[k], self.num_graphs, edge_size[k])
+                for index in (self.local_senders, self.local_receivers)
+                for k in edge_keys
+            )
         )
         self._structures: dict[int, AnyGraph] = {}
 
@@ -113,17 +129,21 @@ class GraphStore:
 
     def _select_features(self, ids: Tensor) -> tuple[dict, dict, Optional[Tensor]]:
         """Node, edge and global features of the graphs ``ids`` when every graph has the same sizes."""
-        nodes = {t: _gather_blocks(x, ids, self.node_size[t], self.num_graphs) for t, x in self.nodes.items()}
-        edges = {k: _gather_blocks(e, ids, self.edge_size[k], self.num_graphs) for k, e in self.edges.items()}
+        assert self.node_size is not None and self.edge_size is not None  # only called when uniform
+        G, node_size, edge_size = self.num_graphs, self.node_size, self.edge_size
+        nodes = {t: None if x is None else _gather_blocks(x, ids, node_size[t], G) for t, x in self.nodes.items()}
+        edges = {k: None if e is None else _gather_blocks(e, ids, edge_size[k], G) for k, e in self.edges.items()}
         globals_ = None if self.globals is None else self.globals.index_select(0, ids)
         return nodes, edges, globals_
 
     def _select_uniform(self, ids: Tensor) -> AnyGraph:
         """:meth:`select` when every graph has the same sizes: block gathers, no segment arithmetic."""
         nodes, edges, globals_ = self._select_features(ids)
+        assert self.node_size is not None and self.edge_size is not None  # only called when uniform
         m = ids.shape[0]
         position = torch.arange(m, device=ids.device).unsqueeze(1)  # [m, 1]: the place of each graph in the minibatch
-        senders, receivers = {}, {}
+        senders: dict[Any, Tensor] = {}
+        receivers: dict[Any, Tensor] = {}
         for k in self.edges:
             src, dst = self._src_dst[k]
             e = self.edge_size[k]
@@ -187,10 +207,8 @@ def _same_rows(index: Tensor, num_graphs: int, size: int) -> bool:
     return bool((rows == rows[:1]).all())
 
 
-def _gather_blocks(x: Optional[Tensor], ids: Tensor, size: int, num_graphs: int) -> Optional[Tensor]:
+def _gather_blocks(x: Tensor, ids: Tensor, size: int, num_graphs: int) -> Tensor:
     """The ``size`` consecutive rows of each graph ``ids`` of ``x [G * size, ...]``, in that order."""
-    if x is None:
-        return None
     return x.view((num_graphs, size) + x.shape[1:]).index_select(0, ids).reshape((-1,) + x.shape[1:])
 
 

@@ -147,7 +147,7 @@ def evaluate_actions(
         final_reward = torch.where(done, reward, final_reward)
         lengths = torch.where(done, torch.full_like(lengths, float(steps)), lengths)
         ended_by_termination |= terminated & done
-        if success_name is not None:
+        if success_name is not None and episode_success is not None:
             success = episode_success(info).detach()
             new_success = active & success & torch.isnan(first_success)
             first_success = torch.where(new_success, torch.full_like(first_success, float(steps)), first_success)

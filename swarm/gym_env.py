@@ -82,7 +82,8 @@ def graph_space(env: SwarmEnv) -> spaces.Graph:
     nlow, nhigh = _feature_bounds(env)
     elow, ehigh = _edge_bounds(env)
     if env.is_hetero:  # one-hot type columns in front (world_arrays)
-        nt, et = len(env.node_feature_sizes), len(env.edge_feature_sizes)
+        hetero: Any = env  # a hetero env gives its per-type sizes (PursuitEnv.node_feature_sizes)
+        nt, et = len(hetero.node_feature_sizes), len(hetero.edge_feature_sizes)
         nlow, nhigh = [0.0] * nt + nlow, [1.0] * nt + nhigh
         elow, ehigh = [0.0] * et + elow, [1.0] * et + ehigh
     node_space = spaces.Box(np.array(nlow, np.float32), np.array(nhigh, np.float32), dtype=np.float32)
@@ -99,23 +100,20 @@ def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.n
     """
     g = get_graph(obs, world)  # local edge indices
     if isinstance(g, GraphsTuple):
-        nodes, edges, links = g.nodes, g.edges, torch.stack([g.senders, g.receivers], dim=1)
+        nodes, edges = _present(g.nodes, "nodes"), _present(g.edges, "edges")
+        links = torch.stack([g.senders, g.receivers], dim=1)
     else:
         # Node types stacked in the graph's order (agents first), each shifted past the types before it.
         node_types, edge_types = g.node_types, g.edge_types
         counts = [int(g.n_node[t].sum()) for t in node_types]
         shift = dict(zip(node_types, np.cumsum([0] + counts[:-1]).tolist()))
+        typed_nodes = [_present(g.nodes.get(t), f"nodes[{t!r}]") for t in node_types]
+        typed_edges = [_present(g.edges.get(et), f"edges[{et}]") for et in edge_types]
         nodes = torch.cat(
-            [
-                torch.cat([_one_hot(g.nodes[t].shape[0], k, len(node_types), g.nodes[t]), g.nodes[t]], 1)
-                for k, t in enumerate(node_types)
-            ]
+            [torch.cat([_one_hot(x.shape[0], k, len(node_types), x), x], 1) for k, x in enumerate(typed_nodes)]
         )
         edges = torch.cat(
-            [
-                torch.cat([_one_hot(g.edges[et].shape[0], k, len(edge_types), g.edges[et]), g.edges[et]], 1)
-                for k, et in enumerate(edge_types)
-            ]
+            [torch.cat([_one_hot(e.shape[0], k, len(edge_types), e), e], 1) for k, e in enumerate(typed_edges)]
         )
         links = torch.cat(
             [torch.stack([g.senders[et] + shift[et.src], g.receivers[et] + shift[et.dst]], 1) for et in edge_types]
@@ -125,6 +123,12 @@ def world_arrays(obs: Any, world: int = 0) -> tuple[np.ndarray, np.ndarray, np.n
         edges.detach().cpu().numpy().astype(np.float32),
         links.cpu().numpy().astype(np.int64),
     )
+
+
+def _present(features: Optional[torch.Tensor], field: str) -> torch.Tensor:
+    if features is None:
+        raise ValueError(f"{field}: world_arrays needs the observation's features, got None")
+    return features
 
 
 def _one_hot(rows: int, k: int, size: int, like: torch.Tensor) -> torch.Tensor:

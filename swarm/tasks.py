@@ -70,7 +70,12 @@ class AllPairsEnv(SwarmEnv):
             else None
         )
 
-    metric_names = ("mean_pairwise_distance", "nearest_neighbor_distance", "velocity_penalty", "distance_penalty")
+    metric_names: tuple[str, ...] = (
+        "mean_pairwise_distance",
+        "nearest_neighbor_distance",
+        "velocity_penalty",
+        "distance_penalty",
+    )
 
     def _needs_exact_pairs(self) -> bool:
         """Whether a pair term of this task has no sampled form (dispersion "max")."""

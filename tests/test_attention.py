@@ -618,7 +618,7 @@ def test_hetero_errors_name_the_problem():
     aa, ab = EdgeType("a", "a"), EdgeType("a", "b")
     with pytest.raises(ValueError, match=r"^value_models: expected the edge types of logit_models"):
         gb.HeteroAttentionBlock({aa: mlp(1)}, {ab: mlp(1)})
-    with pytest.raises(gb.GraphValidationError, match=r"^edge type a-\[to\]->c: HeteroAttentionBlock has models"):
+    with pytest.raises(gb.GraphValidationError, match=r"^edge type a->to->c: HeteroAttentionBlock has models"):
         hetero_block([EdgeType("a", "c")])(graph)
     with pytest.raises(gb.GraphValidationError, match=r"^node type 'c': HeteroAttentionBlock has a node model"):
         hetero_block([aa], node_models={"c": mlp(1)})(graph)
@@ -627,17 +627,17 @@ def test_hetero_errors_name_the_problem():
     with pytest.raises(
         gb.GraphValidationError,
         match=r"^value_models: the edge types into node type 'a' give "
-        r"values of different widths \(a-\[to\]->a: 2 x 2, "
-        r"source-\[to\]->a: 2 x 3\)",
+        r"values of different widths \(a->to->a: 2 x 2, "
+        r"source->to->a: 2 x 3\)",
     ):
         mixed(graph)
     with pytest.raises(
-        gb.GraphValidationError, match=r"^logit_model\[a-\[to\]->a\]: expected logits of shape \[3, 2\]"
+        gb.GraphValidationError, match=r"^logit_model\[a->to->a\]: expected logits of shape \[3, 2\]"
     ):
         gb.HeteroAttentionBlock({aa: mlp(3)}, {aa: mlp(4)}, num_heads=2)(graph)
     with pytest.raises(gb.GraphValidationError, match=r"^nodes\['source'\]: HeteroAttentionBlock got no input"):
         hetero_block([aa], node_models={"source": mlp(1)}, node_use_nodes=False)(graph)
-    with pytest.raises(gb.GraphValidationError, match=r"^edges\[a-\[to\]->a\]: HeteroAttentionBlock\(use_edges=True\)"):
+    with pytest.raises(gb.GraphValidationError, match=r"^edges\[a->to->a\]: HeteroAttentionBlock\(use_edges=True\)"):
         hetero_block([aa])(graph.replace(edges={**graph.edges, aa: None}))
 
 

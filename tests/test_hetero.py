@@ -394,7 +394,7 @@ def test_type_combine_with_mismatched_widths_is_a_clear_error():
 
 def test_unknown_types_in_models():
     graph = hetero_corner_case_batch()
-    with pytest.raises(gb.GraphValidationError, match=r"edge type x-\[to\]->a: HeteroEdgeBlock has a model"):
+    with pytest.raises(gb.GraphValidationError, match=r"edge type x->to->a: HeteroEdgeBlock has a model"):
         gb.HeteroEdgeBlock({("x", "a"): identity})(graph)
     with pytest.raises(gb.GraphValidationError, match="node type 'x': HeteroNodeBlock has a model"):
         gb.HeteroNodeBlock({"x": identity})(graph)
@@ -414,7 +414,7 @@ def test_bad_reducer_and_type_combine():
 @pytest.mark.parametrize(
     "block, field, missing",
     [
-        (lambda: gb.HeteroEdgeBlock({("a", "b"): identity}), "edges", r"edges\[a-\[to\]->b\]"),
+        (lambda: gb.HeteroEdgeBlock({("a", "b"): identity}), "edges", r"edges\[a->to->b\]"),
         (lambda: gb.HeteroEdgeBlock({("a", "b"): identity}, use_edges=False), "nodes_b", r"nodes\['b'\]"),
         (
             lambda: gb.HeteroEdgeBlock({("source", "a"): identity}, use_edges=False),
@@ -422,10 +422,10 @@ def test_bad_reducer_and_type_combine():
             r"nodes\['source'\]",
         ),
         (lambda: gb.HeteroNodeBlock({"a": identity}), "nodes_a", r"nodes\['a'\]"),
-        (lambda: gb.HeteroNodeBlock({"b": identity}, use_nodes=False), "edges", r"edges\[a-\[to\]->b\]"),
+        (lambda: gb.HeteroNodeBlock({"b": identity}, use_nodes=False), "edges", r"edges\[a->to->b\]"),
         (lambda: gb.HeteroNodeBlock({"a": identity}, use_globals=True), "globals", "globals"),
         (lambda: gb.HeteroGlobalBlock(identity), "nodes_a", r"nodes\['a'\]"),
-        (lambda: gb.HeteroGlobalBlock(identity, use_nodes=False), "edges", r"edges\[a-\[to\]->b\]"),
+        (lambda: gb.HeteroGlobalBlock(identity, use_nodes=False), "edges", r"edges\[a->to->b\]"),
     ],
 )
 def test_missing_field_with_use_flag(block, field, missing):

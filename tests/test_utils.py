@@ -408,13 +408,13 @@ def test_from_data_dicts_errors_name_the_field_and_dict():
         ([{"nodes": one_a, "receivers": {a_a: [0]}}], r"^receivers: expected edge types among \[\] .* in dicts\[0\]"),
         (
             [{"nodes": one_a, "senders": {a_c: [0]}, "receivers": {a_c: [0]}}],
-            r"^n_edge\[a-\[to\]->c\]: expected node types among \['a'\], got 'c'",
+            r"^n_edge\[a->to->c\]: expected node types among \['a'\], got 'c'",
         ),
         ([{"nodes": one_a}, {"nodes": {"b": [[1.0]]}}], r"^n_node: graph 1 has node types \['b'\], graph 0 \['a'\]"),
         ([{"nodes": one_a, "n_edge": {a_a: 0}}, {"nodes": one_a}], r"^n_edge: graph 1 has edge types \[\]"),
         (
             [{"nodes": one_a, "senders": {a_a: [0]}, "receivers": {a_a: []}}],
-            r"^receivers\[a-\[to\]->a\]: expected length 1",
+            r"^receivers\[a->to->a\]: expected length 1",
         ),
     ]
     for dicts, message in cases:
@@ -575,9 +575,9 @@ def test_set_zero_features_errors():
         GraphValidationError, match=r"^size: 'c' is not a type of the graph \(types: \['a', 'b', 'source'\]\)"
     ):
         gb.set_zero_node_features(h, {"c": 2})
-    with pytest.raises(GraphValidationError, match=r"^size: b-\[to\]->a is not a type of the graph"):
+    with pytest.raises(GraphValidationError, match=r"^size: b->to->a is not a type of the graph"):
         gb.set_zero_edge_features(h.replace(edges={et: None for et in h.edge_types}), {("b", "a"): 2})
-    with pytest.raises(GraphValidationError, match=r"^size\[a-\[to\]->a\]: expected a non-negative int"):
+    with pytest.raises(GraphValidationError, match=r"^size\[a->to->a\]: expected a non-negative int"):
         gb.set_zero_edge_features(h.replace(edges={et: None for et in h.edge_types}), {("a", "a"): -2})
 
 
