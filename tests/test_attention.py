@@ -631,9 +631,7 @@ def test_hetero_errors_name_the_problem():
         r"source->to->a: 2 x 3\)",
     ):
         mixed(graph)
-    with pytest.raises(
-        gb.GraphValidationError, match=r"^logit_model\[a->to->a\]: expected logits of shape \[3, 2\]"
-    ):
+    with pytest.raises(gb.GraphValidationError, match=r"^logit_model\[a->to->a\]: expected logits of shape \[3, 2\]"):
         gb.HeteroAttentionBlock({aa: mlp(3)}, {aa: mlp(4)}, num_heads=2)(graph)
     with pytest.raises(gb.GraphValidationError, match=r"^nodes\['source'\]: HeteroAttentionBlock got no input"):
         hetero_block([aa], node_models={"source": mlp(1)}, node_use_nodes=False)(graph)
