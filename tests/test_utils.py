@@ -161,7 +161,7 @@ def test_feature_fields_names_and_round_trip():
     assert list(gb.feature_fields(g)) == ["nodes", "edges", "globals"]
     h = hetero_corner_case_batch()
     names = list(gb.feature_fields(h))
-    assert names[0] == "nodes/a" and "edges/a-to->b" in names and names[-1] == "globals"
+    assert names[0] == "nodes/a" and "edges/a->to->b" in names and names[-1] == "globals"
     doubled = gb.replace_features(h, {k: None if v is None else 2 * v for k, v in gb.feature_fields(h).items()})
     for (name, x), y in zip(gb.feature_fields(h).items(), gb.feature_fields(doubled).values()):
         assert (x is None and y is None) or torch.equal(2 * x, y), name
