@@ -64,7 +64,7 @@ from .culling import (
 )
 from .env import EDGE_FEATURE_SIZE, SwarmEnv
 from .errors import ActionError, ConfigError
-from .evaders import linear_step, voronoi_directions
+from .evaders import linear_step, ridge_directions, voronoi_directions
 from .geometry import (
     circle_positions,
     minimum_image,
@@ -188,6 +188,7 @@ __all__ = [
     "nearest_neighbor_distance",
     "pair_means_chunked",
     "pair_means_sampled",
+    "ridge_directions",
     "sample_pairs",
     "velocity_penalty",
     "voronoi_directions",

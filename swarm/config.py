@@ -60,7 +60,7 @@ START_MODES = ("random", "circle")
 CULLINGS = (None, "radius", "knn")
 DISPERSION_FUNCTIONS = ("x", "x^2", "sqrt", "min", "max")
 _DISPERSION_ALIASES = {"mean": "x", "linear": "x", "x2": "x^2", "square": "x^2", "sq": "x^2"}
-EVADER_POLICIES = ("linear", "voronoi")
+EVADER_POLICIES = ("linear", "voronoi", "ridge")
 PURSUIT_DISTANCES = ("min", "mean")
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: Names that once meant an option (as resolved values): passing one says which option to set instead.
@@ -283,11 +283,19 @@ class PursuitConfig(SwarmConfig):
 
     - ``num_evaders`` M: 1 = single-evader pursuit (a catch terminates the episode);
       > 1 = multi-evader pursuit (reward counts catches, episodes end at ``max_steps``).
-    - ``evader_policy``: ``"voronoi"`` (default) or ``"linear"``; ``evader_speed_ratio``: evader
-      speed / agent max speed (default 2, as ma_envs; 0 makes a static evader).
+    - ``evader_policy``: ``"voronoi"`` (default: toward its Voronoi cell's centroid, seeing every agent),
+      ``"ridge"`` (ma_envs' evader: along the ridge with its nearest visible agent, see :mod:`swarm.evaders`)
+      or ``"linear"``; ``evader_speed_ratio``: evader speed / agent max speed (default 2, as ma_envs; 0
+      makes a static evader).
+    - ``evader_obs_radius`` (world units, ridge evader only): it sees the agents at ``d < r``
+      (``None``, default: every agent; ma_envs' single-evader pursuit uses ``W sqrt(2)``) and stands still
+      when it sees none; ``evader_max_visible``: it uses at most this many nearest visible agent sites
+      (default 10, as ma_envs).
     - ``catch_radius`` (world units): ``None`` -> 0.01 W single, 0.02 W multi. A catch needs ``d < catch_radius``.
     - ``distance_penalty``: single-evader ``d_p`` uses the ``"min"`` (default, thesis text and ma_envs)
       or ``"mean"`` (thesis formula) agent-evader distance / W.
+    - ``distance_clip`` (world units, single evader): ``None`` (default): distances in ``d_p`` are ``d / W``;
+      a number ``c``: ``min(d, c) / c`` (ma_envs: ``c = r_obs``, ``reward = -min(d_min, r_obs) / r_obs``).
     - ``respawn`` (multi): caught evaders respawn uniformly (default); if False they are removed from
       play (no edges, no moves) and the episode terminates once all are caught.
     - ``voronoi_grid``: ``G`` (default 32): the voronoi evader samples its Voronoi cell on a ``G x G`` grid;
@@ -306,6 +314,9 @@ class PursuitConfig(SwarmConfig):
     distance_penalty: str = "min"
     respawn: bool = True
     voronoi_grid: Optional[int] = 32
+    evader_obs_radius: Optional[float] = None
+    evader_max_visible: int = 10
+    distance_clip: Optional[float] = None
 
     def _check(self) -> None:
         super()._check()
@@ -333,6 +344,23 @@ class PursuitConfig(SwarmConfig):
             "voronoi_grid",
             "an int >= 2 (a sampled G x G grid) or None (the exact cell)",
         )
+        need(
+            self.evader_obs_radius is None or (_is_num(self.evader_obs_radius) and self.evader_obs_radius > 0),
+            "evader_obs_radius",
+            "None or a finite number > 0 (world units)",
+        )
+        if self.evader_obs_radius is not None and self.evader_policy != "ridge":
+            raise ConfigError(
+                f"evader_obs_radius: only used with evader_policy='ridge' (evader_policy is {self.evader_policy!r})"
+            )
+        need(_is_int(self.evader_max_visible) and self.evader_max_visible >= 1, "evader_max_visible", "an int >= 1")
+        need(
+            self.distance_clip is None or (_is_num(self.distance_clip) and self.distance_clip > 0),
+            "distance_clip",
+            "None or a finite number > 0 (world units)",
+        )
+        if self.distance_clip is not None and self.multi:
+            raise ConfigError(f"distance_clip: only used with a single evader (num_evaders is {self.num_evaders})")
 
     @property
     def multi(self) -> bool:

@@ -1,6 +1,6 @@
 """Scripted evader policies for pursuit (they are part of the environment and never learn).
 
-Both are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N, 2]``.
+All are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N, 2]``.
 
 ``linear``
     Straight motion at constant speed along a heading drawn uniformly at (re)spawn. On a torus the
@@ -33,6 +33,14 @@ Both are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N,
     the cell, an agent within about one grid spacing) the evader flees straight away from its nearest
     agent. Agents only (not other evaders) define the cell, and the evader sees every agent (no
     observation radius).
+
+``ridge`` (ma_envs' evader, Huettenrauch et al. 2019; Ruede et al. 2021 train against it)
+    The evader sees the agents within its observation radius (at most the 10 nearest; on a torus in
+    ma_envs' 2W tiling, :func:`ridge_sites`), takes its Voronoi cell among them and moves away from its
+    nearest agent along the cell's ridge with it (a simplification of Zhou et al.'s area gradient): away
+    from the agent and turned toward the ridge's longer side, at full speed; it stands still when it sees
+    no agent. Only the one ridge is needed, so it costs ``O(B M N)`` (:func:`ridge_directions`,
+    :func:`bisector_interval`).
 """
 
 from __future__ import annotations
@@ -45,7 +53,17 @@ from torch import Tensor
 
 from .geometry import minimum_image, relative_vectors, vector_norm, wrap
 
-__all__ = ["halfplane_polygon", "linear_step", "voronoi_cell_centroids", "voronoi_directions", "voronoi_grid"]
+__all__ = [
+    "RIDGE_MAX_VISIBLE",
+    "bisector_interval",
+    "halfplane_polygon",
+    "linear_step",
+    "ridge_directions",
+    "ridge_sites",
+    "voronoi_cell_centroids",
+    "voronoi_directions",
+    "voronoi_grid",
+]
 
 _VORONOI_CHUNK_ELEMENTS = 1 << 20
 
@@ -369,3 +387,115 @@ def _grid_centroids(
         sum_y[lo:hi] = (rows * ey[lo:hi]).sum(-1)
     centroid = torch.stack([sum_x, sum_y], dim=-1) / count.clamp(min=1.0)[..., None]  # offset [B, M, 2]
     return centroid, count > 0
+
+
+# ----------------------------------------------------------------------------- the ridge evader (ma_envs)
+
+#: The ridge evader uses at most this many visible agent sites (ma_envs: the 10 nearest).
+RIDGE_MAX_VISIBLE = 10
+
+
+def ridge_sites(
+    evader_positions: Tensor, agent_positions: Tensor, world_size: float, torus: bool
+) -> tuple[Tensor, Tensor]:
+    """Offsets ``[B, M, S, 2]`` from each evader to the agent sites of its cell, and the box ``[B, M, 4]`` around it.
+
+    Torus, ma_envs' tiling: the world is tiled into the box ``[0, 2W]^2``; every agent has its 4 images
+    ``p + (0 | W, 0 | W)`` there (``S = 4 N``; image ``s`` of agent ``n`` is site ``s N + n``, shifts in the
+    order (0, 0), (W, 0), (0, W), (W, W)) and the evader its one image in ``[W/2, 3W/2]^2`` (shifted by ``W``
+    along each axis where it is below ``W/2``), so each agent's minimum image is among the sites. Bordered:
+    the agents themselves (``S = N``) in the world. ``box``: the distances from the evader (image) to the
+    box's walls ``(x_max - e_x, e_x - x_min, y_max - e_y, e_y - y_min)``; the cell is cut by them, as ma_envs'
+    points mirrored across the walls do. Plain differences (no minimum image).
+    """
+    B, N, _ = agent_positions.shape
+    if torus:
+        W = world_size
+        e = evader_positions + W * (evader_positions < 0.5 * W).to(evader_positions.dtype)
+        shifts = agent_positions.new_tensor([[0.0, 0.0], [W, 0.0], [0.0, W], [W, W]])  # [4, 2]
+        sites = (agent_positions[:, None, :, :] + shifts[None, :, None, :]).reshape(B, 4 * N, 2)
+        extent = 2.0 * W
+    else:
+        e, sites, extent = evader_positions, agent_positions, world_size
+    offsets = sites[:, None, :, :] - e[:, :, None, :]
+    ex, ey = e[..., 0], e[..., 1]
+    box = torch.stack([extent - ex, ex, extent - ey, ey], dim=-1)
+    return offsets, box
+
+
+def bisector_interval(p: Tensor, q: Tensor, use: Tensor, box: Tensor, world_size: float) -> tuple[Tensor, Tensor]:
+    """``t_lo, t_hi [...]``: the segment ``p / 2 + t tau`` (``tau`` = ``p`` turned by +90 degrees) of the bisector
+    of the origin and ``p [..., 2]`` that lies in the cell ``{x : |x| <= |x - q_j|}`` of the origin.
+
+    ``q [..., K, 2]`` the other sites, those with ``use [..., K]`` False ignored; ``box [..., 4]`` the walls
+    ``x <= b0, -x <= b1, y <= b2, -y <= b3`` (each the bisector of the point ``2 b n``, as in
+    :func:`halfplane_polygon`), which bound the segment on both sides. Site ``j`` limits ``t`` by
+    ``t (2 q_j . tau) <= |q_j|^2 - q_j . p``: an upper bound where ``q_j . tau > 0``, a lower one where ``< 0``,
+    none where the bisectors are parallel. When ``p`` is the nearest site, ``t_lo <= 0 <= t_hi`` (the midpoint
+    ``p / 2`` is on the cell's boundary).
+    """
+    b = 2.0 * box.clamp(min=1e-6 * world_size)  # an evader on a wall: keep that wall a hair outside
+    zeros = torch.zeros_like(b[..., 0])
+    walls = torch.stack(
+        [
+            torch.stack([b[..., 0], zeros], -1),
+            torch.stack([-b[..., 1], zeros], -1),
+            torch.stack([zeros, b[..., 2]], -1),
+            torch.stack([zeros, -b[..., 3]], -1),
+        ],
+        dim=-2,
+    )  # [..., 4, 2]
+    lines = torch.cat([q, walls], dim=-2)  # [..., K + 4, 2]
+    use = torch.cat([use, torch.ones_like(use[..., :4])], dim=-1)
+    qx, qy = lines[..., 0], lines[..., 1]
+    px, py = p[..., 0:1], p[..., 1:2]
+    cross = 2.0 * (qx * -py + qy * px)  # 2 q . tau
+    rhs = qx * qx + qy * qy - (qx * px + qy * py)
+    ratio = rhs / torch.where(cross == 0, torch.ones_like(cross), cross)
+    inf = torch.full_like(ratio, math.inf)
+    t_hi = torch.where(use & (cross > 0), ratio, inf).amin(-1)
+    t_lo = torch.where(use & (cross < 0), ratio, -inf).amax(-1)
+    return t_lo, t_hi
+
+
+def ridge_directions(
+    evader_positions: Tensor,
+    agent_positions: Tensor,
+    world_size: float,
+    torus: bool,
+    obs_radius: float = math.inf,
+    max_visible: int = RIDGE_MAX_VISIBLE,
+) -> Tensor:
+    """``[B, M, 2]`` unit directions of ma_envs' Voronoi evader (zero where it sees no agent).
+
+    ``evader_positions [B, M, 2]``, ``agent_positions [B, N, 2]``. Each evader looks at the agent sites of
+    :func:`ridge_sites` (torus: ma_envs' 2W tiling, 4 images per agent) within ``obs_radius`` (``d < r``),
+    keeps the ``max_visible`` nearest, and takes its Voronoi cell among them (cut by the tiling box /
+    the world's walls). Its nearest site ``p`` (the first of ties) shares the ridge ``p / 2 + t tau``,
+    ``t in [t_lo, t_hi]`` (:func:`bisector_interval`) with it, of length ``L = (t_hi - t_lo) |p|``; with
+    ``xi = p``, ``eta_h = xi / |xi|``, ``eta_v`` = ``eta_h`` turned by +90 degrees, ``l = -t_lo |p|`` (from the
+    ridge's ``-eta_v`` end to the midpoint, where the segment evader -> pursuer crosses it),
+    ``alpha_h = -L / 2`` and ``alpha_v = (l^2 - (L - l)^2) / (2 |xi|)``, the direction is
+    ``u = (alpha_h eta_h - alpha_v eta_v) / sqrt(alpha_h^2 + alpha_v^2)``, which equals
+    ``(-eta_h + s eta_v) / sqrt(1 + s^2)`` with ``s = t_lo + t_hi``: away from the pursuer, turned toward the
+    ridge's longer side (that form also covers ``L = 0``, where ma_envs divides by zero). When the nearest site
+    is not within ``obs_radius`` (no agent visible) or sits exactly on the evader, the direction is zero:
+    the evader stands still. Cost ``O(B M S)``.
+    """
+    offsets, box = ridge_sites(evader_positions, agent_positions, world_size, torus)
+    B, M, S, _ = offsets.shape
+    d = vector_norm(offsets)  # [B, M, S]
+    nearest = d.argmin(dim=-1)  # [B, M], the first of equally near sites
+    p = torch.gather(offsets, 2, nearest[..., None, None].expand(B, M, 1, 2)).squeeze(2)  # [B, M, 2]
+    length = vector_norm(p)
+    seen = (length < obs_radius) & (length > 0)
+    K = min(max_visible, S)
+    near_d, near = torch.topk(d.masked_fill(d >= obs_radius, math.inf), K, dim=-1, largest=False)
+    q = torch.gather(offsets, 2, near[..., None].expand(B, M, K, 2))  # [B, M, K, 2]
+    use = torch.isfinite(near_d) & (near != nearest[..., None])
+    t_lo, t_hi = bisector_interval(p, q, use, box, world_size)
+    s = (t_lo + t_hi)[..., None]
+    eta_h = p / length.clamp(min=torch.finfo(p.dtype).tiny)[..., None]
+    eta_v = torch.stack([-eta_h[..., 1], eta_h[..., 0]], dim=-1)
+    u = (s * eta_v - eta_h) / torch.sqrt(1.0 + s * s)
+    return torch.where(seen[..., None], u, torch.zeros_like(u))

@@ -11,7 +11,8 @@ agents move; then catches are checked on the new positions: evader ``m`` is caug
 
 - Single evader (``num_evaders = 1``): a catch ``terminated`` the episode.
   ``reward = -(c_v v_p + c_d d_p)``, ``d_p = min_i d_i / W`` (``distance_penalty="min"``, default: the
-  thesis text and ma_envs) or ``mean_i d_i / W`` (``"mean"``: the thesis formula).
+  thesis text and ma_envs) or ``mean_i d_i / W`` (``"mean"``: the thesis formula); with
+  ``distance_clip = c`` the distances count as ``min(d_i, c) / c`` (ma_envs: ``-min(d_min, r_obs) / r_obs``).
 - Multi evader (``num_evaders > 1``): ``reward = catches - c_v v_p`` (catches: evaders caught this
   step). Caught evaders respawn uniformly in ``[m W, (1-m) W]^2`` with a new heading (``respawn=True``,
   default) and the episode ends only at ``max_steps``; with ``respawn=False`` a caught evader leaves
@@ -49,7 +50,7 @@ from graphblocks import EdgeType, HeteroGraphsTuple
 from .config import PursuitConfig
 from .env import SwarmEnv
 from .errors import ConfigError
-from .evaders import linear_step, voronoi_directions, voronoi_grid
+from .evaders import linear_step, ridge_directions, voronoi_directions, voronoi_grid
 from .geometry import circle_positions, minimum_image, uniform_positions, wrap
 from .rewards import velocity_penalty
 
@@ -148,6 +149,11 @@ class PursuitEnv(SwarmEnv):
             return
         if cfg.evader_policy == "linear":
             new, head = linear_step(old, self.evader_headings, self.evader_speed, self.world_size, self.torus)
+        elif cfg.evader_policy == "ridge":
+            radius = math.inf if cfg.evader_obs_radius is None else cfg.evader_obs_radius
+            u = ridge_directions(old, self.positions, self.world_size, self.torus, radius, cfg.evader_max_visible)
+            new = wrap(old + self.evader_speed * u, self.world_size, self.torus)
+            head = torch.where((u != 0).any(-1, keepdim=True), u, self.evader_headings)
         else:
             # the evader -> agent vectors of the last observation (memoized): v [B, N, M, 2] = evader - agent
             agent_offsets = -self._source_planes(old)[0].transpose(1, 2)
@@ -196,7 +202,14 @@ class PursuitEnv(SwarmEnv):
             "velocity_penalty": vp,
         }
         if not self.multi:
-            dp = min_d if cfg.distance_penalty == "min" else mean_d
+            if cfg.distance_clip is None:
+                dp = min_d if cfg.distance_penalty == "min" else mean_d
+            else:  # ma_envs: min(d, c) / c (one evader, always active)
+                c = cfg.distance_clip
+                clipped = (
+                    closest.amin(-1).clamp(max=c) if cfg.distance_penalty == "min" else d.clamp(max=c).mean((1, 2))
+                )
+                dp = clipped / c
             reward = -(self.velocity_coef * vp + cfg.distance_coef * dp)
             terminated = n_caught > 0
             info["distance_penalty"] = dp
