@@ -446,7 +446,7 @@ def bisector_interval(p: Tensor, q: Tensor, use: Tensor, box: Tensor, world_size
         dim=-2,
     )  # [..., 4, 2]
     lines = torch.cat([q, walls], dim=-2)  # [..., K + 4, 2]
-    use = torch.cat([use, torch.ones_like(use[..., :4])], dim=-1)
+    use = torch.cat([use, use.new_ones(use.shape[:-1] + (4,))], dim=-1)
     qx, qy = lines[..., 0], lines[..., 1]
     px, py = p[..., 0:1], p[..., 1:2]
     cross = 2.0 * (qx * -py + qy * px)  # 2 q . tau
