@@ -30,7 +30,15 @@ User guide: ``docs/swarm.md``.
 """
 
 from . import baselines, render
-from .baselines import Policy, chase_policy, gather_policy, herd_policy, random_policy, spread_policy
+from .baselines import (
+    Policy,
+    chase_policy,
+    gather_policy,
+    herd_policy,
+    random_policy,
+    spread_policy,
+    voronoi_pursuit_policy,
+)
 from .boxes import BOX, BOX_TO_AGENT, BoxClusteringEnv, box_pushes, cluster_mean_distances
 from .config import (
     DISPERSION_FUNCTIONS,
@@ -217,6 +225,7 @@ __all__ = [
     "herd_policy",
     "random_policy",
     "spread_policy",
+    "voronoi_pursuit_policy",
     # rendering
     "Trajectory",
     "render",

@@ -8,7 +8,9 @@ read the env's state (positions, evaders) rather than the observation graph:
 - :func:`gather_policy`: each agent heads for the mean minimum-image offset of the others (rendezvous);
 - :func:`spread_policy`: each agent runs away from the others, inverse-square weighted (dispersion);
 - :func:`chase_policy`: each agent runs at full speed toward its nearest active evader (pursuit);
-- :func:`herd_policy`: each agent pushes its nearest stray box toward its cluster's centroid (box clustering).
+- :func:`herd_policy`: each agent pushes its nearest stray box toward its cluster's centroid (box clustering);
+- :func:`voronoi_pursuit_policy`: the agents next to the evader's Voronoi cell shrink it (Zhou et al.
+  2016), the others chase (pursuit).
 """
 
 from __future__ import annotations
@@ -18,9 +20,18 @@ from typing import Any, Callable
 import torch
 from torch import Tensor
 
-from .geometry import minimum_image
+from .evaders import bisector_interval, ridge_sites
+from .geometry import minimum_image, vector_norm
 
-__all__ = ["Policy", "chase_policy", "gather_policy", "herd_policy", "random_policy", "spread_policy"]
+__all__ = [
+    "Policy",
+    "chase_policy",
+    "gather_policy",
+    "herd_policy",
+    "random_policy",
+    "spread_policy",
+    "voronoi_pursuit_policy",
+]
 
 #: ``policy(obs, env) -> actions [B, N, 2]``.
 Policy = Callable[[Any, Any], Tensor]
@@ -149,5 +160,38 @@ def herd_policy(detour: bool = True) -> Policy:
         step = torch.where(pushing, push_len, approach_len)
         action = torch.where(pushing, _unit(push), _unit(approach)) * (step / env.max_speed).clamp(max=1.0)
         return torch.where(has_target, action, torch.zeros_like(action))
+
+
+def voronoi_pursuit_policy() -> Policy:
+    """Pursuit baseline after Zhou et al. 2016 ("Cooperative pursuit with Voronoi partitions").
+
+    Each agent takes its nearest active evader (as :func:`chase_policy`). An agent whose Voronoi cell shares
+    a ridge (a boundary segment) with that evader's cell runs at full speed toward the ridge's midpoint:
+    Zhou et al.'s area-minimizing move, which shrinks the evader's cell from every side at once; an agent
+    without a shared ridge runs straight at the evader. The cell is the evader's among all agents, on a
+    torus in ma_envs' 2W tiling (:func:`swarm.evaders.ridge_sites`: 4 images per agent, so the images
+    across the border cut it too), each agent's ridge taken on the bisector with its nearest image
+    (:func:`swarm.evaders.bisector_interval`). Other evaders do not enter the cell.
+    """
+
+    def policy(obs: Any, env: Any) -> Tensor:
+        B, N, M = env.num_envs, env.num_agents, env.evader_positions.shape[1]
+        offsets, box = ridge_sites(env.evader_positions, env.positions, env.world_size, env.torus)  # [B, M, S, 2]
+        S = offsets.shape[2]
+        images = offsets.reshape(B, M, S // N, N, 2)
+        nearest_image = vector_norm(images).argmin(2)  # [B, M, N]: each agent's nearest image (minimum image)
+        p = torch.gather(images, 2, nearest_image[:, :, None, :, None].expand(B, M, 1, N, 2)).squeeze(2)
+        own_site = nearest_image * N + torch.arange(N, device=p.device)  # [B, M, N]
+        q = offsets[:, :, None].expand(B, M, N, S, 2)
+        use = torch.arange(S, device=p.device) != own_site[..., None]  # [B, M, N, S]
+        t_lo, t_hi = bisector_interval(p, q, use, box[:, :, None].expand(B, M, N, 4), env.world_size)
+        shares_ridge = (t_hi > t_lo)[..., None]
+        tau = torch.stack([-p[..., 1], p[..., 0]], dim=-1)
+        midpoint = 0.5 * p + (0.5 * (t_lo + t_hi)).clamp(-1e3, 1e3)[..., None] * tau  # from the evader
+        toward = torch.where(shares_ridge, midpoint - p, -p)  # [B, M, N, 2]: agent -> target
+        d = vector_norm(p).masked_fill(~env.evader_active[:, :, None], float("inf"))  # [B, M, N]
+        target = d.argmin(1)  # [B, N] nearest active evader
+        move = torch.gather(toward, 1, target[:, None, :, None].expand(B, 1, N, 2)).squeeze(1)
+        return _unit(move)
 
     return policy
