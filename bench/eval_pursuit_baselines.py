@@ -1,29 +1,36 @@
-"""Capture rate and time of a trained pursuit policy vs a random and a scripted (chase) baseline.
+"""Capture rate and time of a trained pursuit policy vs scripted baselines (random, chase, voronoi).
 
 ::
 
-    python bench/eval_pursuit_baselines.py runs/pursuit-concat [--episodes 32] [--starts circle,random]
+    python -m bench.eval_pursuit_baselines runs/pursuit-concat [--episodes 32] [--starts circle,random]
         [--json OUT.json] [--figure episode.png] [--max-steps N]
+    python -m bench.eval_pursuit_baselines --config experiments/configs/pursuit-ma-envs.toml \
+        --episodes 64 --starts random --policies random,chase,voronoi      # baselines only, no run
 
 Every policy plays ``--episodes`` episodes (parallel worlds) of the run's own env configuration
-(``config.toml`` of the run: task, agents, world, episode length, evader) from each start, with
-:func:`ppo.evaluate_actions` / :func:`ppo.evaluate_policy` (the same loop as ``python -m ppo evaluate``):
+(``config.toml`` of the run: task, agents, world, episode length, evader), or of ``--config`` (a TOML file
+of ``python -m ppo train pursuit --config``), from each start, with :func:`ppo.evaluate_actions` /
+:func:`ppo.evaluate_policy` (the same loop as ``python -m ppo evaluate``):
 
 - ``trained``: the checkpoint's policy, acting with the Gaussian mean (deterministic; from the fixed
   circle start all episodes are then the same one, so the rate is 0 or 1);
 - ``trained-sampled``: the same policy sampling its actions (the policy it was trained as);
 - ``random``: uniform actions in ``[-1, 1]^2`` (:func:`swarm.random_policy`);
-- ``chase``: every agent runs at full speed straight at the evader (:func:`swarm.chase_policy`).
+- ``chase``: every agent runs at full speed straight at the evader (:func:`swarm.chase_policy`);
+- ``voronoi``: the agents sharing a ridge with the evader's Voronoi cell head for its midpoint, the others
+  chase (Zhou et al. 2016, :func:`swarm.voronoi_pursuit_policy`).
 
 Metrics (see :mod:`ppo.evaluate`): ``capture_rate`` (fraction of episodes with a catch before the step
-limit), ``mean_capture_time`` (steps to the catch, over the caught episodes), ``mean_return``.
-``--figure`` draws one evaluation episode (agents and evader) of the trained policy from the circle start.
+limit), ``mean_capture_time`` (steps to the catch, over the caught episodes), ``mean_return``; the table
+adds the Wilson 95 % interval of the capture rate. ``--figure`` draws one evaluation episode (agents and
+evader) of the trained policy from the circle start.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 
@@ -33,20 +40,50 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import swarm  # noqa: E402
-from ppo import evaluate_actions, evaluate_policy, load_run, policy_action_fn  # noqa: E402
+from ppo import evaluate_actions, evaluate_policy, load_run, make_config, policy_action_fn  # noqa: E402
 from ppo.train import make_env  # noqa: E402
 
 KEYS = ("capture_rate", "mean_capture_time", "mean_return", "mean_episode_length", "final_min_evader_distance")
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a binomial rate (95 % at ``z = 1.96``)."""
+    if n == 0:
+        return math.nan, math.nan
+    rate = successes / n
+    centre = (rate + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(rate * (1 - rate) / n + z * z / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def markdown_table(results: list[dict]) -> str:
+    """The results as a markdown table (capture rate with its Wilson 95 % interval)."""
+    lines = [
+        "| start | policy | episodes | capture rate [95 % CI] | mean capture time (steps) | mean return |",
+        "|---|---|---:|---|---:|---:|",
+    ]
+    for r in results:
+        lo, hi = wilson_interval(round(r["capture_rate"] * r["episodes"]), r["episodes"])
+        lines.append(
+            f"| {r['start']} | {r['policy']} | {r['episodes']} | {100 * r['capture_rate']:.1f} % "
+            f"[{100 * lo:.1f}, {100 * hi:.1f}] | {r['mean_capture_time']:.1f} | {r['mean_return']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("run", help="run directory (checkpoint.pt, config.toml)")
+    p.add_argument("run", nargs="?", help="run directory (checkpoint.pt, config.toml)")
+    p.add_argument("--config", help="TOML config of a pursuit run (instead of RUN: scripted baselines only)")
     p.add_argument("--episodes", type=int, default=32)
     p.add_argument("--starts", default="circle,random")
-    p.add_argument("--policies", default="trained,trained-sampled,random,chase")
+    p.add_argument(
+        "--policies",
+        help="comma-separated (default: trained,trained-sampled,random,chase,voronoi; without RUN "
+        "random,chase,voronoi)",
+    )
     p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation env and of the sampled actions")
-    p.add_argument("--json", help="write the results here (default: RUN/baselines.json)")
+    p.add_argument("--json", help="write the results here (default: RUN/baselines.json; none without RUN)")
     p.add_argument("--figure", help="PNG of one trained evaluation episode from the circle start")
     p.add_argument(
         "--max-steps",
@@ -55,15 +92,31 @@ def main(argv=None) -> int:
         help="episode length of the evaluation episodes (default: the run's env.options.max_steps)",
     )
     args = p.parse_args(argv)
+    if (args.run is None) == (args.config is None):
+        p.error("give either RUN or --config")
     torch.set_num_threads(1)
-    trainer = load_run(args.run)
+    if args.run is not None:
+        trainer = load_run(args.run)
+        config = trainer.config
+        policies = args.policies or "trained,trained-sampled,random,chase,voronoi"
+    else:
+        trainer = None
+        config = make_config("pursuit", args.config)
+        policies = args.policies or "random,chase,voronoi"
+        if args.figure or any(name.startswith("trained") for name in policies.split(",")):
+            p.error("trained policies and --figure need RUN")
     if args.max_steps is not None:
-        env_cfg = attrs.evolve(trainer.config.env, options={**trainer.config.env.options, "max_steps": args.max_steps})
-        trainer.config = attrs.evolve(trainer.config, env=env_cfg)
+        env_cfg = attrs.evolve(config.env, options={**config.env.options, "max_steps": args.max_steps})
+        config = attrs.evolve(config, env=env_cfg)
+    scripted = {
+        "random": lambda: swarm.random_policy(args.seed),
+        "chase": swarm.chase_policy,
+        "voronoi": swarm.voronoi_pursuit_policy,
+    }
     results = []
     for start in args.starts.split(","):
-        for name in args.policies.split(","):
-            env = make_env(trainer.config, num_envs=args.episodes)
+        for name in policies.split(","):
+            env = make_env(config, num_envs=args.episodes)
             if name in ("trained", "trained-sampled"):
                 r = evaluate_policy(
                     trainer.policy,
@@ -73,12 +126,10 @@ def main(argv=None) -> int:
                     deterministic=name == "trained",
                     seed=args.seed,
                 )
-            elif name == "random":
-                r = evaluate_actions(swarm.random_policy(args.seed), env, start=start, seed=args.seed)
-            elif name == "chase":
-                r = evaluate_actions(swarm.chase_policy(), env, start=start, seed=args.seed)
+            elif name in scripted:
+                r = evaluate_actions(scripted[name](), env, start=start, seed=args.seed)
             else:
-                p.error(f"unknown policy {name!r}")
+                p.error(f"unknown policy {name!r} (choose from trained, trained-sampled, {', '.join(scripted)})")
             row = {"policy": name, "start": start, "episodes": args.episodes, **{k: r.get(k) for k in KEYS}}
             results.append(row)
             print(
@@ -86,20 +137,23 @@ def main(argv=None) -> int:
                 f"mean_capture_time={row['mean_capture_time']:.1f} mean_return={row['mean_return']:.2f}",
                 flush=True,
             )
+    print(markdown_table(results))
     out = {
         "run": args.run,
-        "checkpoint_iteration": trainer.iteration,
-        "agent_steps": trainer.global_step * trainer.num_agents,
-        "env": trainer.config.env.options,
+        "config": args.config,
+        "checkpoint_iteration": None if trainer is None else trainer.iteration,
+        "agent_steps": None if trainer is None else trainer.global_step * trainer.num_agents,
+        "env": config.env.options,
         "results": results,
     }
-    path = args.json or os.path.join(args.run, "baselines.json")
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(out, f, indent=2)
-    os.replace(tmp, path)  # atomic: an interrupted run never leaves a half-written file
+    path = args.json or (os.path.join(args.run, "baselines.json") if args.run else None)
+    if path:
+        tmp = f"{path}.tmp{os.getpid()}"
+        with open(tmp, "w") as f:
+            json.dump(out, f, indent=2)
+        os.replace(tmp, path)  # atomic: an interrupted run never leaves a half-written file
     if args.figure:
-        env = make_env(trainer.config, num_envs=1)
+        env = make_env(config, num_envs=1)
         swarm.render_episode(
             env,
             args.figure,

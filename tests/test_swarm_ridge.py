@@ -258,3 +258,71 @@ def test_bad_options_are_one_line_config_errors(options, message):
     with pytest.raises(swarm.ConfigError, match=message) as info:
         swarm.make("pursuit", num_envs=1, num_agents=3, **options)
     assert "\n" not in str(info.value)
+
+
+# ----------------------------------------------------------------------------- the Voronoi pursuit baseline
+
+
+def reference_pursuit_moves(evader, agents, world_size):
+    """Per-world Zhou et al. moves on a torus ``[N, 2]`` (unit): scipy's Voronoi diagram of the 2W tiling."""
+    N = len(agents)
+    shifts = np.array([[0.0, 0.0], [world_size, 0.0], [0.0, world_size], [world_size, world_size]])
+    sites = np.concatenate([agents + s for s in shifts])
+    e = evader + world_size * (evader < world_size / 2)
+    points = np.vstack([sites, e])
+    mirrored = []
+    for axis, wall in ((0, 0.0), (0, 2 * world_size), (1, 0.0), (1, 2 * world_size)):
+        m = points.copy()
+        m[:, axis] = 2 * wall - m[:, axis]
+        mirrored.append(m)
+    vor = scipy_spatial.Voronoi(np.vstack([points] + mirrored))
+    ridges = {}
+    for ridge, vertices in zip(vor.ridge_points, vor.ridge_vertices):
+        if 4 * N in ridge and max(ridge) <= 4 * N:
+            ridges[min(ridge)] = vor.vertices[vertices].mean(0)
+    moves = np.zeros((N, 2))
+    for n in range(N):
+        images = sites[n::N]  # its 4 images
+        site = n + N * int(np.argmin(np.linalg.norm(images - e, axis=1)))
+        target = ridges.get(site, e)
+        v = target - sites[site]
+        moves[n] = v / np.linalg.norm(v)
+    return moves
+
+
+def _pursuit_env(agents, evaders):
+    B, N, _ = agents.shape
+    env = swarm.make("pursuit", num_envs=B, num_agents=N, evader_policy="ridge", dtype="float64", seed=0)
+    env.reset(seed=0)
+    env.set_state(
+        positions=torch.as_tensor(agents, dtype=torch.float64),
+        evader_positions=torch.as_tensor(evaders[:, None, :], dtype=torch.float64),
+    )
+    return env
+
+
+def test_voronoi_pursuit_matches_the_reference():
+    rng = np.random.default_rng(5)
+    B, N = 30, 10
+    agents = rng.uniform(0, W, size=(B, N, 2))
+    agents[:10] = (rng.uniform(0, W, size=(10, 1, 2)) + rng.normal(0, 8.0, size=(10, N, 2))) % W  # clustered
+    evaders = rng.uniform(0, W, size=(B, 2))
+    env = _pursuit_env(agents, evaders)
+    got = swarm.voronoi_pursuit_policy()(None, env).numpy()
+    sharing = 0
+    for b in range(B):
+        want = reference_pursuit_moves(evaders[b], agents[b], W)
+        np.testing.assert_allclose(got[b], want, atol=1e-6, err_msg=f"world {b}")
+        chase = swarm.relative_vectors(torch.as_tensor(evaders[b]), torch.as_tensor(agents[b]), W, True).numpy()
+        chase /= np.linalg.norm(chase, axis=1, keepdims=True)
+        sharing += int((np.abs(want - chase).max(1) > 1e-3).sum())
+    assert sharing > B  # many agents head for a ridge midpoint rather than straight at the evader
+
+
+def test_voronoi_pursuit_blocked_agent_chases_and_square_cell_closes_in():
+    # 4 agents around the evader: a square cell, every ridge's midpoint halfway: straight at the evader.
+    # A fifth agent right behind the first shares no ridge: it chases.
+    evaders = np.array([[50.0, 50.0]])
+    agents = np.array([[[60.0, 50.0], [40.0, 50.0], [50.0, 60.0], [50.0, 40.0], [75.0, 50.0]]])
+    got = swarm.voronoi_pursuit_policy()(None, _pursuit_env(agents, evaders)).numpy()[0]
+    np.testing.assert_allclose(got, [[-1, 0], [1, 0], [0, -1], [0, 1], [-1, 0]], atol=1e-9)
