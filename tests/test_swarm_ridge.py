@@ -326,3 +326,21 @@ def test_voronoi_pursuit_blocked_agent_chases_and_square_cell_closes_in():
     agents = np.array([[[60.0, 50.0], [40.0, 50.0], [50.0, 60.0], [50.0, 40.0], [75.0, 50.0]]])
     got = swarm.voronoi_pursuit_policy()(None, _pursuit_env(agents, evaders)).numpy()[0]
     np.testing.assert_allclose(got, [[-1, 0], [1, 0], [0, -1], [0, 1], [-1, 0]], atol=1e-9)
+
+
+def test_the_ma_envs_config_file_builds_the_faithful_task():
+    from pathlib import Path
+
+    from ppo import make_config
+    from ppo.train import make_env
+
+    path = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "pursuit-ma-envs.toml"
+    config = make_config("pursuit", str(path))
+    assert (config.policy.num_hops, config.policy.reducer) == (2, "mean")
+    assert not config.train.reset_each_iteration and config.train.start == "random"
+    env = make_env(config, num_envs=2)
+    cfg = env.config
+    assert (cfg.world_size, cfg.torus, cfg.max_steps, env.num_agents) == (100.0, True, 1024, 10)
+    assert (cfg.evader_policy, env.evader_speed, env.max_speed, env.catch_radius) == ("ridge", 2.0, 1.0, 1.0)
+    assert cfg.evader_obs_radius == cfg.distance_clip == pytest.approx(W * math.sqrt(2))
+    assert env.velocity_coef == 0.0 and cfg.distance_penalty == "min"
