@@ -1,0 +1,81 @@
+"""Learning curve of ma_envs-faithful pursuit runs against Ruede et al. 2021's single-evader levels.
+
+::
+
+    python experiments/plot_pursuit_ma_envs.py RUN [RUN ...] --out docs/figures/pursuit_ma_envs_curve.png \\
+        [--baselines BASELINES.json]
+
+Plots, per run (``RUN/metrics.csv`` of ``python -m ppo train pursuit --config
+experiments/configs/pursuit-ma-envs.toml``), the return per 1024-step episode against agent-steps: of the
+training episodes that ended in an iteration (sampled actions) and of the periodic evaluations (mean
+action, ``eval.start`` starts). Dashed lines: Ruede et al.'s reported medians, about -250 untrained and
+-6.4 after about 20 M agent-steps (mean aggregation); dotted lines: the mean returns of the scripted
+baselines in ``--baselines`` (a JSON of ``bench/eval_pursuit_baselines.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ppo.plots import pyplot, save_figure  # noqa: E402
+
+RUEDE_UNTRAINED, RUEDE_TRAINED, RUEDE_AGENT_STEPS = -250.0, -6.4, 20e6
+
+
+def read_curve(run: str, key: str) -> tuple[list[float], list[float]]:
+    """``(agent_steps, values)`` of the rows of ``run/metrics.csv`` where ``key`` is set."""
+    with open(Path(run) / "metrics.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get(key)]
+    return [float(r["agent_steps"]) for r in rows], [float(r[key]) for r in rows]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("runs", nargs="+")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--baselines", help="JSON of bench/eval_pursuit_baselines.py: draw their mean returns")
+    args = p.parse_args(argv)
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for i, run in enumerate(args.runs):
+        name = Path(run).name
+        xs, ys = read_curve(run, "episode_return")
+        ax.plot(xs, ys, color=f"C{i}", alpha=0.6, label=f"{name}: training episodes (sampled)")
+        xs, ys = read_curve(run, "eval_mean_return")
+        ax.plot(xs, ys, color=f"C{i}", marker="o", label=f"{name}: evaluation (mean action)")
+    ax.axhline(RUEDE_UNTRAINED, color="k", ls="--", lw=1)
+    ax.axhline(RUEDE_TRAINED, color="k", ls="--", lw=1)
+    label_at = ax.get_yaxis_transform()  # x in axes fractions, y in data units
+    ax.text(0.01, RUEDE_UNTRAINED + 3, "Ruede et al.: untrained", fontsize=8, transform=label_at)
+    ax.text(
+        0.01,
+        RUEDE_TRAINED - 12,
+        f"Ruede et al.: after {RUEDE_AGENT_STEPS / 1e6:.0f} M agent-steps",
+        fontsize=8,
+        transform=label_at,
+    )
+    if args.baselines:
+        with open(args.baselines) as f:
+            for k, row in enumerate(json.load(f)["results"]):
+                ax.axhline(row["mean_return"], color=f"C{k + 5}", ls=":", lw=1.2)
+                text = f"{row['policy']} (scripted)"
+                ax.text(0.01, row["mean_return"] + 3, text, fontsize=8, color=f"C{k + 5}", transform=label_at)
+    ax.set_xlabel("agent-steps")
+    ax.set_ylabel("return per episode (1024 steps max)")
+    ax.set_ylim(-260, 5)
+    ax.set_xlim(left=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    save_figure(fig, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
