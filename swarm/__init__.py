@@ -30,7 +30,15 @@ User guide: ``docs/swarm.md``.
 """
 
 from . import baselines, render
-from .baselines import Policy, chase_policy, gather_policy, herd_policy, random_policy, spread_policy
+from .baselines import (
+    Policy,
+    chase_policy,
+    gather_policy,
+    herd_policy,
+    random_policy,
+    spread_policy,
+    voronoi_pursuit_policy,
+)
 from .boxes import BOX, BOX_TO_AGENT, BoxClusteringEnv, box_pushes, cluster_mean_distances
 from .config import (
     DISPERSION_FUNCTIONS,
@@ -64,7 +72,7 @@ from .culling import (
 )
 from .env import EDGE_FEATURE_SIZE, SwarmEnv
 from .errors import ActionError, ConfigError
-from .evaders import linear_step, voronoi_directions
+from .evaders import linear_step, ridge_directions, voronoi_directions
 from .geometry import (
     circle_positions,
     minimum_image,
@@ -188,6 +196,7 @@ __all__ = [
     "nearest_neighbor_distance",
     "pair_means_chunked",
     "pair_means_sampled",
+    "ridge_directions",
     "sample_pairs",
     "velocity_penalty",
     "voronoi_directions",
@@ -216,6 +225,7 @@ __all__ = [
     "herd_policy",
     "random_policy",
     "spread_policy",
+    "voronoi_pursuit_policy",
     # rendering
     "Trajectory",
     "render",
