@@ -161,6 +161,8 @@ def herd_policy(detour: bool = True) -> Policy:
         action = torch.where(pushing, _unit(push), _unit(approach)) * (step / env.max_speed).clamp(max=1.0)
         return torch.where(has_target, action, torch.zeros_like(action))
 
+    return policy
+
 
 def voronoi_pursuit_policy() -> Policy:
     """Pursuit baseline after Zhou et al. 2016 ("Cooperative pursuit with Voronoi partitions").

@@ -218,11 +218,11 @@ class PursuitEnv(SwarmEnv):
             reward = n_caught.to(self.dtype) - self.velocity_coef * vp
             if cfg.respawn:
                 pos, head = self._spawn()
-                c = caught[..., None]
-                self.evader_positions = torch.where(c, pos, self.evader_positions)
-                self.evader_headings = torch.where(c, head, self.evader_headings)
+                respawned = caught[..., None]
+                self.evader_positions = torch.where(respawned, pos, self.evader_positions)
+                self.evader_headings = torch.where(respawned, head, self.evader_headings)
                 self.evader_velocities = torch.where(
-                    c, torch.zeros_like(self.evader_velocities), self.evader_velocities
+                    respawned, torch.zeros_like(self.evader_velocities), self.evader_velocities
                 )
                 terminated = torch.zeros_like(any_active)
             else:
