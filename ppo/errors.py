@@ -3,7 +3,8 @@
 Bad input (exit status 1 from ``python -m ppo``) is a :class:`graphblocks.InputError`, the base of
 the bad-input errors of graphblocks, swarm and ppo: :class:`ConfigError` (a configuration value;
 ``ppo.sweeps.SpecError`` for sweep specs), :class:`CheckpointError` (a checkpoint file that cannot
-be read) and :class:`RunLockedError` (another process trains the run). :class:`NonFiniteError`
+be read), :class:`RunLockedError` (another process trains the run) and :class:`StatisticsError`
+(scores :mod:`ppo.statistics` cannot aggregate). :class:`NonFiniteError`
 (exit status 3) is not about the input: training produced a NaN or infinity.
 """
 
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from graphblocks import InputError
 
-__all__ = ["CheckpointError", "ConfigError", "NonFiniteError", "RunLockedError"]
+__all__ = ["CheckpointError", "ConfigError", "NonFiniteError", "RunLockedError", "StatisticsError"]
 
 
 class ConfigError(InputError):
@@ -24,6 +25,10 @@ class CheckpointError(InputError):
 
 class RunLockedError(InputError):
     """Another live process trains the run directory (its pid and host are named)."""
+
+
+class StatisticsError(InputError):
+    """Bad input to :mod:`ppo.statistics`: empty, non-finite or mis-shaped scores, a confidence outside (0, 1)."""
 
 
 class NonFiniteError(RuntimeError):
