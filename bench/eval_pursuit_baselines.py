@@ -9,7 +9,7 @@
 
 Every policy plays ``--episodes`` episodes (parallel worlds) of the run's own env configuration
 (``config.toml`` of the run: task, agents, world, episode length, evader), or of ``--config`` (a TOML file
-of ``python -m ppo train pursuit --config``), from each start, with :func:`ppo.evaluate_actions` /
+of ``python -m ppo train pursuit --config``), from each start, with :func:`ppo.run_episodes` /
 :func:`ppo.evaluate_policy` (the same loop as ``python -m ppo evaluate``):
 
 - ``trained``: the checkpoint's policy, acting with the Gaussian mean (deterministic; from the fixed
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 
@@ -40,20 +39,11 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import swarm  # noqa: E402
-from ppo import evaluate_actions, evaluate_policy, load_run, make_config, policy_action_fn  # noqa: E402
+from ppo import evaluate_policy, load_run, make_config, policy_action_fn, run_episodes  # noqa: E402
+from ppo.statistics import wilson_interval  # noqa: E402
 from ppo.train import make_env  # noqa: E402
 
 KEYS = ("capture_rate", "mean_capture_time", "mean_return", "mean_episode_length", "final_min_evader_distance")
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson score interval of a binomial rate (95 % at ``z = 1.96``)."""
-    if n == 0:
-        return math.nan, math.nan
-    rate = successes / n
-    centre = (rate + z * z / (2 * n)) / (1 + z * z / n)
-    half = z / (1 + z * z / n) * math.sqrt(rate * (1 - rate) / n + z * z / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def markdown_table(results: list[dict]) -> str:
@@ -127,7 +117,7 @@ def main(argv=None) -> int:
                     seed=args.seed,
                 )
             elif name in scripted:
-                r = evaluate_actions(scripted[name](), env, start=start, seed=args.seed)
+                r = run_episodes(scripted[name](), env, start=start, seed=args.seed)
             else:
                 p.error(f"unknown policy {name!r} (choose from trained, trained-sampled, {', '.join(scripted)})")
             row = {"policy": name, "start": start, "episodes": args.episodes, **{k: r.get(k) for k in KEYS}}

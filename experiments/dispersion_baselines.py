@@ -1,6 +1,6 @@
 """Scripted baselines for the dispersion sweep (docs/results.md, 6.3): the final-step scores from the
 circle start of standing still, uniform random actions and :func:`swarm.spread_policy`, for
-each reward function, evaluated exactly as the trained runs are (``ppo.evaluate_actions``, 8 worlds,
+each reward function, evaluated exactly as the trained runs are (``ppo.run_episodes``, 8 worlds,
 seed 12345, the 6.3 spec's env: 10 agents, torus of side 12, 24 steps).
 
     python experiments/dispersion_baselines.py
@@ -20,7 +20,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import swarm  # noqa: E402
-from ppo import evaluate_actions  # noqa: E402
+from ppo import run_episodes  # noqa: E402
 from swarm import random_policy, spread_policy  # noqa: E402
 
 FUNCTIONS = ("x", "x^2", "sqrt", "min", "max")
@@ -43,7 +43,7 @@ def main() -> None:
             env = swarm.make(
                 "dispersion", num_envs=8, num_agents=10, world_size=12.0, max_steps=24, torus=True, dispersion_fn=fn
             )
-            r = evaluate_actions(policy, env, start="circle", seed=12345)
+            r = run_episodes(policy, env, start="circle", seed=12345)
             print(
                 f"| {fn} | {name} | {r['mean_return']:.3f} | {r['final_reward']:.4f} | "
                 f"{r['final_dispersion_score']:.4f} | "

@@ -8,7 +8,8 @@ Read top to bottom like CleanRL:
 - :mod:`ppo.algorithm`: rollout graph storage, GAE, the clipped PPO loss;
 - :mod:`ppo.train`: the training loop, checkpoints and resume;
 - :mod:`ppo.errors`: the errors (bad input is a ``graphblocks.InputError``);
-- :mod:`ppo.evaluate`: evaluation episodes; :mod:`ppo.plots`: PNGs; :mod:`ppo.cli`: ``python -m ppo``;
+- :mod:`ppo.evaluate`: the evaluation protocol; :mod:`ppo.statistics`: success-rate intervals, IQM and
+  bootstrap intervals over runs; :mod:`ppo.plots`: PNGs; :mod:`ppo.cli`: ``python -m ppo``;
 - :mod:`ppo.sweeps`: grids of runs (specs, backends, summaries, plots); :mod:`ppo.locks`: run-directory locks.
 """
 
@@ -26,8 +27,8 @@ from .config import (
     make_config,
     save_config,
 )
-from .errors import CheckpointError, ConfigError, NonFiniteError, RunLockedError
-from .evaluate import evaluate_actions, evaluate_policy, policy_action_fn
+from .errors import CheckpointError, ConfigError, NonFiniteError, RunLockedError, StatisticsError
+from .evaluate import evaluate_policy, policy_action_fn, run_episodes
 from .normalization import GraphNormalizer, RewardScaler, RunningMeanStd
 from .policy import GNNActorCritic
 from .train import Trainer, load_run  # the function ppo.train.train stays in its module
@@ -47,12 +48,12 @@ __all__ = [
     "RewardScaler",
     "RunLockedError",
     "RunningMeanStd",
+    "StatisticsError",
     "TrainConfig",
     "Trainer",
     "apply_overrides",
     "compute_gae",
     "config_to_toml",
-    "evaluate_actions",
     "evaluate_policy",
     "load_config",
     "load_run",
@@ -60,5 +61,6 @@ __all__ = [
     "normalize_advantages",
     "policy_action_fn",
     "ppo_loss",
+    "run_episodes",
     "save_config",
 ]

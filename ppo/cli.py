@@ -3,7 +3,7 @@
 ::
 
     python -m ppo train TASK [--config F.toml] [--set key=value ...] [--out DIR] [--extend]
-    python -m ppo evaluate RUN [--agents M] [--episodes K] [--start circle|random] [--sample] [--device D]
+    python -m ppo evaluate RUN [--agents M] [--episodes K] [--sample] [--device D]
     python -m ppo defaults [TASK]          # every option with its default, as commented TOML
     python -m ppo sweep SPEC.toml [--workers W] [--backend local|slurm]    # see ppo.sweeps
     python -m ppo summarize SWEEP | evaluate-sweep SWEEP --agents 5,10,20 | plot SWEEP --y METRIC --group-by KEY
@@ -74,15 +74,16 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evaluate", help="evaluate a trained run; writes RUN/eval-*.json")
     e.add_argument("run", help="run directory (holds checkpoint.pt)")
     e.add_argument("--agents", type=positive_int, help="number of agents (default: as in training)")
-    e.add_argument("--episodes", type=positive_int, help="number of episodes (default: eval.episodes)")
-    e.add_argument("--start", choices=("circle", "random"), help="start formation (default: eval.start)")
+    e.add_argument(
+        "--episodes", type=positive_int, help="random-start episodes, seeded by eval.seed (default: eval.episodes)"
+    )
     e.add_argument("--sample", action="store_true", help="sample actions instead of the Gaussian mean")
     e.add_argument(
         "--device",
         choices=("cpu", "cuda", "auto"),
         help="evaluate on this device instead of the run's train.device (e.g. a CUDA run on a CPU machine)",
     )
-    e.add_argument("--output", help="metrics JSON path (default: RUN/eval-<start>-<M>agents.json)")
+    e.add_argument("--output", help="metrics JSON path (default: RUN/eval-<M>agents.json)")
 
     d = sub.add_parser("defaults", help="print every option with its default and documentation")
     d.add_argument("task", nargs="?", help="apply this task's preset")
@@ -162,16 +163,35 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.sample:
         trainer.config.eval.deterministic = False
     try:
-        result = trainer.evaluate(num_agents=args.agents, episodes=args.episodes, start=args.start)
+        result = trainer.evaluate(num_agents=args.agents, episodes=args.episodes)
     except ConfigError as e:
         if str(e).startswith("num_agents"):  # the env refused the swarm size
             raise ConfigError(f"--agents {args.agents}: {e}") from None
         raise
     result["checkpoint_iteration"] = trainer.iteration
-    path = args.output or os.path.join(args.run, f"eval-{result['start']}-{result['num_agents']}agents.json")
+    path = args.output or os.path.join(args.run, f"eval-{result['num_agents']}agents.json")
     atomic_write_json(path, result)
     print(json.dumps(result, indent=2))
+    print(describe_evaluation(result))
     return 0
+
+
+def describe_evaluation(result: dict[str, Any]) -> str:
+    """Two lines of an evaluation (:meth:`ppo.Trainer.evaluate`): the circle-start trajectory and the
+    random-start success rate with its interval."""
+    name = result.get("success_name")
+    circle = f"circle-start trajectory (1 trajectory): return {result['mean_return']:.4g}"
+    if "final_mean_pairwise_distance" in result:
+        circle += f", final mean pairwise distance {result['final_mean_pairwise_distance']:.4g} W"
+    random = f"random starts ({result['random_episodes']} episodes): return {result['random_mean_return']:.4g}"
+    if name is not None:
+        circle += f", {name} {int(result[f'{name}_rate'])}"
+        random += (
+            f", {name} rate {result[f'random_{name}_rate']:.3f} "
+            f"[{result[f'random_{name}_low']:.3f}, {result[f'random_{name}_high']:.3f}] "
+            f"({result['confidence']:.0%} Wilson score interval)"
+        )
+    return circle + "\n" + random
 
 
 def _os_error(e: OSError) -> str:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+import warnings
 from typing import Any, Iterable, Mapping, Optional, Sequence
 
 import attrs
@@ -218,7 +219,7 @@ class TrainConfig:
     seed: int = opt(1, "seed of torch and of the environment resets", ge=0)
     num_iterations: int = opt(300, "PPO iterations (rollout + update)", ge=1)
     checkpoint_every: int = opt(10, "write a checkpoint every K iterations (and at the end)", ge=1)
-    eval_every: int = opt(10, "evaluate (deterministic, eval.start) every K iterations; 0 = only at the end", ge=0)
+    eval_every: int = opt(10, "run the evaluation protocol (eval.*) every K iterations; 0 = only at the end", ge=0)
     num_threads: int = opt(0, "torch.set_num_threads (0: leave torch's default)", ge=0)
     device: str = opt(
         "cpu",
@@ -248,19 +249,32 @@ class TrainConfig:
 
 @attrs.define
 class EvalConfig:
-    """Evaluation episodes (periodic during training and ``python -m ppo evaluate``)."""
+    """The evaluation protocol (periodic during training, ``python -m ppo evaluate``, sweeps): the
+    circle-start trajectory and a fixed seeded set of random-start episodes (docs/ppo.md, "Evaluation")."""
 
     SECTION = "eval"
-    episodes: int = opt(4, "evaluation episodes (run as parallel worlds)", ge=1)
-    start: str = opt("circle", "start formation of evaluation episodes", choices=("circle", "random"))
+    episodes: int = opt(
+        64,
+        "random-start evaluation episodes (run as parallel worlds; the success rate and its interval come "
+        "from them; report numbers with >= 64); the circle start is always one trajectory",
+        ge=1,
+    )
     deterministic: bool = opt(True, "act with the Gaussian mean (False: sample)")
-    seed: int = opt(12345, "seed of the evaluation env", ge=0)
+    seed: int = opt(
+        12345,
+        "seed of the random evaluation starts, independent of train.seed: every run and every evaluation "
+        "sees the same starts",
+        ge=0,
+    )
     max_batch_agents: int = opt(
         16384,
         "the policy acts on at most this many agents at once (whole worlds, at least one): the "
         "evaluation worlds are split into chunks of the policy's forward pass, so its memory does not "
         "grow with episodes x N (0: all worlds at once)",
         ge=0,
+    )
+    confidence: float = opt(
+        0.95, "level of the success-rate interval (Wilson score) and of bootstrap intervals", gt=0.0, lt=1.0
     )
     agent_counts: list = opt(
         (),
@@ -269,6 +283,11 @@ class EvalConfig:
         kind=list,
     )
 
+
+#: Keys that older versions wrote into config.toml files, dropped on reading with a warning.
+_RETIRED_KEYS = {
+    "eval.start": "every evaluation now runs the circle-start trajectory and the random-start set",
+}
 
 _SECTIONS = {"env": EnvConfig, "policy": PolicyConfig, "ppo": PPOConfig, "train": TrainConfig, "eval": EvalConfig}
 
@@ -297,6 +316,7 @@ class Config:
             if not isinstance(values, Mapping):
                 raise ConfigError(f"{name}: expected a table, got {values!r}")
             fields = {f.name: f for f in attrs.fields(section_cls)}
+            values = _without_retired_keys(name, values)
             for key in values:
                 if key not in fields:
                     raise ConfigError(f"{name}.{key}: unknown key (keys of [{name}] are {list(fields)})")
@@ -317,6 +337,16 @@ class Config:
             name: {f.name: plain(getattr(getattr(self, name), f.name)) for f in attrs.fields(type(getattr(self, name)))}
             for name in _SECTIONS
         }
+
+
+def _without_retired_keys(section: str, values: Mapping[str, Any]) -> Mapping[str, Any]:
+    """``values`` without the :data:`_RETIRED_KEYS` of ``section``, each dropped with a warning."""
+    retired = [k for k in values if f"{section}.{k}" in _RETIRED_KEYS]
+    for key in retired:
+        warnings.warn(
+            f"{section}.{key}: no longer an option, ignored ({_RETIRED_KEYS[f'{section}.{key}']})", stacklevel=3
+        )
+    return {k: v for k, v in values.items() if k not in retired} if retired else values
 
 
 # ----------------------------------------------------------------------------- presets
@@ -376,7 +406,6 @@ TASK_PRESETS: dict[str, dict] = {
         "policy": {"log_std_init": -1.0},
         "ppo": {"num_steps": 64, "update_epochs": 4, "num_minibatches": 8, "learning_rate": 1e-3, "clip_vloss": False},
         "train": {"start": "circle", "reset_each_iteration": True, "num_iterations": 100},
-        "eval": {"episodes": 8},
     },
 }
 

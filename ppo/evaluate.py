@@ -1,29 +1,42 @@
-"""Evaluation episodes of a trained policy, and ``python -m ppo evaluate RUN``.
+"""Evaluation of a trained policy (the protocol of docs/ppo.md, "Evaluation protocol"), and ``python -m ppo evaluate``.
 
-Evaluation runs ``episodes`` worlds in parallel for one episode each, from the ``circle`` start
-(fixed, comparable between runs: thesis chapter 6) or ``random`` starts, acting with the
-Gaussian mean unless ``deterministic=False``. Observations are normalized with the statistics
-saved with the model (never updated here). Metrics:
+Every evaluation (periodic during training, ``python -m ppo evaluate``, sweeps) has two parts, both
+acting with the Gaussian mean unless ``deterministic=False``, with observations normalized by the
+statistics saved with the model (never updated here):
+
+- the **circle-start trajectory**: one world from the fixed ``circle`` start (thesis chapter 6). With
+  the mean action it is one deterministic trajectory, so it is run once and reported as one
+  trajectory (``circle_trajectories = 1``); its metrics keep their plain names (``mean_return``,
+  ``final_mean_pairwise_distance``, ``solved_rate`` 0 or 1, ...);
+- the **random-start set**: ``eval.episodes`` (default 64) episodes from random starts, run as
+  parallel worlds and seeded by ``eval.seed`` alone, so that every run and every evaluation sees the
+  same starts (independent of ``train.seed``; no training generator is touched). Its metrics are
+  prefixed ``random_``; the headline is the success rate ``random_<success_name>_rate`` with its Wilson
+  score interval ``random_<success_name>_low`` / ``_high`` at ``eval.confidence`` (:mod:`ppo.statistics`).
+
+Success is the env's hook ``env.episode_success(info)`` (swarm: rendezvous ``"solved"``, a final mean
+pairwise distance <= 0.02 W; pursuit ``"capture"``, a catch within the episode); tasks without one
+(dispersion) report no success columns.
+
+Metrics of :func:`run_episodes` (one episode in each of the env's worlds):
 
 - ``mean_return``: the episode's summed (unscaled) reward, averaged over episodes;
 - ``final_reward``: the reward of the last step;
 - ``final_<metric>`` for every per-world metric the env reports in ``info`` at the last step,
-  e.g. ``final_mean_pairwise_distance`` (units of W; rendezvous "solved" at <= 0.02) or
-  ``final_caught`` (single-evader pursuit: the capture rate);
+  e.g. ``final_mean_pairwise_distance`` (units of W) or ``final_caught`` (single-evader pursuit);
 - ``mean_episode_length``: steps per episode, averaged over episodes (``episode_length`` is the
   longest); ``terminated_rate``: the fraction of episodes that ended by ``terminated`` (task success:
   a catch in single-evader pursuit) rather than by the step limit;
-- envs whose ``env.episode_success(info)`` is not None (pursuit: a catch; rendezvous: solved,
-  final mean pairwise distance <= 0.02 W): ``<success_name>_rate``, the fraction of episodes that
-  count as a success at their end, and ``mean_<success_name>_time``, the first step (1-based) at which
-  that held, averaged over those episodes (NaN when there are none). ``env.success_name``:
-  ``"capture"`` for pursuit (``capture_rate``, ``mean_capture_time``: the step of the first catch,
-  the episode length for single-evader pursuit), ``"solved"`` for rendezvous.
+- envs whose ``env.episode_success(info)`` is not None: ``success_name`` and ``<success_name>_rate``,
+  the fraction of episodes that count as a success at their end, and ``mean_<success_name>_time``,
+  the first step (1-based) at which that held, averaged over those episodes (NaN when there are none):
+  ``capture_rate`` / ``mean_capture_time`` for pursuit (the step of the first catch, the episode length
+  for single-evader pursuit), ``solved_rate`` / ``mean_solved_time`` for rendezvous.
 
-:func:`evaluate_actions` runs the same episodes for any action function (scripted baselines such as
-``swarm.random_policy`` / ``swarm.chase_policy``: ``bench/eval_pursuit_baselines.py``).
-:func:`policy_action_fn` is the trained policy as such a function; pictures of its episodes are drawn
-by ``swarm.render_episode`` (:meth:`ppo.train.Trainer.render_episode`).
+:func:`run_episodes` takes any action function (scripted baselines such as ``swarm.random_policy`` /
+``swarm.chase_policy``: ``bench/eval_pursuit_baselines.py``); :func:`policy_action_fn` is the trained
+policy as such a function; :func:`protocol_metrics` joins the two parts. Pictures of an episode are
+drawn by ``swarm.render_episode`` (:meth:`ppo.train.Trainer.render_episode`).
 """
 
 from __future__ import annotations
@@ -36,8 +49,9 @@ from torch import Tensor
 from .algorithm import GraphStore
 from .normalization import GraphNormalizer
 from .policy import GNNActorCritic
+from .statistics import wilson_interval
 
-__all__ = ["evaluate_actions", "evaluate_policy", "info_metrics", "policy_action_fn"]
+__all__ = ["evaluate_policy", "info_metrics", "policy_action_fn", "protocol_metrics", "run_episodes"]
 
 
 def info_metrics(info: dict, num_envs: int) -> dict[str, Tensor]:
@@ -108,13 +122,13 @@ def evaluate_policy(
     act = policy_action_fn(
         policy, normalizer, deterministic=deterministic, seed=seed, max_batch_agents=max_batch_agents
     )
-    result = evaluate_actions(act, env, start=start, seed=seed)
+    result = run_episodes(act, env, start=start, seed=seed)
     result["deterministic"] = deterministic
     return result
 
 
 @torch.no_grad()
-def evaluate_actions(
+def run_episodes(
     act: Callable[[Any, Any], Tensor],
     env: Any,
     start: str = "circle",
@@ -170,8 +184,35 @@ def evaluate_actions(
     }
     if success_name is not None:
         times = first_success[succeeded]
+        result["success_name"] = success_name
         result[f"{success_name}_rate"] = float(succeeded.double().mean())
         result[f"mean_{success_name}_time"] = float(times.mean()) if bool(succeeded.any()) else float("nan")
     for key, value in final_metrics.items():
         result[f"final_{key}"] = float(value.mean())
     return result
+
+
+def protocol_metrics(circle: dict[str, Any], random: dict[str, Any], confidence: float) -> dict[str, Any]:
+    """One evaluation of the protocol (module docstring) from the :func:`run_episodes` results of the
+    circle-start trajectory (one world) and of the random-start set.
+
+    The trajectory's metrics keep their names, the set's are prefixed ``random_``; with a success
+    rule, ``random_<success_name>_low`` / ``_high`` are the Wilson score interval of the set's success
+    rate at ``confidence`` (the number of successes is ``rate * episodes``, exact in floating point).
+    """
+    if circle.get("episodes") != 1:
+        raise ValueError(f"protocol_metrics: the circle start is one trajectory, got {circle.get('episodes')} worlds")
+    out: dict[str, Any] = {"num_agents": circle["num_agents"], "circle_trajectories": 1}
+    out.update({k: v for k, v in circle.items() if k not in ("episodes", "num_agents", "start")})
+    out["random_episodes"] = random["episodes"]
+    for key, value in random.items():
+        if key not in ("episodes", "num_agents", "start", "deterministic", "success_name"):
+            out[f"random_{key}"] = value
+    name = random.get("success_name")
+    if name is not None:
+        successes = round(random[f"{name}_rate"] * random["episodes"])
+        low, high = wilson_interval(successes, random["episodes"], confidence)
+        out[f"random_{name}_low"], out[f"random_{name}_high"] = low, high
+        out["confidence"] = confidence
+        out["success_interval"] = "wilson"
+    return out

@@ -53,7 +53,7 @@ from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
 from .checkpoint import atomic_write_text, read_checkpoint, remove_stale_temporaries, save_checkpoint
 from .config import Config, config_diff, save_config
 from .errors import CheckpointError, ConfigError, NonFiniteError
-from .evaluate import evaluate_policy, info_metrics, policy_action_fn
+from .evaluate import evaluate_policy, info_metrics, policy_action_fn, protocol_metrics
 from .normalization import GraphNormalizer, RewardScaler, ValueNormalizer
 from .policy import GNNActorCritic
 
@@ -89,6 +89,7 @@ RESUMABLE_CHANGES = {
     "train.stop_threshold",
     "train.stop_below",
     "eval.episodes",
+    "eval.confidence",
     "eval.agent_counts",
     "eval.max_batch_agents",
     "train.device",
@@ -685,36 +686,36 @@ class Trainer:
         return out
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(
-        self, num_agents: Optional[int] = None, episodes: Optional[int] = None, start: Optional[str] = None
-    ) -> dict[str, Any]:
-        """The metrics of :func:`ppo.evaluate.evaluate_policy` (``eval.*`` settings unless given)."""
+    def evaluate(self, num_agents: Optional[int] = None, episodes: Optional[int] = None) -> dict[str, Any]:
+        """One evaluation of the protocol (:mod:`ppo.evaluate`): the circle-start trajectory and
+        ``episodes`` (default ``eval.episodes``) random starts seeded by ``eval.seed``; the metrics of
+        :func:`ppo.evaluate.protocol_metrics`. Touches no training generator (the envs have their own)."""
         e = self.config.eval
         for name, value in (("num_agents", num_agents), ("episodes", episodes)):
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ConfigError(f"{name}: expected an int >= 1, got {value!r}")
-        env = make_env(
-            self.config,
-            num_envs=episodes or e.episodes,
-            num_agents=num_agents,
-            factory=self.env_factory,
-            device=self.device,
-        )
-        return evaluate_policy(
-            self.policy,
-            self.obs_normalizer,
-            env,
-            start=start or e.start,
-            deterministic=e.deterministic,
-            seed=e.seed,
-            max_batch_agents=e.max_batch_agents,
-        )
+        parts = {}
+        for start, worlds in (("circle", 1), ("random", episodes or e.episodes)):
+            env = make_env(
+                self.config, num_envs=worlds, num_agents=num_agents, factory=self.env_factory, device=self.device
+            )
+            parts[start] = evaluate_policy(
+                self.policy,
+                self.obs_normalizer,
+                env,
+                start=start,
+                deterministic=e.deterministic,
+                seed=e.seed,
+                max_batch_agents=e.max_batch_agents,
+            )
+        return protocol_metrics(parts["circle"], parts["random"], e.confidence)
 
     def render_episode(
-        self, path: str, num_agents: Optional[int] = None, start: Optional[str] = None, title: Optional[str] = None
+        self, path: str, num_agents: Optional[int] = None, start: str = "circle", title: Optional[str] = None
     ) -> str:
-        """A picture of one evaluation episode (one world, with the ``eval.*`` seed, start and action
-        mode of :meth:`evaluate`), drawn by ``swarm.render_episode``; returns the path."""
+        """A picture of one evaluation episode (one world, with the ``eval.*`` seed and action mode of
+        :meth:`evaluate`; by default its circle-start trajectory), drawn by ``swarm.render_episode``;
+        returns the path."""
         from swarm import render_episode  # imported here so that ppo imports without the swarm package
 
         e = self.config.eval
@@ -726,7 +727,6 @@ class Trainer:
             seed=e.seed,
             max_batch_agents=e.max_batch_agents,
         )
-        start = start or e.start
         if title is None:
             title = f"{self.config.env.task}: {env.num_agents} agents, {start} start, iteration {self.iteration}"
         return str(render_episode(env, path, act, start=start, seed=e.seed, title=title))
@@ -794,10 +794,10 @@ class Trainer:
                 stop = False
                 if (c.train.eval_every and iteration % c.train.eval_every == 0) or iteration == c.train.num_iterations:
                     metrics = self.evaluate()
-                    row.update({f"eval_{k}": v for k, v in metrics.items() if isinstance(v, float)})
+                    row.update({f"eval_{k}": v for k, v in metrics.items() if _is_metric(k, v)})
                     for m in c.eval.agent_counts:  # the same policy on other swarm sizes
                         other = metrics if m == self.num_agents else self.evaluate(num_agents=m)
-                        row.update({f"eval_n{m}_{k}": v for k, v in other.items() if isinstance(v, float)})
+                        row.update({f"eval_n{m}_{k}": v for k, v in other.items() if _is_metric(k, v)})
                     stop = self._should_stop(metrics)
                 self.rows.append(row)
                 last_row = row
@@ -878,6 +878,11 @@ class Trainer:
         curve, episode = (self.path(name) for name in PLOTS)
         plot_learning_curve(self.rows, curve)
         self.render_episode(episode)
+
+
+def _is_metric(key: str, value: Any) -> bool:
+    """Whether an evaluation result entry is a metrics.csv column (``confidence`` is a setting)."""
+    return isinstance(value, float) and key != "confidence"
 
 
 def _read_csv(path: str) -> tuple[list[dict[str, Any]], str]:

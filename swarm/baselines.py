@@ -1,7 +1,7 @@
 """Scripted baseline policies: the reference points learned policies are compared with.
 
 A policy is a callable ``policy(obs, env) -> actions [B, N, 2]`` (:data:`Policy`), the shape
-:func:`swarm.rollout`, :func:`swarm.render_episode` and ``ppo.evaluate_actions`` take. The baselines
+:func:`swarm.rollout`, :func:`swarm.render_episode` and ``ppo.run_episodes`` take. The baselines
 read the env's state (positions, evaders) rather than the observation graph:
 
 - :func:`random_policy`: uniform random actions (any task);

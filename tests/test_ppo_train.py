@@ -234,16 +234,18 @@ def test_evaluate_cli_uses_saved_statistics(tmp_path, monkeypatch) -> None:
     trainer = Trainer(config, str(run), env_factory=fake_make)
     trainer.run()
     assert (run / "learning_curve.png").stat().st_size > 0 and (run / "eval_episode.png").stat().st_size > 0
-    expected = trainer.evaluate(num_agents=5, episodes=2, start="random")
+    expected = trainer.evaluate(num_agents=5, episodes=2)
     loaded = load_run(str(run), env_factory=fake_make)
     for field, rms in trainer.obs_normalizer.stats.items():
         assert torch.equal(loaded.obs_normalizer.stats[field].mean, rms.mean)
         assert torch.equal(loaded.obs_normalizer.stats[field].var, rms.var)
-    assert cli_main(["evaluate", str(run), "--agents", "5", "--episodes", "2", "--start", "random"]) == 0
-    result = json.loads((run / "eval-random-5agents.json").read_text())
-    assert result["num_agents"] == 5 and result["episodes"] == 2 and result["checkpoint_iteration"] == 3
+    assert cli_main(["evaluate", str(run), "--agents", "5", "--episodes", "2"]) == 0
+    result = json.loads((run / "eval-5agents.json").read_text())
+    assert result["num_agents"] == 5 and result["random_episodes"] == 2 and result["checkpoint_iteration"] == 3
+    assert result["circle_trajectories"] == 1
     assert result["mean_return"] == pytest.approx(expected["mean_return"])
-    assert "final_mean_pairwise_distance" in result
+    assert result["random_mean_return"] == pytest.approx(expected["random_mean_return"])
+    assert "final_mean_pairwise_distance" in result and "random_final_mean_pairwise_distance" in result
 
 
 #: Tiny real pursuit runs whose episodes run across iterations (7-step episodes, 5-step rollouts),
@@ -345,10 +347,10 @@ def test_pursuit_resume_across_episodes_is_bit_identical(tmp_path, monkeypatch, 
 
 def test_render_episode_draws_the_evaluated_episode(tmp_path, monkeypatch) -> None:
     """``Trainer.render_episode`` (``swarm.render_episode`` driven by ``policy_action_fn``) records the
-    same episode as a one-world :meth:`Trainer.evaluate` (same start, seed and actions): real pursuit
+    same episode as the circle-start trajectory of :meth:`Trainer.evaluate` (same seed and actions): real pursuit
     env, hetero observations."""
     import swarm
-    from ppo import evaluate_actions, policy_action_fn
+    from ppo import policy_action_fn, run_episodes
     from ppo.train import make_env
 
     config = make_config("pursuit", overrides=TINY_PURSUIT + ["eval.episodes=1"])
@@ -362,17 +364,17 @@ def test_render_episode_draws_the_evaluated_episode(tmp_path, monkeypatch) -> No
         return recorded[-1]
 
     monkeypatch.setattr(swarm.render, "rollout", recording_rollout)
-    path = trainer.render_episode(str(tmp_path / "episode.png"), start="random")
+    path = trainer.render_episode(str(tmp_path / "episode.png"))
     assert Path(path).stat().st_size > 0 and len(recorded) == 1
     traj = recorded[0]
     assert set(traj.task_positions) == {"evader"} and traj.positions.shape[1] == 3
-    expected = trainer.evaluate(start="random")
+    expected = trainer.evaluate()  # its circle-start trajectory
     assert traj.episode_return == pytest.approx(expected["mean_return"], rel=1e-5)
     assert traj.num_steps == expected["episode_length"]
     # the action function is the policy's deterministic mean on normalized observations
     env = make_env(config, num_envs=1)
     act = policy_action_fn(trainer.policy, trainer.obs_normalizer)
-    again = evaluate_actions(act, env, start="random", seed=config.eval.seed)
+    again = run_episodes(act, env, start="circle", seed=config.eval.seed)
     assert again["mean_return"] == expected["mean_return"]
 
 

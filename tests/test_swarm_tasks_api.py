@@ -108,13 +108,13 @@ class CentreEnv(swarm.SwarmEnv):
 
 
 def test_a_task_written_from_the_docs_runs_renders_and_evaluates(tmp_path):
-    from ppo import evaluate_actions
+    from ppo import run_episodes
 
     env = CentreEnv(num_envs=4, num_agents=5, max_steps=20)
     toward_centre = lambda obs, env: (env.world_size / 2 - env.positions).clamp(-1, 1)  # noqa: E731
-    result = evaluate_actions(toward_centre, env, start="random", seed=0)
+    result = run_episodes(toward_centre, env, start="random", seed=0)
     assert result["centred_rate"] == 1.0 and 1 <= result["mean_centred_time"] <= 20
-    assert evaluate_actions(swarm.random_policy(0), env, seed=0)["centred_rate"] < 1.0
+    assert run_episodes(swarm.random_policy(0), env, seed=0)["centred_rate"] < 1.0
     state = env.get_state()
     assert env.observe().nodes.shape == (20, 1)
     env.load_state(state)
