@@ -74,7 +74,7 @@ run_6_4() {
 run_6_5() {
   local S=$RUNS/6.5-pursuit-single-evader
   sweep 6.5-pursuit-single-evader
-  python -m ppo evaluate-sweep "$S" --agents 10 --start random --episodes 32
+  python -m ppo evaluate-sweep "$S" --agents 10 --episodes 64
   table "$S" --group-by policy.num_hops policy.type_combine --metric eval_capture_rate --solved-above 1.0 \
     --columns eval_mean_capture_time eval_n10_random_capture_rate
   python -m ppo plot "$S" --y eval_capture_rate --group-by hops --group-by combine --out $FIG/results_6_5_capture_rate.png

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -214,7 +215,7 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
         "metrics.csv",
         DONE,
         "sweep_run.json",
-        "sweep-eval-n2-circle-1ep.json",
+        "sweep-eval-n2-1ep.json",
     ):
         assert os.path.exists(os.path.join(first, name)), name
     assert not os.path.exists(os.path.join(first, LOCK))
@@ -262,8 +263,18 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
         assert col in columns, col
     header = open(csv_path).readline().strip().split(",")
     assert header == columns
+    # aggregate.csv: one row per grid point over its 2 seeds, IQM within its bootstrap interval
+    with open(os.path.join(out, "aggregate.csv")) as f:
+        aggregate = list(csv.DictReader(f))
+    assert [(a["policy.num_hops"], a["runs"], a["seeds"]) for a in aggregate] == [("1", "2", "0 1"), ("2", "2", "0 1")]
+    for a in aggregate:
+        for col in ("eval_random_success_rate", "eval_n4_random_mean_return", "eval_final_mean_pairwise_distance"):
+            low, iqm, high = (float(a[f"{col}_{s}"]) for s in ("low", "iqm", "high"))
+            assert low <= iqm <= high, col
+        per_seed = [float(r["eval_mean_return"]) for r in rows if str(r["policy.num_hops"]) == a["policy.num_hops"]]
+        assert float(a["eval_mean_return_iqm"]) == pytest.approx(sum(per_seed) / 2)  # IQM of 2 = mean
 
-    # plots: mean +- standard error per group, and example episodes
+    # plots: IQM and bootstrap interval per group, and example episodes
     import numpy as np
 
     from ppo.sweeps import aggregate_curves, plot_episodes, plot_sweep
@@ -292,11 +303,12 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
         plot_sweep(out, y="eval_final_reward", group_by=["nokey"])
     episodes = plot_episodes(out, [runs[0].name, runs[3].name[:20]], out=str(tmp_path / "ep.png"))
     assert os.path.getsize(episodes) > 1000
-    xs, mean, se, n = aggregate_curves(
+    xs, iqm, low, high, n = aggregate_curves(
         [(np.array([1.0, 2.0]), np.array([1.0, 3.0])), (np.array([1.0, 2.0]), np.array([3.0, 5.0]))]
     )
-    assert xs.tolist() == [1.0, 2.0] and mean.tolist() == [2.0, 4.0] and n.tolist() == [2, 2]
-    assert np.allclose(se, np.sqrt(2.0) / np.sqrt(2.0))
+    assert xs.tolist() == [1.0, 2.0] and iqm.tolist() == [2.0, 4.0] and n.tolist() == [2, 2]
+    # two runs: a bootstrap sample is (a, a), (a, b) or (b, b); the interval spans the two values
+    assert low.tolist() == [1.0, 3.0] and high.tolist() == [3.0, 5.0]
 
 
 def test_a_run_locked_by_a_live_process_is_left_alone(tmp_path):

@@ -13,7 +13,8 @@ Where things are (each module imports only the ones above it):
 - :mod:`~ppo.sweeps.backend`: the :class:`Backend` interface and the progress bar;
   :mod:`~ppo.sweeps.local` (a process pool) and :mod:`~ppo.sweeps.slurm` (submitit; imported only
   for ``--backend slurm``) implement it;
-- :mod:`~ppo.sweeps.summary`: ``summary.csv`` and the end-of-sweep table;
+- :mod:`~ppo.sweeps.summary`: ``summary.csv`` (per seed), ``aggregate.csv`` (IQM + bootstrap interval over seeds)
+  and the end-of-sweep table;
 - :mod:`~ppo.sweeps.plots`: learning curves per group, example episodes;
 - :mod:`~ppo.sweeps.runner`: :func:`run_sweep`, the whole sweep (and how sweeps cooperate);
 - :mod:`~ppo.sweeps.cli`: the commands.
@@ -27,7 +28,7 @@ from .local import LocalBackend
 from .plots import aggregate_curves, parse_filters, plot_episodes, plot_sweep, select_runs
 from .runner import make_backend, run_sweep
 from .spec import Axis, RunPlan, SpecError, SweepSpec, check_key, config_hash, expand_spec, load_spec
-from .summary import format_table, summary_rows, write_summary
+from .summary import aggregate_rows, format_table, summary_rows, write_summary
 from .worker import run_one
 
 __all__ = [
@@ -42,6 +43,7 @@ __all__ = [
     "SpecError",
     "SweepSpec",
     "aggregate_curves",
+    "aggregate_rows",
     "check_key",
     "config_hash",
     "evaluate_cached",

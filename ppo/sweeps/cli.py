@@ -4,8 +4,8 @@
 
     sweep SPEC.toml [--out DIR] [--workers W] [--backend local|slurm] [--partition P] [--time-min M]
                     [--cpus-per-task C] [--mem-gb G] [--array-parallelism A] [--no-wait] [--dry-run]
-    summarize SWEEP [--out F.csv] [--agents 5,10,20 [--episodes K] [--start circle|random]]
-    evaluate-sweep SWEEP --agents 5,10,20 [--episodes K] [--start circle|random]
+    summarize SWEEP [--out F.csv] [--agents 5,10,20 [--episodes K]]
+    evaluate-sweep SWEEP --agents 5,10,20 [--episodes K]
     plot SWEEP --y METRIC [--x iteration] --group-by KEY [...] [--panel-by KEY] [--filter KEY=VALUE ...] [--out F.png]
     plot SWEEP --episodes RUN [RUN ...] [--agents M] [--start circle|random] [--out F.png]
 
@@ -26,7 +26,7 @@ from .layout import is_done
 from .plots import parse_filters, plot_episodes, plot_sweep
 from .runner import run_sweep
 from .spec import SpecError, expand_spec, load_spec
-from .summary import write_summary
+from .summary import aggregate_path, write_summary
 
 __all__ = ["main", "register_commands"]
 
@@ -93,16 +93,17 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 @_guard
 def _cmd_summarize(args: argparse.Namespace) -> int:
     if args.agents:
-        evaluate_sweep(args.sweep, args.agents, episodes=args.episodes, start=args.start)
-    path = write_summary(args.sweep, args.out, agents=args.agents, episodes=args.episodes, start=args.start)
+        evaluate_sweep(args.sweep, args.agents, episodes=args.episodes)
+    path = write_summary(args.sweep, args.out, agents=args.agents, episodes=args.episodes)
     print(path)
+    print(aggregate_path(path))
     return 0
 
 
 @_guard
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    counts = evaluate_sweep(args.sweep, args.agents, episodes=args.episodes, start=args.start)
-    path = write_summary(args.sweep, agents=args.agents, episodes=args.episodes, start=args.start)
+    counts = evaluate_sweep(args.sweep, args.agents, episodes=args.episodes)
+    path = write_summary(args.sweep, agents=args.agents, episodes=args.episodes)
     print(
         f"evaluated {counts['computed']} (cached {counts['cached']}, skipped unfinished {counts['unfinished']}); "
         f"summary: {path}"
@@ -113,7 +114,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 @_guard
 def _cmd_plot(args: argparse.Namespace) -> int:
     if args.episodes:
-        path = plot_episodes(args.sweep, args.episodes, out=args.out, num_agents=args.agents, start=args.start)
+        path = plot_episodes(
+            args.sweep, args.episodes, out=args.out, num_agents=args.agents, start=args.start or "circle"
+        )
     else:
         if not args.y or not args.group_by:
             raise SpecError("plot: give --y METRIC and --group-by KEY (or --episodes RUN ...)")
@@ -171,10 +174,17 @@ def register_commands(subparsers: Any) -> None:
             required=required,
             help="evaluate every finished run on these agent counts, e.g. 5,10,20",
         )
-        p.add_argument("--episodes", type=positive_int, help="evaluation episodes (default: eval.episodes of each run)")
-        p.add_argument("--start", choices=("circle", "random"), help="start formation (default: eval.start)")
+        p.add_argument(
+            "--episodes",
+            type=positive_int,
+            help="random-start evaluation episodes (default: eval.episodes of each run)",
+        )
 
-    m = subparsers.add_parser("summarize", help="write SWEEP/summary.csv: grid values and final metrics per run")
+    m = subparsers.add_parser(
+        "summarize",
+        help="write SWEEP/summary.csv (grid values and final metrics per run, i.e. per seed) and "
+        "SWEEP/aggregate.csv (IQM and stratified bootstrap interval over the seeds of each grid point)",
+    )
     m.add_argument("sweep", help="sweep directory")
     m.add_argument("--out", help="CSV path (default: SWEEP/summary.csv)")
     eval_options(m, required=False)
@@ -185,7 +195,9 @@ def register_commands(subparsers: Any) -> None:
     eval_options(e, required=True)
     e.set_defaults(func=_cmd_evaluate)
 
-    p = subparsers.add_parser("plot", help="mean learning curves +- standard error per group, or example episodes")
+    p = subparsers.add_parser(
+        "plot", help="learning curves per group (IQM over runs, bootstrap-interval band), or example episodes"
+    )
     p.add_argument("sweep", help="sweep directory")
     p.add_argument("--y", help="metric column of metrics.csv, e.g. eval_final_reward")
     p.add_argument("--x", default="iteration", help="x column (default: iteration)")
@@ -211,7 +223,7 @@ def register_commands(subparsers: Any) -> None:
     p.add_argument("--include-partial", action="store_true", help="also plot unfinished runs")
     p.add_argument("--episodes", nargs="+", metavar="RUN", help="draw one evaluation episode of each of these runs")
     p.add_argument("--agents", type=positive_int, help="--episodes: number of agents (default: as trained)")
-    p.add_argument("--start", choices=("circle", "random"), help="--episodes: start formation")
+    p.add_argument("--start", choices=("circle", "random"), help="--episodes: start formation (default: circle)")
     p.add_argument("--out", help="PNG path (default: in SWEEP)")
     p.set_defaults(func=_cmd_plot)
 

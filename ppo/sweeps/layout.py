@@ -14,7 +14,7 @@
         lock              held while a process trains the run (ppo.locks)
         error.txt         the traceback of the last failed attempt (removed once done)
         done.json         written last, atomically, with the final metrics: the run is complete
-        sweep-eval-n<M>-<start>-<K>ep.json   cached evaluations (ppo.sweeps.evaluations)
+        sweep-eval-n<M>-<K>ep.json   cached evaluations (ppo.sweeps.evaluations)
 
 Everything here only reads and writes files; nothing trains.
 """
@@ -73,18 +73,18 @@ LOCK = "lock"
 ERROR = "error.txt"
 DONE = "done.json"
 
-_EVAL_RE = re.compile(r"^sweep-eval-n(\d+)-(circle|random)-(\d+)ep\.json$")
+_EVAL_RE = re.compile(r"^sweep-eval-n(\d+)-(\d+)ep\.json$")
 
 
-def eval_path(run_dir: str, num_agents: int, start: str, episodes: int) -> str:
-    """The cached evaluation of a run on ``num_agents`` agents from ``start`` over ``episodes`` episodes."""
-    return os.path.join(run_dir, f"sweep-eval-n{num_agents}-{start}-{episodes}ep.json")
+def eval_path(run_dir: str, num_agents: int, episodes: int) -> str:
+    """The cached evaluation of a run on ``num_agents`` agents with ``episodes`` random starts."""
+    return os.path.join(run_dir, f"sweep-eval-n{num_agents}-{episodes}ep.json")
 
 
-def parse_eval_name(filename: str) -> Optional[tuple[int, str, int]]:
-    """``(num_agents, start, episodes)`` of an :func:`eval_path` file name, else None."""
+def parse_eval_name(filename: str) -> Optional[tuple[int, int]]:
+    """``(num_agents, episodes)`` of an :func:`eval_path` file name, else None."""
     m = _EVAL_RE.match(filename)
-    return (int(m.group(1)), m.group(2), int(m.group(3))) if m else None
+    return (int(m.group(1)), int(m.group(2))) if m else None
 
 
 def write_sweep_meta(sweep_dir: str, spec_text: str, meta: dict) -> None:

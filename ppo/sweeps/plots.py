@@ -1,9 +1,10 @@
 """Sweep figures in the style of the thesis' chapter 6 (figures 6.1-6.8).
 
-- :func:`plot_sweep`: one panel per ``group_by`` key; in each, the mean learning curve of every group
-  (runs sharing that key's value, over seeds and the other grid values) with a shaded band of one
-  standard error of the mean (``std(ddof=1) / sqrt(n)``); or, with ``panel_by``, one panel per value
-  of that key, each with the curves of one ``group_by`` key;
+- :func:`plot_sweep`: one panel per ``group_by`` key; in each, the learning curve of every group
+  (runs sharing that key's value, over seeds and the other grid values) as the interquartile mean
+  over its runs at each x with a shaded 95 % percentile bootstrap interval over the runs
+  (:func:`ppo.statistics.aggregate_runs`, Agarwal et al. 2021); or, with ``panel_by``, one panel per
+  value of that key, each with the curves of one ``group_by`` key;
 - :func:`plot_episodes`: one evaluation episode of each chosen run, side by side (thesis figure 6.7),
   drawn with :meth:`ppo.Trainer.render_episode` (``swarm.render_episode``).
 """
@@ -14,12 +15,12 @@ import math
 import os
 import tempfile
 import tomllib
-import warnings
 from typing import Any, Optional, Sequence
 
 import numpy as np
 
 from ..plots import pyplot, save_figure
+from ..statistics import aggregate_runs
 from ..train import load_run
 from .layout import METRICS, RunInfo, find_runs, read_metrics
 from .spec import SpecError
@@ -84,13 +85,16 @@ def select_runs(runs: Sequence[RunInfo], filters: dict[str, list], include_parti
     return out
 
 
-def aggregate_curves(curves: Sequence[Curve]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and standard error over curves ``(x, y)``: x values shared by the runs are aligned exactly;
-    otherwise every curve is interpolated onto 100 points of the common x range. Returns x, mean, se, n.
+def aggregate_curves(
+    curves: Sequence[Curve], confidence: float = 0.95
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Interquartile mean and its bootstrap interval over curves ``(x, y)`` at each x: x values shared
+    by the runs are aligned exactly; otherwise every curve is interpolated onto 100 points of the
+    common x range. Returns x, iqm, low, high, n (shapes [X]; one run at an x: low = high = its value).
     """
     curves = [(x, y) for x, y in curves if len(x)]
     if not curves:
-        return np.array([]), np.array([]), np.array([]), np.array([])
+        return np.array([]), np.array([]), np.array([]), np.array([]), np.array([])
     xs = np.unique(np.concatenate([x for x, _ in curves]))
     shared = sum(len(x) for x, _ in curves) / (len(curves) * len(xs))
     if shared < 0.5 and len(curves) > 1:  # different x grids (e.g. wall time): interpolate
@@ -110,12 +114,9 @@ def aggregate_curves(curves: Sequence[Curve]) -> tuple[np.ndarray, np.ndarray, n
     n = np.sum(~np.isnan(table), axis=0)
     keep = n > 0
     xs, table, n = xs[keep], table[:, keep], n[keep]
-    mean = np.nanmean(table, axis=0)
-    with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
-        warnings.simplefilter("ignore", RuntimeWarning)  # columns with one value: no spread
-        sd = np.nanstd(table, axis=0, ddof=1)
-    se = np.where(n > 1, np.nan_to_num(sd) / np.sqrt(np.maximum(n, 1)), 0.0)
-    return xs, mean, se, n
+    stats = [aggregate_runs(column[~np.isnan(column)], confidence=confidence, reps=1000) for column in table.T]
+    iqm, low, high = (np.array([s[k] for s in stats]) for k in ("iqm", "iqm_low", "iqm_high"))
+    return xs, iqm, low, high, n
 
 
 def _curve(run: RunInfo, x: str, y: str, columns: set) -> Curve:
@@ -151,7 +152,7 @@ def plot_sweep(
     title: Optional[str] = None,
     panel_by: Optional[str] = None,
 ) -> str:
-    """Mean learning curves with standard-error bands per group, one panel per ``group_by`` key.
+    """Learning curves (IQM over runs, bootstrap-interval bands) per group, one panel per ``group_by`` key.
 
     With ``panel_by`` (a grid key), one panel per value of that key instead, each with the curves of
     the single ``group_by`` key over that panel's runs (e.g. hops per reward function), each panel
@@ -215,18 +216,18 @@ def plot_sweep(
 
 
 def _draw_groups(ax: Any, runs: Sequence[RunInfo], curves: dict, key: str, shown: str) -> None:
-    """One mean curve with a one-standard-error band per value of ``key`` among ``runs``."""
+    """One IQM curve with its bootstrap-interval band per value of ``key`` among ``runs``."""
     groups: dict[str, tuple[Any, list]] = {}
     for run in runs:
         value = run.params.get(key)
         groups.setdefault(str(value), (value, []))[1].append(curves[run.name])
     for i, (_, (value, members)) in enumerate(sorted(groups.items(), key=lambda kv: _sort_key(kv[1][0]))):
-        xs, mean, se, n = aggregate_curves(members)
+        xs, iqm, low, high, n = aggregate_curves(members)
         if not len(xs):
             continue
         color = f"C{i % 10}"
-        ax.plot(xs, mean, color=color, lw=1.6, label=f"{shown} = {value} (n={len(members)})")
-        ax.fill_between(xs, mean - se, mean + se, color=color, alpha=0.25, lw=0)
+        ax.plot(xs, iqm, color=color, lw=1.6, label=f"{shown} = {value} (n={len(members)})")
+        ax.fill_between(xs, low, high, color=color, alpha=0.25, lw=0)
 
 
 def _find_run(runs: Sequence[RunInfo], sweep_dir: str, name: str) -> RunInfo:
@@ -247,7 +248,7 @@ def plot_episodes(
     names: Sequence[str],
     out: Optional[str] = None,
     num_agents: Optional[int] = None,
-    start: Optional[str] = None,
+    start: str = "circle",
 ) -> str:
     """One evaluation episode of each named run (name, prefix, hash or path), side by side in one PNG."""
     runs = find_runs(sweep_dir)
@@ -264,7 +265,7 @@ def plot_episodes(
                 path,
                 num_agents=num_agents,
                 start=start,
-                title=f"{run.name}\n{n} agents, {start or trainer.config.eval.start} start",
+                title=f"{run.name}\n{n} agents, {start} start",
             )
             images.append(plt.imread(path))
     fig, axes = plt.subplots(1, len(images), figsize=(4.6 * len(images), 4.8), squeeze=False)

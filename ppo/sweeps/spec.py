@@ -24,8 +24,7 @@ A sweep spec is a TOML file::
 
     [evaluate]                     # optional: evaluate every finished run on these agent counts
     agents = [5, 10, 20]
-    episodes = 8                   # default: eval.episodes of the run
-    start = "circle"               # default: eval.start of the run
+    episodes = 64                  # random-start episodes; default: eval.episodes of the run
 
 A sweep name (``name``, else the spec's file name) is letters, digits, ``.``, ``_``, ``+`` and
 ``-``, starting with a letter or digit; it names the default sweep directory ``runs/<name>/`` next
@@ -55,7 +54,7 @@ from ..config import Config, ConfigError, make_config
 __all__ = ["Axis", "RunPlan", "SpecError", "SweepSpec", "check_key", "config_hash", "expand_spec", "load_spec"]
 
 SPEC_KEYS = ("name", "description", "task", "config", "seeds", "base", "grid", "labels", "evaluate")
-EVALUATE_KEYS = ("agents", "episodes", "start")
+EVALUATE_KEYS = ("agents", "episodes")
 SEED_KEY = "train.seed"
 #: Applied before [base]: runs of a sweep draw no progress bars of their own.
 SWEEP_DEFAULTS = {"train.progress": False}
@@ -287,7 +286,12 @@ def load_spec(path: str) -> SweepSpec:
     evaluate = data.get("evaluate")
     if evaluate is not None:
         if not isinstance(evaluate, dict):
-            raise SpecError(f"evaluate: expected a table (agents, episodes, start), got {evaluate!r}")
+            raise SpecError(f"evaluate: expected a table (agents, episodes), got {evaluate!r}")
+        if "start" in evaluate:
+            raise SpecError(
+                "evaluate.start: no longer an option (every evaluation runs the circle-start trajectory and "
+                "the random-start set); remove it"
+            )
         for k in evaluate:
             if k not in EVALUATE_KEYS:
                 raise SpecError(f"evaluate.{k}: unknown key (keys are {list(EVALUATE_KEYS)})")
@@ -301,8 +305,6 @@ def load_spec(path: str) -> SweepSpec:
         episodes = evaluate.get("episodes")
         if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1):
             raise SpecError(f"evaluate.episodes: expected an int >= 1, got {episodes!r}")
-        if evaluate.get("start", "circle") not in ("circle", "random"):
-            raise SpecError(f"evaluate.start: expected 'circle' or 'random', got {evaluate['start']!r}")
         evaluate = dict(evaluate)
     spec = SweepSpec(
         path=path,

@@ -1,9 +1,14 @@
-"""The results of a sweep: ``SWEEP/summary.csv`` (one row per run) and the end-of-sweep table.
+"""The results of a sweep: ``SWEEP/summary.csv`` (one row per run), ``SWEEP/aggregate.csv`` (one row
+per grid point, over its seeds) and the end-of-sweep table.
 
 :func:`write_summary` writes (atomically) the run directory, status, seed, the grid values, the
 final training metrics (``done.json``, else the last row of ``metrics.csv``) and the cached
-evaluations (:mod:`ppo.sweeps.evaluations`) as ``eval_n<M>_<metric>`` columns
-(``eval_n<M>_<start>_<metric>`` for a start other than the run's ``eval.start``).
+evaluations (:mod:`ppo.sweeps.evaluations`) as ``eval_n<M>_<metric>`` columns: the per-seed final
+values. Next to it, :func:`aggregate_rows` groups the finished runs by their grid values (all but the
+seed) and reports, for the protocol's headline columns (:data:`AGGREGATED_SUFFIXES`, e.g.
+``eval_random_success_rate``), the interquartile mean over the seeds and its percentile bootstrap
+interval (:func:`ppo.statistics.aggregate_runs`; with one column per group the stratified bootstrap
+of Agarwal et al. 2021 is a bootstrap over the seeds) as ``<column>_iqm``, ``_low``, ``_high``.
 """
 
 from __future__ import annotations
@@ -12,15 +17,20 @@ import csv
 import glob
 import io
 import json
+import math
 import os
 from typing import Any, Optional, Sequence
 
 from ..checkpoint import atomic_write_text, read_json
+from ..config import EvalConfig
 from ..locks import describe_holder
-from .evaluations import run_eval_defaults
+from ..statistics import aggregate_runs
 from .layout import ERROR, METRICS, SUMMARY, RunInfo, find_runs, parse_eval_name, read_metrics, read_sweep_meta
 
-__all__ = ["format_table", "summary_rows", "write_summary"]
+__all__ = ["AGGREGATED_SUFFIXES", "aggregate_path", "aggregate_rows", "format_table", "summary_rows", "write_summary"]
+
+#: ``eval_*`` summary columns ending in one of these are aggregated over seeds (:func:`aggregate_rows`).
+AGGREGATED_SUFFIXES = ("success_rate", "_success", "mean_return", "capture_rate", "final_mean_pairwise_distance")
 
 
 def _cell(v: Any) -> Any:
@@ -38,35 +48,29 @@ def _final_metrics(run: RunInfo) -> tuple[dict, Optional[int], Optional[float]]:
     return final, int(final["iteration"]) if "iteration" in final else None, None
 
 
-def _cached_evaluations(
-    run: RunInfo, agents: Optional[Sequence[int]], episodes: Optional[int], start: Optional[str]
-) -> dict[tuple[int, str], dict]:
-    """``(num_agents, start) -> result`` of the run's cached evaluations at its final checkpoint that
-    match the requested setting (None: any; of several episode counts the most episodes wins)."""
-    found: dict[tuple[int, str], tuple[int, dict]] = {}
-    for path in glob.glob(os.path.join(run.run_dir, "sweep-eval-n*-*-*ep.json")):
+def _cached_evaluations(run: RunInfo, agents: Optional[Sequence[int]], episodes: Optional[int]) -> dict[int, dict]:
+    """``num_agents -> result`` of the run's cached evaluations at its final checkpoint that match the
+    requested setting (None: any; of several episode counts the most episodes wins)."""
+    found: dict[int, tuple[int, dict]] = {}
+    for path in glob.glob(os.path.join(run.run_dir, "sweep-eval-n*-*ep.json")):
         parsed = parse_eval_name(os.path.basename(path))
         if parsed is None:
             continue
-        n, st, ep = parsed
-        if (
-            (agents is not None and n not in agents)
-            or (start is not None and st != start)
-            or (episodes is not None and ep != episodes)
-        ):
+        n, ep = parsed
+        if (agents is not None and n not in agents) or (episodes is not None and ep != episodes):
             continue
         result = read_json(path)
         if not isinstance(result, dict):
             continue
         if run.done is not None and result.get("checkpoint_iteration") != run.done.get("iteration"):
             continue  # computed at an earlier checkpoint
-        if (n, st) not in found or ep > found[(n, st)][0]:
-            found[(n, st)] = (ep, result)
+        if n not in found or ep > found[n][0]:
+            found[n] = (ep, result)
     return {key: result for key, (_, result) in sorted(found.items())}
 
 
 def summary_rows(
-    sweep_dir: str, agents: Optional[Sequence[int]] = None, episodes: Optional[int] = None, start: Optional[str] = None
+    sweep_dir: str, agents: Optional[Sequence[int]] = None, episodes: Optional[int] = None
 ) -> tuple[list[dict], list[str]]:
     """The summary rows and their column order (see the module docstring)."""
     runs = find_runs(sweep_dir)
@@ -95,11 +99,10 @@ def summary_rows(
             row[col] = _cell(v)
             if col not in metric_keys:
                 metric_keys.append(col)
-        _, default_start = run_eval_defaults(run)
-        for (n, st), result in _cached_evaluations(run, agents, episodes, start).items():
-            prefix = f"eval_n{n}_" if st == default_start else f"eval_n{n}_{st}_"
+        for n, result in _cached_evaluations(run, agents, episodes).items():
+            prefix = f"eval_n{n}_"
             for k, v in result.items():
-                if k in ("num_agents", "start", "deterministic") or isinstance(v, (str, bool)):
+                if k in ("num_agents", "deterministic", "confidence") or isinstance(v, (str, bool)):
                     continue
                 row[prefix + k] = v
                 if prefix + k not in eval_keys:
@@ -121,22 +124,78 @@ def summary_rows(
     return rows, columns
 
 
+def _number(value: Any) -> Optional[float]:
+    """A finite float of a summary cell, else None."""
+    if isinstance(value, bool):
+        return None
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def aggregate_rows(
+    rows: Sequence[dict],
+    group_keys: Sequence[str],
+    confidence: float = EvalConfig().confidence,
+    reps: int = 2000,
+    seed: int = 0,
+) -> tuple[list[dict], list[str]]:
+    """One row per grid point (the values of ``group_keys``) over its finished runs (the seeds):
+    ``runs``, ``seeds`` and, for every ``eval_*`` column ending in one of :data:`AGGREGATED_SUFFIXES`,
+    ``<column>_iqm``, ``<column>_low``, ``<column>_high`` (:func:`ppo.statistics.aggregate_runs`, seeded:
+    the same rows give the same numbers). Runs without a finite value of a column are left out of it."""
+    done = [r for r in rows if r.get("status") == "done"]
+    metrics = sorted({k for r in done for k in r if k.startswith("eval_") and k.endswith(AGGREGATED_SUFFIXES)})
+    groups: dict[tuple, list[dict]] = {}
+    for r in done:
+        groups.setdefault(tuple(str(r.get(k)) for k in group_keys), []).append(r)
+    out = []
+    for members in groups.values():
+        row: dict[str, Any] = {k: members[0].get(k) for k in group_keys}
+        row["runs"] = len(members)
+        row["seeds"] = " ".join(str(r.get("seed")) for r in members)
+        for m in metrics:
+            values = [x for x in (_number(r.get(m)) for r in members) if x is not None]
+            if values:
+                agg = aggregate_runs(values, confidence=confidence, reps=reps, seed=seed)
+                row[f"{m}_iqm"], row[f"{m}_low"], row[f"{m}_high"] = agg["iqm"], agg["iqm_low"], agg["iqm_high"]
+        out.append(row)
+    columns = [*group_keys, "runs", "seeds", *(f"{m}_{s}" for m in metrics for s in ("iqm", "low", "high"))]
+    return out, columns
+
+
+def aggregate_path(summary_path: str) -> str:
+    """``aggregate.csv`` beside a ``summary.csv``; ``F-aggregate.csv`` beside another ``F.csv``."""
+    head, name = os.path.split(summary_path)
+    stem = name[: -len(".csv")] if name.endswith(".csv") else name
+    return os.path.join(head, "aggregate.csv" if name == SUMMARY else f"{stem}-aggregate.csv")
+
+
+def _write_csv(path: str, rows: Sequence[dict], columns: Sequence[str]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(columns), extrasaction="ignore")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow(row)
+    atomic_write_text(path, buffer.getvalue())
+
+
 def write_summary(
     sweep_dir: str,
     out: Optional[str] = None,
     agents: Optional[Sequence[int]] = None,
     episodes: Optional[int] = None,
-    start: Optional[str] = None,
 ) -> str:
-    """Write the summary CSV (default ``SWEEP/summary.csv``) atomically; returns its path."""
-    rows, columns = summary_rows(sweep_dir, agents, episodes, start)
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow(row)
+    """Write the summary CSV (default ``SWEEP/summary.csv``, one row per run) and, beside it, the
+    aggregate over seeds (:func:`aggregate_path`, :func:`aggregate_rows`), atomically; returns the
+    summary's path."""
+    rows, columns = summary_rows(sweep_dir, agents, episodes)
     path = out or os.path.join(sweep_dir, SUMMARY)
-    atomic_write_text(path, buffer.getvalue())
+    _write_csv(path, rows, columns)
+    group_keys = columns[columns.index("seed") + 1 : columns.index("iteration")]
+    _write_csv(aggregate_path(path), *aggregate_rows(rows, group_keys))
     return path
 
 

@@ -81,7 +81,7 @@ def _train_locked(job: dict) -> dict:
             ev = job.get("evaluate")
             if ev:
                 for m in ev["agents"]:
-                    result = evaluate_cached(trainer, run_dir, m, ev.get("episodes"), ev.get("start"))
+                    result = evaluate_cached(trainer, run_dir, m, ev.get("episodes"))
                     evaluations[f"n{m}"] = {k: v for k, v in result.items() if isinstance(v, (int, float))}
         write_done(
             run_dir,
