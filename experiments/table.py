@@ -1,4 +1,4 @@
-"""Markdown table of a sweep: mean +- standard error over seeds per group, and iterations to solve.
+"""Markdown table of a sweep: IQM [95 % bootstrap interval] over seeds per group, and iterations to solve.
 
 Reads ``SWEEP/summary.csv`` (``python -m ppo summarize SWEEP``) and each run's ``metrics.csv``.
 
@@ -9,10 +9,13 @@ Reads ``SWEEP/summary.csv`` (``python -m ppo summarize SWEEP``) and each run's `
         --columns eval_n10_final_mean_pairwise_distance eval_n20_final_mean_pairwise_distance --solved-below 0.02
     python experiments/table.py SWEEP --group-by policy.num_hops --metric eval_capture_rate --solved-above 1.0
 
-Columns: number of finished runs, the final value of ``--metric`` and of each ``--columns`` entry
-(mean +- s.e.), the first evaluated iteration where ``--metric`` is <= ``--solved-below`` (or >=
-``--solved-above``; mean over the runs that got there, and how many did; only for metrics that are
-logged per iteration in metrics.csv), and the training wall time per run (mean +- s.e.).
+Columns: number of finished runs, the final value of ``--metric`` and of each ``--columns`` entry,
+the first evaluated iteration where ``--metric`` is <= ``--solved-below`` (or >= ``--solved-above``;
+over the runs that got there, and how many did; only for metrics that are logged per iteration in
+metrics.csv), and the training wall time per run. Every cell aggregates over the runs (seeds) of its
+group: ``--aggregate iqm`` (default) is the interquartile mean with its 95 % percentile bootstrap
+interval over the runs (``ppo.statistics.aggregate_runs``, Agarwal et al. 2021), ``iqm [low, high]``;
+``--aggregate mean`` is the mean +- standard error. One run: its value.
 ``--no-solved`` leaves that column out. ``--where KEY=VALUE`` keeps only the runs with that summary value (repeatable).
 """
 
@@ -23,8 +26,24 @@ import csv
 import math
 import os
 import statistics
+import sys
 from collections import defaultdict
+from pathlib import Path
 from typing import Callable, Optional
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ppo.statistics import aggregate_runs  # noqa: E402
+
+
+def iqm_ci(values: list[float]) -> str:
+    """``iqm [low, high]`` over the runs (one run: its value; none: ``-``)."""
+    if not values:
+        return "-"
+    if len(values) < 2:
+        return f"{values[0]:.4g}"
+    a = aggregate_runs(values)
+    return f"{a['iqm']:.4g} [{a['iqm_low']:.4g}, {a['iqm_high']:.4g}]"
 
 
 def mean_se(values: list[float]) -> str:
@@ -62,7 +81,14 @@ def main(argv: Optional[list[str]] = None) -> None:
     threshold.add_argument("--solved-above", type=float, default=None)
     threshold.add_argument("--no-solved", action="store_true", help="leave out the iterations-to-solve column")
     parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument(
+        "--aggregate",
+        choices=("iqm", "mean"),
+        default="iqm",
+        help="over the seeds of a group: IQM [95 %% bootstrap interval] (default) or mean +- s.e.",
+    )
     args = parser.parse_args(argv)
+    cell = iqm_ci if args.aggregate == "iqm" else mean_se
     if args.solved_below is None and args.solved_above is None and not args.no_solved:
         args.solved_below = 0.02
 
@@ -100,15 +126,13 @@ def main(argv: Optional[list[str]] = None) -> None:
     print("|" + "---|" * (len(names) + len(metrics) + (3 if bound else 2)))
     for key in sorted(groups, key=_order):
         runs = groups[key]
-        finals = [mean_se([float(r[m]) for r in runs if r.get(m)]) for m in metrics]
+        finals = [cell([float(r[m]) for r in runs if r.get(m)]) for m in metrics]
         solved_cell = ""
         if solved is not None:
             reached = [s for s in (first_solved(r["run_dir"], args.metric, solved) for r in runs) if s is not None]
-            solved_cell = f" | {mean_se(reached)} ({len(reached)}/{len(runs)})"
+            solved_cell = f" | {cell(reached)} ({len(reached)}/{len(runs)})"
         walls = [float(r["wall_s"]) for r in runs if r.get("wall_s")]
-        print(
-            "| " + " | ".join(key) + f" | {len(runs)} | " + " | ".join(finals) + solved_cell + f" | {mean_se(walls)} |"
-        )
+        print("| " + " | ".join(key) + f" | {len(runs)} | " + " | ".join(finals) + solved_cell + f" | {cell(walls)} |")
 
 
 if __name__ == "__main__":

@@ -72,6 +72,8 @@ def test_table_means_errors_and_iterations_to_solve(sweep: Path, capsys) -> None
             "eval_n5_d",
             "--solved-below",
             "0.02",
+            "--aggregate",
+            "mean",
         ]
     )
     lines = capsys.readouterr().out.splitlines()
@@ -102,10 +104,20 @@ def test_table_solved_above_and_where(sweep: Path, capsys) -> None:
 
 
 def test_table_no_solved_column(sweep: Path, capsys) -> None:
-    _table_module().main([str(sweep), "--group-by", "policy.num_hops", "--metric", "eval_d", "--no-solved"])
+    _table_module().main(
+        [str(sweep), "--group-by", "policy.num_hops", "--metric", "eval_d", "--no-solved", "--aggregate", "mean"]
+    )
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == "| num_hops | runs | final eval_d | wall s per run |" and lines[1] == "|---|---|---|---|"
     assert lines[2] == "| 1 | 2 | 0.01 +- 0 | 10.5 +- 0.5 |"
+
+
+def test_table_default_is_iqm_with_a_bootstrap_interval(sweep: Path, capsys) -> None:
+    _table_module().main([str(sweep), "--group-by", "policy.num_hops", "--metric", "eval_d", "--no-solved"])
+    lines = capsys.readouterr().out.splitlines()
+    # two runs: the IQM is their mean, the bootstrap interval spans the two values
+    assert lines[2] == "| 1 | 2 | 0.01 [0.01, 0.01] | 10.5 [10, 11] |"
+    assert lines[3] == "| 2 | 2 | 0.1025 [0.005, 0.2] | 10.5 [10, 11] |"
 
 
 def test_table_unknown_column_is_a_clear_error(sweep: Path, capsys) -> None:
