@@ -25,13 +25,20 @@ def save_figure(fig: Any, path: str) -> None:
     os.replace(tmp, path)
 
 
+#: The colour of each curve, the same in every panel.
+_COLORS = {"training (sampled)": "C0", "circle-start trajectory": "C1", "random starts": "C2"}
+
+
 def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
-    """Episode return and final-step reward (training), the pursuit capture rate and time, and every
-    ``eval_final_*`` metric."""
+    """Episode return and final-step reward (training), the success rates of the evaluation protocol
+    (the circle-start trajectory's 0/1 and the random-start rate with its interval band), the pursuit
+    capture rate and time, and every ``eval_final_*`` metric; evaluation curves of the circle-start
+    trajectory and of the random-start set (``eval_random_*``) side by side."""
     plt = pyplot()
     extra = [k for k in ("eval_capture_rate", "eval_mean_capture_time") if any(k in r for r in rows)]
     eval_keys = extra + sorted({k for r in rows for k in r if k.startswith("eval_final_") and k != "eval_final_reward"})
-    panels = 2 + len(eval_keys)
+    success = any("eval_random_success_rate" in r for r in rows)
+    panels = 2 + int(success) + len(eval_keys)
     cols = min(panels, 3)
     rows_ = -(-panels // cols)
     fig, grid = plt.subplots(rows_, cols, figsize=(4.2 * cols, 3.4 * rows_), squeeze=False)
@@ -43,17 +50,35 @@ def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
         xs = [r["agent_steps"] for r in rows if key in r]
         ys = [r[key] for r in rows if key in r]
         if xs:
-            color = "C1" if label == "evaluation" else "C0"  # the same colour in every panel
-            ax.plot(xs, ys, label=label, color=color, marker="." if len(xs) < 30 else None)
+            ax.plot(xs, ys, label=label, color=_COLORS[label], marker="." if len(xs) < 30 else None)
+
+    def evaluation(ax: Any, key: str) -> None:
+        curve(ax, key, "circle-start trajectory")
+        curve(ax, "eval_random_" + key[len("eval_") :], "random starts")
 
     curve(axes[0], "episode_return", "training (sampled)")
-    curve(axes[0], "eval_mean_return", "evaluation")
+    evaluation(axes[0], "eval_mean_return")
     axes[0].set_title("episode return")
     curve(axes[1], "episode_final_reward", "training (sampled)")
-    curve(axes[1], "eval_final_reward", "evaluation")
+    evaluation(axes[1], "eval_final_reward")
     axes[1].set_title("final-step reward")
-    for ax, key in zip(axes[2:], eval_keys):
-        curve(ax, key, "evaluation")
+    if success:
+        ax = axes[2]
+        curve(ax, "eval_success", "circle-start trajectory")
+        curve(ax, "eval_random_success_rate", "random starts")
+        band = [r for r in rows if "eval_random_success_low" in r]
+        ax.fill_between(
+            [r["agent_steps"] for r in band],
+            [r["eval_random_success_low"] for r in band],
+            [r["eval_random_success_high"] for r in band],
+            color=_COLORS["random starts"],
+            alpha=0.2,
+            lw=0,
+        )
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_title("success (random starts: Wilson interval)")
+    for ax, key in zip(axes[2 + int(success) :], eval_keys):
+        evaluation(ax, key)
         if key.startswith("eval_final_"):
             curve(ax, "episode_" + key[len("eval_final_") :], "training (sampled)")
         ax.set_title(key[len("eval_") :].replace("_", " "))
