@@ -35,9 +35,12 @@ def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
     capture rate and time, and every ``eval_final_*`` metric; evaluation curves of the circle-start
     trajectory and of the random-start set (``eval_random_*``) side by side."""
     plt = pyplot()
-    extra = [k for k in ("eval_capture_rate", "eval_mean_capture_time") if any(k in r for r in rows)]
+    extra = [k for k in ("eval_mean_capture_time",) if any(k in r for r in rows)]
     eval_keys = extra + sorted({k for r in rows for k in r if k.startswith("eval_final_") and k != "eval_final_reward"})
-    success = any("eval_random_success_rate" in r for r in rows)
+    # the success rule's name (rendezvous "solved", pursuit "capture"): the column with a Wilson interval
+    lows = sorted({k for r in rows for k in r if k.startswith("eval_random_") and k.endswith("_low")})
+    name = lows[0][len("eval_random_") : -len("_low")] if lows else None
+    success = name is not None
     panels = 2 + int(success) + len(eval_keys)
     cols = min(panels, 3)
     rows_ = -(-panels // cols)
@@ -64,19 +67,19 @@ def plot_learning_curve(rows: Sequence[dict[str, Any]], path: str) -> None:
     axes[1].set_title("final-step reward")
     if success:
         ax = axes[2]
-        curve(ax, "eval_success", "circle-start trajectory")
-        curve(ax, "eval_random_success_rate", "random starts")
-        band = [r for r in rows if "eval_random_success_low" in r]
+        curve(ax, f"eval_{name}_rate", "circle-start trajectory")
+        curve(ax, f"eval_random_{name}_rate", "random starts")
+        band = [r for r in rows if f"eval_random_{name}_low" in r]
         ax.fill_between(
             [r["agent_steps"] for r in band],
-            [r["eval_random_success_low"] for r in band],
-            [r["eval_random_success_high"] for r in band],
+            [r[f"eval_random_{name}_low"] for r in band],
+            [r[f"eval_random_{name}_high"] for r in band],
             color=_COLORS["random starts"],
             alpha=0.2,
             lw=0,
         )
         ax.set_ylim(-0.05, 1.05)
-        ax.set_title("success (random starts: Wilson interval)")
+        ax.set_title(f"{name} rate (random starts: Wilson interval)")
     for ax, key in zip(axes[2 + int(success) :], eval_keys):
         evaluation(ax, key)
         if key.startswith("eval_final_"):

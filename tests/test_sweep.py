@@ -268,7 +268,7 @@ def test_sweep_resume_retry_summary_and_plots(tmp_path, capsys):
         aggregate = list(csv.DictReader(f))
     assert [(a["policy.num_hops"], a["runs"], a["seeds"]) for a in aggregate] == [("1", "2", "0 1"), ("2", "2", "0 1")]
     for a in aggregate:
-        for col in ("eval_random_success_rate", "eval_n4_random_mean_return", "eval_final_mean_pairwise_distance"):
+        for col in ("eval_random_solved_rate", "eval_n4_random_mean_return", "eval_final_mean_pairwise_distance"):
             low, iqm, high = (float(a[f"{col}_{s}"]) for s in ("low", "iqm", "high"))
             assert low <= iqm <= high, col
         per_seed = [float(r["eval_mean_return"]) for r in rows if str(r["policy.num_hops"]) == a["policy.num_hops"]]

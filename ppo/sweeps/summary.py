@@ -6,7 +6,7 @@ final training metrics (``done.json``, else the last row of ``metrics.csv``) and
 evaluations (:mod:`ppo.sweeps.evaluations`) as ``eval_n<M>_<metric>`` columns: the per-seed final
 values. Next to it, :func:`aggregate_rows` groups the finished runs by their grid values (all but the
 seed) and reports, for the protocol's headline columns (:data:`AGGREGATED_SUFFIXES`, e.g.
-``eval_random_success_rate``), the interquartile mean over the seeds and its percentile bootstrap
+``eval_random_solved_rate``), the interquartile mean over the seeds and its percentile bootstrap
 interval (:func:`ppo.statistics.aggregate_runs`; with one column per group the stratified bootstrap
 of Agarwal et al. 2021 is a bootstrap over the seeds) as ``<column>_iqm``, ``_low``, ``_high``.
 """
@@ -30,7 +30,9 @@ from .layout import ERROR, METRICS, SUMMARY, RunInfo, find_runs, parse_eval_name
 __all__ = ["AGGREGATED_SUFFIXES", "aggregate_path", "aggregate_rows", "format_table", "summary_rows", "write_summary"]
 
 #: ``eval_*`` summary columns ending in one of these are aggregated over seeds (:func:`aggregate_rows`).
-AGGREGATED_SUFFIXES = ("success_rate", "_success", "mean_return", "capture_rate", "final_mean_pairwise_distance")
+#: ``_rate``: the success rates (``solved_rate``, ``capture_rate``, ...) of the circle-start trajectory and the
+#: random-start set.
+AGGREGATED_SUFFIXES = ("_rate", "mean_return", "final_mean_pairwise_distance")
 
 
 def _cell(v: Any) -> Any:
