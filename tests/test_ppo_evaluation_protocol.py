@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import warnings
 
@@ -81,7 +82,7 @@ def test_evaluation_is_the_fixed_seeded_set_and_touches_no_training_generator(tm
     )
     after = trainer.env.get_state()
     assert all(not isinstance(v, torch.Tensor) or torch.equal(v, after[k]) for k, v in env_state.items())
-    assert trainer.evaluate() == first  # the same starts every time
+    assert json.dumps(trainer.evaluate()) == json.dumps(first)  # the same starts every time (NaN == NaN)
     assert first["circle_trajectories"] == 1 and first["random_episodes"] == 16
     assert first["random_solved_low"] <= first["random_solved_rate"] <= first["random_solved_high"]
     # the random part is run_episodes from eval.seed alone: another train.seed sees the same starts
@@ -89,7 +90,7 @@ def test_evaluation_is_the_fixed_seeded_set_and_touches_no_training_generator(tm
     zero = lambda obs, env: torch.zeros(env.num_envs, env.num_agents, 2)  # noqa: E731
     a = run_episodes(zero, make_env(trainer.config, num_envs=16), start="random", seed=config.eval.seed)
     b = run_episodes(zero, make_env(other.config, num_envs=16), start="random", seed=other.config.eval.seed)
-    assert a == b
+    assert json.dumps(a) == json.dumps(b)
 
 
 def test_training_logs_the_success_rate_and_its_interval(tmp_path) -> None:
