@@ -8,7 +8,8 @@
 Plots, per run (``RUN/metrics.csv`` of ``python -m ppo train pursuit --config
 experiments/configs/pursuit-ma-envs.toml``), the return per 1024-step episode against agent-steps: of the
 training episodes that ended in an iteration (sampled actions) and of the periodic evaluations (mean
-action, ``eval.start`` starts). Dashed lines: Ruede et al.'s reported medians, about -250 untrained and
+action: the 64 random starts of the evaluation protocol, ``eval_random_mean_return``; runs logged before
+it: ``eval_mean_return``). Dashed lines: Ruede et al.'s reported medians, about -250 untrained and
 -6.4 after about 20 M agent-steps (mean aggregation); dotted lines: the mean returns of the scripted
 baselines in ``--baselines`` (a JSON of ``bench/eval_pursuit_baselines.py``).
 """
@@ -47,7 +48,9 @@ def main(argv=None) -> int:
         name = Path(run).name
         xs, ys = read_curve(run, "episode_return")
         ax.plot(xs, ys, color=f"C{i}", alpha=0.6, label=f"{name}: training episodes (sampled)")
-        xs, ys = read_curve(run, "eval_mean_return")
+        xs, ys = read_curve(run, "eval_random_mean_return")
+        if not len(xs):  # a run logged before the evaluation protocol: its eval.start evaluation
+            xs, ys = read_curve(run, "eval_mean_return")
         ax.plot(xs, ys, color=f"C{i}", marker="o", label=f"{name}: evaluation (mean action)")
     ax.axhline(RUEDE_UNTRAINED, color="k", ls="--", lw=1)
     ax.axhline(RUEDE_TRAINED, color="k", ls="--", lw=1)
