@@ -23,19 +23,23 @@ first (the warm-up, which also compiles), then the median over ``--rounds`` roun
 - 1st iteration extra s: the warm-up's surplus over a later iteration (compiling, with ``compile``).
 
 Solve table (``--solve``): each row trains the proof of concept from scratch for every ``--seeds``
-seed, until the deterministic evaluation from the circle start reaches a final mean pairwise distance
-<= 0.02 W (``train.stop_metric``), evaluating every ``--eval-every`` iterations (default 1, for every
-row alike: evaluations are not training time, so this finds each row's first solved iteration), and
-prints per seed the iteration and the training time (rollout + update, the ``time`` column of
-metrics.csv) of the first solved evaluation, the median over the seeds (an unsolved run counts as
-slower than any solved one), and the wall and CPU time of the whole run (evaluations included; with
-one thread the CPU time is close to what the run takes on a quiet machine).
+seed, evaluating every ``--eval-every`` iterations (default 1, for every row alike: evaluations are not
+training time), with two criteria of "solved" (final mean pairwise distance <= 0.02 W):
+
+- circle: the deterministic circle-start trajectory is solved (one trajectory; issue 10's target);
+- random: at least ``--random-threshold`` (0.9) of the evaluation protocol's 64 fixed random starts
+  are solved (the preset's early stop); every row stops there (or at ``train.num_iterations``).
+
+It prints per seed the iteration and the training time (rollout + update, the ``time`` column of
+metrics.csv) of the first evaluation that met each criterion, the medians over the seeds (an unsolved
+run counts as slower than any solved one), and the wall and CPU time of the whole run (evaluations
+included; with one thread the CPU time is close to what the run takes on a quiet machine).
 
 Usage::
 
     python -m bench.bench_ppo                                   # speed table, N = 10, every lever, 3 rounds
     python -m bench.bench_ppo --rows thesis share_gnn preset --agents 10 20 --rounds 5
-    python -m bench.bench_ppo --solve --seeds 1 2 3 --threads 2 # time-to-solve table
+    python -m bench.bench_ppo --solve --rows thesis preset --seeds 1 2 3 --threads 2  # time-to-solve
     python -m bench.bench_ppo --rows preset --agents 1000 --envs 1 --set 'env.options.culling="knn"' \\
         --set env.options.k=8
 """
@@ -61,10 +65,13 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import ppo  # noqa: E402
+import swarm  # noqa: E402
 from ppo.algorithm import GraphStore  # noqa: E402
 
 THESIS = str(ROOT / "experiments" / "configs" / "rendezvous-thesis.toml")
 SOLVED_METRIC = "final_mean_pairwise_distance"
+#: the proof of concept's "solved": final mean pairwise distance <= 0.02 W
+SOLVED_DISTANCE = swarm.RendezvousEnv.solved_distance
 
 #: lever name -> (config file or None for the preset alone, overrides)
 ROWS: dict[str, tuple[Optional[str], list[str]]] = {
@@ -181,39 +188,54 @@ def measure_speed(
     return result
 
 
-def first_solved(rows: list[dict[str, Any]], threshold: float) -> Optional[dict[str, Any]]:
-    """The first metrics row whose evaluation solved the task (``eval_<SOLVED_METRIC> <= threshold``)."""
+#: the random-start criterion's metric: the solved rate over the evaluation protocol's random starts
+RANDOM_SOLVED_METRIC = "random_solved_rate"
+
+
+def first_solved(
+    rows: list[dict[str, Any]], threshold: float, metric: str = SOLVED_METRIC, below: bool = True
+) -> Optional[dict[str, Any]]:
+    """The first metrics row whose evaluation met ``eval_<metric> <= threshold`` (``>=`` if not ``below``)."""
     for row in rows:
-        value = row.get(f"eval_{SOLVED_METRIC}")
-        if value is not None and value <= threshold:
+        value = row.get(f"eval_{metric}")
+        if value is not None and (value <= threshold if below else value >= threshold):
             return row
     return None
 
 
-def measure_solve(row: str, extra: list[str], seed: int, threads: int) -> dict[str, Any]:
-    """One cell of the solve table: a training run from scratch that stops when solved."""
+def measure_solve(row: str, extra: list[str], seed: int, threads: int, random_threshold: float) -> dict[str, Any]:
+    """One cell of the solve table: a training run from scratch that stops when the random starts are solved.
+
+    Every row gets the same stop (``random_solved_rate >= random_threshold``), whatever its own config says,
+    so that the rows compare like with like; the circle-start criterion is read from the same evaluations.
+    """
     torch.set_num_threads(threads)
     config = make_row_config(row, extra + [f"train.seed={seed}", f"train.num_threads={threads}"])
-    if not config.train.stop_metric:
-        config.train.stop_metric = SOLVED_METRIC
+    config.train.stop_metric = RANDOM_SOLVED_METRIC
+    config.train.stop_below = False
+    config.train.stop_threshold = random_threshold
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = ppo.Trainer(config, run_dir, log=lambda _: None)
         start, start_cpu = time.perf_counter(), time.process_time()
         trainer.run()
         wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
-    solved = first_solved(trainer.rows, config.train.stop_threshold)
-    last_eval = [r[f"eval_{SOLVED_METRIC}"] for r in trainer.rows if f"eval_{SOLVED_METRIC}" in r]
+    evaluated = [r for r in trainer.rows if f"eval_{RANDOM_SOLVED_METRIC}" in r]
     result: dict[str, Any] = {
         "seed": seed,
         "wall_s": wall,
         "cpu_s": cpu,
         "iterations": trainer.iteration,
-        "final_distance": last_eval[-1] if last_eval else float("nan"),
+        "final_distance": evaluated[-1][f"eval_{SOLVED_METRIC}"] if evaluated else float("nan"),
+        "final_random_rate": evaluated[-1][f"eval_{RANDOM_SOLVED_METRIC}"] if evaluated else float("nan"),
     }
-    if solved is not None:
-        result.update(
-            solved_iteration=solved["iteration"], solved_s=solved["time"], solved_agent_steps=solved["agent_steps"]
-        )
+    criteria = {
+        "circle": (SOLVED_METRIC, SOLVED_DISTANCE, True),
+        "random": (RANDOM_SOLVED_METRIC, random_threshold, False),
+    }
+    for name, (metric, threshold, below) in criteria.items():
+        solved = first_solved(trainer.rows, threshold, metric, below)
+        if solved is not None:
+            result[name] = {"iteration": solved["iteration"], "s": solved["time"], "agent_steps": solved["agent_steps"]}
     result.update(peak_memory_mb(trainer.device))
     return result
 
@@ -273,36 +295,44 @@ def speed_table(rows: list[str], results: dict[str, list[dict[str, float]]], bas
     return lines
 
 
-def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], threshold: float) -> list[str]:
-    """Markdown lines of the solve table: per seed ``iteration / training s`` of the first solve."""
+def _median_time(results: list[dict[str, Any]], criterion: str) -> Optional[float]:
+    """Median training time to ``criterion`` over the seeds; unsolved runs count as infinitely slow."""
+    times = sorted(r[criterion]["s"] for r in results if criterion in r)
+    median = statistics.median(times + [float("inf")] * (len(results) - len(times)))
+    return None if median == float("inf") else median
+
+
+def solve_table(rows: list[str], results: dict[str, list[dict[str, Any]]], random_threshold: float) -> list[str]:
+    """Markdown lines of the solve table: per seed ``iteration / training s`` of the first solve, both criteria."""
     seeds = [r["seed"] for r in results[rows[0]]]
     head = (
         ["lever"]
-        + [f"seed {s}: iteration / s" for s in seeds]
-        + ["median time-to-solve s", "solved", "median wall s per run", "median CPU s per run", "peak RSS MB"]
+        + [f"seed {s}: circle / random, iteration (s)" for s in seeds]
+        + ["median s to circle", "median s to random", "random solved", "median wall s per run"]
+        + ["median CPU s per run", "peak RSS MB"]
     )
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for row in rows:
-        cells, times = [row], []
+        cells = [row]
         for r in results[row]:
-            if "solved_s" in r:
-                cells.append(f"{r['solved_iteration']} / {r['solved_s']:.1f}")
-                times.append(r["solved_s"])
-            else:
-                cells.append(f"not in {r['iterations']} ({r['final_distance']:.3f} W)")
+            parts = [f"{r[c]['iteration']} ({r[c]['s']:.1f})" if c in r else "-" for c in ("circle", "random")]
+            if "random" not in r:
+                parts[1] += f" (rate {r['final_random_rate']:.2f} at {r['iterations']})"
+            cells.append(" / ".join(parts))
         n = len(results[row])
-        # unsolved runs count as infinitely slow in the median (so a lever that often fails shows it)
-        ranked = sorted(times) + [float("inf")] * (n - len(times))
-        median = statistics.median(ranked)
         cells += [
-            _fmt(median if median != float("inf") else None, ".1f"),
-            f"{len(times)}/{n}",
+            _fmt(_median_time(results[row], "circle"), ".1f"),
+            _fmt(_median_time(results[row], "random"), ".1f"),
+            f"{sum('random' in r for r in results[row])}/{n}",
             f"{statistics.median(r['wall_s'] for r in results[row]):.1f}",
             f"{statistics.median(r['cpu_s'] for r in results[row]):.1f}",
             f"{max(r['peak_rss_mb'] for r in results[row]):,.0f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
-    lines.append(f"(solved: final mean pairwise distance <= {threshold} W from the circle start)")
+    lines.append(
+        f"(solved: final mean pairwise distance <= {SOLVED_DISTANCE} W; circle: the circle-start trajectory; "
+        f"random: >= {random_threshold:g} of the 64 random starts; a '-' was not reached)"
+    )
     return lines
 
 
@@ -331,6 +361,12 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--solve", action="store_true", help="time-to-solve table instead of the speed table")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="solve table: train.seed values")
     parser.add_argument("--eval-every", type=int, default=1, help="solve table: train.eval_every of every row")
+    parser.add_argument(
+        "--random-threshold",
+        type=float,
+        default=0.9,
+        help="solve table: the random-start criterion and every row's stop (solved rate over the random starts)",
+    )
     parser.add_argument("--in-process", action="store_true", help=argparse.SUPPRESS)  # tests: no child processes
     args = parser.parse_args(argv)
     args.rows = args.rows or (SOLVE_ROWS if args.solve else list(ROWS))
@@ -342,6 +378,8 @@ def main(argv: Optional[list[str]] = None) -> None:
     ):
         if value < 1:
             parser.error(f"{name}: expected a positive number, got {value}")
+    if not 0 < args.random_threshold <= 1:
+        parser.error(f"--random-threshold: expected a rate in (0, 1], got {args.random_threshold}")
     extra = list(args.overrides)
     try:
         for row in args.rows:  # a bad override fails here, before any measurement
@@ -356,21 +394,21 @@ def main(argv: Optional[list[str]] = None) -> None:
         for seed in args.seeds:  # seed by seed, every row in turn
             for row in args.rows:
                 results[row].append(
-                    run_isolated(measure_solve, row, extra, seed, args.threads, in_process=args.in_process)
+                    run_isolated(
+                        measure_solve, row, extra, seed, args.threads, args.random_threshold, in_process=args.in_process
+                    )
                 )
                 r = results[row][-1]
+                reached = [
+                    f"{c} at iteration {r[c]['iteration']} ({r[c]['s']:.1f} s)" for c in ("circle", "random") if c in r
+                ]
                 print(
-                    f"  {row}, seed {seed}: "
-                    + (
-                        f"solved at iteration {r['solved_iteration']} after {r['solved_s']:.1f} s"
-                        if "solved_s" in r
-                        else f"not solved in {r['iterations']} iterations"
-                    )
+                    f"  {row}, seed {seed}: solved "
+                    + (", ".join(reached) or f"neither in {r['iterations']} iterations")
                     + f" (wall {r['wall_s']:.1f} s)",
                     flush=True,
                 )
-        threshold = make_row_config(args.rows[0], extra).train.stop_threshold
-        print("\n".join(solve_table(args.rows, results, threshold)))
+        print("\n".join(solve_table(args.rows, results, args.random_threshold)))
         return
     for n in args.agents:
         speed: dict[str, list[dict[str, float]]] = {row: [] for row in args.rows}

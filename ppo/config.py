@@ -358,8 +358,9 @@ def _without_retired_keys(section: str, values: Mapping[str, Any]) -> Mapping[st
 #: nothing for the first dozen iterations without it), one GNN shared by actor and critic (half the GNN
 #: work), 2 epochs of 4 minibatches (384 graphs each) at lr 1e-3 annealed over 120 iterations, no value
 #: clipping (it held the critic back: a clipped value moves at most clip_coef per iteration), and an
-#: evaluation every 2 iterations that stops the run once solved (final mean pairwise distance <= 0.02 W
-#: from the circle start). The thesis reproduction's settings (separate GNNs, 4 x 4, no value
+#: evaluation every 2 iterations that stops the run once >= 90 % of the evaluation protocol's 64 random
+#: starts are solved (final mean pairwise distance <= 0.02 W). It used to stop once the circle-start
+#: trajectory was solved, which left policies that solved 0-6 % of random starts (docs/ppo.md). The thesis reproduction's settings (separate GNNs, 4 x 4, no value
 #: normalization, no early stop) are experiments/configs/rendezvous-thesis.toml.
 TASK_PRESETS: dict[str, dict] = {
     "rendezvous": {
@@ -373,7 +374,13 @@ TASK_PRESETS: dict[str, dict] = {
             "clip_vloss": False,
             "normalize_value": True,
         },
-        "train": {"num_iterations": 120, "eval_every": 2, "stop_metric": "final_mean_pairwise_distance"},
+        "train": {
+            "num_iterations": 120,
+            "eval_every": 2,
+            "stop_metric": "random_solved_rate",
+            "stop_below": False,
+            "stop_threshold": 0.9,
+        },
     },
     "dispersion": {
         "env": {"num_agents": 10, "options": {"world_size": 12.0, "max_steps": 24, "torus": True}},

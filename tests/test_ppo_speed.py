@@ -135,17 +135,17 @@ def test_bench_solve_table_reports_each_seed(capsys) -> None:
         + TINY_BENCH
     )
     out = capsys.readouterr().out
-    assert "| lever | seed 1: iteration / s | seed 2: iteration / s | median time-to-solve s | solved |" in out
+    assert "| lever | seed 1: circle / random, iteration (s) | seed 2: circle / random, iteration (s) |" in out
     assert "| share_gnn |" in out
-    solved = bench.first_solved(
-        [
-            {"iteration": 1, "eval_final_mean_pairwise_distance": 0.5},
-            {"iteration": 2},
-            {"iteration": 3, "eval_final_mean_pairwise_distance": 0.01},
-        ],
-        0.02,
-    )
-    assert solved["iteration"] == 3
+    rows = [
+        {"iteration": 1, "eval_final_mean_pairwise_distance": 0.5, "eval_random_solved_rate": 0.0},
+        {"iteration": 2},
+        {"iteration": 3, "eval_final_mean_pairwise_distance": 0.01, "eval_random_solved_rate": 0.5},
+        {"iteration": 4, "eval_final_mean_pairwise_distance": 0.03, "eval_random_solved_rate": 0.95},
+    ]
+    assert bench.first_solved(rows, 0.02)["iteration"] == 3
+    assert bench.first_solved(rows, 0.9, "random_solved_rate", below=False)["iteration"] == 4
+    assert bench.first_solved(rows, 0.99, "random_solved_rate", below=False) is None
 
 
 def test_bench_rejects_a_bad_override(capsys) -> None:
@@ -157,7 +157,12 @@ def test_bench_rejects_a_bad_override(capsys) -> None:
 def test_a_run_stopped_when_solved_is_complete_on_rerun(tmp_path) -> None:
     """The early stop (``train.stop_metric``, on in the rendezvous preset) ends the run: rerunning it
     reports it complete, unless the stop is switched off (then it goes on to num_iterations)."""
-    stop = TINY + ["train.eval_every=1", "train.stop_metric=final_mean_pairwise_distance", "train.stop_threshold=10.0"]
+    stop = TINY + [
+        "train.eval_every=1",
+        "train.stop_metric=final_mean_pairwise_distance",
+        "train.stop_below=true",
+        "train.stop_threshold=10.0",
+    ]
     logs: list[str] = []
     first = Trainer(make_config("rendezvous", overrides=stop), str(tmp_path), log=logs.append)
     first.run()
@@ -178,11 +183,13 @@ def test_the_thesis_settings_stay_reachable(tmp_path) -> None:
 
     thesis_file = str(ROOT / "experiments" / "configs" / "rendezvous-thesis.toml")
     preset, thesis = make_config("rendezvous"), make_config("rendezvous", thesis_file)
-    assert (preset.policy.share_gnn, preset.ppo.normalize_value, preset.train.stop_metric) == (
-        True,
-        True,
-        "final_mean_pairwise_distance",
-    )
+    assert (
+        preset.policy.share_gnn,
+        preset.ppo.normalize_value,
+        preset.train.stop_metric,
+        preset.train.stop_below,
+        preset.train.stop_threshold,
+    ) == (True, True, "random_solved_rate", False, 0.9)
     assert (
         thesis.policy.share_gnn,
         thesis.ppo.update_epochs,
@@ -196,7 +203,9 @@ def test_the_thesis_settings_stay_reachable(tmp_path) -> None:
         "ppo.normalize_value",
         "ppo.update_epochs",
         "train.eval_every",
+        "train.stop_below",
         "train.stop_metric",
+        "train.stop_threshold",
     ]
     for name in ("6.1-rendezvous-hops-latent", "6.2-rendezvous-ablation-agents", "6.4-rendezvous-culling-hops"):
         spec = load_spec(str(ROOT / "experiments" / f"{name}.toml"))
