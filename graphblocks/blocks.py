@@ -21,8 +21,9 @@ equally sized graphs), aggregations are a reshape and gathers a broadcast (see
 
 from __future__ import annotations
 
-from typing import Any, Callable, Optional, Union
+from typing import Any, Callable, NamedTuple, Optional, Sequence, Union
 
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .aggregation import (
@@ -35,7 +36,7 @@ from .aggregation import (
 )
 from .graphs import AnyGraph, GraphsTuple, GraphValidationError
 from .layout import graph_block_layout, graph_repeat_count
-from .mlp import BlockIndex, Part, RepeatIndex, call_model, gather_part
+from .mlp import MLP, BlockIndex, Part, RepeatIndex, call_model, gather_part
 
 __all__ = [
     "EdgeBlock",
@@ -211,6 +212,58 @@ def edges_to_globals(graph: GraphsTuple, reducer: ReducerLike = "sum") -> Tensor
     )
 
 
+# ----------------------------------------------------------------------------- aggregating before the last layer
+
+
+class LastLinearSplit(NamedTuple):
+    """A ``gb.MLP`` edge model as ``last(hidden(parts))``, ``last`` a plain ``nn.Linear``."""
+
+    model: MLP
+    last: nn.Linear
+
+    def hidden(self, parts: Sequence[Part]) -> Tensor:
+        """``[rows, H]``: the model up to (not including) its last linear layer."""
+        x = self.model.first.forward_parts(parts)
+        for module in list(self.model.rest)[:-1]:
+            x = module(x)
+        return x
+
+
+def split_last_linear(model: Any) -> Optional[LastLinearSplit]:
+    """The split of ``model`` where it is a ``gb.MLP`` that ends in a linear layer (no ``activate_final``,
+    no ``layer_norm``, at least one hidden layer), else ``None``."""
+    if type(model) is not MLP or len(model.rest) == 0 or type(model.rest[-1]) is not nn.Linear:
+        return None
+    return LastLinearSplit(model, model.rest[-1])
+
+
+def aggregate_through_last_linear(
+    graph: GraphsTuple, hidden: Tensor, last: nn.Linear, reducer: str, received: bool
+) -> Tensor:
+    """``[N, out]``: the ``reducer`` (``sum`` or ``mean``) of ``last(hidden)`` over each node's in-edges
+    (``received``) or out-edges, computed as ``last`` of the reduced ``hidden`` (a linear map commutes
+    with both): the last layer runs on the ``N`` node rows instead of the ``E`` edge rows.
+
+    The bias is counted once per edge (``sum``) or once where the node has edges (``mean``), so a
+    node without such edges gets 0, as the plain aggregation gives it.
+    """
+    hidden_graph = graph.replace(edges=hidden)
+    if received:
+        reduced = received_edges_to_nodes(hidden_graph, reducer)
+        name, degree, index = "receivers", "in_degree", graph.receivers
+    else:
+        reduced = sent_edges_to_nodes(hidden_graph, reducer)
+        name, degree, index = "senders", "out_degree", graph.senders
+    if last.bias is None:
+        return F.linear(reduced, last.weight)
+    times = graph_repeat_count(graph, name, index, graph.num_nodes)
+    if times is not None:  # every node has `times` >= 1 such edges
+        return F.linear(reduced, last.weight, last.bias * times if reducer == "sum" else last.bias)
+    counts = _counts(graph, degree, index, graph.num_nodes, hidden)
+    per_node = counts if reducer == "sum" else (counts > 0).to(hidden.dtype)
+    return F.linear(reduced, last.weight) + per_node.unsqueeze(-1) * last.bias
+
+
 # ----------------------------------------------------------------------------- blocks
 
 
@@ -242,6 +295,10 @@ class EdgeBlock(nn.Module):
         self.use_globals = use_globals
 
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
+        return graph.replace(edges=call_model(self.model, self.model_parts(graph)))
+
+    def model_parts(self, graph: GraphsTuple) -> list[Part]:
+        """The model input as parts: ``[edges, receiver nodes, sender nodes, globals]`` (flags off: left out)."""
         parts: list[Part] = []
         if self.use_edges:
             parts.append((require_field(graph.edges, "EdgeBlock", "use_edges", "edges"), None))
@@ -255,7 +312,7 @@ class EdgeBlock(nn.Module):
         if self.use_globals:
             globals_ = require_field(graph.globals, "EdgeBlock", "use_globals", "globals")
             parts.append((globals_, _edge_graph_index(graph)))
-        return graph.replace(edges=call_model(self.model, parts))
+        return parts
 
 
 class NodeBlock(nn.Module):
@@ -285,17 +342,29 @@ class NodeBlock(nn.Module):
         self.reducer = check_reducer(reducer)
 
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
+        return graph.replace(nodes=self.updated_nodes(graph))
+
+    def updated_nodes(
+        self, graph: GraphsTuple, received_edges: Optional[Tensor] = None, sent_edges: Optional[Tensor] = None
+    ) -> Tensor:
+        """``[N, Fn']``: the new node features. ``received_edges`` / ``sent_edges`` ``[N, Fe]``, where
+        given, stand for the aggregations of ``graph.edges`` (``GraphNetwork.forward_nodes`` computes them
+        without the edge features)."""
         parts: list[Part] = []
         if self.use_nodes:
             parts.append((require_field(graph.nodes, "NodeBlock", "use_nodes", "nodes"), None))
         if self.use_received_edges:
-            parts.append((received_edges_to_nodes(graph, self.reducer), None))
+            if received_edges is None:
+                received_edges = received_edges_to_nodes(graph, self.reducer)
+            parts.append((received_edges, None))
         if self.use_sent_edges:
-            parts.append((sent_edges_to_nodes(graph, self.reducer), None))
+            if sent_edges is None:
+                sent_edges = sent_edges_to_nodes(graph, self.reducer)
+            parts.append((sent_edges, None))
         if self.use_globals:
             globals_ = require_field(graph.globals, "NodeBlock", "use_globals", "globals")
             parts.append((globals_, _node_graph_index(graph)))
-        return graph.replace(nodes=call_model(self.model, parts))
+        return call_model(self.model, parts)
 
 
 class GlobalBlock(nn.Module):

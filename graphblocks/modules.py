@@ -15,8 +15,9 @@ from typing import Any, Callable, Mapping, Optional, Sequence, Union
 from torch import Tensor, nn
 
 from .aggregation import ReducerLike
-from .blocks import EdgeBlock, GlobalBlock, Model, NodeBlock
+from .blocks import EdgeBlock, GlobalBlock, Model, NodeBlock, aggregate_through_last_linear, split_last_linear
 from .graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
+from .layout import fast_paths_enabled
 
 __all__ = ["GraphIndependent", "GraphNetwork", "Stack", "residual_add"]
 
@@ -68,6 +69,36 @@ class GraphNetwork(nn.Module):
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
         graph = self.node_block(self.edge_block(graph))
         return graph if self.global_block is None else self.global_block(graph)
+
+    def forward_nodes(self, graph: GraphsTuple) -> Tensor:
+        """``[N, Fn']``: ``self(graph).nodes``, computing only what the node update reads.
+
+        No global update (it runs after the node update), no edge update where the node block reads no
+        edges, and where the edge model is a ``gb.MLP`` ending in a linear layer and the node block
+        aggregates with ``sum`` or ``mean``, that last layer applied after the aggregation, on the ``N``
+        node rows instead of the ``E`` edge rows (equal up to float rounding; for a model that reads
+        only the nodes of the last hop, as a policy head does). ``gb.fast_paths(False)`` computes
+        ``self(graph).nodes`` instead.
+        """
+        node_block = self.node_block
+        if not (node_block.use_received_edges or node_block.use_sent_edges):
+            return node_block.updated_nodes(graph)
+        split = split_last_linear(self.edge_block.model)
+        if split is None or node_block.reducer not in ("sum", "mean") or not fast_paths_enabled():
+            return node_block.updated_nodes(self.edge_block(graph))
+        hidden = split.hidden(self.edge_block.model_parts(graph))
+        reducer = str(node_block.reducer)
+        received = (
+            aggregate_through_last_linear(graph, hidden, split.last, reducer, received=True)
+            if node_block.use_received_edges
+            else None
+        )
+        sent = (
+            aggregate_through_last_linear(graph, hidden, split.last, reducer, received=False)
+            if node_block.use_sent_edges
+            else None
+        )
+        return node_block.updated_nodes(graph, received, sent)
 
 
 class GraphIndependent(nn.Module):
@@ -183,6 +214,23 @@ class Stack(nn.Module):
     @property
     def shared(self) -> bool:
         return len(self.blocks) == 1 and self.num_hops > 1
+
+    def forward_nodes(self, graph: AnyGraph) -> Union[Tensor, Mapping[str, Tensor]]:
+        """The node features of the last hop's output (``self(graph).nodes``, or of the last graph with
+        ``return_all``), the last hop computing only what they need where it is a ``GraphNetwork``
+        (see :meth:`GraphNetwork.forward_nodes`): for a model that reads only the final nodes."""
+        if self.num_hops == 0:
+            return graph.nodes
+        for hop in range(self.num_hops - 1):
+            block = self.blocks[0] if len(self.blocks) == 1 else self.blocks[hop]
+            out = block(graph)
+            graph = residual_add(out, graph) if self.residual else out
+        last = self.blocks[-1]
+        if not isinstance(last, GraphNetwork) or not isinstance(graph, GraphsTuple):
+            out = last(graph)
+            return (residual_add(out, graph) if self.residual else out).nodes
+        nodes = last.forward_nodes(graph)
+        return _add_if_same_shape(nodes, graph.nodes) if self.residual else nodes
 
     def forward(self, graph: AnyGraph) -> Union[AnyGraph, list[AnyGraph]]:
         outputs = []

@@ -28,7 +28,8 @@ trunks in ``torch.compile`` (``nn.Module.compile``: parameter names and checkpoi
 from __future__ import annotations
 
 import math
-from typing import Optional
+from collections.abc import Mapping
+from typing import Optional, Union
 
 import torch
 from torch import Tensor, nn
@@ -146,8 +147,12 @@ class GraphTrunk(nn.Module):
 
         self.gnn = Stack([make_hop(last=i == hops - 1) for i in range(hops)], residual=config.residual)
 
-    def forward(self, graph: AnyGraph) -> AnyGraph:
-        return self.gnn(self.encoder(graph))
+    def forward(self, graph: AnyGraph, nodes_only: bool = False) -> Union[AnyGraph, Tensor, Mapping[str, Tensor]]:
+        """The latent graph; with ``nodes_only`` its node features only (``[N, L]``, a dict per node type
+        if heterogeneous), the last hop computing just what they need (``Stack.forward_nodes``: its edge
+        MLP's last layer after the aggregation, on the node rows): what the heads read."""
+        latent = self.encoder(graph)
+        return self.gnn.forward_nodes(latent) if nodes_only else self.gnn(latent)
 
 
 class GNNActorCritic(nn.Module):
@@ -199,13 +204,12 @@ class GNNActorCritic(nn.Module):
         nn.init.orthogonal_(self.critic_head.linear_layers[-1].weight, gain=1.0)
 
     # ---- pieces
-    def agent_latent(self, latent: AnyGraph) -> Tensor:
-        """``[A, L]``: the latent features of the agent nodes."""
-        if isinstance(latent, HeteroGraphsTuple):
+    def agent_latent(self, latent: Union[AnyGraph, Tensor, Mapping[str, Tensor]]) -> Tensor:
+        """``[A, L]``: the latent features of the agent nodes, from a latent graph or its node features."""
+        nodes = latent if isinstance(latent, (Tensor, Mapping)) else latent.nodes
+        if isinstance(nodes, Mapping):
             assert self.agent_type is not None  # set for hetero observations
-            nodes = latent.nodes[self.agent_type]
-        else:
-            nodes = latent.nodes
+            nodes = nodes[self.agent_type]
         assert nodes is not None  # the trunk's encoder gives every agent node a latent
         return nodes
 
@@ -216,10 +220,10 @@ class GNNActorCritic(nn.Module):
             return graph.node_graph_index(self.agent_type)
         return graph.node_graph_index()
 
-    def _mean_from_latent(self, latent: AnyGraph) -> Tensor:
+    def _mean_from_latent(self, latent: Union[AnyGraph, Tensor, Mapping[str, Tensor]]) -> Tensor:
         return self.actor_head(self.agent_latent(latent))
 
-    def _value_from_latent(self, latent: AnyGraph, graph: AnyGraph) -> Tensor:
+    def _value_from_latent(self, latent: Union[AnyGraph, Tensor, Mapping[str, Tensor]], graph: AnyGraph) -> Tensor:
         node_values = self.critic_head(self.agent_latent(latent))  # [A, 1]
         if self.value_mode == "node":
             return node_values.squeeze(-1)
@@ -229,17 +233,17 @@ class GNNActorCritic(nn.Module):
     # ---- public API
     def action_mean(self, graph: AnyGraph) -> Tensor:
         """``[A, D]`` mean of the action distribution of every agent."""
-        return self._mean_from_latent(self.actor_trunk(graph))
+        return self._mean_from_latent(self.actor_trunk(graph, nodes_only=True))
 
     def value(self, graph: AnyGraph) -> Tensor:
         """``[A]`` per-agent values or ``[G]`` per-world values (see ``value_mode``)."""
         trunk = self.critic_trunk if self.critic_trunk is not None else self.actor_trunk
-        return self._value_from_latent(trunk(graph), graph)
+        return self._value_from_latent(trunk(graph, nodes_only=True), graph)
 
     def mean_and_value(self, graph: AnyGraph) -> tuple[Tensor, Tensor]:
         """Both heads; the shared trunk (``share_gnn``) runs once."""
-        actor_latent = self.actor_trunk(graph)
-        critic_latent = actor_latent if self.critic_trunk is None else self.critic_trunk(graph)
+        actor_latent = self.actor_trunk(graph, nodes_only=True)
+        critic_latent = actor_latent if self.critic_trunk is None else self.critic_trunk(graph, nodes_only=True)
         return self._mean_from_latent(actor_latent), self._value_from_latent(critic_latent, graph)
 
     @torch.no_grad()

@@ -702,3 +702,99 @@ def test_compile_uses_a_cached_block_layout():
     assert not any("index_add" in op or "index_select" in op or "scatter" in op for op in ops)
     torch._dynamo.reset()
     torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(graph), expected)
+
+
+# ----------------------------------------------------------------------------- nodes only (forward_nodes)
+
+
+def nodes_and_grads(fn, graph: gb.GraphsTuple, params) -> list[torch.Tensor]:
+    """``fn``'s node output and the gradients of a fixed weighting of it wrt the input features and ``params``."""
+    inputs = [t.detach().requires_grad_() for t in (graph.nodes, graph.edges, graph.globals)]
+    nodes = fn(graph.replace(nodes=inputs[0], edges=inputs[1], globals=inputs[2]))
+    weights = torch.linspace(-1, 1, nodes.numel(), dtype=nodes.dtype).view_as(nodes)
+    grads = torch.autograd.grad((weights * nodes).sum(), inputs + list(params), allow_unused=True)
+    return [nodes.detach()] + [torch.zeros_like(p) if g is None else g for p, g in zip(inputs + list(params), grads)]
+
+
+def irregular_graph() -> gb.GraphsTuple:
+    """Unsorted random edges: nodes without in-edges or out-edges (empty segments), no regular layout."""
+    gen = torch.Generator().manual_seed(3)
+    graph = regular_graph(3, 5, 2)
+    senders = torch.randint(0, 15, (graph.num_edges,), generator=gen)
+    receivers = torch.randint(0, 5, (graph.num_edges,), generator=gen)  # graph 0 only: graphs 1 and 2 receive none
+    graph = graph.replace(senders=senders % 5, receivers=receivers, n_edge=torch.tensor([graph.num_edges, 0, 0]))
+    return graph
+
+
+@pytest.mark.parametrize("reducer", REDUCERS)
+@pytest.mark.parametrize(
+    "make",
+    [lambda: regular_graph(3, 4, 3), lambda: fully_connected_graph(3, 4), irregular_graph],
+    ids=["regular", "block", "irregular"],
+)
+def test_forward_nodes_equals_the_nodes_of_forward(make, reducer):
+    graph = make()
+    net = network(graph, reducer)  # edge MLP ending in a linear layer, received and sent edges, globals
+    want = nodes_and_grads(lambda g: net(g).nodes, graph, net.parameters())
+    for fast in (True, False):
+        with gb.fast_paths(fast):
+            got = nodes_and_grads(net.forward_nodes, graph, net.parameters())
+        for i, (a, b) in enumerate(zip(got, want)):
+            torch.testing.assert_close(a, b, msg=f"fast={fast}: output/gradient {i}")
+
+
+def test_forward_nodes_moves_the_last_edge_layer_onto_the_nodes():
+    graph = fully_connected_graph(3, 4)
+    net = network(graph, "mean")
+    last = net.edge_block.model.rest[-1].weight
+
+    class RowsOfLastLayer(torch.overrides.TorchFunctionMode):
+        """Records the rows of every linear map by the edge model's last weight."""
+
+        def __init__(self):
+            super().__init__()
+            self.rows = []
+
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            if func is torch.nn.functional.linear and args[1] is last:
+                self.rows.append(args[0].shape[0])
+            return func(*args, **(kwargs or {}))
+
+    with RowsOfLastLayer() as mode:
+        net.forward_nodes(graph)
+    assert mode.rows == [graph.num_nodes, graph.num_nodes]  # received and sent edges, on the N node rows
+    with RowsOfLastLayer() as mode, gb.fast_paths(False):
+        net.forward_nodes(graph)
+    assert mode.rows == [graph.num_edges]
+
+
+def test_forward_nodes_gradcheck():
+    graph = fully_connected_graph(2, 3)
+    for reducer in ("sum", "mean"):
+        net = network(graph, reducer)
+
+        def fn(nodes, edges, net=net):
+            return net.forward_nodes(graph.replace(nodes=nodes, edges=edges))
+
+        inputs = (graph.nodes.detach().requires_grad_(), graph.edges.detach().requires_grad_())
+        assert torch.autograd.gradcheck(fn, inputs)
+
+
+@pytest.mark.parametrize("residual", [True, False])
+def test_stack_forward_nodes_equals_the_nodes_of_forward(residual):
+    graph = fully_connected_graph(3, 4)
+    torch.manual_seed(0)
+    fn, fe = graph.nodes.shape[1], graph.edges.shape[1]
+    edge_fn = gb.MLP([6], fe, in_size=fe + 2 * fn, activation="tanh")
+    hops = [
+        gb.GraphNetwork(gb.MLP([6], fe, in_size=fe + 2 * fn, activation="tanh"), gb.MLP([6], fn, in_size=fn + fe)),
+        gb.GraphNetwork(edge_fn, gb.MLP([6], fn, in_size=fn + fe), reducer="mean"),
+        gb.GraphNetwork(lambda x: edge_fn(x), gb.MLP([6], fn, in_size=fn + fe)),  # a plain model: no split
+    ]
+    for blocks in (hops[:2], hops, hops[:1] + [gb.GraphIndependent(node_model=nn.Linear(fn, fn))]):
+        stack = gb.Stack(blocks, residual=residual).double()
+        want = nodes_and_grads(lambda g, stack=stack: stack(g).nodes, graph, stack.parameters())
+        got = nodes_and_grads(stack.forward_nodes, graph, stack.parameters())
+        for i, (a, b) in enumerate(zip(got, want)):
+            torch.testing.assert_close(a, b, msg=f"output/gradient {i}")
+    assert gb.Stack([]).forward_nodes(graph) is graph.nodes
