@@ -26,6 +26,8 @@ Rows of the message-passing workloads:
 - ``graphblocks eager, scatter backend``: the torch_scatter aggregation backend (where installed).
 - ``graphblocks eager, model without forward_parts``: the MLPs wrapped in plain functions, so the
   blocks build the concatenated ``[E, 3F]`` input, as MetaLayer does.
+- ``graphblocks eager, nodes only`` (PPO shape): ``Stack.forward_nodes``, the last hop computing only
+  its nodes (its edge MLP's last layer after the aggregation, on the node rows), as the policy does.
 - ``graphblocks compiled``: ``torch.compile`` (inductor) of the stack, with fast paths off / on;
   compile time is excluded from the timing and printed below the table.
 - ``PyG MetaLayer`` / ``PyG GINEConv``: torch_geometric with MLPs of identical shapes.
@@ -243,6 +245,15 @@ def graph_loss(stack: Callable, graph: gb.GraphsTuple, fast: bool, edges_in_loss
     return forward
 
 
+def nodes_loss(forward_nodes: Callable, graph: gb.GraphsTuple) -> Variant:
+    """The loss on the nodes, from ``Stack.forward_nodes`` (what a PPO policy's heads read)."""
+
+    def forward() -> torch.Tensor:
+        return forward_nodes(graph).sum()
+
+    return forward
+
+
 @contextlib.contextmanager
 def hidden_block_layout() -> Iterator[None]:
     """The blocks see no block layout inside (a benchmark-only switch: it patches the blocks' lookup)."""
@@ -305,6 +316,8 @@ def message_passing_variants(
     variants["graphblocks eager, model without forward_parts"] = graph_loss(
         graphblocks_stack(mlps, True), graph, True, with_edges
     )
+    if ppo:
+        variants["graphblocks eager, nodes only (Stack.forward_nodes)"] = nodes_loss(ours.forward_nodes, graph)
     if args.compile:
         # An eager call first: it detects and caches the layout, which the compiled code reads
         # (nothing is detected while tracing).
@@ -314,6 +327,10 @@ def message_passing_variants(
         for fast in (False, True):
             name = f"graphblocks compiled, fast paths {'on' if fast else 'off'}"
             variants[name] = graph_loss(compiled, graph, fast, with_edges)
+            notes.append(f"{name}: first forward+backward (compilation) {first_call_seconds(variants[name]):.1f} s")
+        if ppo:
+            name = "graphblocks compiled, nodes only"
+            variants[name] = nodes_loss(torch.compile(ours.forward_nodes, dynamic=False), graph)
             notes.append(f"{name}: first forward+backward (compilation) {first_call_seconds(variants[name]):.1f} s")
     reference = variants["graphblocks eager, generic"]
     for name, forward in variants.items():
