@@ -72,6 +72,33 @@ def test_compiled_stack_equals_eager_without_graph_breaks(make_graph, make_stack
     assert_graphs_close(compiled(graph), expected, atol=0, rtol=0)
 
 
+@pytest.mark.parametrize("by_receiver", [True, False])
+def test_compiled_forward_nodes_equals_eager_without_graph_breaks(by_receiver):
+    # Fully connected graphs (a block layout; sorted by receiver also a regular one): Stack.forward_nodes
+    # applies the last edge layer after the aggregation, with the layouts an eager call cached.
+    torch.manual_seed(0)
+    empty = torch.zeros(0, dtype=torch.int64)
+    nodes = gb.GraphsTuple(
+        torch.randn(12, 3),
+        None,
+        empty,
+        empty,
+        torch.randn(3, 2),
+        torch.full((3,), 4),
+        torch.zeros(3, dtype=torch.int64),
+    )
+    graph = gb.fully_connect(nodes)
+    if by_receiver:
+        graph = graph.replace(senders=graph.receivers, receivers=graph.senders)  # sorted by receiver now
+    graph = graph.replace(edges=torch.randn(graph.num_edges, 2))
+    stack = homogeneous_stack(graph)
+    expected = stack.forward_nodes(graph)
+    torch._dynamo.reset()
+    compiled = torch.compile(stack.forward_nodes, backend="eager", fullgraph=True)
+    torch.testing.assert_close(compiled(graph), expected, atol=0, rtol=0)
+    torch.testing.assert_close(expected, stack(graph).nodes)
+
+
 def test_compiled_stack_on_unpadded_graphs_equals_eager():
     graph = corner_case_batch()
     stack = homogeneous_stack(graph)
