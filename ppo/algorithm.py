@@ -1,4 +1,4 @@
-"""PPO building blocks: rollout graph storage, GAE, the clipped PPO loss.
+"""PPO building blocks: rollout graph storage, GAE, the clipped PPO loss (TRL's loss: :mod:`ppo.trust_region`).
 
 Pure functions on tensors, each small enough to check by hand (``tests/test_ppo_algorithm.py``).
 
@@ -20,7 +20,7 @@ from torch import Tensor
 
 from graphblocks import AnyGraph, GraphsTuple, HeteroGraphsTuple, batch, get_graph
 
-__all__ = ["GraphStore", "compute_gae", "normalize_advantages", "ppo_loss"]
+__all__ = ["GraphStore", "compute_gae", "normalize_advantages", "ppo_loss", "value_loss"]
 
 
 # ----------------------------------------------------------------------------- rollout storage
@@ -259,6 +259,16 @@ def normalize_advantages(advantages: Tensor, eps: float = 1e-8) -> Tensor:
     return (advantages - advantages.mean()) / (advantages.std() + eps)
 
 
+def value_loss(new_values: Tensor, old_values: Tensor, returns: Tensor, clip_coef: float, clip_vloss: bool) -> Tensor:
+    """``0.5 mean((V - R)^2)``; clipped: ``0.5 mean(max((V - R)^2, (V_old + clip(V - V_old, +-eps) - R)^2))``."""
+    v_loss_unclipped = (new_values - returns).pow(2)
+    if not clip_vloss:
+        return 0.5 * v_loss_unclipped.mean()
+    v_clipped = old_values + torch.clamp(new_values - old_values, -clip_coef, clip_coef)
+    v_loss_clipped = (v_clipped - returns).pow(2)
+    return 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+
+
 def ppo_loss(
     new_log_prob: Tensor,
     old_log_prob: Tensor,
@@ -279,7 +289,7 @@ def ppo_loss(
     ``old_values``, ``returns``: ``[A]`` or ``[G]``.
 
     - policy: ``mean(max(-A r, -A clip(r, 1 - eps, 1 + eps)))`` with ``r = exp(new - old)``
-    - value: ``0.5 mean((V - R)^2)``; clipped: ``0.5 mean(max((V - R)^2, (V_old + clip(V - V_old, +-eps) - R)^2))``
+    - value: :func:`value_loss`
     - loss: ``policy - ent_coef * mean(entropy) + vf_coef * value``
     """
     log_ratio = new_log_prob - old_log_prob
@@ -288,14 +298,7 @@ def ppo_loss(
     pg_loss2 = -advantages * torch.clamp(ratio, 1.0 - clip_coef, 1.0 + clip_coef)
     pg_loss = torch.max(pg_loss1, pg_loss2).mean()
 
-    v_loss_unclipped = (new_values - returns).pow(2)
-    if clip_vloss:
-        v_clipped = old_values + torch.clamp(new_values - old_values, -clip_coef, clip_coef)
-        v_loss_clipped = (v_clipped - returns).pow(2)
-        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
-    else:
-        v_loss = 0.5 * v_loss_unclipped.mean()
-
+    v_loss = value_loss(new_values, old_values, returns, clip_coef, clip_vloss)
     entropy_loss = entropy.mean()
     loss = pg_loss - ent_coef * entropy_loss + vf_coef * v_loss
     with torch.no_grad():

@@ -1,6 +1,6 @@
 """Configuration: attrs classes, TOML load/save, ``--set key=value`` overrides, validation.
 
-A :class:`Config` has five sections, each an attrs class; every field carries its documentation
+A :class:`Config` has six sections, each an attrs class; every field carries its documentation
 (``metadata["doc"]``) and is validated on construction. Errors raise :class:`ConfigError`
 (a ``ValueError``) naming the dotted key, e.g. ``ppo.clip_coef: expected a number > 0, got -1``.
 
@@ -28,6 +28,7 @@ from .checkpoint import atomic_write_text
 from .errors import ConfigError
 
 __all__ = [
+    "AlgoConfig",
     "Config",
     "ConfigError",
     "EnvConfig",
@@ -212,6 +213,41 @@ class PPOConfig:
 
 
 @attrs.define
+class AlgoConfig:
+    """The policy update: PPO's clipped surrogate, or Trust Region Layers (:mod:`ppo.trust_region`)."""
+
+    SECTION = "algo"
+    name: str = opt(
+        "ppo",
+        "ppo: clipped surrogate; trl: Trust Region Layers (Otto et al. 2021), the unclipped surrogate of the "
+        "policy projected onto a trust region around the rollout's policy (the other options of [algo])",
+        choices=("ppo", "trl"),
+    )
+    projection: str = opt(
+        "w2",
+        "trl: the trust region's distance: kl, w2 (Wasserstein-2, old-precision scaled) or frob (Frobenius)",
+        choices=("kl", "w2", "frob"),
+    )
+    mean_bound: float = opt(0.03, "trl: bound of the mean part of the distance, per agent and state", gt=0.0)
+    cov_bound: float = opt(0.001, "trl: bound of the covariance part of the distance", gt=0.0)
+    trust_region_coef: float = opt(
+        1.0, "trl: weight of the regression loss of the policy's mean toward its projection", ge=0.0
+    )
+    entropy_schedule: str = opt(
+        "none",
+        "trl: entropy control, a lower bound on the projected policy's entropy falling from the initial entropy "
+        "to entropy_target over num_iterations: none | linear | exp",
+        choices=("none", "linear", "exp"),
+    )
+    entropy_target: float = opt(
+        0.0, "trl: final entropy bound per action dimension (0: std exp(-1.42) = 0.24)", ge=-10.0, le=10.0
+    )
+    entropy_temperature: float = opt(
+        0.5, "trl: base of the exp schedule, bound = target + (H_0 - target) * temperature^(10 t / T)", gt=0.0, le=1.0
+    )
+
+
+@attrs.define
 class TrainConfig:
     """Run control: length, seeding, checkpoints, threads."""
 
@@ -289,16 +325,24 @@ _RETIRED_KEYS = {
     "eval.start": "every evaluation now runs the circle-start trajectory and the random-start set",
 }
 
-_SECTIONS = {"env": EnvConfig, "policy": PolicyConfig, "ppo": PPOConfig, "train": TrainConfig, "eval": EvalConfig}
+_SECTIONS = {
+    "env": EnvConfig,
+    "policy": PolicyConfig,
+    "ppo": PPOConfig,
+    "algo": AlgoConfig,
+    "train": TrainConfig,
+    "eval": EvalConfig,
+}
 
 
 @attrs.define
 class Config:
-    """The whole configuration; sections ``env``, ``policy``, ``ppo``, ``train``, ``eval``."""
+    """The whole configuration; sections ``env``, ``policy``, ``ppo``, ``algo``, ``train``, ``eval``."""
 
     env: EnvConfig = attrs.field(factory=EnvConfig)
     policy: PolicyConfig = attrs.field(factory=PolicyConfig)
     ppo: PPOConfig = attrs.field(factory=PPOConfig)
+    algo: AlgoConfig = attrs.field(factory=AlgoConfig)
     train: TrainConfig = attrs.field(factory=TrainConfig)
     eval: EvalConfig = attrs.field(factory=EvalConfig)
 

@@ -14,6 +14,8 @@ One iteration::
     5. update_epochs passes over the T*B graphs in num_minibatches minibatches of whole graphs:
          per-minibatch advantage normalization, clipped surrogate, (clipped) value loss,
          entropy bonus, global grad-norm clip, Adam step; optional early stop on approx. KL
+         (algo.name = "trl": the unclipped surrogate of the policy projected onto a trust region around
+         the rollout's, plus a regression loss, see ppo.trust_region; log_std takes its projection after)
     6. log, evaluate every eval_every iterations, checkpoint every checkpoint_every iterations
 
 Reliability: checkpoints are written atomically at iteration boundaries and hold everything the
@@ -56,6 +58,7 @@ from .errors import CheckpointError, ConfigError, NonFiniteError
 from .evaluate import evaluate_policy, info_metrics, policy_action_fn, protocol_metrics
 from .normalization import GraphNormalizer, RewardScaler, ValueNormalizer
 from .policy import GNNActorCritic
+from .trust_region import entropy_bound, initial_entropy, project_cov, project_entropy, trl_loss
 
 __all__ = [
     "NonFiniteError",
@@ -632,6 +635,9 @@ class Trainer:
         b_returns = self.value_normalizer.normalize(returns).reshape(G, -1)
 
         minibatch_size = minibatch_graphs(G, N, c.num_minibatches, c.max_minibatch_agents)
+        algo = self.config.algo
+        if algo.name == "trl":  # the trust region's centre: the rollout's Gaussians, fixed for the whole update
+            old_means, old_std, min_entropy = self._trust_region_centre(store, minibatch_size)
         params = [p for p in self.policy.parameters()]
         max_norm = c.max_grad_norm if c.max_grad_norm > 0 else math.inf
         # The diagnostics stay tensors until the end of the update (one host sync per minibatch, for
@@ -645,25 +651,51 @@ class Trainer:
             for start in range(0, G, minibatch_size):
                 ids = order[start : start + minibatch_size]
                 graph = store.select(ids)
-                new_log_prob, entropy, new_value = self.policy.evaluate_actions(graph, b_actions[ids].reshape(-1, D))
                 mb_adv = b_advantages[ids]
                 if c.norm_adv:
                     mb_adv = normalize_advantages(mb_adv)
                 # one advantage per agent: per-agent [m, N], or the world's advantage for each of its agents
                 agent_adv = mb_adv.expand(ids.shape[0], N).reshape(-1)
-                loss, stats = ppo_loss(
-                    new_log_prob,
-                    b_log_probs[ids].reshape(-1),
-                    agent_adv,
-                    entropy,
-                    new_value.reshape(-1),
-                    b_values[ids].reshape(-1),
-                    b_returns[ids].reshape(-1),
-                    c.clip_coef,
-                    c.clip_vloss,
-                    c.vf_coef,
-                    c.ent_coef,
-                )
+                if algo.name == "trl":
+                    new_mean, new_value = self.policy.mean_and_value(graph)
+                    loss, stats = trl_loss(
+                        new_mean,
+                        self.policy.log_std.exp(),
+                        old_means[ids].reshape(-1, D),
+                        old_std,
+                        b_actions[ids].reshape(-1, D),
+                        b_log_probs[ids].reshape(-1),
+                        agent_adv,
+                        new_value.reshape(-1),
+                        b_values[ids].reshape(-1),
+                        b_returns[ids].reshape(-1),
+                        projection=algo.projection,
+                        mean_bound=algo.mean_bound,
+                        cov_bound=algo.cov_bound,
+                        trust_region_coef=algo.trust_region_coef,
+                        min_entropy=min_entropy,
+                        clip_coef=c.clip_coef,
+                        clip_vloss=c.clip_vloss,
+                        vf_coef=c.vf_coef,
+                        ent_coef=c.ent_coef,
+                    )
+                else:
+                    new_log_prob, entropy, new_value = self.policy.evaluate_actions(
+                        graph, b_actions[ids].reshape(-1, D)
+                    )
+                    loss, stats = ppo_loss(
+                        new_log_prob,
+                        b_log_probs[ids].reshape(-1),
+                        agent_adv,
+                        entropy,
+                        new_value.reshape(-1),
+                        b_values[ids].reshape(-1),
+                        b_returns[ids].reshape(-1),
+                        c.clip_coef,
+                        c.clip_vloss,
+                        c.vf_coef,
+                        c.ent_coef,
+                    )
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, max_norm)
@@ -677,6 +709,10 @@ class Trainer:
                 approx_kls.append(stats["approx_kl"])
             if c.target_kl > 0 and np.mean(torch.stack(approx_kls).tolist()) > c.target_kl:
                 break
+        if algo.name == "trl":  # the std is state-independent: the policy takes its projection (ppo.trust_region)
+            with torch.no_grad():
+                std = project_cov(self.policy.log_std.exp(), old_std, algo.projection, algo.cov_bound)
+                self.policy.log_std.copy_(project_entropy(std, min_entropy).log())
         assert sums is not None  # every epoch runs at least one minibatch
         out = {k: v / count for k, v in zip(names, sums.tolist())}
         y_pred, y_true = data["values"].reshape(-1), returns.reshape(-1)
@@ -684,6 +720,23 @@ class Trainer:
         out["explained_variance"] = float("nan") if var_y == 0 else 1.0 - float((y_true - y_pred).var()) / var_y
         out["epochs"] = float(epoch + 1)
         return out
+
+    @torch.no_grad()
+    def _trust_region_centre(self, store: GraphStore, minibatch_size: int) -> tuple[Tensor, Tensor, Optional[float]]:
+        """TRL: the rollout policy's means ``[G, N, D]`` and std ``[D]`` (its parameters have not changed
+        since the rollout), and this iteration's entropy bound (``None`` without entropy control)."""
+        ids = torch.arange(store.num_graphs, device=self.device)
+        means = torch.cat([self.policy.action_mean(store.select(chunk)) for chunk in ids.split(minibatch_size)])
+        a = self.config.algo
+        min_entropy = entropy_bound(
+            a.entropy_schedule,
+            self.iteration + 1,
+            self.config.train.num_iterations,
+            initial_entropy(self.config.policy.log_std_init, self.action_size),
+            self.action_size * a.entropy_target,
+            a.entropy_temperature,
+        )
+        return means.view(store.num_graphs, self.num_agents, self.action_size), self.policy.log_std.exp(), min_entropy
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, num_agents: Optional[int] = None, episodes: Optional[int] = None) -> dict[str, Any]:
