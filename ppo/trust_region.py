@@ -27,9 +27,8 @@ The KL covariance projection has no closed form: its Lagrange multiplier ``eta =
 notation) solves a one-dimensional equation per sample, which the reference implementation hands to a
 numerical optimizer (C++, NLopt) with a hand-written backward pass. Here :func:`kl_interpolation_weight`
 bisects ``w`` (the KL part falls monotonically from ``d_cov`` at ``w = 0`` to 0 at ``w = 1``) without
-gradients and then takes one Newton step with gradients from there: its value is the root (the step is
-~0) and its derivative is the implicit one, ``dw/dsigma = -(df/dsigma) / (df/dw)`` (implicit function
-theorem), so autograd differentiates the whole projection.
+gradients and gives it the gradient of one Newton step from there, ``dw/dsigma = -(df/dsigma) / (df/dw)``
+(the implicit function theorem), so autograd differentiates the whole projection.
 
 Entropy control (optional, ``algo.entropy_schedule``): a lower bound on the entropy of the projected policy
 that falls from the initial entropy ``H_0`` to ``D * entropy_target`` over the run, ``linear`` or ``exp``
@@ -129,8 +128,9 @@ def kl_interpolation_weight(std: Tensor, old_std: Tensor, bound: float) -> Tenso
 
     ``f(w) = 0.5 sum(p_o / p_w - 1 + log(p_w / p_o))`` is the KL covariance part of the precision
     ``p_w = (1 - w) p + w p_o`` (``p = 1 / sigma^2``), and ``df/dw = -0.5 (1 - w) sum((p - p_o)^2 / p_w^2)``.
-    The root is bisected in float64 without gradients; one Newton step with gradients from it gives the
-    root's value and the implicit derivative (see the module doc).
+    The root is bisected in float64 without gradients; the gradient is that of one Newton step from it,
+    ``dw = -df / (df/dw)``, the implicit derivative (the step's value, ~0, is left out: in float32 it is
+    rounding noise).
     """
     precision, old_precision = std.pow(-2), old_std.pow(-2)
     outside = cov_distance(std, old_std, "kl") > bound
@@ -147,8 +147,9 @@ def kl_interpolation_weight(std: Tensor, old_std: Tensor, bound: float) -> Tenso
     p_w = precision + root.unsqueeze(-1) * (old_precision - precision)
     f = 0.5 * (old_precision / p_w - 1.0 + (p_w / old_precision).log()).sum(-1)
     slope = (-0.5 * (1.0 - root) * ((precision - old_precision) / p_w).pow(2).sum(-1)).detach()
-    newton = root - (f - bound) / torch.where(outside, slope, -torch.ones_like(slope))
-    return torch.where(outside, newton, torch.zeros_like(newton))
+    newton_step = -(f - bound) / torch.where(outside, slope, -torch.ones_like(slope))
+    w = root + (newton_step - newton_step.detach())  # the value of the root, the gradient of the Newton step
+    return torch.where(outside, w, torch.zeros_like(w))
 
 
 # ----------------------------------------------------------------------------- entropy control
