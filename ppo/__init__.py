@@ -6,6 +6,7 @@ Read top to bottom like CleanRL:
 - :mod:`ppo.policy`: the GNN actor-critic built from ``graphblocks`` blocks;
 - :mod:`ppo.normalization`: running mean/std of observation features, reward scaling;
 - :mod:`ppo.algorithm`: rollout graph storage, GAE, the clipped PPO loss;
+- :mod:`ppo.trust_region`: Trust Region Layers, the alternative loss (``algo.name = "trl"``);
 - :mod:`ppo.train`: the training loop, checkpoints and resume;
 - :mod:`ppo.errors`: the errors (bad input is a ``graphblocks.InputError``);
 - :mod:`ppo.evaluate`: the evaluation protocol; :mod:`ppo.statistics`: success-rate intervals, IQM and
@@ -15,6 +16,7 @@ Read top to bottom like CleanRL:
 
 from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
 from .config import (
+    AlgoConfig,
     Config,
     EnvConfig,
     EvalConfig,
@@ -34,6 +36,7 @@ from .policy import GNNActorCritic
 from .train import Trainer, load_run  # the function ppo.train.train stays in its module
 
 __all__ = [
+    "AlgoConfig",
     "CheckpointError",
     "Config",
     "ConfigError",
