@@ -18,6 +18,7 @@ from test_ppo_train import SLOW_WRAPPER, TINY, _cli, _train_args
 from ppo.checkpoint import load_checkpoint
 from ppo.cli import main as cli_main
 from ppo.config import ConfigError, make_config
+from ppo.sweeps import SpecError, expand_spec, load_spec
 from ppo.train import Trainer
 from ppo.trust_region import (
     PROJECTIONS,
@@ -317,7 +318,8 @@ class _Killed(Exception):
 def test_a_trl_run_stopped_after_a_checkpoint_resumes_bit_identically(tmp_path, monkeypatch) -> None:
     """The short, in-process version of the kill -9 test below: stopped after the checkpoint of iteration 2."""
     torch.set_num_threads(1)
-    config = make_config("rendezvous", overrides=TINY + TRL + ["train.num_iterations=4", "algo.entropy_schedule=exp"])
+    config_overrides = TINY + TRL + ["train.num_iterations=4", "algo.entropy_schedule=exp"]
+    config = make_config("rendezvous", overrides=config_overrides)
     straight = Trainer(config, str(tmp_path / "straight"), log=lambda s: None)
     straight.run()
     save = Trainer.save
@@ -336,6 +338,9 @@ def test_a_trl_run_stopped_after_a_checkpoint_resumes_bit_identically(tmp_path, 
     assert resumed.resumed and resumed.iteration == straight.iteration == 4
     for name, tensor in straight.policy.state_dict().items():
         assert torch.equal(tensor, resumed.policy.state_dict()[name]), name
+    other = make_config("rendezvous", overrides=config_overrides + ["algo.projection=kl"])
+    with pytest.raises(ConfigError, match="^algo.projection: the run in"):
+        Trainer(other, str(tmp_path / "killed"), log=lambda s: None).try_resume()
 
 
 @pytest.mark.slow
@@ -368,3 +373,20 @@ def test_a_trl_run_killed_and_resumed_is_bit_identical(tmp_path) -> None:
     assert [{k: v for k, v in r.items() if k not in skip} for r in rows_a] == [
         {k: v for k, v in r.items() if k not in skip} for r in rows_b
     ]
+
+
+def test_a_sweep_grid_over_the_algorithm(tmp_path) -> None:
+    spec_path = tmp_path / "trl.toml"
+    spec_path.write_text(
+        'task = "rendezvous"\nseeds = [1, 2]\n\n[grid]\n'
+        '"algo.name" = ["ppo", "trl"]\n"algo.projection" = ["kl", "frob"]\n'
+    )
+    plans = expand_spec(load_spec(str(spec_path)), out=str(tmp_path / "out"))
+    assert len(plans) == 8 and len({p.name for p in plans}) == 8
+    assert {(p.config.algo.name, p.config.algo.projection) for p in plans} == {
+        (n, k) for n in ("ppo", "trl") for k in ("kl", "frob")
+    }
+    bad = tmp_path / "bad.toml"
+    bad.write_text('task = "rendezvous"\n\n[grid]\n"algo.projektion" = ["kl"]\n')
+    with pytest.raises(SpecError, match="algo.projektion"):
+        load_spec(str(bad))
