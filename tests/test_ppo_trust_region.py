@@ -13,7 +13,7 @@ import time
 
 import pytest
 import torch
-from test_ppo_train import SLOW_WRAPPER, TINY, _cli, _train_args
+from test_ppo_train import SLOW_WRAPPER, TINY, TINY_PURSUIT, _cli, _train_args
 
 from ppo.checkpoint import load_checkpoint
 from ppo.cli import main as cli_main
@@ -309,6 +309,15 @@ def test_a_trl_run_is_deterministic(tmp_path) -> None:
     for name, tensor in a.policy.state_dict().items():
         assert torch.equal(tensor, b.policy.state_dict()[name]), name
     assert a.rows[-1]["mean_projected"] > 0
+
+
+def test_trl_trains_on_the_heterogeneous_pursuit_graphs(tmp_path) -> None:
+    torch.set_num_threads(1)
+    config = make_config("pursuit", overrides=TINY_PURSUIT + TRL + ["train.num_iterations=2", "algo.projection=frob"])
+    trainer = Trainer(config, str(tmp_path / "run"), log=lambda s: None)
+    row = trainer.run()
+    assert row["iteration"] == 2 and row["mean_projected"] > 0
+    assert all(math.isfinite(row[k]) for k in ("policy_loss", "trust_region_loss", "mean_distance", "cov_distance"))
 
 
 class _Killed(Exception):
