@@ -48,7 +48,7 @@ import torch
 from torch import Tensor
 
 from .algorithm import value_loss
-from .policy import LOG_SQRT_2PI, gaussian_log_prob
+from .policy import LOG_SQRT_2PI, gaussian_entropy, gaussian_log_prob
 
 __all__ = [
     "PROJECTIONS",
@@ -182,7 +182,7 @@ def project_entropy(std: Tensor, bound: Optional[float]) -> Tensor:
     """``std [..., D]`` scaled up by ``exp((bound - H) / D)`` where its entropy ``H`` is below ``bound``."""
     if bound is None:
         return std
-    entropy = (0.5 + LOG_SQRT_2PI + std.log()).sum(-1)
+    entropy = gaussian_entropy(std.log(), std.shape[:-1])
     scale = torch.exp((bound - entropy).clamp_min(0.0) / std.shape[-1])
     return std * scale.unsqueeze(-1)
 
@@ -230,8 +230,7 @@ def trl_loss(
     ratio = log_ratio.exp()
     pg_loss = -(advantages * ratio).mean()
 
-    rows = new_mean.shape[0]
-    entropy = (0.5 + LOG_SQRT_2PI + proj_std.log()).sum(-1).expand(rows).mean()
+    entropy = gaussian_entropy(proj_std.log(), new_mean.shape[0]).mean()
     regression = mean_distance(new_mean, proj_mean.detach(), proj_std.detach(), projection).mean()
     trust_region_loss = trust_region_coef * regression
     v_loss = value_loss(new_values, old_values, returns, clip_coef, clip_vloss)
