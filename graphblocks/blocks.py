@@ -254,14 +254,15 @@ def aggregate_through_last_linear(
     else:
         reduced = sent_edges_to_nodes(hidden_graph, reducer)
         name, degree, index = "senders", "out_degree", graph.senders
-    if last.bias is None:
+    bias: Optional[Tensor] = last.bias  # None for Linear(bias=False), whatever the stubs say
+    if bias is None:
         return F.linear(reduced, last.weight)
     times = graph_repeat_count(graph, name, index, graph.num_nodes)
     if times is not None:  # every node has `times` >= 1 such edges
-        return F.linear(reduced, last.weight, last.bias * times if reducer == "sum" else last.bias)
+        return F.linear(reduced, last.weight, bias * times if reducer == "sum" else bias)
     counts = _counts(graph, degree, index, graph.num_nodes, hidden)
     per_node = counts if reducer == "sum" else (counts > 0).to(hidden.dtype)
-    return F.linear(reduced, last.weight) + per_node.unsqueeze(-1) * last.bias
+    return F.linear(reduced, last.weight) + per_node.unsqueeze(-1) * bias
 
 
 # ----------------------------------------------------------------------------- blocks

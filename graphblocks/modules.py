@@ -215,10 +215,13 @@ class Stack(nn.Module):
     def shared(self) -> bool:
         return len(self.blocks) == 1 and self.num_hops > 1
 
-    def forward_nodes(self, graph: AnyGraph) -> Union[Tensor, Mapping[str, Tensor]]:
+    def forward_nodes(self, graph: AnyGraph) -> Union[Tensor, Mapping[str, Optional[Tensor]], None]:
         """The node features of the last hop's output (``self(graph).nodes``, or of the last graph with
         ``return_all``), the last hop computing only what they need where it is a ``GraphNetwork``
-        (see :meth:`GraphNetwork.forward_nodes`): for a model that reads only the final nodes."""
+        (see :meth:`GraphNetwork.forward_nodes`): for a model that reads only the final nodes.
+
+        ``[N, Fn']`` for a :class:`GraphsTuple`, ``{node type: [N_t, F_t] or None}`` for a hetero graph,
+        ``None`` where the graph has no node features (a stack of zero hops passes them through)."""
         if self.num_hops == 0:
             return graph.nodes
         for hop in range(self.num_hops - 1):

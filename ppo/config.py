@@ -404,8 +404,9 @@ def _without_retired_keys(section: str, values: Mapping[str, Any]) -> Mapping[st
 #: clipping (it held the critic back: a clipped value moves at most clip_coef per iteration), and an
 #: evaluation every 2 iterations that stops the run once >= 90 % of the evaluation protocol's 64 random
 #: starts are solved (final mean pairwise distance <= 0.02 W). It used to stop once the circle-start
-#: trajectory was solved, which left policies that solved 0-6 % of random starts (docs/ppo.md). The thesis reproduction's settings (separate GNNs, 4 x 4, no value
-#: normalization, no early stop) are experiments/configs/rendezvous-thesis.toml.
+#: trajectory was solved, which left policies that solved 0-6 % of random starts (docs/ppo.md). The
+#: thesis reproduction's settings (separate GNNs, 4 x 4, no value normalization, no early stop) are
+#: experiments/configs/rendezvous-thesis.toml.
 TASK_PRESETS: dict[str, dict] = {
     "rendezvous": {
         "env": {"num_agents": 10, "options": {"world_size": 12.0, "max_steps": 24, "torus": True}},

@@ -61,9 +61,11 @@ def gaussian_log_prob(action: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:
     return (-0.5 * z.pow(2) - log_std - LOG_SQRT_2PI).sum(-1)
 
 
-def gaussian_entropy(log_std: Tensor, rows: int) -> Tensor:
-    """Entropy of the diagonal Gaussian (independent of the mean), one value per row: ``[rows]``."""
-    return (0.5 + LOG_SQRT_2PI + log_std).sum(-1).expand(rows)
+def gaussian_entropy(log_std: Tensor, rows: Union[int, torch.Size]) -> Tensor:
+    """Entropy of the diagonal Gaussian (independent of the mean): ``log_std [..., D]`` -> ``[rows]``
+    (``rows``: an int, or the batch shape ``[...]`` of a per-sample ``log_std``)."""
+    shape = torch.Size([rows]) if isinstance(rows, int) else rows
+    return (0.5 + LOG_SQRT_2PI + log_std).sum(-1).expand(shape)
 
 
 def _linear(in_size: int, out_size: int) -> nn.Linear:
@@ -147,7 +149,9 @@ class GraphTrunk(nn.Module):
 
         self.gnn = Stack([make_hop(last=i == hops - 1) for i in range(hops)], residual=config.residual)
 
-    def forward(self, graph: AnyGraph, nodes_only: bool = False) -> Union[AnyGraph, Tensor, Mapping[str, Tensor]]:
+    def forward(
+        self, graph: AnyGraph, nodes_only: bool = False
+    ) -> Union[AnyGraph, Tensor, Mapping[str, Optional[Tensor]], None]:
         """The latent graph; with ``nodes_only`` its node features only (``[N, L]``, a dict per node type
         if heterogeneous), the last hop computing just what they need (``Stack.forward_nodes``: its edge
         MLP's last layer after the aggregation, on the node rows): what the heads read."""
