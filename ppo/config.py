@@ -304,9 +304,10 @@ class EvalConfig:
     )
     max_batch_agents: int = opt(
         16384,
-        "the policy acts on at most this many agents at once (whole worlds, at least one): the "
-        "evaluation worlds are split into chunks of the policy's forward pass, so its memory does not "
-        "grow with episodes x N (0: all worlds at once)",
+        "evaluations step and act on at most this many agents at once (whole worlds, at least one): "
+        "the random starts run in env batches (batch k seeded eval.seed + k; one batch unless "
+        "episodes x N exceeds it) and the policy's forward pass in chunks, so memory does not grow "
+        "with episodes x N (0: all worlds at once)",
         ge=0,
     )
     confidence: float = opt(

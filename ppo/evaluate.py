@@ -51,7 +51,15 @@ from .normalization import GraphNormalizer
 from .policy import GNNActorCritic
 from .statistics import wilson_interval
 
-__all__ = ["evaluate_policy", "info_metrics", "policy_action_fn", "protocol_metrics", "run_episodes"]
+__all__ = [
+    "combine_episode_results",
+    "evaluate_policy",
+    "info_metrics",
+    "policy_action_fn",
+    "protocol_metrics",
+    "run_episodes",
+    "world_batches",
+]
 
 
 def info_metrics(info: dict, num_envs: int) -> dict[str, Tensor]:
@@ -190,6 +198,41 @@ def run_episodes(
     for key, value in final_metrics.items():
         result[f"final_{key}"] = float(value.mean())
     return result
+
+
+def world_batches(episodes: int, num_agents: int, max_batch_agents: int) -> list[int]:
+    """The env batches (worlds each) that run ``episodes`` worlds of ``num_agents`` agents with at most
+    ``max_batch_agents`` agents stepped at once (whole worlds, at least one per batch; 0: one batch)."""
+    per_batch = episodes if max_batch_agents == 0 else max(1, min(episodes, max_batch_agents // num_agents))
+    full, rest = divmod(episodes, per_batch)
+    return [per_batch] * full + ([rest] if rest else [])
+
+
+def combine_episode_results(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The :func:`run_episodes` / :func:`evaluate_policy` results of several env batches as one set of
+    episodes: per-episode means weighted by the batches' episodes, the mean time to success by their
+    successes, ``episode_length`` (the longest) the maximum."""
+    if len(parts) == 1:
+        return dict(parts[0])
+    episodes = [p["episodes"] for p in parts]
+    total = sum(episodes)
+    name = parts[0].get("success_name")
+    success_time = f"mean_{name}_time" if name is not None else None
+    out: dict[str, Any] = {}
+    for key, first in parts[0].items():
+        if key == "episodes":
+            out[key] = total
+        elif key == "episode_length":
+            out[key] = max(p[key] for p in parts)
+        elif key == success_time:
+            successes = [p[f"{name}_rate"] * n for p, n in zip(parts, episodes)]
+            timed = [(p[key], k) for p, k in zip(parts, successes) if k > 0]
+            out[key] = sum(t * k for t, k in timed) / sum(k for _, k in timed) if timed else float("nan")
+        elif isinstance(first, float):
+            out[key] = sum(p[key] * n for p, n in zip(parts, episodes)) / total
+        else:  # num_agents, start, deterministic, success_name: the same in every batch
+            out[key] = first
+    return out
 
 
 def protocol_metrics(circle: dict[str, Any], random: dict[str, Any], confidence: float) -> dict[str, Any]:

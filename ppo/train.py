@@ -55,7 +55,14 @@ from .algorithm import GraphStore, compute_gae, normalize_advantages, ppo_loss
 from .checkpoint import atomic_write_text, read_checkpoint, remove_stale_temporaries, save_checkpoint
 from .config import Config, config_diff, save_config
 from .errors import CheckpointError, ConfigError, NonFiniteError
-from .evaluate import evaluate_policy, info_metrics, policy_action_fn, protocol_metrics
+from .evaluate import (
+    combine_episode_results,
+    evaluate_policy,
+    info_metrics,
+    policy_action_fn,
+    protocol_metrics,
+    world_batches,
+)
 from .normalization import GraphNormalizer, RewardScaler, ValueNormalizer
 from .policy import GNNActorCritic
 from .trust_region import entropy_bound, initial_entropy, project_cov, project_entropy, trl_loss
@@ -747,20 +754,30 @@ class Trainer:
         for name, value in (("num_agents", num_agents), ("episodes", episodes)):
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ConfigError(f"{name}: expected an int >= 1, got {value!r}")
+        n = num_agents or self.config.env.num_agents
+        # The random starts run in env batches of at most eval.max_batch_agents agents (one batch, seeded
+        # by eval.seed, unless the swarm is huge; batch k is seeded eval.seed + k), so that the env's
+        # memory does not grow with episodes x N either.
+        batches = {"circle": [1], "random": world_batches(episodes or e.episodes, n, e.max_batch_agents)}
         parts = {}
-        for start, worlds in (("circle", 1), ("random", episodes or e.episodes)):
-            env = make_env(
-                self.config, num_envs=worlds, num_agents=num_agents, factory=self.env_factory, device=self.device
-            )
-            parts[start] = evaluate_policy(
-                self.policy,
-                self.obs_normalizer,
-                env,
-                start=start,
-                deterministic=e.deterministic,
-                seed=e.seed,
-                max_batch_agents=e.max_batch_agents,
-            )
+        for start, sizes in batches.items():
+            results = []
+            for k, worlds in enumerate(sizes):
+                env = make_env(
+                    self.config, num_envs=worlds, num_agents=num_agents, factory=self.env_factory, device=self.device
+                )
+                results.append(
+                    evaluate_policy(
+                        self.policy,
+                        self.obs_normalizer,
+                        env,
+                        start=start,
+                        deterministic=e.deterministic,
+                        seed=e.seed + k,
+                        max_batch_agents=e.max_batch_agents,
+                    )
+                )
+            parts[start] = combine_episode_results(results)
         return protocol_metrics(parts["circle"], parts["random"], e.confidence)
 
     def render_episode(

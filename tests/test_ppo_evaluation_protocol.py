@@ -116,3 +116,43 @@ def test_eval_options_are_validated_and_eval_start_is_retired() -> None:
         warnings.simplefilter("always")
         config = Config.from_dict({"eval": {"start": "circle", "episodes": 8}})
     assert config.eval.episodes == 8 and [str(w.message).split(":")[0] for w in caught] == ["eval.start"]
+
+
+def test_world_batches_bound_the_agents_stepped_at_once() -> None:
+    from ppo.evaluate import world_batches
+
+    assert world_batches(64, 10, 16384) == [64]  # the proof of concept: one batch, as without a bound
+    assert world_batches(64, 10, 0) == [64]
+    assert world_batches(5, 3, 7) == [2, 2, 1]
+    assert world_batches(64, 10_000, 16384) == [1] * 64  # huge swarms: one world at a time
+
+
+def test_combined_batches_equal_one_set_of_episodes() -> None:
+    from ppo.evaluate import combine_episode_results
+
+    # per-world values: returns [-1, -3 | -2], successes [1, 0 | 1] at steps [2, - | 4]
+    a = {"episodes": 2, "num_agents": 3, "start": "random", "episode_length": 4, "mean_return": -2.0}
+    a.update(success_name="solved", solved_rate=0.5, mean_solved_time=2.0, final_mean_pairwise_distance=0.1)
+    b = {"episodes": 1, "num_agents": 3, "start": "random", "episode_length": 5, "mean_return": -2.0}
+    b.update(success_name="solved", solved_rate=1.0, mean_solved_time=4.0, final_mean_pairwise_distance=0.4)
+    c = {"episodes": 1, "num_agents": 3, "start": "random", "episode_length": 5, "mean_return": -5.0}
+    c.update(success_name="solved", solved_rate=0.0, mean_solved_time=float("nan"), final_mean_pairwise_distance=0.5)
+    r = combine_episode_results([a, b, c])
+    assert (r["episodes"], r["episode_length"], r["start"]) == (4, 5, "random")
+    assert r["mean_return"] == pytest.approx((-1 - 3 - 2 - 5) / 4)
+    assert r["solved_rate"] == pytest.approx(2 / 4)
+    assert r["mean_solved_time"] == pytest.approx((2 + 4) / 2)  # over the episodes that succeeded
+    assert r["final_mean_pairwise_distance"] == pytest.approx((0.1 * 2 + 0.4 + 0.5) / 4)
+
+
+def test_a_bounded_evaluation_runs_every_episode_in_env_batches(tmp_path) -> None:
+    config = make_config("rendezvous", overrides=TINY + ["eval.max_batch_agents=7", "eval.episodes=5"])
+    trainer = Trainer(config, str(tmp_path), log=lambda _: None)
+    bounded = trainer.evaluate()
+    assert bounded["random_episodes"] == 5 and 0.0 <= bounded["random_solved_rate"] <= 1.0
+    one_batch = trainer.evaluate(episodes=2)  # 2 worlds x 3 agents fit one batch: seeded eval.seed alone
+    env = make_env(config, num_envs=2)
+    from ppo.evaluate import evaluate_policy
+
+    direct = evaluate_policy(trainer.policy, trainer.obs_normalizer, env, start="random", seed=config.eval.seed)
+    assert one_batch["random_mean_return"] == direct["mean_return"]
