@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import torch
 from test_ppo_fake_env import make as fake_make
-from test_ppo_train import TINY, TINY_PURSUIT
+from test_ppo_train import FAKE_TINY, TINY, TINY_PURSUIT
 
 import graphblocks.utils
 import ppo.checkpoint as ppo_checkpoint
@@ -185,7 +185,7 @@ def test_env_device_comes_from_train_device(tmp_path) -> None:
         seen.update(kwargs)
         return fake_make(*args, **kwargs)
 
-    Trainer(make_config("rendezvous", overrides=TINY), str(tmp_path / "a"), env_factory=factory)
+    Trainer(make_config("rendezvous", overrides=FAKE_TINY), str(tmp_path / "a"), env_factory=factory)
     assert seen["device"] == "cpu"
     trainer = Trainer(make_config("rendezvous", overrides=TINY + ['env.options.device="cpu"']), str(tmp_path / "b"))
     assert trainer.env.device == torch.device("cpu")  # repeating train.device is fine
@@ -202,7 +202,7 @@ def test_env_device_comes_from_train_device(tmp_path) -> None:
 
 
 def test_checkpoints_honour_map_location(tmp_path, monkeypatch) -> None:
-    config = make_config("rendezvous", overrides=TINY)
+    config = make_config("rendezvous", overrides=FAKE_TINY)
     trainer = Trainer(config, str(tmp_path), env_factory=fake_make)
     trainer.update(trainer.rollout(1))
     trainer.save()
@@ -233,7 +233,7 @@ def test_a_checkpoint_from_another_device_type_resumes_with_reseeded_generators(
     if run == "pursuit-across-iterations":
         task, overrides, factory = *RUNS[run], None  # swarm env: get_state / load_state
     else:
-        task, overrides, factory = "rendezvous", TINY + ["train.reset_each_iteration=false"], fake_make  # fields
+        task, overrides, factory = "rendezvous", FAKE_TINY + ["train.reset_each_iteration=false"], fake_make  # fields
     config = make_config(task, overrides=overrides)
     trainer = Trainer(config, str(tmp_path), env_factory=factory)
     trainer.update(trainer.rollout(1))
@@ -256,7 +256,7 @@ def test_a_checkpoint_from_another_device_type_resumes_with_reseeded_generators(
 def test_a_run_evaluates_on_another_device(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     monkeypatch.setattr(ppo_train, "_swarm_make", fake_make)
-    config = make_config("rendezvous", overrides=TINY)
+    config = make_config("rendezvous", overrides=FAKE_TINY)
     trainer = Trainer(config, str(tmp_path), env_factory=fake_make)
     trainer.save()
     state = load_checkpoint(str(tmp_path / "checkpoint.pt"))

@@ -45,6 +45,9 @@ TINY = [
     "train.tensorboard=false",
     "eval.episodes=2",
 ]
+#: TINY for the fake env (tests/test_ppo_fake_env.py), which has no success rule: no early stop on the
+#: rendezvous preset's random-start solved rate
+FAKE_TINY = TINY + ['train.stop_metric=""']
 
 
 def _cli(args: list[str], **kwargs) -> subprocess.Popen:
@@ -202,6 +205,8 @@ def test_non_finite_observation_stops_and_keeps_the_last_checkpoint(tmp_path, mo
         "ppo.num_minibatches=2",
         "--set",
         "ppo.update_epochs=1",
+        "--set",
+        'train.stop_metric=""',  # the test env has no success rule to stop on
     ]
     assert cli_main(args) == 3
     assert "non-finite value in the" in capsys.readouterr().err
@@ -218,7 +223,7 @@ def test_non_finite_observation_stops_and_keeps_the_last_checkpoint(tmp_path, mo
     ],
 )
 def test_non_finite_action_or_loss_raises(tmp_path, break_it, message) -> None:
-    config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=1"])
+    config = make_config("rendezvous", overrides=FAKE_TINY + ["train.num_iterations=1"])
     trainer = Trainer(config, str(tmp_path / "run"), env_factory=fake_make)
     with torch.no_grad():
         break_it(trainer.policy)
@@ -230,7 +235,7 @@ def test_non_finite_action_or_loss_raises(tmp_path, break_it, message) -> None:
 def test_evaluate_cli_uses_saved_statistics(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(ppo_train, "_swarm_make", fake_make)
     run = tmp_path / "run"
-    config = make_config("rendezvous", overrides=TINY + ["train.num_iterations=3", "train.plots=true"])
+    config = make_config("rendezvous", overrides=FAKE_TINY + ["train.num_iterations=3", "train.plots=true"])
     trainer = Trainer(config, str(run), env_factory=fake_make)
     trainer.run()
     assert (run / "learning_curve.png").stat().st_size > 0 and (run / "eval_episode.png").stat().st_size > 0

@@ -94,7 +94,8 @@ def test_sigkill_then_rerun_loses_nothing(tmp_path):
         )
         assert not os.path.exists(os.path.join(d, LOCK))
     assert sorted(os.listdir(out)) == sorted(
-        [os.path.basename(finished), os.path.basename(partial), "spec.toml", "summary.csv", "sweep.json"]
+        [os.path.basename(finished), os.path.basename(partial), "aggregate.csv", "spec.toml", "summary.csv"]
+        + ["sweep.json"]
     )
 
 
