@@ -76,7 +76,8 @@ def test_sigkill_then_rerun_loses_nothing(tmp_path):
     done_before = open(os.path.join(finished, DONE)).read()
     stamps = {n: os.stat(os.path.join(finished, n)).st_mtime_ns for n in (DONE, "checkpoint.pt", "metrics.csv")}
     at_kill = load_checkpoint(os.path.join(partial, "checkpoint.pt"))["iteration"]
-    assert 1 <= at_kill < iterations
+    # killed mid-training, or after the last checkpoint while the final evaluation ran (no DONE yet)
+    assert 1 <= at_kill <= iterations
 
     result = run_sweep(str(spec), out=str(out), workers=0, progress=False)
     status = {r["name"]: r for r in result["runs"]}
