@@ -94,7 +94,7 @@ def test_kill_and_resume_is_bit_identical(tmp_path, capsys) -> None:
     wrapper = tmp_path / "slow.py"
     wrapper.write_text(SLOW_WRAPPER)
     p_killed = _cli([str(wrapper), str(flag)] + _train_args(killed)[2:])
-    deadline = time.time() + 60
+    deadline = time.time() + 300  # generous: a loaded 2-core machine can take a minute to import torch and checkpoint
     while not flag.exists() and p_killed.poll() is None and time.time() < deadline:
         time.sleep(0.02)
     assert flag.exists(), p_killed.communicate()[0]
