@@ -3,11 +3,12 @@
 ::
 
     python -m bench.eval_box_baselines [--episodes 64] [--clusters 2 3] [--starts random circle]
-        [--agents 10] [--boxes-per-cluster 3] [--radius R] [--seed 0]
+        [--agents 10] [--boxes-per-cluster 3] [--radius R] [--max-steps 200] [--seed 0]
 
 Every policy plays ``--episodes`` episodes (parallel worlds) of ``swarm.make("box_clustering", ...)``
-with the env defaults (W = 12, 200 steps, box radius 0.04 W) and ``num_boxes = boxes-per-cluster * C``,
-with :func:`ppo.evaluate_actions` (the loop of ``python -m ppo evaluate``):
+with the env defaults (W = 12, 200 steps unless ``--max-steps``, box radius 0.04 W) and
+``num_boxes = boxes-per-cluster * C``,
+with :func:`ppo.run_episodes` (the loop of ``python -m ppo evaluate``):
 
 - ``still``: every action 0 (the boxes stay where they started: the start's cluster distance);
 - ``random``: uniform actions in ``[-1, 1]^2`` (:func:`swarm.random_policy`);
@@ -27,7 +28,7 @@ from typing import Any, Optional
 import torch
 
 import swarm
-from ppo import evaluate_actions
+from ppo import run_episodes
 
 COLUMNS = ("clustered_rate", "mean_clustered_time", "final_cluster_distance", "mean_return")
 
@@ -44,6 +45,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--boxes-per-cluster", type=int, default=3)
     p.add_argument("--radius", type=float, default=None, help="radius culling of the observation (world units)")
+    p.add_argument("--max-steps", type=int, default=200, help="episode length (the box_clustering ppo preset: 100)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -63,10 +65,11 @@ def main(argv: Optional[list[str]] = None) -> None:
                     num_agents=args.agents,
                     num_clusters=C,
                     num_boxes=args.boxes_per_cluster * C,
+                    max_steps=args.max_steps,
                     seed=args.seed,
                     **culling,
                 )
-                r = evaluate_actions(build(), env, start=start, seed=args.seed)
+                r = run_episodes(build(), env, start=start, seed=args.seed)
                 print(f"{C:>2} {start:<7} {name:<7} " + " ".join(f"{r[c]:>22.3f}" for c in COLUMNS))
 
 

@@ -53,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train (or resume) a run")
-    t.add_argument("task", help="swarm task: rendezvous | dispersion | pursuit")
+    t.add_argument("task", help="swarm task: rendezvous | dispersion | pursuit | box_clustering")
     t.add_argument("--config", help="TOML file with options (see `python -m ppo defaults`)")
     t.add_argument(
         "--set",

@@ -137,7 +137,7 @@ class EnvConfig:
     """The swarm environment used for training (``swarm.make(task, num_envs, num_agents, **options)``)."""
 
     SECTION = "env"
-    task: str = opt("rendezvous", "swarm task name", choices=("rendezvous", "dispersion", "pursuit"))
+    task: str = opt("rendezvous", "swarm task name", choices=("rendezvous", "dispersion", "pursuit", "box_clustering"))
     num_envs: int = opt(64, "parallel worlds (B) per rollout", ge=1)
     num_agents: int = opt(10, "agents (N) per world during training", ge=1)
     options: dict = opt({}, "extra keyword arguments of swarm.make (world size, episode length, ...)", kind=dict)
@@ -459,6 +459,25 @@ TASK_PRESETS: dict[str, dict] = {
         "policy": {"log_std_init": -1.0},
         "ppo": {"num_steps": 64, "update_epochs": 4, "num_minibatches": 8, "learning_rate": 1e-3, "clip_vloss": False},
         "train": {"start": "circle", "reset_each_iteration": True, "num_iterations": 100},
+    },
+    "box_clustering": {
+        # Box clustering (Ruede et al. 2021; thesis 7.2): 10 agents push 6 boxes of 2 clusters (the env
+        # defaults: W = 12, box radius 0.04 W) in 100-step episodes (the herd baseline clusters random
+        # starts in 35-51 steps), one episode per rollout from random starts (the evaluated starts).
+        # Heterogeneous graphs (agent and box nodes; the policy acts on the agent nodes); obs_velocity
+        # shows each box's last push. Shared GNN, value normalization and low initial action noise as
+        # the rendezvous and pursuit presets. See docs/ppo.md, "Box clustering".
+        "env": {"num_agents": 10, "num_envs": 16, "options": {"max_steps": 100, "obs_velocity": True}},
+        "policy": {"share_gnn": True, "log_std_init": -1.0},
+        "ppo": {
+            "num_steps": 100,
+            "update_epochs": 2,
+            "num_minibatches": 4,
+            "learning_rate": 1e-3,
+            "clip_vloss": False,
+            "normalize_value": True,
+        },
+        "train": {"start": "random", "reset_each_iteration": True, "num_iterations": 100, "eval_every": 10},
     },
 }
 

@@ -93,3 +93,13 @@ def test_peer_benchmark_without_benchmarl_venv_stops_with_one_line(python, probl
     assert message.startswith(f"error: --benchmarl-python: {python}") and problem in message, message
     assert "\n" not in message and "pip install" in message
     assert capsys.readouterr().out == ""  # stopped before any run
+
+
+def test_box_baselines_script_prints_every_policy(capsys):
+    """bench/eval_box_baselines.py at a tiny size: one row per cluster count, start and policy."""
+    load_bench("eval_box_baselines").main(
+        ["--episodes", "2", "--clusters", "2", "--starts", "random", "--max-steps", "5", "--radius", "3.0"]
+    )
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert "clustered_rate" in lines[0]
+    assert [line.split()[:3] for line in lines[1:]] == [["2", "random", p] for p in ("still", "random", "herd")]

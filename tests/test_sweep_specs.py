@@ -18,10 +18,11 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.3-dispersion-reward-hops": (45, ["env.options.dispersion_fn", "policy.num_hops"], "dispersion"),
     "6.4-rendezvous-culling-hops": (84, ["observation", "policy.num_hops"], "rendezvous"),
     "6.5-pursuit-single-evader": (18, ["policy.num_hops", "policy.type_combine"], "pursuit"),
+    "7.2-box-clustering-hops": (30, ["clusters", "policy.num_hops"], "box_clustering"),
 }
 
 
-def test_every_chapter_6_experiment_has_a_spec():
+def test_every_chapter_6_and_7_experiment_has_a_spec():
     assert sorted(os.path.splitext(os.path.basename(p))[0] for p in SPECS) == sorted(EXPECTED)
 
 
@@ -67,3 +68,11 @@ def test_spec_resolves(path, tmp_path):
             env = swarm.make("pursuit", num_envs=1, num_agents=p.config.env.num_agents, **p.config.env.options)
             assert (env.config.evader_policy, env.config.num_evaders) == ("voronoi", 1)
         assert {(p.config.train.start, p.config.env.num_agents) for p in plans} == {("circle", 10)}
+    if spec.name.startswith("7.2"):
+        # C = 2 and C = 3 (3 boxes per cluster) under one tight radius (W / 4, boxes and agents alike)
+        opts = {
+            (p.config.env.options["num_clusters"], p.config.env.options["num_boxes"], p.config.env.options["radius"])
+            for p in plans
+        }
+        assert opts == {(2, 6, 3.0), (3, 9, 3.0)}
+        assert {p.config.policy.num_hops for p in plans} == {1, 2, 4} and len(spec.seeds) >= 5

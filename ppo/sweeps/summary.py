@@ -31,8 +31,8 @@ __all__ = ["AGGREGATED_SUFFIXES", "aggregate_path", "aggregate_rows", "format_ta
 
 #: ``eval_*`` summary columns ending in one of these are aggregated over seeds (:func:`aggregate_rows`).
 #: ``_rate``: the success rates (``solved_rate``, ``capture_rate``, ...) of the circle-start trajectory and the
-#: random-start set.
-AGGREGATED_SUFFIXES = ("_rate", "mean_return", "final_mean_pairwise_distance")
+#: random-start set; ``final_cluster_distance``: box clustering's distance term (units of W).
+AGGREGATED_SUFFIXES = ("_rate", "mean_return", "final_mean_pairwise_distance", "final_cluster_distance")
 
 
 def _cell(v: Any) -> Any:
