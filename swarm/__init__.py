@@ -44,6 +44,7 @@ from .config import (
     DISPERSION_FUNCTIONS,
     EVADER_POLICIES,
     PURSUIT_DISTANCES,
+    SCRIPTED_EVADER_POLICIES,
     START_MODES,
     AllPairsConfig,
     BoxClusteringConfig,
@@ -87,7 +88,7 @@ from .geometry import (
     vector_norm,
     wrap,
 )
-from .pursuit import AGENT, AGENT_TO_AGENT, EVADER, EVADER_TO_AGENT, PursuitEnv
+from .pursuit import AGENT, AGENT_TO_AGENT, AGENT_TO_EVADER, EVADER, EVADER_TO_AGENT, EVADER_TO_EVADER, PursuitEnv
 from .registry import ENVS, GYM_IDS, config_options, make, register_gym_envs
 from .render import Trajectory, render_animation, render_episode, rollout
 from .rewards import (
@@ -152,6 +153,7 @@ __all__ = [
     "PURSUIT_DISTANCES",
     "PursuitConfig",
     "RendezvousConfig",
+    "SCRIPTED_EVADER_POLICIES",
     "START_MODES",
     "SwarmConfig",
     # errors
@@ -160,11 +162,13 @@ __all__ = [
     # observation graph layout
     "AGENT",
     "AGENT_TO_AGENT",
+    "AGENT_TO_EVADER",
     "BOX",
     "BOX_TO_AGENT",
     "EDGE_FEATURE_SIZE",
     "EVADER",
     "EVADER_TO_AGENT",
+    "EVADER_TO_EVADER",
     # culling
     "CULLING_METHODS",
     "KNN_METHODS",

@@ -51,6 +51,7 @@ __all__ = [
     "PURSUIT_DISTANCES",
     "PursuitConfig",
     "RendezvousConfig",
+    "SCRIPTED_EVADER_POLICIES",
     "START_MODES",
     "SwarmConfig",
     "build_config",
@@ -60,7 +61,9 @@ START_MODES = ("random", "circle")
 CULLINGS = (None, "radius", "knn")
 DISPERSION_FUNCTIONS = ("x", "x^2", "sqrt", "min", "max")
 _DISPERSION_ALIASES = {"mean": "x", "linear": "x", "x2": "x^2", "square": "x^2", "sq": "x^2"}
-EVADER_POLICIES = ("linear", "voronoi", "ridge")
+EVADER_POLICIES = ("linear", "voronoi", "ridge", "external")
+#: The evader policies that are scripted (part of the env); ``"external"`` takes the evaders' actions in ``step``.
+SCRIPTED_EVADER_POLICIES = ("linear", "voronoi", "ridge")
 PURSUIT_DISTANCES = ("min", "mean")
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 #: Names that once meant an option (as resolved values): passing one says which option to set instead.
@@ -285,8 +288,9 @@ class PursuitConfig(SwarmConfig):
       > 1 = multi-evader pursuit (reward counts catches, episodes end at ``max_steps``).
     - ``evader_policy``: ``"voronoi"`` (default: toward its Voronoi cell's centroid, seeing every agent),
       ``"ridge"`` (ma_envs' evader: along the ridge with its nearest visible agent, see :mod:`swarm.evaders`)
-      or ``"linear"``; ``evader_speed_ratio``: evader speed / agent max speed (default 2, as ma_envs; 0
-      makes a static evader).
+      or ``"linear"``; ``"external"``: the evaders take actions ``[B, M, 2]`` in ``step`` (a learned evader
+      team, see :class:`swarm.PursuitEnv`); ``evader_speed_ratio``: evader speed / agent max speed
+      (default 2, as ma_envs; 0 makes a static evader).
     - ``evader_obs_radius`` (world units, ridge evader only): it sees the agents at ``d < r``
       (``None``, default: every agent; ma_envs' single-evader pursuit uses ``W sqrt(2)``) and stands still
       when it sees none; ``evader_max_visible``: it uses at most this many nearest visible agent sites
@@ -298,6 +302,9 @@ class PursuitConfig(SwarmConfig):
       a number ``c``: ``min(d, c) / c`` (ma_envs: ``c = r_obs``, ``reward = -min(d_min, r_obs) / r_obs``).
     - ``respawn`` (multi): caught evaders respawn uniformly (default); if False they are removed from
       play (no edges, no moves) and the episode terminates once all are caught.
+    - ``evader_edges``: also build the edges an evader policy reads, ``agent -> evader`` and (M > 1)
+      ``evader -> evader`` (always on with ``evader_policy="external"``; set it to evaluate a pursuer
+      trained against learned evaders on the same observation against a scripted evader).
     - ``voronoi_grid``: ``G`` (default 32): the voronoi evader samples its Voronoi cell on a ``G x G`` grid;
       ``None``: it uses the exact cell (closed form; see :mod:`swarm.evaders`).
     """
@@ -317,6 +324,7 @@ class PursuitConfig(SwarmConfig):
     evader_obs_radius: Optional[float] = None
     evader_max_visible: int = 10
     distance_clip: Optional[float] = None
+    evader_edges: bool = False
 
     def _check(self) -> None:
         super()._check()
@@ -339,6 +347,7 @@ class PursuitConfig(SwarmConfig):
         )
         need(self.distance_penalty in PURSUIT_DISTANCES, "distance_penalty", f"one of {PURSUIT_DISTANCES}")
         need(isinstance(self.respawn, bool), "respawn", "a bool")
+        need(isinstance(self.evader_edges, bool), "evader_edges", "a bool")
         need(
             self.voronoi_grid is None or (_is_int(self.voronoi_grid) and self.voronoi_grid >= 2),
             "voronoi_grid",
@@ -373,6 +382,16 @@ class PursuitConfig(SwarmConfig):
 
         The env's ``catch_radius`` is the one in use."""
         return (0.02 if self.multi else 0.01) * self.world_size
+
+    @property
+    def external(self) -> bool:
+        """True when the evaders take actions in ``step`` (``evader_policy = "external"``)."""
+        return self.evader_policy == "external"
+
+    @property
+    def observes_evaders(self) -> bool:
+        """Whether the observation has the edges into evader nodes (``external`` or ``evader_edges``)."""
+        return self.external or self.evader_edges
 
     @property
     def evader_speed(self) -> float:

@@ -37,6 +37,7 @@ same actions give the same trajectories (autoresets and evader randomness includ
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Optional, Union
 
 import torch
@@ -190,13 +191,15 @@ class SwarmEnv:
     def step(self, actions: Tensor) -> tuple[Any, Tensor, Tensor, Tensor, dict[str, Any]]:
         """Advance all worlds one step (see the module docstring for the order and the autoreset rule).
 
-        ``actions [B, N, 2]`` float in ``[-1, 1]`` (clipped). Returns ``obs`` (B graphs),
+        ``actions [B, N, 2]`` float in ``[-1, 1]`` (clipped), or a dict of actions per acting node type
+        ``{node_type: [B, n_type, 2]}`` with exactly the keys of :attr:`action_nodes` (``{"agent": ...}``;
+        pursuit with ``evader_policy="external"`` also ``"evader": [B, M, 2]``). Returns ``obs`` (B graphs),
         ``reward [B]``, ``terminated [B]`` bool, ``truncated [B]`` bool and ``info`` (``[B]`` tensors,
         plus ``final_obs``/``final_mask`` when a world ended).
         """
         if not self._ready:
             raise RuntimeError(f"{type(self).__name__}.step called before reset()")
-        a = self._check_actions(actions)
+        a = self._split_actions(actions)
         self.task_pre_move()
         self.positions = wrap(self.positions + self.max_speed * a, self.world_size, self.torus)
         self.velocities = a
@@ -329,31 +332,55 @@ class SwarmEnv:
             raise ConfigError(f"{field}: expected finite values")
         return t.clone()
 
-    def _check_actions(self, actions: Any) -> Tensor:
-        B, N = self.num_envs, self.num_agents
+    def _split_actions(self, actions: Any) -> Tensor:
+        """The checked, clipped agent actions ``[B, N, 2]`` of ``step``'s argument; the other acting node
+        types' actions (a dict, :attr:`action_nodes`) go to :meth:`task_actions`. Everything is checked
+        before the task sees any of it."""
+        nodes = self.action_nodes
+        agent = self.agent_type or "agent"
+        if not isinstance(actions, Mapping):
+            if len(nodes) > 1:
+                shapes = ", ".join(f"{t!r}: [B, {n}, 2]" for t, n in nodes.items())
+                raise ActionError(
+                    f"actions: this env takes actions for the node types {sorted(nodes)}: pass a dict {{{shapes}}}"
+                )
+            return self._check_actions(actions)
+        if set(actions) != set(nodes):
+            raise ActionError(
+                f"actions: expected a dict with the keys {sorted(nodes)} (the acting node types), "
+                f"got {sorted(map(str, actions))}"
+            )
+        checked = {t: self._check_actions(actions[t], n, f"actions[{t!r}]") for t, n in nodes.items()}
+        others = {t: a for t, a in checked.items() if t != agent}
+        if others:
+            self.task_actions(others)
+        return checked[agent]
+
+    def _check_actions(self, actions: Any, count: Optional[int] = None, field: str = "actions") -> Tensor:
+        """``actions [B, count, 2]`` (``count``: default N), checked and clipped; errors name ``field``."""
+        B, N = self.num_envs, self.num_agents if count is None else count
+        what = "[num_envs, num_agents, 2]" if count is None else "[num_envs, nodes, 2]"
         if not isinstance(actions, Tensor):
             try:
                 actions = torch.as_tensor(actions, device=self.device)
             except (TypeError, ValueError, RuntimeError):
                 raise ActionError(
-                    f"actions: expected a float tensor of shape [B, N, 2] = {[B, N, 2]}, got {type(actions).__name__}"
+                    f"{field}: expected a float tensor of shape [B, N, 2] = {[B, N, 2]}, got {type(actions).__name__}"
                 ) from None
         if tuple(actions.shape) != (B, N, 2):
-            raise ActionError(
-                f"actions: expected shape [num_envs, num_agents, 2] = {[B, N, 2]}, got {list(actions.shape)}"
-            )
+            raise ActionError(f"{field}: expected shape {what} = {[B, N, 2]}, got {list(actions.shape)}")
         if not actions.is_floating_point():
-            raise ActionError(f"actions: expected a floating point dtype, got {actions.dtype}")
+            raise ActionError(f"{field}: expected a floating point dtype, got {actions.dtype}")
         if not _same_device(actions.device, self.device):
             raise ActionError(
-                f"actions: expected a tensor on the env's device {self.device}, got one on "
+                f"{field}: expected a tensor on the env's device {self.device}, got one on "
                 f"{actions.device} (move it with .to(env.device))"
             )
         if actions.requires_grad:
             # The dynamics are not differentiable (in-place buffers, clipping): a graph through them
             # would fail halfway through the step, after the state moved.
             raise ActionError(
-                "actions: expected a tensor that does not require grad "
+                f"{field}: expected a tensor that does not require grad "
                 "(pass actions.detach(), or act under torch.no_grad())"
             )
         actions = actions.to(dtype=self.dtype)
@@ -361,7 +388,7 @@ class SwarmEnv:
         if not bool(finite.all()):
             where = (~finite).nonzero()[0].tolist()
             raise ActionError(
-                f"actions: expected finite values, got {actions[tuple(where)].item()} "
+                f"{field}: expected finite values, got {actions[tuple(where)].item()} "
                 f"(NaN or inf) at [world, agent, axis] = {where}"
             )
         return actions.clamp(-1.0, 1.0)
@@ -534,6 +561,20 @@ class SwarmEnv:
         the agents' positions, velocities, ``elapsed`` and returns were reset. Random draws must come from
         ``self.generator``; the episode's start mode is :attr:`start_mode`.
         """
+
+    @property
+    def action_nodes(self) -> dict[str, int]:
+        """The node types that take actions in ``step``, with their count per world.
+
+        Default: the agents, ``{agent_type or "agent": N}``. Pursuit with ``evader_policy="external"``
+        adds ``"evader": M``; ``step`` then needs a dict of actions with these keys.
+        """
+        return {self.agent_type or "agent": self.num_agents}
+
+    def task_actions(self, actions: dict[str, Tensor]) -> None:
+        """Take the checked, clipped actions ``{node_type: [B, n_type, 2]}`` of the acting node types other
+        than the agents (:attr:`action_nodes`), before :meth:`task_pre_move` of the same step. Default: none."""
+        raise ActionError(f"actions: {type(self).__name__} takes no actions for {sorted(actions)}")
 
     def task_pre_move(self) -> None:
         """Move the task's non-learning parts before the agents move (pursuit: the evaders).

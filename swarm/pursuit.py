@@ -26,6 +26,20 @@ receives from the evaders it observes: all; within ``radius`` (``d < r``); or it
 nearest evaders for kNN, chosen among the evaders only). Edge features ``(p_sender - p_receiver) / W``
 (minimum image) and distance / W. Inactive evaders (``respawn=False``) have no edges.
 
+External evaders (``evader_policy = "external"``, for a learned evader team): ``step`` takes a dict
+``{"agent": [B, N, 2], "evader": [B, M, 2]}`` (:attr:`PursuitEnv.action_nodes`); an evader moves by
+``evader_speed * clip(a, -1, 1)`` per axis (so up to ``evader_speed_ratio`` times the agents' largest
+step on each axis, like the agents' own ``max_speed * clip(a)``), first, from the agents' last positions;
+caught evaders respawn or leave play as for scripted ones. The evader team's reward
+``info["evader_reward"] [B]`` is zero-sum with the pursuers' task term, each team paying its own
+velocity penalty: single evader ``c_d d_p - c_v v_e``; multi evader ``-catches - c_v v_e``, with
+``v_e = mean_m |a_m|^2``. The observation then also has the edges an evader policy reads (also with
+``evader_edges = True`` and a scripted evader): ``EdgeType("agent", "evader")`` (an evader receives
+from the agents it observes, by the configured culling: all; ``d < radius``; its ``min(k, N)``
+nearest agents) and, for ``M > 1``, ``EdgeType("evader", "evader")`` (as agent -> agent among the
+evaders), features ``(p_sender - p_receiver) / W`` and distance / W. Edges of inactive evaders
+(``respawn=False``) are dropped.
+
 Start: ``"random"``: evaders uniform like the agents, random headings; ``"circle"``: a single evader at
 the centre, several evenly on a circle of diameter W/4 (evader ``m`` at angle ``pi / M + 2 pi m / M``),
 heading at angle ``pi / 4 + 2 pi m / M``: all fixed.
@@ -40,7 +54,7 @@ step included), ``velocity_penalty``, ``distance_penalty`` (single evader). Epis
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Optional
 
 import torch
 from torch import Tensor
@@ -48,18 +62,21 @@ from torch import Tensor
 from graphblocks import EdgeType, HeteroGraphsTuple
 
 from .config import PursuitConfig
+from .culling import bipartite_edges_from_distances, full_edges, knn_edges_from_distances, radius_edges_from_distances
 from .env import SwarmEnv
 from .errors import ConfigError
 from .evaders import linear_step, ridge_directions, voronoi_directions, voronoi_grid
-from .geometry import circle_positions, minimum_image, uniform_positions, wrap
+from .geometry import circle_positions, minimum_image, pairwise_planes, stack_columns, uniform_positions, wrap
 from .rewards import velocity_penalty
 
-__all__ = ["AGENT", "AGENT_TO_AGENT", "EVADER", "EVADER_TO_AGENT", "PursuitEnv"]
+__all__ = ["AGENT", "AGENT_TO_AGENT", "AGENT_TO_EVADER", "EVADER", "EVADER_TO_AGENT", "EVADER_TO_EVADER", "PursuitEnv"]
 
 AGENT = "agent"
 EVADER = "evader"
 AGENT_TO_AGENT = EdgeType(AGENT, AGENT)
 EVADER_TO_AGENT = EdgeType(EVADER, AGENT)
+AGENT_TO_EVADER = EdgeType(AGENT, EVADER)
+EVADER_TO_EVADER = EdgeType(EVADER, EVADER)
 
 
 class PursuitEnv(SwarmEnv):
@@ -97,6 +114,18 @@ class PursuitEnv(SwarmEnv):
             else voronoi_grid(cfg.voronoi_grid, self.world_size, self.device, self.dtype)
         )
         self._n_evader_nodes = torch.full((B,), M, dtype=torch.int64, device=self.device)
+        self.external: bool = cfg.external
+        self._evader_actions = torch.zeros(B, M, 2, device=self.device, dtype=self.dtype)
+        self._full_evader_edges: Optional[tuple[Tensor, Tensor, Tensor]] = None
+
+    @property
+    def action_nodes(self) -> dict[str, int]:
+        """``{"agent": N}``, and ``"evader": M`` with ``evader_policy="external"`` (``step`` then takes a dict)."""
+        return {AGENT: self.num_agents, EVADER: self.num_evaders} if self.external else {AGENT: self.num_agents}
+
+    def task_actions(self, actions: dict[str, Tensor]) -> None:
+        """The external evaders' clipped actions ``[B, M, 2]`` of this step."""
+        self._evader_actions = actions[EVADER]
 
     @property
     def node_feature_sizes(self) -> dict[str, int]:
@@ -106,7 +135,15 @@ class PursuitEnv(SwarmEnv):
     @property
     def edge_feature_sizes(self) -> dict[EdgeType, int]:
         """Columns of the edge features per edge type (3 each)."""
-        return {AGENT_TO_AGENT: self.edge_feature_size, EVADER_TO_AGENT: self.edge_feature_size}
+        return {et: self.edge_feature_size for et in self._edge_types()}
+
+    def _edge_types(self) -> tuple[EdgeType, ...]:
+        """The observation's edge types: agent -> agent, evader -> agent; with evader edges also
+        agent -> evader and (M > 1) evader -> evader."""
+        if not self.config.observes_evaders:
+            return (AGENT_TO_AGENT, EVADER_TO_AGENT)
+        extra = (AGENT_TO_EVADER, EVADER_TO_EVADER) if self.num_evaders > 1 else (AGENT_TO_EVADER,)
+        return (AGENT_TO_AGENT, EVADER_TO_AGENT, *extra)
 
     # ------------------------------------------------------------------ evaders
     def _random_headings(self, shape: tuple[int, int]) -> Tensor:
@@ -148,7 +185,12 @@ class PursuitEnv(SwarmEnv):
         if self.evader_speed == 0:
             self.evader_velocities = torch.zeros_like(old)
             return
-        if cfg.evader_policy == "linear":
+        if cfg.evader_policy == "external":
+            u = self._evader_actions
+            new = wrap(old + self.evader_speed * u, self.world_size, self.torus)
+            length = u.norm(dim=-1, keepdim=True)
+            head = torch.where(length > 0, u / length.clamp(min=1e-12), self.evader_headings)
+        elif cfg.evader_policy == "linear":
             new, head = linear_step(old, self.evader_headings, self.evader_speed, self.world_size, self.torus)
         elif cfg.evader_policy == "ridge":
             radius = math.inf if cfg.evader_obs_radius is None else cfg.evader_obs_radius
@@ -214,8 +256,16 @@ class PursuitEnv(SwarmEnv):
             reward = -(self.velocity_coef * vp + cfg.distance_coef * dp)
             terminated = n_caught > 0
             info["distance_penalty"] = dp
+            if self.external:
+                info["evader_reward"] = cfg.distance_coef * dp - self.velocity_coef * velocity_penalty(
+                    self._evader_actions
+                )
         else:
             reward = n_caught.to(self.dtype) - self.velocity_coef * vp
+            if self.external:
+                info["evader_reward"] = -n_caught.to(self.dtype) - self.velocity_coef * velocity_penalty(
+                    self._evader_actions
+                )
             if cfg.respawn:
                 pos, head = self._spawn()
                 respawned = caught[..., None]
@@ -290,7 +340,16 @@ class PursuitEnv(SwarmEnv):
     @property
     def metric_names(self) -> tuple[str, ...]:
         single = () if self.multi else ("distance_penalty",)
-        return ("min_evader_distance", "mean_evader_distance", "caught", "velocity_penalty", *single, "episode_catches")
+        team = ("evader_reward",) if self.external else ()
+        return (
+            "min_evader_distance",
+            "mean_evader_distance",
+            "caught",
+            "velocity_penalty",
+            *single,
+            "episode_catches",
+            *team,
+        )
 
     def episode_success(self, info: dict[str, Any]) -> Tensor:
         """A catch within the episode (``info["episode_catches"] > 0``)."""
@@ -309,15 +368,55 @@ class PursuitEnv(SwarmEnv):
             cols.append(self.evader_velocities.reshape(B * M, 2))
         return torch.cat(cols, dim=1)
 
+    def _drop_inactive(
+        self, s: Tensor, r: Tensor, keep: Tensor, per_world: int
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Edges ``s, r`` where ``keep [E]`` holds, their count per world (receivers ``per_world`` per world)."""
+        s, r = s[keep], r[keep]
+        return s, r, torch.bincount(r // per_world, minlength=self.num_envs), keep
+
+    def _evader_edges(self) -> dict[EdgeType, tuple[Tensor, Tensor, Tensor, Tensor]]:
+        """The edges into evader nodes: agent -> evader and (M > 1) evader -> evader, ``(s, r, n, f)`` each."""
+        cfg = self.config
+        B, N, M, W = self.num_envs, self.num_agents, self.num_evaders, self.world_size
+        v, d = self._source_planes(self.evader_positions)  # [B, N, M, 2] evader - agent, [B, N, M]
+        d_t = d.transpose(1, 2)  # [B, M, N]: receiver evader m, sender agent i
+        s, r, n = bipartite_edges_from_distances(d_t, cfg.culling, radius=cfg.radius, k=cfg.k)
+        feats = stack_columns([-v[..., 0].transpose(1, 2), -v[..., 1].transpose(1, 2), d_t])  # rows (b, m, i)
+        active = self.evader_active.reshape(-1)
+        all_active = bool(active.all())
+        if not all_active:
+            s, r, n, _ = self._drop_inactive(s, r, active[r], M)
+        out = {AGENT_TO_EVADER: (s, r, n, feats[r * N + s % N].div_(W))}
+        if M > 1:
+            dx, dy, dd = pairwise_planes(self.evader_positions, W, self.torus)
+            if cfg.culling is None:
+                if self._full_evader_edges is None:
+                    self._full_evader_edges = full_edges(B, M, self.device)
+                s, r, n = self._full_evader_edges
+            elif cfg.culling == "radius":
+                s, r, n = radius_edges_from_distances(dd, cfg.radius or 0.0)
+            else:
+                s, r, n = knn_edges_from_distances(dd, cfg.k or 0)
+            if not all_active:
+                s, r, n, _ = self._drop_inactive(s, r, active[r] & active[s], M)
+            idx = r * M + s % M
+            f = stack_columns([dx.reshape(-1)[idx], dy.reshape(-1)[idx], dd.reshape(-1)[idx]]).div_(W)
+            out[EVADER_TO_EVADER] = (s, r, n, f)
+        return out
+
     def observe(self) -> HeteroGraphsTuple:
         s, r, n, f = self._agent_edges()
         es, er, en, ef = self._bipartite(self.evader_positions, self.evader_active)
+        edges = {AGENT_TO_AGENT: (s, r, n, f), EVADER_TO_AGENT: (es, er, en, ef)}
+        if self.config.observes_evaders:
+            edges.update(self._evader_edges())
         return HeteroGraphsTuple(
             nodes={AGENT: self._agent_nodes(), EVADER: self._evader_nodes()},
             n_node={AGENT: self._n_agent_nodes, EVADER: self._n_evader_nodes},
-            edges={AGENT_TO_AGENT: f, EVADER_TO_AGENT: ef},
-            senders={AGENT_TO_AGENT: s, EVADER_TO_AGENT: es},
-            receivers={AGENT_TO_AGENT: r, EVADER_TO_AGENT: er},
-            n_edge={AGENT_TO_AGENT: n, EVADER_TO_AGENT: en},
+            edges={et: e[3] for et, e in edges.items()},
+            senders={et: e[0] for et, e in edges.items()},
+            receivers={et: e[1] for et, e in edges.items()},
+            n_edge={et: e[2] for et, e in edges.items()},
             globals=None,
         )
