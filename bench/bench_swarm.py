@@ -14,9 +14,10 @@ all-pairs reward (``pairwise_method="auto"``).
 
 Rows per (B, N): swarm ``dispersion`` with each culling mode (``none``: everyone sees everyone,
 ``radius`` with ``r`` chosen so that an agent has about 8 neighbours on average, ``knn`` with ``k = 8``),
-swarm ``pursuit`` (1 voronoi evader, no culling; its default sampled 32 x 32 cell, and ``exact cell``:
-``voronoi_grid=None``), swarm ``box_clustering`` ("boxes": 6 boxes of 2 clusters, no culling and radius
-culling; the push model, the cluster reward and the agent/box graph) and VMAS. The variants of one (B, N) are built
+swarm ``pursuit`` (1 evader, no culling: the voronoi evader with its default sampled 32 x 32 cell, with the
+``exact cell`` (``voronoi_grid=None``), and ma_envs' ``ridge`` evader), swarm ``box_clustering`` ("boxes": 6
+boxes of 2 clusters, no culling and radius culling; the push model, the cluster reward and the agent/box graph)
+and VMAS. The variants of one (B, N) are built
 together and timed interleaved (repetition by repetition), and medians are reported, so the ratios
 compare like with like on a noisy machine. ``--compare-with DIR`` adds the rows of another copy
 of the ``swarm`` package (e.g. a ``git worktree`` of an older commit) for before/after numbers.
@@ -267,8 +268,21 @@ def main(argv: Optional[list[str]] = None) -> None:
             variants.append(
                 swarm_variant(swarm, "swarm pursuit exact cell", "pursuit", B, N, "none", args.seed, voronoi_grid=None)
             )
+            variants.append(
+                swarm_variant(swarm, "swarm pursuit ridge", "pursuit", B, N, "none", args.seed, evader_policy="ridge")
+            )
             if baseline is not None:
                 variants.append(swarm_variant(baseline, "  before: pursuit none", "pursuit", B, N, "none", args.seed))
+                variants.append(
+                    swarm_variant(
+                        baseline, "  before: pursuit exact cell", "pursuit", B, N, "none", args.seed, voronoi_grid=None
+                    )
+                )
+                variants.append(
+                    swarm_variant(
+                        baseline, "  before: pursuit ridge", "pursuit", B, N, "none", args.seed, evader_policy="ridge"
+                    )
+                )
         if not args.no_boxes and N <= 100:
             for c in ("none", "radius"):
                 variants.append(swarm_variant(swarm, f"swarm boxes {c}", "box_clustering", B, N, c, args.seed))

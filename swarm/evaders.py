@@ -58,6 +58,7 @@ __all__ = [
     "bisector_interval",
     "halfplane_polygon",
     "linear_step",
+    "polygon_walk",
     "ridge_directions",
     "ridge_sites",
     "voronoi_cell_centroids",
@@ -91,16 +92,12 @@ def voronoi_grid(grid: int, world_size: float, device: torch.device, dtype: torc
     return (torch.arange(grid, device=device, dtype=dtype) + 0.5) * (world_size / grid)
 
 
-# The exact cell is built in levels: first from the nearest _CELL_AGENTS agents with one image each (their
-# minimum images); rows where that is not provably the whole cell are redone with twice the agents and
-# more periodic images per agent (1 -> 2 -> 4 -> 9), until every image is used (see voronoi_cell_centroids).
-_CELL_AGENTS = 12
-_IMAGE_LEVELS = (1, 2, 4, 9)
-# Per-agent image shifts (units of W, times the signs of the agent's offset) nearest first, for |p_x| >= |p_y|:
-# the minimum image, across the x border, across the y border, across both, then the 5 farther ones.
-_IMAGE_SHIFTS_X = [0.0, -1.0, 0.0, -1.0, 1.0, 0.0, 1.0, -1.0, 1.0]
-_IMAGE_SHIFTS_Y = [0.0, 0.0, -1.0, -1.0, 0.0, 1.0, -1.0, 1.0, 1.0]
-_CELL_CHUNK_ELEMENTS = 1 << 21  # L^2 x rows per halfplane_polygon call, to bound its temporaries
+# The exact cell is built in two levels: first from the minimum images of the nearest _CELL_AGENTS agents; rows
+# where that is not provably the whole cell (an unused agent or periodic image could cut it) are redone with every
+# agent and its 4 periodic images (see voronoi_cell_centroids).
+_CELL_SITES = 16
+# The walk follows this many edges; cells with more (a few percent) get halfplane_polygon
+_WALK_STEPS = 8
 
 
 def voronoi_cell_centroids(
@@ -110,16 +107,19 @@ def voronoi_cell_centroids(
 
     ``evader_positions [B, M, 2]``; ``agent_offsets [B, M, N, 2]``: minimum-image vectors from each
     evader to each agent. The cell of an evader (the points closer to it than to every agent) is the
-    convex polygon ``{q : q . p <= |p|^2 / 2}`` over the agents' offsets ``p`` (on a torus, their 9
-    periodic images: a point of the evader's square ``[-W/2, W/2]^2`` is nearest to one of them), cut to
-    that square (torus) or to the world (bordered: the walls bound it). Its area centroid is computed in
-    closed form by :func:`halfplane_polygon`, in the dtype of the offsets.
+    convex polygon ``{q : q . p <= |p|^2 / 2}`` over the agents' offsets ``p`` (on a torus, their periodic
+    images: a point ``q`` of the evader's square ``[-W/2, W/2]^2`` is nearest to one of the 4 images
+    ``(p_x or p_x - sign(p_x) W, p_y or p_y - sign(p_y) W)``), cut to that square (torus) or to the world
+    (bordered: the walls bound it). Its area centroid is computed in closed form by :func:`polygon_walk`
+    (the same per-edge formula as :func:`halfplane_polygon`, but only along the cell's own edges), in the
+    dtype of the offsets.
 
-    Levels keep the work small: the polygon of the nearest ``a`` agents with ``i`` images each (first
-    ``a = _CELL_AGENTS``, ``i = 1``) is the cell when every unused image is at least twice as far from the
-    evader as the polygon's farthest vertex, or cuts none of its vertices; rows where neither holds are
-    redone with ``2 a`` agents and the next image count of ``_IMAGE_LEVELS``, up to all. Empty cell (an
-    agent exactly on the evader): non-empty False, centroid 0.
+    Two levels keep the work small: the polygon of the minimum images of the nearest ``a = min(N, 16)``
+    agents is the cell when every unused image cannot reach it: the other agents are at least twice as
+    far from the evader as the polygon's farthest vertex, and (torus) the other images of the used agents
+    (at least ``W / 2`` away) are either that far too or cut none of its vertices. Rows where that fails
+    are redone with every agent and its 4 images. Empty cell (an agent exactly on the evader): non-empty
+    False, centroid 0.
     """
     B, M, _ = evader_positions.shape
     N = agent_offsets.shape[2]
@@ -128,102 +128,60 @@ def voronoi_cell_centroids(
     d2 = p[..., 0] * p[..., 0] + p[..., 1] * p[..., 1]  # [R, N]
     empty = d2.amin(-1) <= 0
     if torus:
-        images = _torus_images(p, world_size)  # [R, N, 9, 2], nearest first per agent
         box = p.new_full((R, 4), 0.5 * world_size)
-        image_levels: tuple[int, ...] = _IMAGE_LEVELS
     else:
-        images = p[:, :, None, :]
         e = evader_positions.reshape(R, 2)
         box = torch.stack([world_size - e[:, 0], e[:, 0], world_size - e[:, 1], e[:, 1]], dim=1)
-        image_levels = (1,)
     centroid = p.new_zeros(R, 2)
     area = p.new_zeros(R)
-    rows = (~empty).nonzero().squeeze(1)
-    agents, level = min(N, _CELL_AGENTS), 0
-    while rows.numel() > 0:
-        n_images = image_levels[level]
-        final = agents == N and level == len(image_levels) - 1
-        c, a, exact = _cells_at_level(images[rows], d2[rows], box[rows], agents, n_images, final, world_size)
-        centroid.index_copy_(0, rows, c)
-        area.index_copy_(0, rows, a)
-        rows = rows[~exact]
-        agents, level = min(N, 2 * agents), min(level + 1, len(image_levels) - 1)
+    rows: Optional[Tensor] = None
+    if bool(empty.any()):
+        rows = (~empty).nonzero().squeeze(1)
+        p, d2, box = p[rows], d2[rows], box[rows]
+    if p.shape[0] > 0:
+        c, a = _exact_cells(p, d2, box, world_size, torus)
+        if rows is None:
+            centroid, area = c, a
+        else:
+            centroid.index_copy_(0, rows, c)
+            area.index_copy_(0, rows, a)
     nonempty = ~empty & (area > 0)
     return centroid.reshape(B, M, 2), nonempty.reshape(B, M)
 
 
 def _torus_images(p: Tensor, world_size: float) -> Tensor:
-    """``[R, N, 9, 2]`` periodic images of the minimum-image offsets ``p [R, N, 2]``, each agent's nearest first.
-
-    Ranks 0-3 (minimum image, across the nearer border, across the other, across both) are the 4 nearest
-    images, in order; the image across the x border is nearer than the one across the y border iff
-    ``|p_x| >= |p_y|``. Images of rank >= 1 are at least ``W / 2`` away, of rank >= 2 (and 3) at least
-    ``W / sqrt(2)``, of rank >= 4 at least ``W``.
-    """
-    px, py = p[..., 0:1], p[..., 1:2]  # [R, N, 1]
-    sx = torch.copysign(torch.ones_like(px), px) * world_size
-    sy = torch.copysign(torch.ones_like(py), py) * world_size
-    kx = torch.tensor(_IMAGE_SHIFTS_X, dtype=p.dtype, device=p.device)
-    ky = torch.tensor(_IMAGE_SHIFTS_Y, dtype=p.dtype, device=p.device)
-    # where |p_y| > |p_x| ranks 1 and 2 swap: blend the two shift tables with a 0/1 weight (no bool ops)
-    swap = (py.abs() - px.abs()).sign_().clamp_(min=0.0)  # [R, N, 1]
-    order = [0, 2, 1] + list(range(3, 9))
-    kx_swapped, ky_swapped = kx[order], ky[order]
-    ix = torch.addcmul(kx, swap, kx_swapped - kx)  # [R, N, 9]
-    iy = torch.addcmul(ky, swap, ky_swapped - ky)
-    return torch.stack([torch.addcmul(px, ix, sx), torch.addcmul(py, iy, sy)], dim=-1)
+    """``[R, K, 4, 2]``: the minimum-image offsets ``p [R, K, 2]`` (image 0) and their images across the nearer
+    x border (1), the nearer y border (2) and both (3); images 1-3 are at least ``W / 2`` from the origin."""
+    px, py = p[..., 0:1], p[..., 1:2]  # [R, K, 1]
+    sx = torch.copysign(torch.full_like(px, world_size), px)
+    sy = torch.copysign(torch.full_like(py, world_size), py)
+    kx = p.new_tensor([0.0, 1.0, 0.0, 1.0])
+    ky = p.new_tensor([0.0, 0.0, 1.0, 1.0])
+    return torch.stack([px - kx * sx, py - ky * sy], dim=-1)
 
 
-def _image_bound(rank: int, world_size: float) -> float:
-    """Lower bound on the distance of an agent's images of rank >= ``rank`` (see :func:`_torus_images`)."""
-    return {
-        0: 0.0,
-        1: 0.5 * world_size,
-        2: world_size / math.sqrt(2.0),
-        3: world_size / math.sqrt(2.0),
-        4: world_size,
-    }.get(rank, math.inf)
-
-
-def _cells_at_level(
-    images: Tensor, d2: Tensor, box: Tensor, agents: int, n_images: int, final: bool, world_size: float
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Centroids ``[R, 2]``, areas ``[R]`` of the cells bounded by ``n_images`` images of the ``agents`` nearest
-    agents (``images [R, N, I, 2]``, ``d2 [R, N]`` their squared minimum-image distances) and the
-    ``box [R, 4]``, and ``[R]`` whether that is provably the cell of all images (always when ``final``).
-
-    An unused image cannot cut the polygon when it is at least twice as far as the farthest vertex:
-    the other agents' images are at least as far as the next agent, the used agents' images of rank
-    ``>= 4`` at least ``W`` (:func:`_image_bound`); their images of rank ``n_images .. 3`` are tested
-    against the vertices where their bound is not enough.
-    """
-    R, N, ranks, _ = images.shape
-    if agents < N:
-        near_d2, near = torch.topk(d2, agents + 1, dim=-1, largest=False, sorted=True)
-        images = torch.gather(images, 1, near[:, :agents, None, None].expand(R, agents, ranks, 2))
-        far_enough = near_d2[:, agents]
-    else:
-        far_enough = d2.new_full((R,), math.inf)
-    sites = images[:, :, :n_images].reshape(R, agents * n_images, 2)
-    L = sites.shape[1] + 4
-    chunk = max(1, _CELL_CHUNK_ELEMENTS // (L * L))
-    parts = [_cell_polygon(sites[lo : lo + chunk], box[lo : lo + chunk], world_size) for lo in range(0, R, chunk)]
-    centroid, area, vx, vy = (torch.cat(t, dim=int(k >= 2)) for k, t in enumerate(zip(*parts)))
-    if final:
-        return centroid, area, torch.ones(R, dtype=torch.bool, device=images.device)
-    reach = 4.0 * (vx * vx + vy * vy).amax(0)  # [R] (twice the farthest vertex)^2
-    far_enough = torch.minimum(far_enough, far_enough.new_full((), _image_bound(max(n_images, 4), world_size) ** 2))
-    exact = far_enough >= reach
-    near_ranks = slice(n_images, max(n_images, min(ranks, 4)))
-    if near_ranks.stop > near_ranks.start:
-        rows = (exact & (reach > _image_bound(n_images, world_size) ** 2)).nonzero().squeeze(1)
-        if rows.numel() > 0:  # test these images of these rows against their vertices: [L, S, rows]
-            test = images[rows, :, near_ranks].reshape(rows.numel(), -1, 2)
-            length = torch.sqrt(test[..., 0] * test[..., 0] + test[..., 1] * test[..., 1]).T  # [S, rows]
-            ux, uy = test[..., 0].T / length, test[..., 1].T / length
-            cut = torch.mul(vx[:, None, rows], ux[None]).addcmul_(vy[:, None, rows], uy[None]).sub_(0.5 * length)
-            exact[rows] = cut.flatten(0, 1).amax(0) <= _tolerance(world_size, images.dtype)
-    return centroid, area, exact
+def _exact_cells(p: Tensor, d2: Tensor, box: Tensor, world_size: float, torus: bool) -> tuple[Tensor, Tensor]:
+    """Centroids ``[R, 2]`` and areas ``[R]`` of the cells of ``p [R, N, 2]`` (non-zero minimum-image offsets,
+    ``d2 [R, N]`` their squared lengths) in the ``box [R, 4]`` (see :func:`voronoi_cell_centroids`)."""
+    R = p.shape[0]
+    if torus:  # every image that can be the nearest to a point of the evader's square
+        p = _torus_images(p, world_size).reshape(R, -1, 2)
+        d2 = p[..., 0] * p[..., 0] + p[..., 1] * p[..., 1]
+    S = p.shape[1]
+    used = min(S, _CELL_SITES)
+    if used == S:
+        centroid, area, _ = _cell_polygon(p, box, world_size)
+        return centroid, area
+    near_d2, near = torch.topk(d2, used + 1, dim=-1, largest=False, sorted=True)
+    sites = torch.gather(p, 1, near[:, :used, None].expand(R, used, 2))
+    centroid, area, reach = _cell_polygon(sites, box, world_size)
+    # an unused site cannot cut the polygon when it is at least twice as far as the farthest vertex
+    redo = (near_d2[:, used] < 4.0 * reach).nonzero().squeeze(1)
+    if redo.numel() > 0:
+        c, a, _ = _cell_polygon(p[redo], box[redo], world_size)
+        centroid.index_copy_(0, redo, c)
+        area.index_copy_(0, redo, a)
+    return centroid, area
 
 
 def _tolerance(world_size: float, dtype: torch.dtype) -> float:
@@ -231,16 +189,107 @@ def _tolerance(world_size: float, dtype: torch.dtype) -> float:
     return 256.0 * torch.finfo(dtype).eps * world_size
 
 
-def _cell_polygon(sites: Tensor, box: Tensor, world_size: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """:func:`halfplane_polygon` of the bisectors of ``sites [R, S, 2]`` (offsets from the evader, non-zero) and
-    the box ``q_x <= b0, -q_x <= b1, q_y <= b2, -q_y <= b3`` (``box [R, 4]``)."""
+def _cell_polygon(sites: Tensor, box: Tensor, world_size: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Centroid ``[R, 2]``, area ``[R]`` and squared farthest-vertex distance ``[R]`` (:func:`polygon_walk`, and
+    :func:`halfplane_polygon` for cells of more than ``_WALK_STEPS`` edges) of the bisectors of
+    ``sites [R, S, 2]`` (offsets from the evader, non-zero) and the box ``q_x <= b0, -q_x <= b1, q_y <= b2,
+    -q_y <= b3`` (``box [R, 4]``)."""
     # A box side at distance b is the bisector of the point 2 b n; b = 0 (an evader on a wall) would make
     # that point the origin: keep it a hair (1e-6 W) outside.
     b = 2.0 * box.clamp(min=1e-6 * world_size).T  # [4, R]
     zeros = torch.zeros_like(b[0])
     px = torch.cat([sites[..., 0].T, torch.stack([b[0], -b[1], zeros, zeros])])
     py = torch.cat([sites[..., 1].T, torch.stack([zeros, zeros, b[2], -b[3]])])
-    return halfplane_polygon(px, py, 2.0 * world_size)
+    centroid, area, reach, unfinished = polygon_walk(px, py, 2.0 * world_size, _WALK_STEPS)
+    rows = unfinished.nonzero().squeeze(1)
+    if rows.numel() > 0:  # the few cells with more edges: every line at once (O(L^2) for these rows)
+        c, a, vx, vy = halfplane_polygon(px[:, rows], py[:, rows], 2.0 * world_size)
+        centroid.index_copy_(0, rows, c)
+        area.index_copy_(0, rows, a)
+        reach.index_copy_(0, rows, (vx * vx + vy * vy).amax(0).mul_(1.0 + 1024.0 * torch.finfo(px.dtype).eps))
+    return centroid, area, reach
+
+
+def polygon_walk(
+    px: Tensor, py: Tensor, bound: float, max_steps: Optional[int] = None
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`halfplane_polygon` by walking along the polygon's edges: centroid ``[R, 2]``, area ``[R]`` and the
+    squared distance ``[R]`` of the farthest vertex from the origin (or more, never less), and ``[R]`` whether
+    the row is unfinished (it has more than ``max_steps`` edges, default all L: then none is; its values are
+    partial).
+
+    ``px, py [L, R]``: R polygons ``{q : q . p_k <= |p_k|^2 / 2}`` as in :func:`halfplane_polygon` (non-zero
+    points, bounded, within ``bound``). The walk starts on the bisector of the nearest point (its midpoint
+    ``p / 2`` is on the boundary, so it is an edge) and goes counter-clockwise: on edge ``k`` it bounds the
+    segment ``p_k / 2 + t tau_k`` by every other line as :func:`halfplane_polygon` does, adds the triangle
+    (origin, segment), and moves on to the line that ends the segment (of several, the last: of identical
+    bisectors the one of higher index carries the start of the shared segment), until that line was walked
+    already. Cost ``O(L)`` per edge and row instead of ``O(L^2)``; all rows walk in step.
+
+    With both kinds of bound clamped to ``[-limit, limit]`` (``limit = bound / |p_k|``), the upper bounds
+    (``2 p_j . tau_k > 0``) shifted by ``-4 limit`` and the lower ones by ``+4 limit`` (parallel lines: not
+    shifted, inside the clamp), the segment's end is the minimum of the shifted values plus ``4 limit`` and its
+    start the maximum minus ``4 limit``: one pass over the lines for both.
+    """
+    L, R = px.shape
+    dtype, device = px.dtype, px.device
+    tiny = torch.finfo(dtype).tiny
+    d2 = px * px + py * py  # [L, R]
+    limit = bound / d2.sqrt()  # |t| of a point within `bound`, per bisector [L, R]
+    # what the walk needs of the walked line of each row, in one index_select: [6, L R]
+    table = torch.stack([px, py, 2.0 * px, 2.0 * py, limit, -limit]).view(6, L * R)
+    # 2 p_j . tau_k gets +-tiny for j < k / j > k (exactly parallel bisectors, see halfplane_polygon) and the
+    # diagonal a right-hand side of 1: the columns k of these two [L, L] tables
+    ones = torch.ones(L, L, dtype=dtype, device=device)
+    tables = torch.cat([ones.triu(1).sub_(ones.tril(-1)).mul_(tiny), torch.eye(L, dtype=dtype, device=device)])
+    # j as a column: amax(j - 2 L sign(x - min x)) is the last index of the minimum of x >= min x
+    index = torch.arange(L, device=device, dtype=dtype)[:, None]
+    cols = torch.arange(R, device=device, dtype=dtype)
+    kf = torch.add(index, torch.sign(d2 - d2.amin(0)), alpha=-2.0 * L).amax(0)  # the nearest line
+    k = kf.long()
+    flat = torch.add(cols, kf, alpha=float(R)).long()
+    unwalked = torch.ones(L * R, dtype=dtype, device=device)
+    active = torch.ones(R, dtype=dtype, device=device)
+    # per step: the walked line (flat index), whether the row was still walking, the end points' t
+    flats, actives, lows, highs = [], [], [], []
+    for step in range(L if max_steps is None else min(L, max_steps)):
+        pxk, pyk, px2k, py2k, limk, neg_limk = table.index_select(1, flat)
+        extra = tables.index_select(1, k)
+        # the operations of halfplane_polygon, for line k against every line j (separate multiplies and adds)
+        cross = torch.mul(py, px2k).sub_(torch.mul(px, py2k)).add_(extra[:L])
+        rhs = torch.add(d2, extra[L:]).sub_(torch.mul(px, pxk).add_(torch.mul(py, pyk)))
+        ratio = torch.maximum(torch.minimum(rhs.div_(cross), limk), neg_limk)
+        shifted = torch.addcmul(ratio, torch.sign(cross), limk, value=-4.0)
+        low = shifted.amin(0)
+        flats.append(flat)
+        actives.append(active.clone())
+        lows.append(low)
+        highs.append(shifted.amax(0))
+        kf = torch.add(index, torch.sign(shifted - low), alpha=-2.0 * L).amax(0)  # the line that ends the edge
+        unwalked.index_fill_(0, flat, 0.0)
+        k = kf.long()
+        flat = torch.add(cols, kf, alpha=float(R)).long()
+        active.mul_(unwalked.index_select(0, flat))
+        if step >= 2 and not bool(active.any()):
+            break
+    # the edges' triangles, all steps at once: [S, R]
+    S = len(flats)
+    walked = torch.stack(flats).view(-1)
+    pxk, pyk, d2k, limk = torch.stack([px, py, d2, limit]).view(4, L * R).index_select(1, walked).view(4, S, R)
+    big = 4.0 * limk
+    upper = torch.stack(lows).add_(big)
+    lower = torch.stack(highs).sub_(big)
+    length = (upper - lower).clamp_(min=0.0).mul_(torch.stack(actives))
+    triangle = 0.25 * d2k * length
+    mid = lower + upper  # start + end = p + (t_lo + t_hi) tau
+    area = triangle.sum(0)
+    sum_x = (triangle * torch.addcmul(pxk, mid, pyk, value=-1.0)).sum(0)
+    sum_y = (triangle * torch.addcmul(pyk, mid, pxk)).sum(0)
+    # |p / 2 + t tau|^2 = |p|^2 (1/4 + t^2) at the end of each line walked (an end of a real edge)
+    # (inflated by 1024 roundings: the shifted bounds round, and the callers need an upper bound)
+    reach = torch.addcmul(0.25 * d2k, d2k, upper * upper).amax(0).mul_(1.0 + 1024.0 * torch.finfo(dtype).eps)
+    scale = 1.0 / (3.0 * area.clamp(min=tiny))
+    return torch.stack([sum_x * scale, sum_y * scale], dim=-1), area, reach, active > 0
 
 
 def halfplane_polygon(px: Tensor, py: Tensor, bound: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:

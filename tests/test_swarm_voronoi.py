@@ -131,3 +131,46 @@ def test_env_uses_the_sampled_cell_by_default_and_the_exact_one_on_request():
     assert swarm.make("pursuit").config.voronoi_grid == 32
     with pytest.raises(swarm.ConfigError, match="voronoi_grid"):
         swarm.make("pursuit", voronoi_grid=1)
+
+
+def _lines(points, dtype=torch.float64):
+    """[L, R] columns of sites (list of [L, 2] point lists, one per row) plus the box |q_x|, |q_y| <= 50."""
+    box = [(100.0, 0.0), (-100.0, 0.0), (0.0, 100.0), (0.0, -100.0)]
+    p = torch.tensor([list(row) + box for row in points], dtype=dtype)  # [R, L, 2]
+    return p[..., 0].T.contiguous(), p[..., 1].T.contiguous()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_polygon_walk_equals_halfplane_polygon(dtype):
+    # random sites, plus degenerate rows: identical sites, a site parallel to the box, three concurrent bisectors
+    g = torch.Generator().manual_seed(11)
+    rows = [((torch.rand(8, 2, generator=g, dtype=torch.float64) - 0.5) * 90).tolist() for _ in range(60)]
+    rows.append([[10.0, 5.0], [10.0, 5.0], [-20.0, 3.0], [4.0, -30.0], [0.0, 40.0], [-7.0, -7.0], [30, 30], [1, 1]])
+    rows.append([[0.0, 20.0], [0.0, -20.0], [20.0, 0.0], [-20.0, 0.0], [0.0, 60.0], [30, 0], [-30, 0], [0, -30]])
+    rows.append([[20.0, 0.0], [20.0, 20.0], [20.0, -20.0], [-20.0, 0.0], [0.0, 20.0], [0, -20], [-20, 20], [5, 5]])
+    px, py = _lines(rows, dtype)
+    c0, a0, vx, vy = swarm.evaders.halfplane_polygon(px, py, 200.0)
+    c1, a1, reach, unfinished = swarm.evaders.polygon_walk(px, py, 200.0)
+    assert not unfinished.any()
+    tol, rtol = (1e-9, 1e-12) if dtype == torch.float64 else (2e-3, 1e-5)
+    assert torch.allclose(c1, c0, atol=tol, rtol=0) and torch.allclose(a1, a0, rtol=rtol, atol=0)
+    # reach: the farthest vertex (the walk may only overestimate it)
+    assert (reach >= (vx * vx + vy * vy).amax(0) * (1 - 1e-6)).all()
+    # capped at 3 edges, most rows are unfinished; the finished ones agree
+    c3, a3, _, unfinished3 = swarm.evaders.polygon_walk(px, py, 200.0, max_steps=3)
+    assert unfinished3.any()
+    done = ~unfinished3
+    assert torch.allclose(c3[done], c0[done], atol=tol, rtol=0)
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_exact_cell_of_large_cells_and_many_agents(torus):
+    # few agents (the cell reaches across the torus border: the second level) and many (the nearest-sites level)
+    for num_agents, seed in ((2, 1), (4, 2), (40, 3)):
+        g = torch.Generator().manual_seed(seed)
+        evaders = torch.rand(16, 1, 2, generator=g, dtype=torch.float64) * 100
+        agents = torch.rand(16, num_agents, 2, generator=g, dtype=torch.float64) * 100
+        centroid, nonempty = exact_centroids(evaders, agents, 100.0, torus)
+        for b in range(16):
+            ref = reference_cell(evaders[b, 0].tolist(), agents[b].tolist(), 100.0, torus)
+            assert bool(nonempty[b, 0]) and centroid[b, 0].tolist() == pytest.approx(ref, abs=1e-6)
