@@ -23,6 +23,9 @@ Rows of the message-passing workloads:
   sender gathers are one one-hot batched matmul (see ``graphblocks/layout.py``).
 - ``graphblocks eager, regular fast path without block layout``: the same with the block layout
   hidden from the blocks (the fast paths before it existed), for the before/after in one run.
+- ``graphblocks eager, regular fast path without residual fold``: the same with every hop run as
+  ``residual_add(hop(graph), graph)`` (before ``GraphNetwork.forward_residual`` folded the edge
+  residual into the edge model's last layer), for the before/after in one run.
 - ``graphblocks eager, scatter backend``: the torch_scatter aggregation backend (where installed).
 - ``graphblocks eager, model without forward_parts``: the MLPs wrapped in plain functions, so the
   blocks build the concatenated ``[E, 3F]`` input, as MetaLayer does.
@@ -255,6 +258,17 @@ def nodes_loss(forward_nodes: Callable, graph: gb.GraphsTuple) -> Variant:
 
 
 @contextlib.contextmanager
+def no_residual_fold() -> Iterator[None]:
+    """Residual hops as ``residual_add(hop(graph), graph)`` (a benchmark-only switch: it patches the check)."""
+    check = gb.GraphNetwork._residual_fold
+    gb.GraphNetwork._residual_fold = lambda self, graph: None  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        gb.GraphNetwork._residual_fold = check  # type: ignore[method-assign]
+
+
+@contextlib.contextmanager
 def hidden_block_layout() -> Iterator[None]:
     """The blocks see no block layout inside (a benchmark-only switch: it patches the blocks' lookup)."""
     from graphblocks import blocks
@@ -306,6 +320,12 @@ def message_passing_variants(
             return graph_loss(ours, graph, True, with_edges)()
 
     variants["graphblocks eager, regular fast path without block layout"] = without_block_layout
+
+    def without_residual_fold() -> torch.Tensor:
+        with no_residual_fold():
+            return graph_loss(ours, graph, True, with_edges)()
+
+    variants["graphblocks eager, regular fast path without residual fold"] = without_residual_fold
     if gb.scatter_available():
 
         def scatter_backend() -> torch.Tensor:
@@ -318,6 +338,12 @@ def message_passing_variants(
     )
     if ppo:
         variants["graphblocks eager, nodes only (Stack.forward_nodes)"] = nodes_loss(ours.forward_nodes, graph)
+
+        def nodes_only_without_fold() -> torch.Tensor:
+            with no_residual_fold():
+                return nodes_loss(ours.forward_nodes, graph)()
+
+        variants["graphblocks eager, nodes only without residual fold"] = nodes_only_without_fold
     if args.compile:
         # An eager call first: it detects and caches the layout, which the compiled code reads
         # (nothing is detected while tracing).

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple, Optional, Sequence, Union
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -221,12 +222,22 @@ class LastLinearSplit(NamedTuple):
     model: MLP
     last: nn.Linear
 
-    def hidden(self, parts: Sequence[Part]) -> Tensor:
-        """``[rows, H]``: the model up to (not including) its last linear layer."""
+    def hidden(self, parts: Sequence[Part], inplace_activation: bool = False) -> Tensor:
+        """``[rows, H]``: the model up to (not including) its last linear layer.
+
+        ``inplace_activation``: where the first module after the first linear layer is an ``nn.ReLU`` or
+        ``nn.Tanh`` (whose backward reads only its output), apply it in place on the first layer's output
+        (a fresh tensor that no backward reads): one ``[rows, H]`` temporary fewer, the same numbers.
+        """
         x = self.model.first.forward_parts(parts)
-        for module in list(self.model.rest)[:-1]:
-            x = module(x)
+        for i, module in enumerate(list(self.model.rest)[:-1]):
+            inplace = _INPLACE_ACTIVATIONS.get(type(module)) if i == 0 and inplace_activation else None
+            x = inplace(x) if inplace is not None and x._base is None else module(x)
         return x
+
+
+#: Activations whose backward reads only their output: applied in place by ``LastLinearSplit.hidden``.
+_INPLACE_ACTIVATIONS: dict[type, Callable[[Tensor], Tensor]] = {nn.ReLU: torch.relu_, nn.Tanh: torch.tanh_}
 
 
 def split_last_linear(model: Any) -> Optional[LastLinearSplit]:

@@ -12,10 +12,20 @@ from __future__ import annotations
 
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
+import torch
 from torch import Tensor, nn
+from torch.nn.modules import module as _module
 
 from .aggregation import ReducerLike
-from .blocks import EdgeBlock, GlobalBlock, Model, NodeBlock, aggregate_through_last_linear, split_last_linear
+from .blocks import (
+    EdgeBlock,
+    GlobalBlock,
+    LastLinearSplit,
+    Model,
+    NodeBlock,
+    aggregate_through_last_linear,
+    split_last_linear,
+)
 from .graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
 from .layout import fast_paths_enabled
 
@@ -99,6 +109,70 @@ class GraphNetwork(nn.Module):
             else None
         )
         return node_block.updated_nodes(graph, received, sent)
+
+    def forward_residual(self, graph: GraphsTuple) -> GraphsTuple:
+        """``residual_add(self(graph), graph)``: one residual hop, as ``Stack(residual=True)`` runs it.
+
+        Where the fast paths are on, the hop has no global model, the edge model is a ``gb.MLP`` ending in
+        a linear layer whose output width is that of ``graph.edges`` and the node block aggregates with
+        ``sum`` or ``mean``, the edge residual is folded into that last layer (the new edges are
+        ``edges + bias + hidden @ W^T``, one buffer), the node block aggregates the edge model's hidden
+        layer and applies the last layer on the ``N`` node rows (as :meth:`forward_nodes`), and a ReLU or
+        tanh after the first layer runs in place: the edge update's own output ``[E, Fe]`` is never built.
+        The same numbers up to float rounding; any other hop (or forward hooks on it) takes
+        ``residual_add(self(graph), graph)``.
+        """
+        split = self._residual_fold(graph)
+        if split is None:
+            out = residual_add(self(graph), graph)
+            assert isinstance(out, GraphsTuple)
+            return out
+        edges = graph.edges
+        assert edges is not None  # checked by _residual_fold
+        hidden = split.hidden(self.edge_block.model_parts(graph), inplace_activation=True)
+        node_block = self.node_block
+        reducer = str(node_block.reducer)
+        received = (
+            aggregate_through_last_linear(graph, hidden, split.last, reducer, received=True)
+            if node_block.use_received_edges
+            else None
+        )
+        sent = (
+            aggregate_through_last_linear(graph, hidden, split.last, reducer, received=False)
+            if node_block.use_sent_edges
+            else None
+        )
+        nodes = node_block.updated_nodes(graph, received, sent)
+        bias: Optional[Tensor] = split.last.bias  # None for Linear(bias=False), whatever the stubs say
+        # A fresh buffer (add's backward reads no output), so the in-place addmm_ is safe for autograd.
+        start = edges.clone() if bias is None else torch.add(edges, bias)
+        new_edges = start.addmm_(hidden, split.last.weight.t())
+        return graph.replace(nodes=_add_if_same_shape(nodes, graph.nodes), edges=new_edges)
+
+    def _residual_fold(self, graph: GraphsTuple) -> Optional[LastLinearSplit]:
+        """The edge model's split where :meth:`forward_residual` can fold the edge residual, else ``None``."""
+        if not fast_paths_enabled() or self.global_block is not None or not isinstance(graph, GraphsTuple):
+            return None
+        edges = graph.edges
+        split = split_last_linear(self.edge_block.model)
+        if edges is None or split is None or edges.dim() != 2:
+            return None
+        last = split.last
+        if edges.shape[1] != last.out_features or edges.dtype != last.weight.dtype:
+            return None
+        node_block = self.node_block
+        if (node_block.use_received_edges or node_block.use_sent_edges) and node_block.reducer not in ("sum", "mean"):
+            return None
+        if type(self).forward is not GraphNetwork.forward or _has_forward_hooks(self):
+            return None  # a subclass's forward, or hooks that expect the blocks to be called
+        return split
+
+
+def _has_forward_hooks(module: nn.Module) -> bool:
+    """Whether a forward (pre-)hook is registered on ``module``, any of its submodules, or globally."""
+    if _module._global_forward_hooks or _module._global_forward_pre_hooks:
+        return True
+    return any(m._forward_hooks or m._forward_pre_hooks for m in module.modules())
 
 
 class GraphIndependent(nn.Module):
@@ -215,6 +289,16 @@ class Stack(nn.Module):
     def shared(self) -> bool:
         return len(self.blocks) == 1 and self.num_hops > 1
 
+    def _hop(self, hop: int, graph: AnyGraph) -> AnyGraph:
+        """Hop ``hop`` on ``graph``, with the residual add (a ``GraphNetwork`` hop folds it where it can)."""
+        block = self.blocks[0] if len(self.blocks) == 1 else self.blocks[hop]
+        if not self.residual:
+            out: AnyGraph = block(graph)
+            return out
+        if isinstance(block, GraphNetwork) and isinstance(graph, GraphsTuple):
+            return block.forward_residual(graph)
+        return residual_add(block(graph), graph)
+
     def forward_nodes(self, graph: AnyGraph) -> Union[Tensor, Mapping[str, Optional[Tensor]], None]:
         """The node features of the last hop's output (``self(graph).nodes``, or of the last graph with
         ``return_all``), the last hop computing only what they need where it is a ``GraphNetwork``
@@ -225,9 +309,7 @@ class Stack(nn.Module):
         if self.num_hops == 0:
             return graph.nodes
         for hop in range(self.num_hops - 1):
-            block = self.blocks[0] if len(self.blocks) == 1 else self.blocks[hop]
-            out = block(graph)
-            graph = residual_add(out, graph) if self.residual else out
+            graph = self._hop(hop, graph)
         last = self.blocks[-1]
         if not isinstance(last, GraphNetwork) or not isinstance(graph, GraphsTuple):
             out = last(graph)
@@ -238,9 +320,7 @@ class Stack(nn.Module):
     def forward(self, graph: AnyGraph) -> Union[AnyGraph, list[AnyGraph]]:
         outputs = []
         for hop in range(self.num_hops):
-            block = self.blocks[0] if len(self.blocks) == 1 else self.blocks[hop]
-            out = block(graph)
-            graph = residual_add(out, graph) if self.residual else out
+            graph = self._hop(hop, graph)
             if self.return_all:
                 outputs.append(graph)
         return outputs if self.return_all else graph

@@ -798,3 +798,130 @@ def test_stack_forward_nodes_equals_the_nodes_of_forward(residual):
         for i, (a, b) in enumerate(zip(got, want)):
             torch.testing.assert_close(a, b, msg=f"output/gradient {i}")
     assert gb.Stack([]).forward_nodes(graph) is graph.nodes
+
+
+# ----------------------------------------------------------------------------- residual fold (forward_residual)
+
+
+def residual_hop(graph: gb.GraphsTuple, reducer: str, activation: str = "relu", sent: bool = False, seed: int = 0):
+    """A hop whose edge output has the input edge width: ``GraphNetwork.forward_residual`` folds its edge residual."""
+    torch.manual_seed(seed)
+    fn, fe = graph.nodes.shape[1], graph.edges.shape[1]
+    node_in = fn + fe * (2 if sent else 1)
+    return gb.GraphNetwork(
+        gb.MLP([6], fe, in_size=fe + 2 * fn, activation=activation),
+        gb.MLP([6], fn, in_size=node_in, activation=activation),
+        reducer=reducer,
+        node_block_opt={"use_sent_edges": sent},
+    ).to(graph.nodes.dtype)
+
+
+def residual_stack(graph: gb.GraphsTuple, reducer: str, activation: str = "relu", sent: bool = False) -> gb.Stack:
+    return gb.Stack([residual_hop(graph, reducer, activation, sent, seed) for seed in range(2)], residual=True)
+
+
+def fields_and_grads(fn, graph: gb.GraphsTuple, params) -> list[torch.Tensor]:
+    """``fn``'s node and edge outputs, and the gradients of a fixed weighting of them wrt the inputs and ``params``."""
+    inputs = [t.detach().requires_grad_() for t in (graph.nodes, graph.edges)]
+    out = fn(graph.replace(nodes=inputs[0], edges=inputs[1]))
+    loss = sum((torch.linspace(-1, 1, t.numel(), dtype=t.dtype).view_as(t) * t).sum() for t in (out.nodes, out.edges))
+    grads = torch.autograd.grad(loss, inputs + list(params), allow_unused=True)
+    return [out.nodes.detach(), out.edges.detach()] + [
+        torch.zeros_like(p) if g is None else g for p, g in zip(inputs + list(params), grads)
+    ]
+
+
+@pytest.mark.parametrize("activation", ["relu", "tanh", "gelu"])
+@pytest.mark.parametrize("sent", [False, True])
+@pytest.mark.parametrize("reducer", ["sum", "mean", "max"])
+@pytest.mark.parametrize(
+    "make",
+    [lambda: regular_graph(3, 4, 3), lambda: fully_connected_graph(3, 4), irregular_graph],
+    ids=["regular", "block", "irregular"],
+)
+def test_residual_fold_equals_the_generic_path(make, reducer, sent, activation):
+    graph = make()
+    stack = residual_stack(graph, reducer, activation, sent)
+    with gb.fast_paths(False):
+        want = fields_and_grads(stack, graph, stack.parameters())
+    got = fields_and_grads(stack, graph, stack.parameters())
+    for i, (a, b) in enumerate(zip(got, want)):
+        torch.testing.assert_close(a, b, msg=f"output/gradient {i}")
+    hop = stack.blocks[0]
+    assert (hop._residual_fold(graph) is not None) == (reducer != "max")
+    torch.testing.assert_close(hop.forward_residual(graph).edges, gb.residual_add(hop(graph), graph).edges)
+
+
+class _LinearRows(torch.overrides.TorchFunctionMode):
+    """Records the rows of every ``F.linear`` by ``weight``, and whether an ``addmm_`` used it."""
+
+    def __init__(self, weight):
+        super().__init__()
+        self.weight, self.rows, self.addmm_ = weight, [], 0
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        if func is torch.nn.functional.linear and args[1] is self.weight:
+            self.rows.append(args[0].shape[0])
+        if func is torch.Tensor.addmm_:
+            self.addmm_ += 1
+        return func(*args, **(kwargs or {}))
+
+
+def test_residual_fold_applies_the_last_edge_layer_on_node_rows_and_folds_the_residual():
+    graph = fully_connected_graph(3, 4)
+    stack = residual_stack(graph, "mean")
+    last = stack.blocks[0].edge_block.model.rest[-1].weight
+    with _LinearRows(last) as mode:
+        stack(graph)
+    assert mode.rows == [graph.num_nodes] and mode.addmm_ >= 1  # the aggregation on nodes, edges by addmm_
+    with _LinearRows(last) as mode, gb.fast_paths(False):
+        stack(graph)
+    assert mode.rows == [graph.num_edges]
+
+
+def test_residual_fold_falls_back_where_it_does_not_apply():
+    graph = regular_graph(2, 4, 3)
+    fn, fe, fg = graph.nodes.shape[1], graph.edges.shape[1], graph.globals.shape[1]
+    torch.manual_seed(0)
+    with_global = gb.GraphNetwork(
+        gb.MLP([6], fe, in_size=fe + 2 * fn), gb.MLP([6], fn, in_size=fn + fe), gb.MLP([6], fg, in_size=fn + fe)
+    ).double()
+    wider = gb.GraphNetwork(gb.MLP([6], fe + 1, in_size=fe + 2 * fn), gb.MLP([6], fn, in_size=fn + fe + 1)).double()
+    edge_mlp = gb.MLP([6], fe, in_size=fe + 2 * fn).double()
+    plain = gb.GraphNetwork(lambda x: edge_mlp(x), residual_hop(graph, "sum").node_block.model)  # no forward_parts
+    hooked = residual_hop(graph, "sum")
+    calls = []
+    hooked.edge_block.register_forward_hook(lambda module, args, out: calls.append(out.edges.shape))
+
+    class Custom(gb.GraphNetwork):
+        def forward(self, graph):
+            return super().forward(graph).replace(edges=graph.edges * 0)
+
+    custom = Custom(hooked.edge_block.model, hooked.node_block.model)
+    for hop in (with_global, wider, plain, hooked, custom):
+        assert hop._residual_fold(graph) is None
+        for field in ("nodes", "edges", "globals"):
+            want = getattr(gb.residual_add(hop(graph), graph), field)
+            torch.testing.assert_close(getattr(gb.Stack([hop], residual=True)(graph), field), want)
+    assert calls  # the hook ran: the blocks were called
+    assert residual_hop(graph, "sum").float()._residual_fold(graph) is None  # float32 weights, float64 edges
+
+
+def test_residual_fold_gradcheck():
+    graph = fully_connected_graph(2, 3)
+    for activation in ("relu", "tanh"):
+        stack = residual_stack(graph, "mean", activation, sent=True)
+
+        def fn(nodes, edges, stack=stack):
+            out = stack(graph.replace(nodes=nodes, edges=edges))
+            return out.nodes, out.edges
+
+        inputs = (graph.nodes.detach().requires_grad_(), graph.edges.detach().requires_grad_())
+        assert torch.autograd.gradcheck(fn, inputs)
+
+
+def test_residual_fold_keeps_the_kit_checks():
+    graph = fully_connected_graph(3, 4)
+    stack = residual_stack(graph, "mean")
+    assert_permutation_equivariant(stack, graph)
+    assert_batch_consistent(stack, graph)
