@@ -85,7 +85,10 @@ ROWS: dict[str, tuple[Optional[str], list[str]]] = {
     "epochs 4 x minibatches 8": (THESIS, ["ppo.num_minibatches=8"]),
     "32 worlds": (THESIS, ["env.num_envs=32"]),
     "normalize_value": (THESIS, ["ppo.normalize_value=true"]),
+    "linear messages": (THESIS, ["policy.message=linear"]),
+    "share_gnn + linear messages": (THESIS, ["policy.share_gnn=true", "policy.message=linear"]),
     "preset": (None, []),
+    "preset + linear messages": (None, ["policy.message=linear"]),
 }
 #: the solve table's default rows (a run to solved takes 10-100 iterations)
 SOLVE_ROWS = ["thesis", "share_gnn", "normalize_value", "preset"]

@@ -29,6 +29,11 @@ Build it once (torch first, then the rest with torch pinned)::
     python -m bench.bench_vs_benchmarl --rounds 5 --iterations 8
     python -m bench.bench_vs_benchmarl --quick             # smoke run at a tiny shape
     python -m bench.bench_vs_benchmarl --systems ours      # this project only (no venv needed)
+    python -m bench.bench_vs_benchmarl --ours thesis linear # some of our rows (levers) only
+
+Our rows: the thesis settings (``thesis``, on rendezvous and dispersion), and levers on top of them at the
+same shape: ``share_gnn`` (one GNN for actor and critic), ``linear`` (``policy.message = "linear"``:
+GraphConv hops, messages linear in sender and edge features) and ``linear+share_gnn``.
 """
 
 from __future__ import annotations
@@ -82,9 +87,33 @@ class Shape:
 PROOF_OF_CONCEPT = Shape()
 QUICK = Shape(agents=4, envs=8, steps=8, epochs=1, minibatches=2, hops=1, latent=8)
 
+
 # (task, label) of our rows; (algorithm, PyG conv class) of BenchMARL's. The first BenchMARL row is
 # the reference of the ratio column.
-OURS = [("rendezvous", "GNN (graphblocks)"), ("dispersion", "GNN (graphblocks)")]
+@dataclasses.dataclass(frozen=True)
+class OursVariant:
+    """One of our rows: a task and the policy overrides of a lever on top of the thesis settings."""
+
+    key: str  # the name --ours selects it by
+    task: str
+    model: str  # the table's model column
+    overrides: tuple[str, ...] = ()
+
+
+OURS = [
+    OursVariant("thesis", "rendezvous", "GNN, edge MLP (thesis)"),
+    OursVariant("thesis", "dispersion", "GNN, edge MLP (thesis)"),
+    OursVariant("share_gnn", "rendezvous", "GNN, edge MLP, share_gnn", ("policy.share_gnn=true",)),
+    OursVariant("linear", "rendezvous", "GNN, linear messages", ("policy.message=linear",)),
+    OursVariant("linear", "dispersion", "GNN, linear messages", ("policy.message=linear",)),
+    OursVariant(
+        "linear+share_gnn",
+        "rendezvous",
+        "GNN, linear messages, share_gnn",
+        ("policy.message=linear", "policy.share_gnn=true"),
+    ),
+]
+OURS_KEYS = list(dict.fromkeys(v.key for v in OURS))
 BENCHMARL = [("ippo", "GraphConv"), ("mappo", "GraphConv"), ("ippo", "GATv2Conv")]
 
 
@@ -105,7 +134,7 @@ def last_line(text: str) -> str:
 # ----------------------------------------------------------------------------- ours
 
 
-def ours_overrides(shape: Shape, iterations: int, seed: int) -> list[str]:
+def ours_overrides(shape: Shape, iterations: int, seed: int, extra: Sequence[str] = ()) -> list[str]:
     from bench.bench_ppo import timing_overrides  # the project's own timing settings, in one place
 
     return timing_overrides(shape.agents, shape.envs, iterations, threads=1) + [
@@ -120,16 +149,17 @@ def ours_overrides(shape: Shape, iterations: int, seed: int) -> list[str]:
         "policy.share_gnn=false",
         "ppo.normalize_value=false",
         f"train.seed={seed}",
+        *extra,  # the row's lever (OURS), after the thesis settings
     ]
 
 
-def run_ours(task: str, shape: Shape, iterations: int, seed: int) -> dict[str, list[float]]:
-    """``python -m ppo train TASK`` in a subprocess; per-iteration seconds from its metrics.csv, the first
-    (warm-up) iteration dropped: ``{"collection": [...], "update": [...]}``."""
+def run_ours(task: str, shape: Shape, iterations: int, seed: int, extra: Sequence[str] = ()) -> dict[str, list[float]]:
+    """``python -m ppo train TASK`` (``extra``: the row's overrides) in a subprocess; per-iteration seconds
+    from its metrics.csv, the first (warm-up) iteration dropped: ``{"collection": [...], "update": [...]}``."""
     with tempfile.TemporaryDirectory(prefix="bench_vs_benchmarl_") as tmp:
         out = os.path.join(tmp, "run")
         command = [sys.executable, "-m", "ppo", "train", task, "--out", out]
-        for override in ours_overrides(shape, iterations, seed):
+        for override in ours_overrides(shape, iterations, seed, extra):
             command += ["--set", override]
         done = subprocess.run(command, cwd=REPO, env=one_thread_env(), capture_output=True, text=True, check=False)
         if done.returncode != 0:
@@ -314,6 +344,7 @@ class Row:
     rates: list[float] = dataclasses.field(default_factory=list)  # agent-steps/s, one per round
     collection: list[float] = dataclasses.field(default_factory=list)  # median seconds per iteration, per round
     update: list[float] = dataclasses.field(default_factory=list)
+    overrides: tuple[str, ...] = ()  # ours: the lever's config overrides
 
     @property
     def label(self) -> str:
@@ -362,6 +393,12 @@ def settings(shape: Shape, iterations: int, rounds: int, versions: str) -> str:
             "actor and critic each: linear encoder, graphblocks GraphNetwork hops (edge MLP + node MLP, residual, "
             f"mean), head MLP [{shape.latent}]; one value per world; time = rollout_s + update_s of metrics.csv."
         ),
+        (
+            "ours, levers on top (same shape): share_gnn = --set policy.share_gnn=true (one encoder + GNN for "
+            "actor and critic); linear messages = --set policy.message=linear (graphblocks GraphConv hops: "
+            "messages linear in sender and edge features, mean-aggregated, then the node MLP; no per-edge "
+            "model, O(N) on the fully connected worlds; the class of BenchMARL's GraphConv)."
+        ),
     ]
     if versions:
         text.append(
@@ -390,6 +427,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--iterations", type=int, default=6, help="PPO iterations per run; the first (warm-up) is dropped (default 6)"
     )
     parser.add_argument("--systems", nargs="+", choices=("ours", "benchmarl"), default=["ours", "benchmarl"])
+    parser.add_argument(
+        "--ours",
+        nargs="+",
+        choices=OURS_KEYS,
+        default=OURS_KEYS,
+        help=f"our rows to run (default all): {', '.join(OURS_KEYS)}",
+    )
     parser.add_argument("--benchmarl-python", help=f"python of BenchMARL's venv (default {DEFAULT_BENCHMARL_PYTHON})")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny shape, 1 round, 3 iterations")
@@ -411,7 +455,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         return
     shape = QUICK if args.quick else PROOF_OF_CONCEPT
     python = check_benchmarl_python(args.benchmarl_python) if "benchmarl" in args.systems else None
-    rows = ([Row("ours", task, "PPO", model) for task, model in OURS] if "ours" in args.systems else []) + (
+    ours = [v for v in OURS if v.key in args.ours] if "ours" in args.systems else []
+    rows = [Row("ours", v.task, "PPO", v.model, overrides=v.overrides) for v in ours] + (
         [Row("BenchMARL", "VMAS dispersion", alg.upper(), conv) for alg, conv in BENCHMARL] if python else []
     )
     load_before = os.getloadavg()[0]
@@ -420,7 +465,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         for row in rows:
             print(f"round {round_index + 1}/{args.rounds}: {row.label} on {row.task}", file=sys.stderr, flush=True)
             if row.system == "ours":
-                timers = run_ours(row.task, shape, args.iterations, args.seed)
+                timers = run_ours(row.task, shape, args.iterations, args.seed, row.overrides)
             else:
                 algorithm, conv = row.algorithm.lower(), row.model
                 timers = run_benchmarl(python, algorithm, conv, shape, args.iterations, args.seed)

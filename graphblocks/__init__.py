@@ -39,6 +39,9 @@ from .blocks import (
     received_edges_to_nodes,
     sent_edges_to_nodes,
 )
+
+# linear-message hops (GraphConv)
+from .conv import GraphConv, complete_graph_size
 from .errors import InputError
 from .graphs import AnyGraph, EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple, edge_type_key
 from .hetero import (
@@ -159,6 +162,8 @@ __all__ = [
     # standard modules and encode-process-decode
     "CommNet",
     "DeepSets",
+    "GraphConv",
+    "complete_graph_size",
     "EncodeProcessDecode",
     "InteractionNetwork",
     "RelationNetwork",

@@ -155,6 +155,14 @@ class PolicyConfig:
     type_combine: str = opt(
         "concat", "hetero graphs: how per-type aggregates are combined", choices=("concat", "sum", "mean", "max", "min")
     )
+    message: str = opt(
+        "mlp",
+        "message function of each hop: 'mlp' = GraphNetwork (an edge MLP on [edge, receiver, sender] of every "
+        "edge, then the node MLP); 'linear' = GraphConv (messages linear in sender and edge features, "
+        "aggregated, then the node MLP: no per-edge model, O(N) on fully connected worlds; homogeneous "
+        "graphs, reducer sum or mean; docs/ppo.md, The policy)",
+        choices=("mlp", "linear"),
+    )
     share_gnn: bool = opt(False, "actor and critic share the encoder + GNN (False: each has its own)")
     actor_hidden_sizes: list = opt((16,), "hidden layers of the actor head MLP (tanh)", kind=list)
     critic_hidden_sizes: list = opt((16,), "hidden layers of the critic head MLP (tanh)", kind=list)
@@ -170,6 +178,13 @@ class PolicyConfig:
         "faster iterations on this project's CPU after a compile of 5-12 s (3 min on a cold cache); "
         "deterministic, but rounds differently from eager (docs/ppo.md, Devices)",
     )
+
+    def __attrs_post_init__(self) -> None:
+        if self.message == "linear" and self.reducer not in ("sum", "mean"):
+            raise ConfigError(
+                f"policy.message: 'linear' needs policy.reducer 'sum' or 'mean' (a linear message commutes only "
+                f"with those), got policy.reducer = {self.reducer!r}"
+            )
 
 
 @attrs.define

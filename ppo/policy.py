@@ -37,6 +37,7 @@ from torch import Tensor, nn
 from graphblocks import (
     MLP,
     AnyGraph,
+    GraphConv,
     GraphIndependent,
     GraphNetwork,
     GraphsTuple,
@@ -47,7 +48,7 @@ from graphblocks import (
     aggregate,
 )
 
-from .config import PolicyConfig
+from .config import ConfigError, PolicyConfig
 
 __all__ = ["GNNActorCritic", "GraphTrunk", "gaussian_entropy", "gaussian_log_prob"]
 
@@ -103,15 +104,39 @@ class GraphTrunk(nn.Module):
                 global_model=global_encoder,
             )
 
-            def make_hop(last: bool) -> nn.Module:
-                return GraphNetwork(
-                    edge_model=_hop_mlp(3 * L + g_in, L),  # [edge, receiver node, sender node, (globals)]
-                    node_model=_hop_mlp(2 * L + g_in, L),  # [node, aggregated in-edges, (globals)]
-                    global_model=_hop_mlp(2 * L + g_in, L) if has_globals and not last else None,
-                    reducer=config.reducer,
-                    use_globals=has_globals,
+            if config.message == "linear":
+                # GraphConv: the raw edge features are aggregated as they are (a linear encoding of them
+                # would be folded into the node model's first layer), so no edge encoder.
+                self.encoder = GraphIndependent(
+                    node_model=_linear(_feature_width(example.nodes, "nodes"), L), global_model=global_encoder
                 )
+                e_in = 0 if example.edges is None else example.edges.shape[-1]
+
+                def make_hop(last: bool) -> nn.Module:
+                    return GraphConv(
+                        node_model=_hop_mlp(2 * L + e_in + g_in, L),  # [node, mean sender, mean edge, (globals)]
+                        global_model=_hop_mlp(L + g_in, L) if has_globals and not last else None,
+                        reducer=config.reducer,
+                        use_edges=example.edges is not None,
+                        use_globals=has_globals,
+                    )
+
+            else:
+
+                def make_hop(last: bool) -> nn.Module:
+                    return GraphNetwork(
+                        edge_model=_hop_mlp(3 * L + g_in, L),  # [edge, receiver node, sender node, (globals)]
+                        node_model=_hop_mlp(2 * L + g_in, L),  # [node, aggregated in-edges, (globals)]
+                        global_model=_hop_mlp(2 * L + g_in, L) if has_globals and not last else None,
+                        reducer=config.reducer,
+                        use_globals=has_globals,
+                    )
         else:
+            if config.message != "mlp":
+                raise ConfigError(
+                    f"policy.message: {config.message!r} supports homogeneous observation graphs only; this env's "
+                    "are heterogeneous (use policy.message = 'mlp')"
+                )
             node_types = list(example.node_types)
             edge_types = list(example.edge_types)
             self.encoder = HeteroGraphIndependent(

@@ -69,7 +69,7 @@ def test_peer_benchmark_times_one_run_of_our_trainer():
 
 @pytest.mark.slow
 def test_peer_benchmark_quick_run_of_our_side_prints_its_table(capsys):
-    load_bench("bench_vs_benchmarl").main(["--quick", "--systems", "ours", "--iterations", "2"])
+    load_bench("bench_vs_benchmarl").main(["--quick", "--systems", "ours", "--ours", "thesis", "--iterations", "2"])
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith("| ours |")]
     assert [row.split(" | ")[1] for row in rows] == ["rendezvous", "dispersion"], out
@@ -93,3 +93,14 @@ def test_peer_benchmark_without_benchmarl_venv_stops_with_one_line(python, probl
     assert message.startswith(f"error: --benchmarl-python: {python}") and problem in message, message
     assert "\n" not in message and "pip install" in message
     assert capsys.readouterr().out == ""  # stopped before any run
+
+
+def test_peer_benchmark_lever_rows_are_valid_configs_after_the_thesis_settings():
+    bench = load_bench("bench_vs_benchmarl")
+    assert {v.key for v in bench.OURS} == {"thesis", "share_gnn", "linear", "linear+share_gnn"}
+    for variant in bench.OURS:
+        overrides = bench.ours_overrides(bench.PROOF_OF_CONCEPT, 3, seed=1, extra=variant.overrides)
+        assert overrides[len(overrides) - len(variant.overrides) :] == list(variant.overrides)  # the lever wins
+        config = ppo.make_config(variant.task, overrides=overrides)
+        assert (config.policy.message == "linear") == ("linear" in variant.key)
+        assert config.policy.share_gnn == ("share_gnn" in variant.key)
