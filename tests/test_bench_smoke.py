@@ -69,7 +69,7 @@ def test_peer_benchmark_times_one_run_of_our_trainer():
 
 @pytest.mark.slow
 def test_peer_benchmark_quick_run_of_our_side_prints_its_table(capsys):
-    load_bench("bench_vs_benchmarl").main(["--quick", "--systems", "ours", "--iterations", "2"])
+    load_bench("bench_vs_benchmarl").main(["--quick", "--systems", "ours", "--ours", "thesis", "--iterations", "2"])
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith("| ours |")]
     assert [row.split(" | ")[1] for row in rows] == ["rendezvous", "dispersion"], out
@@ -103,3 +103,14 @@ def test_box_baselines_script_prints_every_policy(capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert "clustered_rate" in lines[0]
     assert [line.split()[:3] for line in lines[1:]] == [["2", "random", p] for p in ("still", "random", "herd")]
+
+
+def test_peer_benchmark_lever_rows_are_valid_configs_after_the_thesis_settings():
+    bench = load_bench("bench_vs_benchmarl")
+    assert {v.key for v in bench.OURS} == {"thesis", "share_gnn", "linear", "linear+share_gnn"}
+    for variant in bench.OURS:
+        overrides = bench.ours_overrides(bench.PROOF_OF_CONCEPT, 3, seed=1, extra=variant.overrides)
+        assert overrides[len(overrides) - len(variant.overrides) :] == list(variant.overrides)  # the lever wins
+        config = ppo.make_config(variant.task, overrides=overrides)
+        assert (config.policy.message == "linear") == ("linear" in variant.key)
+        assert config.policy.share_gnn == ("share_gnn" in variant.key)
