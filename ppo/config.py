@@ -151,7 +151,12 @@ class PolicyConfig:
     latent_size: int = opt(16, "width of the latent node/edge/global features", ge=1)
     num_hops: int = opt(2, "message-passing hops (GraphNetwork blocks); 0 = encoded node features only", ge=0)
     residual: bool = opt(True, "add each hop's input to its output")
-    reducer: str = opt("mean", "aggregation of messages inside the GNN", choices=("sum", "mean", "max", "min"))
+    reducer: str = opt(
+        "mean",
+        "aggregation of messages inside the GNN; attention: a learned softmax weighting of each node's "
+        "incoming messages (one logit layer per hop, zero at the start: a mean until trained)",
+        choices=("sum", "mean", "max", "min", "attention"),
+    )
     type_combine: str = opt(
         "concat", "hetero graphs: how per-type aggregates are combined", choices=("concat", "sum", "mean", "max", "min")
     )

@@ -45,11 +45,12 @@ from graphblocks import (
     HeteroGraphsTuple,
     Stack,
     aggregate,
+    segment_softmax,
 )
 
 from .config import PolicyConfig
 
-__all__ = ["GNNActorCritic", "GraphTrunk", "gaussian_entropy", "gaussian_log_prob"]
+__all__ = ["AttentionReducer", "GNNActorCritic", "GraphTrunk", "gaussian_entropy", "gaussian_log_prob"]
 
 
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -75,6 +76,41 @@ def _linear(in_size: int, out_size: int) -> nn.Linear:
 def _hop_mlp(in_size: int, latent: int) -> MLP:
     """Edge/node/global model of one hop: one hidden layer of ``latent``, tanh."""
     return MLP([latent], latent, in_size=in_size, activation="tanh")
+
+
+class AttentionReducer(nn.Module):
+    """Learned attention aggregation (``policy.reducer = "attention"``): a softmax-weighted sum.
+
+    ``forward(values [R, F], index [R], num_segments S) -> [S, F]``: row ``r`` of segment ``s`` gets
+    the weight ``softmax_{q in s}(w . values[q])[r]``, one logit per row from a linear map of the
+    row itself (for a hop's messages, the edge MLP's output, which reads the receiver and the sender:
+    a learnable weight ``a(x_i, x_j)`` as in the thesis' attentional GNNs, one head). An empty
+    segment gives zeros. No bias: the softmax ignores a shift shared by a segment's logits. ``w``
+    starts at zero (:meth:`reset_parameters`), so an untrained hop aggregates like ``mean`` (up to
+    float rounding). A graphblocks callable reducer (``gb.SegmentReduceFn``).
+    """
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        # a plain parameter, not an nn.Linear: it draws no random numbers, so under one seed the rest
+        # of the policy is initialized exactly as with a built-in reducer
+        self.logit_weight = nn.Parameter(torch.zeros(size, 1))
+
+    def reset_parameters(self) -> None:
+        nn.init.zeros_(self.logit_weight)
+
+    def weights(self, values: Tensor, index: Tensor, num_segments: int) -> Tensor:
+        """``[R, 1]``: each row's weight within its segment (they sum to 1 per non-empty segment)."""
+        return segment_softmax(values @ self.logit_weight, index, num_segments)
+
+    def forward(self, values: Tensor, index: Tensor, num_segments: int) -> Tensor:
+        return aggregate(self.weights(values, index, num_segments) * values, index, num_segments, "sum")
+
+
+def _hop_reducer(config: PolicyConfig) -> Union[str, AttentionReducer]:
+    """The aggregation of one hop: a built-in name, or a fresh :class:`AttentionReducer` (its own
+    logit layer per hop, used by every aggregation of that hop: all rows are ``latent_size`` wide)."""
+    return AttentionReducer(config.latent_size) if config.reducer == "attention" else config.reducer
 
 
 def _feature_width(x: Optional[Tensor], what: str) -> int:
@@ -108,7 +144,7 @@ class GraphTrunk(nn.Module):
                     edge_model=_hop_mlp(3 * L + g_in, L),  # [edge, receiver node, sender node, (globals)]
                     node_model=_hop_mlp(2 * L + g_in, L),  # [node, aggregated in-edges, (globals)]
                     global_model=_hop_mlp(2 * L + g_in, L) if has_globals and not last else None,
-                    reducer=config.reducer,
+                    reducer=_hop_reducer(config),
                     use_globals=has_globals,
                 )
         else:
@@ -142,7 +178,7 @@ class GraphTrunk(nn.Module):
                     edge_models={et: _hop_mlp(3 * L + g_in, L) for et in edge_types},
                     node_models={t: _hop_mlp(L + received_width(t) + g_in, L) for t in updated},
                     global_model=_hop_mlp(global_in(), L) if has_globals and not last else None,
-                    reducer=config.reducer,
+                    reducer=_hop_reducer(config),
                     type_combine=config.type_combine,
                     use_globals=has_globals,
                 )

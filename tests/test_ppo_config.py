@@ -75,6 +75,7 @@ def test_file_then_overrides(tmp_path) -> None:
         (["ppo.num_steps=true"], "ppo.num_steps: expected an int"),
         (["ppo.norm_adv=1"], "ppo.norm_adv: expected a bool"),
         (["policy.value_mode=sum"], "policy.value_mode: expected one of"),
+        (["policy.reducer=softmax"], "policy.reducer: expected one of .*'attention'"),
         (["policy.actor_hidden_sizes=[0]"], "policy.actor_hidden_sizes: expected positive ints"),
         (["ppo.learning_rate"], "expected key=value"),
         (["ppo.a.b=1"], "only env.options takes deeper keys"),

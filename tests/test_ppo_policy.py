@@ -12,7 +12,7 @@ from test_ppo_fake_env import make as fake_make
 from graphblocks import GraphsTuple, HeteroGraphsTuple, batch
 from graphblocks.testing import assert_permutation_equivariant
 from ppo.config import PolicyConfig
-from ppo.policy import GNNActorCritic, gaussian_entropy, gaussian_log_prob
+from ppo.policy import AttentionReducer, GNNActorCritic, gaussian_entropy, gaussian_log_prob
 
 torch.set_num_threads(1)
 
@@ -37,7 +37,43 @@ CASES = [
     ("pursuit", {}),
     ("pursuit", {"type_combine": "mean", "value_mode": "node", "share_gnn": True}),
     ("pursuit", {"num_hops": 0}),
+    ("rendezvous", {"reducer": "attention", "num_hops": 2}),
+    ("pursuit", {"reducer": "attention"}),
 ]
+
+
+def test_attention_reducer_matches_a_loop_over_segments() -> None:
+    torch.manual_seed(3)
+    reducer = AttentionReducer(4)
+    with torch.no_grad():
+        reducer.logit_weight.normal_()
+    values = torch.randn(7, 4)
+    index = torch.tensor([0, 2, 2, 0, 2, 3, 0])  # segment 1 is empty
+    out = reducer(values, index, 4)
+    assert out.shape == (4, 4)
+    for s in range(4):
+        rows = values[index == s]
+        if len(rows) == 0:
+            torch.testing.assert_close(out[s], torch.zeros(4))
+        else:
+            w = torch.softmax(rows @ reducer.logit_weight[:, 0], dim=0)
+            torch.testing.assert_close(out[s], (w[:, None] * rows).sum(0))
+
+
+@pytest.mark.parametrize("task", ["rendezvous", "pursuit"])
+def test_untrained_attention_is_the_mean_policy(task: str) -> None:
+    # zero logits weight every message equally, and the attention weights draw no random numbers,
+    # so under one seed the two policies are the same network
+    _, obs = obs_of(task)
+    attention = policy_for(task, obs, reducer="attention")
+    mean = policy_for(task, obs, reducer="mean")
+    assert sum(isinstance(m, AttentionReducer) for m in attention.modules()) == 2 * 2  # 2 hops x 2 trunks
+    for (name, p), (_, q) in zip(
+        mean.named_parameters(), (x for x in attention.named_parameters() if "logit" not in x[0])
+    ):
+        torch.testing.assert_close(p, q, msg=name)
+    for a, b in zip(attention.mean_and_value(obs), mean.mean_and_value(obs)):
+        torch.testing.assert_close(a, b)
 
 
 @pytest.mark.parametrize("task,options", CASES)
@@ -64,10 +100,14 @@ def test_hetero_gradient_reaches_the_evader_encoder() -> None:
     assert any("evader" in n and g is not None and g.abs().sum() > 0 for n, g in grads.items()), list(grads)
 
 
-@pytest.mark.parametrize("task,options", [CASES[0], CASES[1], CASES[5], CASES[6]])
+@pytest.mark.parametrize("task,options", [CASES[0], CASES[1], CASES[5], CASES[6], CASES[8], CASES[9]])
 def test_permutation_equivariance(task: str, options: dict) -> None:
     _, obs = obs_of(task)
     policy = policy_for(task, obs, **options).double()
+    with torch.no_grad():  # attention: non-zero logits, so that the weights are not uniform
+        for module in policy.modules():
+            if isinstance(module, AttentionReducer):
+                module.logit_weight.normal_()
     obs = obs.to(torch.float64)
     node_value = options.get("value_mode") == "node"
     agents = "nodes" if task == "rendezvous" else ("nodes", "agent")
