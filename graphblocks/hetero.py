@@ -16,7 +16,7 @@ features and globals: it never vanishes. Types without a model pass through unch
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union
+from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union, cast
 
 from torch import Tensor, nn
 
@@ -343,7 +343,7 @@ class HeteroGraphNetwork(nn.Module):
 
     def forward(self, graph: HeteroGraphsTuple) -> HeteroGraphsTuple:
         graph = self.node_block(self.edge_block(graph))
-        return graph if self.global_block is None else self.global_block(graph)
+        return cast(HeteroGraphsTuple, graph if self.global_block is None else self.global_block(graph))
 
 
 class HeteroGraphIndependent(nn.Module):

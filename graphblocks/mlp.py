@@ -27,7 +27,7 @@ models whose ``accepts_block_index`` attribute is true receive it; others get th
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple, Optional, Sequence, Union
+from typing import Any, Callable, NamedTuple, Optional, Sequence, Union, cast
 
 import torch
 import torch.nn.functional as F
@@ -130,8 +130,7 @@ def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
     repeat = getattr(model, "accepts_repeat_index", False)
     block = getattr(model, "accepts_block_index", False)
     parts = [(v, _plain_index(i, repeat, block)) for v, i in parts]
-    out = forward_parts(parts)
-    return out
+    return cast(Tensor, forward_parts(parts))
 
 
 def _plain_index(

@@ -10,7 +10,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping, Optional, Sequence, Union
+from typing import Any, Callable, Mapping, Optional, Sequence, Union, cast
 
 import torch
 from torch import Tensor, nn
@@ -78,7 +78,7 @@ class GraphNetwork(nn.Module):
 
     def forward(self, graph: GraphsTuple) -> GraphsTuple:
         graph = self.node_block(self.edge_block(graph))
-        return graph if self.global_block is None else self.global_block(graph)
+        return cast(GraphsTuple, graph if self.global_block is None else self.global_block(graph))
 
     def forward_nodes(self, graph: GraphsTuple) -> Tensor:
         """``[N, Fn']``: ``self(graph).nodes``, computing only what the node update reads.

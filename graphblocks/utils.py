@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import sys
 from collections import abc
-from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence, Union
+from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence, Union, cast
 
 import torch
 from torch import Tensor
@@ -596,8 +596,7 @@ def _rows(field: str, count_field: str, features: Any, explicit: Any, i: int, in
             n: int = features.shape[0]
             return n
         if features is None and index is not None:
-            n = index.shape[0]
-            return n
+            return cast(int, index.shape[0])
     rows = _count(count_field, explicit, features if features is not None else index, i)
     _check_rows(field, features, rows, i)
     return rows
