@@ -8,6 +8,7 @@ Read top to bottom like CleanRL:
 - :mod:`ppo.algorithm`: rollout graph storage, GAE, the clipped PPO loss;
 - :mod:`ppo.trust_region`: Trust Region Layers, the alternative loss (``algo.name = "trl"``);
 - :mod:`ppo.train`: the training loop, checkpoints and resume;
+- :mod:`ppo.teams`: teams with their own policies (``[teams]``, :mod:`ppo.team_config`), pitting saved policies;
 - :mod:`ppo.errors`: the errors (bad input is a ``graphblocks.InputError``);
 - :mod:`ppo.evaluate`: the evaluation protocol; :mod:`ppo.statistics`: success-rate intervals, IQM and
   bootstrap intervals over runs; :mod:`ppo.plots`: PNGs; :mod:`ppo.cli`: ``python -m ppo``;
@@ -33,6 +34,8 @@ from .errors import CheckpointError, ConfigError, NonFiniteError, RunLockedError
 from .evaluate import evaluate_policy, policy_action_fn, run_episodes
 from .normalization import GraphNormalizer, RewardScaler, RunningMeanStd
 from .policy import GNNActorCritic
+from .team_config import TeamConfig
+from .teams import TeamTrainer, pit, team_action_fn
 from .train import Trainer, load_run  # the function ppo.train.train stays in its module
 
 __all__ = [
@@ -52,6 +55,8 @@ __all__ = [
     "RunLockedError",
     "RunningMeanStd",
     "StatisticsError",
+    "TeamConfig",
+    "TeamTrainer",
     "TrainConfig",
     "Trainer",
     "apply_overrides",
@@ -62,8 +67,10 @@ __all__ = [
     "load_run",
     "make_config",
     "normalize_advantages",
+    "pit",
     "policy_action_fn",
     "ppo_loss",
     "run_episodes",
     "save_config",
+    "team_action_fn",
 ]

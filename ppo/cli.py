@@ -4,6 +4,7 @@
 
     python -m ppo train TASK [--config F.toml] [--set key=value ...] [--out DIR] [--extend]
     python -m ppo evaluate RUN [--agents M] [--episodes K] [--sample] [--device D]
+                           [--team NODE_TYPE=RUN2|scripted ...] [--option KEY=VALUE ...]   # ppo.teams.pit
     python -m ppo defaults [TASK]          # every option with its default, as commented TOML
     python -m ppo sweep SPEC.toml [--workers W] [--backend local|slurm]    # see ppo.sweeps
     python -m ppo summarize SWEEP | evaluate-sweep SWEEP --agents 5,10,20 | plot SWEEP --y METRIC --group-by KEY
@@ -33,7 +34,7 @@ from graphblocks import InputError
 
 from .arguments import positive_int
 from .checkpoint import atomic_write_json
-from .config import ConfigError, config_to_toml, make_config
+from .config import ConfigError, _parse_value, config_to_toml, make_config
 from .errors import RunLockedError
 from .locks import LockHeldError, describe_holder, holding_lock, lock_holder_alive, read_lock
 from .sweeps import LOCK
@@ -84,6 +85,23 @@ def _parser() -> argparse.ArgumentParser:
         help="evaluate on this device instead of the run's train.device (e.g. a CUDA run on a CPU machine)",
     )
     e.add_argument("--output", help="metrics JSON path (default: RUN/eval-<M>agents.json)")
+    e.add_argument(
+        "--team",
+        dest="teams",
+        action="append",
+        default=[],
+        metavar="NODE_TYPE=SOURCE",
+        help="play NODE_TYPE with the policy of another run (SOURCE a run directory) or with the env's scripted "
+        "policy (SOURCE 'scripted'), e.g. --team evader=runs/b (repeatable; docs/ppo.md, Teams)",
+    )
+    e.add_argument(
+        "--option",
+        dest="options",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an env option for this evaluation, e.g. --option evader_policy=ridge (repeatable)",
+    )
 
     d = sub.add_parser("defaults", help="print every option with its default and documentation")
     d.add_argument("task", nargs="?", help="apply this task's preset")
@@ -156,9 +174,43 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _key_values(items: Sequence[str], flag: str) -> dict[str, Any]:
+    """``KEY=VALUE`` arguments as a dict (``--option`` values parsed as TOML values, bare words as strings)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
+        out[key.strip()] = value.strip() if flag == "--team" else _parse_value(value.strip())
+    return out
+
+
+def _pit(args: argparse.Namespace) -> int:
+    from .teams import pit
+
+    result = pit(
+        args.run,
+        _key_values(args.teams, "--team"),
+        _key_values(args.options, "--option"),
+        num_agents=args.agents,
+        episodes=args.episodes,
+        device=args.device,
+        deterministic=False if args.sample else None,
+    )
+    if args.output is None:
+        tag = "_".join(f"{k}-{os.path.basename(os.path.normpath(v))}" for k, v in sorted(result["players"].items()))
+        args.output = os.path.join(args.run, f"eval-{result['num_agents']}agents-{tag}.json")
+    atomic_write_json(args.output, result)
+    print(json.dumps(result, indent=2))
+    print(describe_evaluation(result))
+    return 0
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from .train import load_run
 
+    if args.teams or args.options:
+        return _pit(args)
     trainer = load_run(args.run, device=args.device)
     if args.sample:
         trainer.config.eval.deterministic = False

@@ -346,13 +346,16 @@ class Config:
     algo: AlgoConfig = attrs.field(factory=AlgoConfig)
     train: TrainConfig = attrs.field(factory=TrainConfig)
     eval: EvalConfig = attrs.field(factory=EvalConfig)
+    #: ``{name: ppo.team_config.TeamConfig}``: several teams with their own policies (``[teams.<name>]``,
+    #: :mod:`ppo.team_config`); empty: one policy for the agents.
+    teams: dict = attrs.field(factory=dict)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Config:
         """Build from nested dicts (a parsed TOML file); missing keys take their defaults."""
         if not isinstance(data, Mapping):
             raise ConfigError(f"config: expected a table, got {data!r}")
-        unknown = sorted(set(data) - set(_SECTIONS))
+        unknown = sorted(set(data) - set(_SECTIONS) - {"teams"})
         if unknown:
             raise ConfigError(f"{unknown[0]}: unknown section (sections are {list(_SECTIONS)})")
         sections = {}
@@ -366,7 +369,12 @@ class Config:
                 if key not in fields:
                     raise ConfigError(f"{name}.{key}: unknown key (keys of [{name}] are {list(fields)})")
             sections[name] = section_cls(**dict(values))
-        return cls(**sections)
+        config = cls(**sections)
+        if data.get("teams"):
+            from .team_config import parse_teams
+
+            config.teams = parse_teams(data["teams"], config.policy, config.ppo)
+        return config
 
     def to_dict(self) -> dict:
         """Nested plain dicts (tuples as lists), the inverse of :meth:`from_dict`."""
@@ -378,10 +386,15 @@ class Config:
                 return {k: plain(x) for k, x in v.items()}
             return v
 
-        return {
+        out = {
             name: {f.name: plain(getattr(getattr(self, name), f.name)) for f in attrs.fields(type(getattr(self, name)))}
             for name in _SECTIONS
         }
+        if self.teams:  # no teams: the dict of a single-team config, as before teams existed
+            from .team_config import teams_to_dict
+
+            out["teams"] = teams_to_dict(self.teams)
+        return out
 
 
 def _without_retired_keys(section: str, values: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -569,6 +582,13 @@ def config_to_toml(config: Config, comments: bool = True) -> str:
             for k, v in table.items():
                 lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
         lines.append("")
+    if config.teams:
+        from .team_config import team_sections
+
+        for table_name, table in team_sections(config.teams):
+            lines.append(f"[{table_name}]")
+            lines.extend(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items())
+            lines.append("")
     return "\n".join(lines)
 
 
@@ -598,10 +618,10 @@ def apply_overrides(data: Mapping[str, Any], overrides: Iterable[str]) -> dict:
         parts = key.split(".")
         if len(parts) < 2 or not all(parts):
             raise ConfigError(f"{key}: expected a dotted key section.name, e.g. ppo.learning_rate")
-        if parts[0] not in _SECTIONS:
-            raise ConfigError(f"{key}: unknown section {parts[0]!r} (sections are {list(_SECTIONS)})")
-        if len(parts) > 2 and parts[1] != "options":
-            raise ConfigError(f"{key}: only env.options takes deeper keys")
+        if parts[0] not in _SECTIONS and parts[0] != "teams":
+            raise ConfigError(f"{key}: unknown section {parts[0]!r} (sections are {list(_SECTIONS)} and teams)")
+        if len(parts) > 2 and parts[1] != "options" and parts[0] != "teams":
+            raise ConfigError(f"{key}: only env.options takes deeper keys (and teams.<name>.<policy|ppo|scripted>)")
         node = out
         for p in parts[:-1]:
             child = node.get(p)
@@ -619,6 +639,12 @@ def config_diff(a: Config, b: Config) -> list[str]:
         for k in sorted(set(da[section]) | set(db[section])):
             if da[section].get(k) != db[section].get(k):
                 keys.append(f"{section}.{k}")
+    ta, tb = da.get("teams", {}), db.get("teams", {})
+    for name in sorted(set(ta) | set(tb)):
+        a_team, b_team = ta.get(name, {}), tb.get(name, {})
+        for k in sorted(set(a_team) | set(b_team)):
+            if a_team.get(k) != b_team.get(k):
+                keys.append(f"teams.{name}.{k}")
     return keys
 
 

@@ -57,10 +57,10 @@ from .config import Config, config_diff, save_config
 from .errors import CheckpointError, ConfigError, NonFiniteError
 from .evaluate import (
     combine_episode_results,
-    evaluate_policy,
     info_metrics,
     policy_action_fn,
     protocol_metrics,
+    run_episodes,
     world_batches,
 )
 from .normalization import GraphNormalizer, RewardScaler, ValueNormalizer
@@ -268,6 +268,37 @@ def _with_generator_of(env_state: dict[str, Any], env: Any, seed: int) -> dict[s
     return {k: v for k, v in env_state.items() if k != "generator"}
 
 
+def learner_state(learner: Any) -> dict[str, Any]:
+    """The learning state of one policy (a :class:`Trainer`, or a team of :mod:`ppo.teams`): its ``policy``,
+    ``optimizer``, ``obs_normalizer``, ``reward_scaler``, ``value_normalizer`` and ``episode_returns``."""
+    return {
+        "model": learner.policy.state_dict(),
+        "optimizer": learner.optimizer.state_dict(),
+        "obs_normalizer": learner.obs_normalizer.state_dict(),
+        "reward_scaler": learner.reward_scaler.state_dict(),
+        "value_normalizer": learner.value_normalizer.state_dict(),
+        "episode_returns": learner.episode_returns.clone(),
+    }
+
+
+def load_learner_state(learner: Any, state: dict[str, Any]) -> None:
+    """Inverse of :func:`learner_state`, onto the learner's device."""
+    learner.policy.load_state_dict(state["model"])  # copies into the parameters, on their device
+    learner.optimizer.load_state_dict(state["optimizer"])  # casts its state to the parameters' device
+    for group in learner.optimizer.param_groups:  # checkpoints from before foreach=True: the same numbers
+        group["foreach"] = True
+    learner.obs_normalizer.load_state_dict(state["obs_normalizer"])
+    learner.reward_scaler.load_state_dict(state["reward_scaler"])
+    if "value_normalizer" in state:  # checkpoints from before ppo.normalize_value have none
+        learner.value_normalizer.load_state_dict(state["value_normalizer"])
+    device = learner.episode_returns.device
+    learner.episode_returns = state["episode_returns"].to(device=device, dtype=torch.float64).clone()
+
+
+#: ``(applies(config), Trainer subclass)``: the first that applies is what ``Trainer(config, ...)`` builds.
+TRAINER_KINDS: list[tuple[Callable[[Config], bool], type]] = []
+
+
 class Trainer:
     """State and loop of one training run in ``run_dir`` (see the module docstring).
 
@@ -276,6 +307,17 @@ class Trainer:
     length) and raises
     :class:`ConfigError` naming the key before it creates ``run_dir``; it writes nothing else.
     """
+
+    def __new__(cls, config: Config, *args: Any, **kwargs: Any) -> Trainer:
+        # Trainer(config) builds the subclass the config asks for (TRAINER_KINDS; ppo.teams registers
+        # its TeamTrainer for configs with [teams], and the ppo package always imports ppo.teams).
+        if cls is Trainer:
+            for applies, kind in TRAINER_KINDS:
+                if applies(config):
+                    return super().__new__(kind)
+            if getattr(config, "teams", None):
+                raise ConfigError("teams: the team trainer is not loaded (import ppo.teams)")
+        return super().__new__(cls)
 
     def __init__(
         self, config: Config, run_dir: str, env_factory: Optional[EnvFactory] = None, log: Callable[[str], None] = print
@@ -323,7 +365,22 @@ class Trainer:
                 f"{c.ppo.num_minibatches}"
             )
 
-        # ---- model (initialized on the CPU, then moved), optimizer, normalizers
+        self._build_learners()
+
+        # ---- counters and logs
+        self.iteration = 0  # completed iterations
+        self.global_step = 0  # env steps summed over worlds
+        self.elapsed = 0.0  # training wall time over all sessions (s)
+        self.rows: list[dict[str, Any]] = []
+        self.episode_returns = torch.zeros(self.num_envs, dtype=torch.float64, device=self.device)  # raw, for logging
+        self.resumed = False
+        if c.train.stop_metric:  # the metric names come from an evaluation: one episode of the initial policy
+            self._should_stop(self.evaluate(episodes=1))
+        os.makedirs(run_dir, exist_ok=True)
+
+    def _build_learners(self) -> None:
+        """The model (initialized on the CPU, then moved), its optimizer and the normalizers."""
+        c = self.config
         self.policy = GNNActorCritic(self.next_obs, self.action_size, c.policy, agent_type=self.env.agent_type).to(
             self.device
         )
@@ -347,17 +404,6 @@ class Trainer:
             epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_value, device=self.device
         )
 
-        # ---- counters and logs
-        self.iteration = 0  # completed iterations
-        self.global_step = 0  # env steps summed over worlds
-        self.elapsed = 0.0  # training wall time over all sessions (s)
-        self.rows: list[dict[str, Any]] = []
-        self.episode_returns = torch.zeros(self.num_envs, dtype=torch.float64, device=self.device)  # raw, for logging
-        self.resumed = False
-        if c.train.stop_metric:  # the metric names come from an evaluation: one episode of the initial policy
-            self._should_stop(self.evaluate(episodes=1))
-        os.makedirs(run_dir, exist_ok=True)
-
     # ------------------------------------------------------------------ paths
     def path(self, name: str) -> str:
         return os.path.join(self.run_dir, name)
@@ -371,12 +417,7 @@ class Trainer:
             "iteration": self.iteration,
             "global_step": self.global_step,
             "elapsed": self.elapsed,
-            "model": self.policy.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "obs_normalizer": self.obs_normalizer.state_dict(),
-            "reward_scaler": self.reward_scaler.state_dict(),
-            "value_normalizer": self.value_normalizer.state_dict(),
-            "episode_returns": self.episode_returns.clone(),
+            **learner_state(self),
             "rng": {
                 "generator": self.generator.get_state(),
                 "torch": torch.get_rng_state(),
@@ -410,15 +451,7 @@ class Trainer:
         self.iteration = int(state["iteration"])
         self.global_step = int(state["global_step"])
         self.elapsed = float(state["elapsed"])
-        self.policy.load_state_dict(state["model"])  # copies into the parameters, on their device
-        self.optimizer.load_state_dict(state["optimizer"])  # casts its state to the parameters' device
-        for group in self.optimizer.param_groups:  # checkpoints from before foreach=True: the same numbers
-            group["foreach"] = True
-        self.obs_normalizer.load_state_dict(state["obs_normalizer"])
-        self.reward_scaler.load_state_dict(state["reward_scaler"])
-        if "value_normalizer" in state:  # checkpoints from before ppo.normalize_value have none
-            self.value_normalizer.load_state_dict(state["value_normalizer"])
-        self.episode_returns = state["episode_returns"].to(device=self.device, dtype=torch.float64).clone()
+        load_learner_state(self, state)
         rng = state["rng"]
         # RNG states are CPU byte tensors to the setters, wherever map_location put them.
         torch.set_rng_state(rng["torch"].cpu())
@@ -750,11 +783,35 @@ class Trainer:
         """One evaluation of the protocol (:mod:`ppo.evaluate`): the circle-start trajectory and
         ``episodes`` (default ``eval.episodes``) random starts seeded by ``eval.seed``; the metrics of
         :func:`ppo.evaluate.protocol_metrics`. Touches no training generator (the envs have their own)."""
-        e = self.config.eval
         for name, value in (("num_agents", num_agents), ("episodes", episodes)):
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ConfigError(f"{name}: expected an int >= 1, got {value!r}")
-        n = num_agents or self.config.env.num_agents
+        return self.run_protocol(self.action_fn, num_agents, episodes)
+
+    def action_fn(self, seed: int) -> Callable[[Any, Any], Any]:
+        """The evaluation's ``act(obs, env)`` (:func:`ppo.evaluate.policy_action_fn` with the ``eval.*``
+        action mode; a sampling generator seeded by ``seed``)."""
+        e = self.config.eval
+        return policy_action_fn(
+            self.policy,
+            self.obs_normalizer,
+            deterministic=e.deterministic,
+            seed=seed,
+            max_batch_agents=e.max_batch_agents,
+        )
+
+    def run_protocol(
+        self,
+        action_fn: Callable[[int], Callable[[Any, Any], Any]],
+        num_agents: Optional[int] = None,
+        episodes: Optional[int] = None,
+        config: Optional[Config] = None,
+    ) -> dict[str, Any]:
+        """The evaluation protocol with ``act = action_fn(seed)`` for each env batch (seeded ``eval.seed + k``)
+        on the envs of ``config`` (default: the run's); the metrics of :func:`ppo.evaluate.protocol_metrics`."""
+        config = config or self.config
+        e = config.eval
+        n = num_agents or config.env.num_agents
         # The random starts run in env batches of at most eval.max_batch_agents agents (one batch, seeded
         # by eval.seed, unless the swarm is huge; batch k is seeded eval.seed + k), so that the env's
         # memory does not grow with episodes x N either.
@@ -764,19 +821,11 @@ class Trainer:
             results = []
             for k, worlds in enumerate(sizes):
                 env = make_env(
-                    self.config, num_envs=worlds, num_agents=num_agents, factory=self.env_factory, device=self.device
+                    config, num_envs=worlds, num_agents=num_agents, factory=self.env_factory, device=self.device
                 )
-                results.append(
-                    evaluate_policy(
-                        self.policy,
-                        self.obs_normalizer,
-                        env,
-                        start=start,
-                        deterministic=e.deterministic,
-                        seed=e.seed + k,
-                        max_batch_agents=e.max_batch_agents,
-                    )
-                )
+                result = run_episodes(action_fn(e.seed + k), env, start=start, seed=e.seed + k)
+                result["deterministic"] = e.deterministic
+                results.append(result)
             parts[start] = combine_episode_results(results)
         return protocol_metrics(parts["circle"], parts["random"], e.confidence)
 
@@ -790,13 +839,7 @@ class Trainer:
 
         e = self.config.eval
         env = make_env(self.config, num_envs=1, num_agents=num_agents, factory=self.env_factory, device=self.device)
-        act = policy_action_fn(
-            self.policy,
-            self.obs_normalizer,
-            deterministic=e.deterministic,
-            seed=e.seed,
-            max_batch_agents=e.max_batch_agents,
-        )
+        act = self.action_fn(e.seed)
         if title is None:
             title = f"{self.config.env.task}: {env.num_agents} agents, {start} start, iteration {self.iteration}"
         return str(render_episode(env, path, act, start=start, seed=e.seed, title=title))

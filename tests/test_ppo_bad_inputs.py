@@ -29,7 +29,8 @@ from ppo.cli import main
 from ppo.config import make_config
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = {name: type(getattr(ppo.Config(), name)) for name in attrs.fields_dict(ppo.Config)}
+# the sections (teams is a table of tables, ppo.team_config; tests/test_ppo_teams.py)
+SECTIONS = {name: type(getattr(ppo.Config(), name)) for name in attrs.fields_dict(ppo.Config) if name != "teams"}
 
 
 def _sets(extra: list[str] = ()) -> list[str]:

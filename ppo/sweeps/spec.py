@@ -134,6 +134,14 @@ def check_key(key: str, where: str) -> None:
     parts = key.split(".")
     if len(parts) < 2 or not all(parts):
         raise SpecError(f"{where}{key}: expected a dotted config key section.name, e.g. policy.num_hops")
+    if parts[0] == "teams":  # teams.<name>.node_type, teams.<name>.<policy|ppo|scripted>.<key>: checked on expansion
+        if not (len(parts) == 3 and parts[2] == "node_type") and not (
+            len(parts) == 4 and parts[2] in ("policy", "ppo", "scripted")
+        ):
+            raise SpecError(
+                f"{where}{key}: expected teams.<name>.node_type or teams.<name>.<policy|ppo|scripted>.<key>"
+            )
+        return
     section, name = parts[0], parts[1]
     if section not in keys:
         raise SpecError(f"{where}{key}: unknown section {section!r} (sections are {sorted(keys)})")
@@ -331,7 +339,7 @@ def config_hash(config: Config) -> str:
     defaults = Config().to_dict()
     values = config.to_dict()
     changed = {
-        section: {k: v for k, v in options.items() if defaults[section].get(k) != v}
+        section: {k: v for k, v in options.items() if defaults.get(section, {}).get(k) != v}
         for section, options in values.items()
     }
     text = json.dumps(changed, sort_keys=True, separators=(",", ":"))
