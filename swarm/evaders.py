@@ -92,12 +92,14 @@ def voronoi_grid(grid: int, world_size: float, device: torch.device, dtype: torc
     return (torch.arange(grid, device=device, dtype=dtype) + 0.5) * (world_size / grid)
 
 
-# The exact cell is built in two levels: first from the minimum images of the nearest _CELL_AGENTS agents; rows
-# where that is not provably the whole cell (an unused agent or periodic image could cut it) are redone with every
-# agent and its 4 periodic images (see voronoi_cell_centroids).
-_CELL_SITES = 16
-# The walk follows this many edges; cells with more (a few percent) get halfplane_polygon
+# The exact cell is built in two levels: first from the nearest _CELL_SITES sites (agents' periodic images); rows
+# where that is not provably the whole cell (an unused site could cut it) are redone with every site (see
+# voronoi_cell_centroids). polygon_walk follows up to _WALK_STEPS edges; cells with more (about 10 % of those of 10
+# random agents), and the redone rows when they are few (_FEW_ELEMENTS = rows x L^2), get halfplane_polygon.
+_CELL_SITES = 24
 _WALK_STEPS = 8
+_FEW_ELEMENTS = 1 << 18
+_CELL_CHUNK_ELEMENTS = 1 << 20  # L^2 x rows per halfplane_polygon call
 
 
 def voronoi_cell_centroids(
@@ -111,15 +113,14 @@ def voronoi_cell_centroids(
     images: a point ``q`` of the evader's square ``[-W/2, W/2]^2`` is nearest to one of the 4 images
     ``(p_x or p_x - sign(p_x) W, p_y or p_y - sign(p_y) W)``), cut to that square (torus) or to the world
     (bordered: the walls bound it). Its area centroid is computed in closed form by :func:`polygon_walk`
-    (the same per-edge formula as :func:`halfplane_polygon`, but only along the cell's own edges), in the
-    dtype of the offsets.
+    (the per-edge formula of :func:`halfplane_polygon`, but only along the cell's own edges; cells of many
+    edges by :func:`halfplane_polygon` itself), in the dtype of the offsets.
 
-    Two levels keep the work small: the polygon of the minimum images of the nearest ``a = min(N, 16)``
-    agents is the cell when every unused image cannot reach it: the other agents are at least twice as
-    far from the evader as the polygon's farthest vertex, and (torus) the other images of the used agents
-    (at least ``W / 2`` away) are either that far too or cut none of its vertices. Rows where that fails
-    are redone with every agent and its 4 images. Empty cell (an agent exactly on the evader): non-empty
-    False, centroid 0.
+    Two levels keep the work small: the polygon of the nearest 24 sites (the agents' images on a torus,
+    the agents in a bordered world) is the cell when the nearest unused site is at least twice as far from
+    the evader as the polygon's farthest vertex (it cannot cut it); rows where that fails (a few in a
+    thousand with 10 agents) are redone with every site. Empty cell (an agent exactly on the evader):
+    non-empty False, centroid 0.
     """
     B, M, _ = evader_positions.shape
     N = agent_offsets.shape[2]
@@ -170,15 +171,16 @@ def _exact_cells(p: Tensor, d2: Tensor, box: Tensor, world_size: float, torus: b
     S = p.shape[1]
     used = min(S, _CELL_SITES)
     if used == S:
-        centroid, area, _ = _cell_polygon(p, box, world_size)
+        centroid, area, _ = _cell_polygon(p, box, world_size, _WALK_STEPS)
         return centroid, area
     near_d2, near = torch.topk(d2, used + 1, dim=-1, largest=False, sorted=True)
     sites = torch.gather(p, 1, near[:, :used, None].expand(R, used, 2))
-    centroid, area, reach = _cell_polygon(sites, box, world_size)
+    centroid, area, reach = _cell_polygon(sites, box, world_size, _WALK_STEPS)
     # an unused site cannot cut the polygon when it is at least twice as far as the farthest vertex
     redo = (near_d2[:, used] < 4.0 * reach).nonzero().squeeze(1)
     if redo.numel() > 0:
-        c, a, _ = _cell_polygon(p[redo], box[redo], world_size)
+        steps = 0 if redo.numel() * (S + 4) ** 2 <= _FEW_ELEMENTS else _WALK_STEPS
+        c, a, _ = _cell_polygon(p[redo], box[redo], world_size, steps)
         centroid.index_copy_(0, redo, c)
         area.index_copy_(0, redo, a)
     return centroid, area
@@ -189,24 +191,35 @@ def _tolerance(world_size: float, dtype: torch.dtype) -> float:
     return 256.0 * torch.finfo(dtype).eps * world_size
 
 
-def _cell_polygon(sites: Tensor, box: Tensor, world_size: float) -> tuple[Tensor, Tensor, Tensor]:
-    """Centroid ``[R, 2]``, area ``[R]`` and squared farthest-vertex distance ``[R]`` (:func:`polygon_walk`, and
-    :func:`halfplane_polygon` for cells of more than ``_WALK_STEPS`` edges) of the bisectors of
-    ``sites [R, S, 2]`` (offsets from the evader, non-zero) and the box ``q_x <= b0, -q_x <= b1, q_y <= b2,
-    -q_y <= b3`` (``box [R, 4]``)."""
+def _cell_polygon(
+    sites: Tensor, box: Tensor, world_size: float, walk_steps: int = 0
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Centroid ``[R, 2]``, area ``[R]`` and squared farthest-vertex distance ``[R]`` (an upper bound) of the
+    polygon of the bisectors of ``sites [R, S, 2]`` (offsets from the evader, non-zero) and the box
+    ``q_x <= b0, -q_x <= b1, q_y <= b2, -q_y <= b3`` (``box [R, 4]``): :func:`polygon_walk` for up to
+    ``walk_steps`` edges, :func:`halfplane_polygon` for the rows with more (all rows when ``walk_steps = 0``)."""
     # A box side at distance b is the bisector of the point 2 b n; b = 0 (an evader on a wall) would make
     # that point the origin: keep it a hair (1e-6 W) outside.
     b = 2.0 * box.clamp(min=1e-6 * world_size).T  # [4, R]
     zeros = torch.zeros_like(b[0])
     px = torch.cat([sites[..., 0].T, torch.stack([b[0], -b[1], zeros, zeros])])
     py = torch.cat([sites[..., 1].T, torch.stack([zeros, zeros, b[2], -b[3]])])
-    centroid, area, reach, unfinished = polygon_walk(px, py, 2.0 * world_size, _WALK_STEPS)
-    rows = unfinished.nonzero().squeeze(1)
-    if rows.numel() > 0:  # the few cells with more edges: every line at once (O(L^2) for these rows)
-        c, a, vx, vy = halfplane_polygon(px[:, rows], py[:, rows], 2.0 * world_size)
-        centroid.index_copy_(0, rows, c)
-        area.index_copy_(0, rows, a)
-        reach.index_copy_(0, rows, (vx * vx + vy * vy).amax(0).mul_(1.0 + 1024.0 * torch.finfo(px.dtype).eps))
+    L, R = px.shape
+    if walk_steps > 0:
+        centroid, area, reach, unfinished = polygon_walk(px, py, 2.0 * world_size, walk_steps)
+        rows: Optional[Tensor] = unfinished.nonzero().squeeze(1)
+    else:
+        centroid, area, reach = px.new_empty(R, 2), px.new_empty(R), px.new_empty(R)
+        rows = None
+    n = R if rows is None else rows.numel()
+    chunk = max(1, _CELL_CHUNK_ELEMENTS // (L * L))  # rows per halfplane_polygon call, to bound its temporaries
+    inflate = 1.0 + 1024.0 * torch.finfo(px.dtype).eps
+    for lo in range(0, n, chunk):
+        part = torch.arange(lo, min(n, lo + chunk), device=px.device) if rows is None else rows[lo : lo + chunk]
+        c, a, vx, vy = halfplane_polygon(px[:, part], py[:, part], 2.0 * world_size)
+        centroid.index_copy_(0, part, c)
+        area.index_copy_(0, part, a)
+        reach.index_copy_(0, part, (vx * vx + vy * vy).amax(0).mul_(inflate))
     return centroid, area, reach
 
 
@@ -377,6 +390,8 @@ def voronoi_directions(
         centroid, nonempty = voronoi_cell_centroids(evader_positions, agent_offsets, world_size, torus)
     else:
         centroid, nonempty = _grid_centroids(evader_positions, agent_positions, world_size, torus, axis)
+    if bool(nonempty.all()):
+        return centroid
     # Fallback: flee from the nearest agent (minimum_image is odd, so -offset is exactly evader - agent).
     away = -agent_offsets
     nearest = vector_norm(away).argmin(dim=-1)  # [B, M]
