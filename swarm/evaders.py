@@ -191,9 +191,7 @@ def _tolerance(world_size: float, dtype: torch.dtype) -> float:
     return 256.0 * torch.finfo(dtype).eps * world_size
 
 
-def _cell_polygon(
-    sites: Tensor, box: Tensor, world_size: float, walk_steps: int = 0
-) -> tuple[Tensor, Tensor, Tensor]:
+def _cell_polygon(sites: Tensor, box: Tensor, world_size: float, walk_steps: int = 0) -> tuple[Tensor, Tensor, Tensor]:
     """Centroid ``[R, 2]``, area ``[R]`` and squared farthest-vertex distance ``[R]`` (an upper bound) of the
     polygon of the bisectors of ``sites [R, S, 2]`` (offsets from the evader, non-zero) and the box
     ``q_x <= b0, -q_x <= b1, q_y <= b2, -q_y <= b3`` (``box [R, 4]``): :func:`polygon_walk` for up to
@@ -428,7 +426,9 @@ def _grid_centroids(
     d2 = evader_positions.new_empty(chunk, N, G, G)
     agent_d2 = evader_positions.new_empty(chunk, G, G)
     ev_d2 = evader_positions.new_empty(chunk, M, G, G)
-    cell = torch.empty(chunk, M, G, G, dtype=torch.bool, device=evader_positions.device)
+    # the cell as 0/1 floats: comparisons into a float output and float sums are several times faster than
+    # bool ones on CPU, and the counts (integers) are exact in any order, so the numbers are the same
+    cell = evader_positions.new_empty(chunk, M, G, G)
     for lo in range(0, B, chunk):
         hi = min(B, lo + chunk)
         c = hi - lo
@@ -437,8 +437,8 @@ def _grid_centroids(
         torch.amin(d2[:c], dim=1, out=agent_d2[:c])
         torch.add(ey2[lo:hi, :, :, None], ex2[lo:hi, :, None, :], out=ev_d2[:c])  # [c, M, G, G]
         torch.lt(ev_d2[:c], agent_d2[:c, None], out=cell[:c])  # the evader's sampled cell
-        rows = cell[:c].sum(dim=3, dtype=evader_positions.dtype)  # [c, M, G] cell points per gy
-        cols = cell[:c].sum(dim=2, dtype=evader_positions.dtype)  # [c, M, G] cell points per gx
+        rows = cell[:c].sum(dim=3)  # [c, M, G] cell points per gy
+        cols = cell[:c].sum(dim=2)  # [c, M, G] cell points per gx
         count[lo:hi] = rows.sum(-1)
         # sum over the cell of the x (y) offsets: the offsets only depend on gx (gy)
         sum_x[lo:hi] = (cols * ex[lo:hi]).sum(-1)

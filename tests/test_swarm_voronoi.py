@@ -174,3 +174,25 @@ def test_exact_cell_of_large_cells_and_many_agents(torus):
         for b in range(16):
             ref = reference_cell(evaders[b, 0].tolist(), agents[b].tolist(), 100.0, torus)
             assert bool(nonempty[b, 0]) and centroid[b, 0].tolist() == pytest.approx(ref, abs=1e-6)
+
+
+@pytest.mark.parametrize("torus", [True, False])
+def test_sampled_cell_equals_the_plain_grid_test_bit_for_bit(torus):
+    # the chunked float-mask code against the plain [B, N, G, G] test with a bool mask (the original formulation)
+    g = torch.Generator().manual_seed(7)
+    B, N, M, G, W = 40, 10, 2, 32, 100.0
+    evaders, agents = torch.rand(B, M, 2, generator=g) * W, torch.rand(B, N, 2, generator=g) * W
+    axis = swarm.evaders.voronoi_grid(G, W, torch.device("cpu"), torch.float32)
+
+    def offsets(points):
+        ox = swarm.minimum_image(axis[None, None, :] - points[..., 0:1], W, torus)
+        return ox, swarm.minimum_image(axis[None, None, :] - points[..., 1:2], W, torus)
+
+    (ax, ay), (ex, ey) = offsets(agents), offsets(evaders)
+    agent_d2 = (ay[:, :, :, None] ** 2 + ax[:, :, None, :] ** 2).amin(1)  # [B, G, G]
+    cell = (ey[:, :, :, None] ** 2 + ex[:, :, None, :] ** 2) < agent_d2[:, None]  # [B, M, G, G] bool
+    rows, cols = cell.sum(3, dtype=torch.float32), cell.sum(2, dtype=torch.float32)
+    count = rows.sum(-1)
+    expected = torch.stack([(cols * ex).sum(-1), (rows * ey).sum(-1)], dim=-1) / count.clamp(min=1.0)[..., None]
+    centroid, nonempty = swarm.evaders._grid_centroids(evaders, agents, W, torus, axis)
+    assert torch.equal(centroid, expected) and torch.equal(nonempty, count > 0)
