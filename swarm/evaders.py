@@ -17,8 +17,9 @@ All are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N, 
     * exact (``grid=None``, the env's ``voronoi_grid=None``): the cell is the convex polygon cut
       by the agents' bisectors (on a torus, those of their periodic images) from the evader's square /
       the world, and its area centroid is computed in closed form (:func:`voronoi_cell_centroids`,
-      :func:`halfplane_polygon`): vectorized over worlds and evaders, ``O(B M (N + L^2))`` with about
-      ``L = 14`` lines for 10 agents.
+      :func:`polygon_walk`: the cell's edges are walked one by one, all cells in step, and each edge's
+      segment is cut by every line): vectorized over worlds and evaders, ``O(B M L E)`` for ``L`` lines
+      (34 for 10 agents on a torus: 3 images each and the square) and ``E`` edges (about 6).
     * sampled (``grid=G``, the env's ``voronoi_grid=G``, default 32): a fixed
       ``G x G`` grid of points (cell centres of a G x G partition of the world) is labelled with its
       nearest agent and the centroid is the mean offset of the grid points closer to the evader than to
@@ -92,11 +93,12 @@ def voronoi_grid(grid: int, world_size: float, device: torch.device, dtype: torc
     return (torch.arange(grid, device=device, dtype=dtype) + 0.5) * (world_size / grid)
 
 
-# The exact cell is built in two levels: first from the nearest _CELL_SITES sites (agents' periodic images); rows
-# where that is not provably the whole cell (an unused site could cut it) are redone with every site (see
-# voronoi_cell_centroids). polygon_walk follows up to _WALK_STEPS edges; cells with more (about 10 % of those of 10
-# random agents), and the redone rows when they are few (_FEW_ELEMENTS = rows x L^2), get halfplane_polygon.
-_CELL_SITES = 24
+# The exact cell is built in two levels: first from a few sites (torus with 3 N <= _CELL_SITES: the agents' minimum
+# images and their images across one border; else the nearest _CELL_SITES sites); rows where that is not provably
+# the whole cell (an unused site could cut it) are redone with every site (see voronoi_cell_centroids).
+# polygon_walk follows up to _WALK_STEPS edges; cells with more (about 10 % of those of 10 random agents), and the
+# redone rows when they are few (_FEW_ELEMENTS = rows x L^2), get halfplane_polygon.
+_CELL_SITES = 30
 _WALK_STEPS = 8
 _FEW_ELEMENTS = 1 << 18
 _CELL_CHUNK_ELEMENTS = 1 << 20  # L^2 x rows per halfplane_polygon call
@@ -116,11 +118,12 @@ def voronoi_cell_centroids(
     (the per-edge formula of :func:`halfplane_polygon`, but only along the cell's own edges; cells of many
     edges by :func:`halfplane_polygon` itself), in the dtype of the offsets.
 
-    Two levels keep the work small: the polygon of the nearest 24 sites (the agents' images on a torus,
-    the agents in a bordered world) is the cell when the nearest unused site is at least twice as far from
-    the evader as the polygon's farthest vertex (it cannot cut it); rows where that fails (a few in a
-    thousand with 10 agents) are redone with every site. Empty cell (an agent exactly on the evader):
-    non-empty False, centroid 0.
+    Two levels keep the work small: the polygon of a few sites (torus, ``3 N <= 30``: the minimum images and
+    the images across one border; else the nearest 30 sites, agents' images on a torus, agents in a
+    bordered world) is the cell when the nearest unused site is at least twice as far from the evader as
+    the polygon's farthest vertex (it cannot cut it); rows where that fails (about 1 % with 10 random
+    agents) are redone with every site. Empty cell (an agent exactly on the evader): non-empty False,
+    centroid 0.
     """
     B, M, _ = evader_positions.shape
     N = agent_offsets.shape[2]
@@ -151,20 +154,34 @@ def voronoi_cell_centroids(
 
 
 def _torus_images(p: Tensor, world_size: float) -> Tensor:
-    """``[R, K, 4, 2]``: the minimum-image offsets ``p [R, K, 2]`` (image 0) and their images across the nearer
-    x border (1), the nearer y border (2) and both (3); images 1-3 are at least ``W / 2`` from the origin."""
-    px, py = p[..., 0:1], p[..., 1:2]  # [R, K, 1]
-    sx = torch.copysign(torch.full_like(px, world_size), px)
-    sy = torch.copysign(torch.full_like(py, world_size), py)
-    kx = p.new_tensor([0.0, 1.0, 0.0, 1.0])
-    ky = p.new_tensor([0.0, 0.0, 1.0, 1.0])
-    return torch.stack([px - kx * sx, py - ky * sy], dim=-1)
+    """``[R, K, 4, 2]``: the minimum-image offsets ``p [R, K, 2]`` (image 0) and their images across the x border
+    (1), the y border (2) and both (3), each border the one nearer to the image; images 1 and 2 are at least
+    ``W / 2`` from the origin, image 3 at least ``W / sqrt(2)``."""
+    px, py = p[..., 0], p[..., 1]  # [R, K]
+    w = p.new_tensor(world_size)
+    mx = px - torch.copysign(w, px)
+    my = py - torch.copysign(w, py)
+    return torch.stack([torch.stack([px, mx, px, mx], dim=-1), torch.stack([py, py, my, my], dim=-1)], dim=-1)
 
 
 def _exact_cells(p: Tensor, d2: Tensor, box: Tensor, world_size: float, torus: bool) -> tuple[Tensor, Tensor]:
     """Centroids ``[R, 2]`` and areas ``[R]`` of the cells of ``p [R, N, 2]`` (non-zero minimum-image offsets,
     ``d2 [R, N]`` their squared lengths) in the ``box [R, 4]`` (see :func:`voronoi_cell_centroids`)."""
-    R = p.shape[0]
+    R, N, _ = p.shape
+    if torus and 3 * N <= _CELL_SITES:
+        # the minimum images and those across one border, no selection needed: the cell unless the nearest image
+        # across both borders (at least W / sqrt(2) away) is closer than twice the farthest vertex
+        images = _torus_images(p, world_size)  # [R, N, 4, 2]
+        centroid, area, reach = _cell_polygon(images[:, :, :3].reshape(R, 3 * N, 2), box, world_size, _WALK_STEPS)
+        corner = images[:, :, 3]
+        far_enough = (corner[..., 0] * corner[..., 0] + corner[..., 1] * corner[..., 1]).amin(-1)
+        redo = (far_enough < 4.0 * reach).nonzero().squeeze(1)
+        if redo.numel() > 0:
+            steps = 0 if redo.numel() * (4 * N + 4) ** 2 <= _FEW_ELEMENTS else _WALK_STEPS
+            c, a, _ = _cell_polygon(images[redo].reshape(redo.numel(), 4 * N, 2), box[redo], world_size, steps)
+            centroid.index_copy_(0, redo, c)
+            area.index_copy_(0, redo, a)
+        return centroid, area
     if torus:  # every image that can be the nearest to a point of the evader's square
         p = _torus_images(p, world_size).reshape(R, -1, 2)
         d2 = p[..., 0] * p[..., 0] + p[..., 1] * p[..., 1]
@@ -184,11 +201,6 @@ def _exact_cells(p: Tensor, d2: Tensor, box: Tensor, world_size: float, torus: b
         centroid.index_copy_(0, redo, c)
         area.index_copy_(0, redo, a)
     return centroid, area
-
-
-def _tolerance(world_size: float, dtype: torch.dtype) -> float:
-    """Slack of the vertex tests (world units): a few hundred roundings of W."""
-    return 256.0 * torch.finfo(dtype).eps * world_size
 
 
 def _cell_polygon(sites: Tensor, box: Tensor, world_size: float, walk_steps: int = 0) -> tuple[Tensor, Tensor, Tensor]:
