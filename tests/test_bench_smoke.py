@@ -93,3 +93,16 @@ def test_peer_benchmark_without_benchmarl_venv_stops_with_one_line(python, probl
     assert message.startswith(f"error: --benchmarl-python: {python}") and problem in message, message
     assert "\n" not in message and "pip install" in message
     assert capsys.readouterr().out == ""  # stopped before any run
+
+
+def test_profile_pursuit_prints_each_rule_and_restores_the_evaders(capsys):
+    import swarm.evaders
+    import swarm.pursuit
+
+    before = (swarm.evaders.polygon_walk, swarm.pursuit.voronoi_directions)
+    load_bench("profile_pursuit").main(["--batch", "4", "--agents", "3", "--rounds", "1", "--steps", "1", "--no-vmas"])
+    out = capsys.readouterr().out
+    for rule in ("sampled cell", "exact cell", "ridge"):
+        assert f"{rule}: " in out
+    assert "evader: polygon_walk" in out and "evader: _grid_centroids" in out
+    assert (swarm.evaders.polygon_walk, swarm.pursuit.voronoi_directions) == before
