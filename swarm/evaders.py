@@ -17,8 +17,9 @@ All are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N, 
     * exact (``grid=None``, the env's ``voronoi_grid=None``): the cell is the convex polygon cut
       by the agents' bisectors (on a torus, those of their periodic images) from the evader's square /
       the world, and its area centroid is computed in closed form (:func:`voronoi_cell_centroids`,
-      :func:`halfplane_polygon`): vectorized over worlds and evaders, ``O(B M (N + L^2))`` with about
-      ``L = 14`` lines for 10 agents.
+      :func:`polygon_walk`: the cell's edges are walked one by one, all cells in step, and each edge's
+      segment is cut by every line): vectorized over worlds and evaders, ``O(B M L E)`` for ``L`` lines
+      (34 for 10 agents on a torus: 3 images each and the square) and ``E`` edges (about 6).
     * sampled (``grid=G``, the env's ``voronoi_grid=G``, default 32): a fixed
       ``G x G`` grid of points (cell centres of a G x G partition of the world) is labelled with its
       nearest agent and the centroid is the mean offset of the grid points closer to the evader than to
@@ -92,12 +93,15 @@ def voronoi_grid(grid: int, world_size: float, device: torch.device, dtype: torc
     return (torch.arange(grid, device=device, dtype=dtype) + 0.5) * (world_size / grid)
 
 
-# The exact cell is built in two levels: first from the minimum images of the nearest _CELL_AGENTS agents; rows
-# where that is not provably the whole cell (an unused agent or periodic image could cut it) are redone with every
-# agent and its 4 periodic images (see voronoi_cell_centroids).
-_CELL_SITES = 16
-# The walk follows this many edges; cells with more (a few percent) get halfplane_polygon
+# The exact cell is built in two levels: first from a few sites (torus with 3 N <= _CELL_SITES: the agents' minimum
+# images and their images across one border; else the nearest _CELL_SITES sites); rows where that is not provably
+# the whole cell (an unused site could cut it) are redone with every site (see voronoi_cell_centroids).
+# polygon_walk follows up to _WALK_STEPS edges; cells with more (about 10 % of those of 10 random agents), and the
+# redone rows when they are few (_FEW_ELEMENTS = rows x L^2), get halfplane_polygon.
+_CELL_SITES = 30
 _WALK_STEPS = 8
+_FEW_ELEMENTS = 1 << 18
+_CELL_CHUNK_ELEMENTS = 1 << 20  # L^2 x rows per halfplane_polygon call
 
 
 def voronoi_cell_centroids(
@@ -111,15 +115,15 @@ def voronoi_cell_centroids(
     images: a point ``q`` of the evader's square ``[-W/2, W/2]^2`` is nearest to one of the 4 images
     ``(p_x or p_x - sign(p_x) W, p_y or p_y - sign(p_y) W)``), cut to that square (torus) or to the world
     (bordered: the walls bound it). Its area centroid is computed in closed form by :func:`polygon_walk`
-    (the same per-edge formula as :func:`halfplane_polygon`, but only along the cell's own edges), in the
-    dtype of the offsets.
+    (the per-edge formula of :func:`halfplane_polygon`, but only along the cell's own edges; cells of many
+    edges by :func:`halfplane_polygon` itself), in the dtype of the offsets.
 
-    Two levels keep the work small: the polygon of the minimum images of the nearest ``a = min(N, 16)``
-    agents is the cell when every unused image cannot reach it: the other agents are at least twice as
-    far from the evader as the polygon's farthest vertex, and (torus) the other images of the used agents
-    (at least ``W / 2`` away) are either that far too or cut none of its vertices. Rows where that fails
-    are redone with every agent and its 4 images. Empty cell (an agent exactly on the evader): non-empty
-    False, centroid 0.
+    Two levels keep the work small: the polygon of a few sites (torus, ``3 N <= 30``: the minimum images and
+    the images across one border; else the nearest 30 sites, agents' images on a torus, agents in a
+    bordered world) is the cell when the nearest unused site is at least twice as far from the evader as
+    the polygon's farthest vertex (it cannot cut it); rows where that fails (about 1 % with 10 random
+    agents) are redone with every site. Empty cell (an agent exactly on the evader): non-empty False,
+    centroid 0.
     """
     B, M, _ = evader_positions.shape
     N = agent_offsets.shape[2]
@@ -150,63 +154,82 @@ def voronoi_cell_centroids(
 
 
 def _torus_images(p: Tensor, world_size: float) -> Tensor:
-    """``[R, K, 4, 2]``: the minimum-image offsets ``p [R, K, 2]`` (image 0) and their images across the nearer
-    x border (1), the nearer y border (2) and both (3); images 1-3 are at least ``W / 2`` from the origin."""
-    px, py = p[..., 0:1], p[..., 1:2]  # [R, K, 1]
-    sx = torch.copysign(torch.full_like(px, world_size), px)
-    sy = torch.copysign(torch.full_like(py, world_size), py)
-    kx = p.new_tensor([0.0, 1.0, 0.0, 1.0])
-    ky = p.new_tensor([0.0, 0.0, 1.0, 1.0])
-    return torch.stack([px - kx * sx, py - ky * sy], dim=-1)
+    """``[R, K, 4, 2]``: the minimum-image offsets ``p [R, K, 2]`` (image 0) and their images across the x border
+    (1), the y border (2) and both (3), each border the one nearer to the image; images 1 and 2 are at least
+    ``W / 2`` from the origin, image 3 at least ``W / sqrt(2)``."""
+    px, py = p[..., 0], p[..., 1]  # [R, K]
+    w = p.new_tensor(world_size)
+    mx = px - torch.copysign(w, px)
+    my = py - torch.copysign(w, py)
+    return torch.stack([torch.stack([px, mx, px, mx], dim=-1), torch.stack([py, py, my, my], dim=-1)], dim=-1)
 
 
 def _exact_cells(p: Tensor, d2: Tensor, box: Tensor, world_size: float, torus: bool) -> tuple[Tensor, Tensor]:
     """Centroids ``[R, 2]`` and areas ``[R]`` of the cells of ``p [R, N, 2]`` (non-zero minimum-image offsets,
     ``d2 [R, N]`` their squared lengths) in the ``box [R, 4]`` (see :func:`voronoi_cell_centroids`)."""
-    R = p.shape[0]
+    R, N, _ = p.shape
+    if torus and 3 * N <= _CELL_SITES:
+        # the minimum images and those across one border, no selection needed: the cell unless the nearest image
+        # across both borders (at least W / sqrt(2) away) is closer than twice the farthest vertex
+        images = _torus_images(p, world_size)  # [R, N, 4, 2]
+        centroid, area, reach = _cell_polygon(images[:, :, :3].reshape(R, 3 * N, 2), box, world_size, _WALK_STEPS)
+        corner = images[:, :, 3]
+        far_enough = (corner[..., 0] * corner[..., 0] + corner[..., 1] * corner[..., 1]).amin(-1)
+        redo = (far_enough < 4.0 * reach).nonzero().squeeze(1)
+        if redo.numel() > 0:
+            steps = 0 if redo.numel() * (4 * N + 4) ** 2 <= _FEW_ELEMENTS else _WALK_STEPS
+            c, a, _ = _cell_polygon(images[redo].reshape(redo.numel(), 4 * N, 2), box[redo], world_size, steps)
+            centroid.index_copy_(0, redo, c)
+            area.index_copy_(0, redo, a)
+        return centroid, area
     if torus:  # every image that can be the nearest to a point of the evader's square
         p = _torus_images(p, world_size).reshape(R, -1, 2)
         d2 = p[..., 0] * p[..., 0] + p[..., 1] * p[..., 1]
     S = p.shape[1]
     used = min(S, _CELL_SITES)
     if used == S:
-        centroid, area, _ = _cell_polygon(p, box, world_size)
+        centroid, area, _ = _cell_polygon(p, box, world_size, _WALK_STEPS)
         return centroid, area
     near_d2, near = torch.topk(d2, used + 1, dim=-1, largest=False, sorted=True)
     sites = torch.gather(p, 1, near[:, :used, None].expand(R, used, 2))
-    centroid, area, reach = _cell_polygon(sites, box, world_size)
+    centroid, area, reach = _cell_polygon(sites, box, world_size, _WALK_STEPS)
     # an unused site cannot cut the polygon when it is at least twice as far as the farthest vertex
     redo = (near_d2[:, used] < 4.0 * reach).nonzero().squeeze(1)
     if redo.numel() > 0:
-        c, a, _ = _cell_polygon(p[redo], box[redo], world_size)
+        steps = 0 if redo.numel() * (S + 4) ** 2 <= _FEW_ELEMENTS else _WALK_STEPS
+        c, a, _ = _cell_polygon(p[redo], box[redo], world_size, steps)
         centroid.index_copy_(0, redo, c)
         area.index_copy_(0, redo, a)
     return centroid, area
 
 
-def _tolerance(world_size: float, dtype: torch.dtype) -> float:
-    """Slack of the vertex tests (world units): a few hundred roundings of W."""
-    return 256.0 * torch.finfo(dtype).eps * world_size
-
-
-def _cell_polygon(sites: Tensor, box: Tensor, world_size: float) -> tuple[Tensor, Tensor, Tensor]:
-    """Centroid ``[R, 2]``, area ``[R]`` and squared farthest-vertex distance ``[R]`` (:func:`polygon_walk`, and
-    :func:`halfplane_polygon` for cells of more than ``_WALK_STEPS`` edges) of the bisectors of
-    ``sites [R, S, 2]`` (offsets from the evader, non-zero) and the box ``q_x <= b0, -q_x <= b1, q_y <= b2,
-    -q_y <= b3`` (``box [R, 4]``)."""
+def _cell_polygon(sites: Tensor, box: Tensor, world_size: float, walk_steps: int = 0) -> tuple[Tensor, Tensor, Tensor]:
+    """Centroid ``[R, 2]``, area ``[R]`` and squared farthest-vertex distance ``[R]`` (an upper bound) of the
+    polygon of the bisectors of ``sites [R, S, 2]`` (offsets from the evader, non-zero) and the box
+    ``q_x <= b0, -q_x <= b1, q_y <= b2, -q_y <= b3`` (``box [R, 4]``): :func:`polygon_walk` for up to
+    ``walk_steps`` edges, :func:`halfplane_polygon` for the rows with more (all rows when ``walk_steps = 0``)."""
     # A box side at distance b is the bisector of the point 2 b n; b = 0 (an evader on a wall) would make
     # that point the origin: keep it a hair (1e-6 W) outside.
     b = 2.0 * box.clamp(min=1e-6 * world_size).T  # [4, R]
     zeros = torch.zeros_like(b[0])
     px = torch.cat([sites[..., 0].T, torch.stack([b[0], -b[1], zeros, zeros])])
     py = torch.cat([sites[..., 1].T, torch.stack([zeros, zeros, b[2], -b[3]])])
-    centroid, area, reach, unfinished = polygon_walk(px, py, 2.0 * world_size, _WALK_STEPS)
-    rows = unfinished.nonzero().squeeze(1)
-    if rows.numel() > 0:  # the few cells with more edges: every line at once (O(L^2) for these rows)
-        c, a, vx, vy = halfplane_polygon(px[:, rows], py[:, rows], 2.0 * world_size)
-        centroid.index_copy_(0, rows, c)
-        area.index_copy_(0, rows, a)
-        reach.index_copy_(0, rows, (vx * vx + vy * vy).amax(0).mul_(1.0 + 1024.0 * torch.finfo(px.dtype).eps))
+    L, R = px.shape
+    if walk_steps > 0:
+        centroid, area, reach, unfinished = polygon_walk(px, py, 2.0 * world_size, walk_steps)
+        rows: Optional[Tensor] = unfinished.nonzero().squeeze(1)
+    else:
+        centroid, area, reach = px.new_empty(R, 2), px.new_empty(R), px.new_empty(R)
+        rows = None
+    n = R if rows is None else rows.numel()
+    chunk = max(1, _CELL_CHUNK_ELEMENTS // (L * L))  # rows per halfplane_polygon call, to bound its temporaries
+    inflate = 1.0 + 1024.0 * torch.finfo(px.dtype).eps
+    for lo in range(0, n, chunk):
+        part = torch.arange(lo, min(n, lo + chunk), device=px.device) if rows is None else rows[lo : lo + chunk]
+        c, a, vx, vy = halfplane_polygon(px[:, part], py[:, part], 2.0 * world_size)
+        centroid.index_copy_(0, part, c)
+        area.index_copy_(0, part, a)
+        reach.index_copy_(0, part, (vx * vx + vy * vy).amax(0).mul_(inflate))
     return centroid, area, reach
 
 
@@ -377,6 +400,8 @@ def voronoi_directions(
         centroid, nonempty = voronoi_cell_centroids(evader_positions, agent_offsets, world_size, torus)
     else:
         centroid, nonempty = _grid_centroids(evader_positions, agent_positions, world_size, torus, axis)
+    if bool(nonempty.all()):
+        return centroid
     # Fallback: flee from the nearest agent (minimum_image is odd, so -offset is exactly evader - agent).
     away = -agent_offsets
     nearest = vector_norm(away).argmin(dim=-1)  # [B, M]
@@ -413,7 +438,9 @@ def _grid_centroids(
     d2 = evader_positions.new_empty(chunk, N, G, G)
     agent_d2 = evader_positions.new_empty(chunk, G, G)
     ev_d2 = evader_positions.new_empty(chunk, M, G, G)
-    cell = torch.empty(chunk, M, G, G, dtype=torch.bool, device=evader_positions.device)
+    # the cell as 0/1 floats: comparisons into a float output and float sums are several times faster than
+    # bool ones on CPU, and the counts (integers) are exact in any order, so the numbers are the same
+    cell = evader_positions.new_empty(chunk, M, G, G)
     for lo in range(0, B, chunk):
         hi = min(B, lo + chunk)
         c = hi - lo
@@ -422,8 +449,8 @@ def _grid_centroids(
         torch.amin(d2[:c], dim=1, out=agent_d2[:c])
         torch.add(ey2[lo:hi, :, :, None], ex2[lo:hi, :, None, :], out=ev_d2[:c])  # [c, M, G, G]
         torch.lt(ev_d2[:c], agent_d2[:c, None], out=cell[:c])  # the evader's sampled cell
-        rows = cell[:c].sum(dim=3, dtype=evader_positions.dtype)  # [c, M, G] cell points per gy
-        cols = cell[:c].sum(dim=2, dtype=evader_positions.dtype)  # [c, M, G] cell points per gx
+        rows = cell[:c].sum(dim=3)  # [c, M, G] cell points per gy
+        cols = cell[:c].sum(dim=2)  # [c, M, G] cell points per gx
         count[lo:hi] = rows.sum(-1)
         # sum over the cell of the x (y) offsets: the offsets only depend on gx (gy)
         sum_x[lo:hi] = (cols * ex[lo:hi]).sum(-1)

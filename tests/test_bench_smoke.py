@@ -115,3 +115,16 @@ def test_peer_benchmark_lever_rows_are_valid_configs_after_the_thesis_settings()
         config = ppo.make_config(variant.task, overrides=overrides)
         assert (config.policy.message == "linear") == ("linear" in variant.key)
         assert config.policy.share_gnn == ("share_gnn" in variant.key)
+
+
+def test_profile_pursuit_prints_each_rule_and_restores_the_evaders(capsys):
+    import swarm.evaders
+    import swarm.pursuit
+
+    before = (swarm.evaders.polygon_walk, swarm.pursuit.voronoi_directions)
+    load_bench("profile_pursuit").main(["--batch", "4", "--agents", "3", "--rounds", "1", "--steps", "1", "--no-vmas"])
+    out = capsys.readouterr().out
+    for rule in ("sampled cell", "exact cell", "ridge"):
+        assert f"{rule}: " in out
+    assert "evader: polygon_walk" in out and "evader: _grid_centroids" in out
+    assert (swarm.evaders.polygon_walk, swarm.pursuit.voronoi_directions) == before
