@@ -25,7 +25,8 @@ Rows of the message-passing workloads:
   hidden from the blocks (the fast paths before it existed), for the before/after in one run.
 - ``graphblocks eager, regular fast path without residual fold``: the same with every hop run as
   ``residual_add(hop(graph), graph)`` (before ``GraphNetwork.forward_residual`` folded the edge
-  residual into the edge model's last layer), for the before/after in one run.
+  residual into the edge model's last layer) and ``forward_nodes`` without the in-place activation,
+  for the before/after in one run (also ``nodes only without residual fold``, PPO shape).
 - ``graphblocks eager, scatter backend``: the torch_scatter aggregation backend (where installed).
 - ``graphblocks eager, model without forward_parts``: the MLPs wrapped in plain functions, so the
   blocks build the concatenated ``[E, 3F]`` input, as MetaLayer does.
@@ -259,13 +260,18 @@ def nodes_loss(forward_nodes: Callable, graph: gb.GraphsTuple) -> Variant:
 
 @contextlib.contextmanager
 def no_residual_fold() -> Iterator[None]:
-    """Residual hops as ``residual_add(hop(graph), graph)`` (a benchmark-only switch: it patches the check)."""
-    check = gb.GraphNetwork._residual_fold
+    """Residual hops as ``residual_add(hop(graph), graph)`` and no in-place activation in ``forward_nodes``:
+    the code before the fold (a benchmark-only switch: it patches the check and the activation table)."""
+    from graphblocks import blocks
+
+    check, inplace = gb.GraphNetwork._residual_fold, blocks._INPLACE_ACTIVATIONS
     gb.GraphNetwork._residual_fold = lambda self, graph: None  # type: ignore[method-assign]
+    blocks._INPLACE_ACTIVATIONS = {}
     try:
         yield
     finally:
         gb.GraphNetwork._residual_fold = check  # type: ignore[method-assign]
+        blocks._INPLACE_ACTIVATIONS = inplace
 
 
 @contextlib.contextmanager

@@ -27,7 +27,7 @@ from .blocks import (
     split_last_linear,
 )
 from .graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
-from .layout import fast_paths_enabled
+from .layout import fast_paths_enabled, graph_repeat_count
 
 __all__ = ["GraphIndependent", "GraphNetwork", "Stack", "residual_add"]
 
@@ -87,8 +87,8 @@ class GraphNetwork(nn.Module):
         edges, and where the edge model is a ``gb.MLP`` ending in a linear layer and the node block
         aggregates with ``sum`` or ``mean``, that last layer applied after the aggregation, on the ``N``
         node rows instead of the ``E`` edge rows (equal up to float rounding; for a model that reads
-        only the nodes of the last hop, as a policy head does). ``gb.fast_paths(False)`` computes
-        ``self(graph).nodes`` instead.
+        only the nodes of the last hop, as a policy head does), and a ReLU or tanh after its first layer
+        runs in place. ``gb.fast_paths(False)`` computes ``self(graph).nodes`` instead.
         """
         node_block = self.node_block
         if not (node_block.use_received_edges or node_block.use_sent_edges):
@@ -96,7 +96,7 @@ class GraphNetwork(nn.Module):
         split = split_last_linear(self.edge_block.model)
         if split is None or node_block.reducer not in ("sum", "mean") or not fast_paths_enabled():
             return node_block.updated_nodes(self.edge_block(graph))
-        hidden = split.hidden(self.edge_block.model_parts(graph))
+        hidden = split.hidden(self.edge_block.model_parts(graph), inplace_activation=True)
         reducer = str(node_block.reducer)
         received = (
             aggregate_through_last_linear(graph, hidden, split.last, reducer, received=True)
@@ -115,12 +115,13 @@ class GraphNetwork(nn.Module):
 
         Where the fast paths are on, the hop has no global model, the edge model is a ``gb.MLP`` ending in
         a linear layer whose output width is that of ``graph.edges`` and the node block aggregates with
-        ``sum`` or ``mean``, the edge residual is folded into that last layer (the new edges are
-        ``edges + bias + hidden @ W^T``, one buffer), the node block aggregates the edge model's hidden
-        layer and applies the last layer on the ``N`` node rows (as :meth:`forward_nodes`), and a ReLU or
-        tanh after the first layer runs in place: the edge update's own output ``[E, Fe]`` is never built.
-        The same numbers up to float rounding; any other hop (or forward hooks on it) takes
-        ``residual_add(self(graph), graph)``.
+        ``sum`` or ``mean`` over a regular layout (every node the same number of in-edges, sorted: see
+        :mod:`graphblocks.layout`; on other graphs it measured no faster), the edge residual is folded
+        into that last layer (the new edges are ``edges + bias + hidden @ W^T``, one buffer), the node
+        block aggregates the edge model's hidden layer and applies the last layer on the ``N`` node rows
+        (as :meth:`forward_nodes`), and a ReLU or tanh after the first layer runs in place: the edge
+        update's own output ``[E, Fe]`` is never built. The same numbers up to float rounding; any other
+        hop (or forward hooks on it) takes ``residual_add(self(graph), graph)``.
         """
         split = self._residual_fold(graph)
         if split is None:
@@ -162,6 +163,15 @@ class GraphNetwork(nn.Module):
             return None
         node_block = self.node_block
         if (node_block.use_received_edges or node_block.use_sent_edges) and node_block.reducer not in ("sum", "mean"):
+            return None
+        # Measured faster where the aggregation is a reshape (a regular layout), not on irregular graphs
+        # (the sparse workload of bench/bench_graphblocks.py: 1.02x the unfolded hop).
+        if (
+            node_block.use_received_edges
+            and graph_repeat_count(graph, "receivers", graph.receivers, graph.num_nodes) is None
+        ):
+            return None
+        if node_block.use_sent_edges and graph_repeat_count(graph, "senders", graph.senders, graph.num_nodes) is None:
             return None
         if type(self).forward is not GraphNetwork.forward or _has_forward_hooks(self):
             return None  # a subclass's forward, or hooks that expect the blocks to be called

@@ -848,7 +848,9 @@ def test_residual_fold_equals_the_generic_path(make, reducer, sent, activation):
     for i, (a, b) in enumerate(zip(got, want)):
         torch.testing.assert_close(a, b, msg=f"output/gradient {i}")
     hop = stack.blocks[0]
-    assert (hop._residual_fold(graph) is not None) == (reducer != "max")
+    regular = gb.repeat_count(graph.receivers, graph.num_nodes) is not None
+    regular &= not sent or gb.repeat_count(graph.senders, graph.num_nodes) is not None
+    assert (hop._residual_fold(graph) is not None) == (reducer != "max" and regular)
     torch.testing.assert_close(hop.forward_residual(graph).edges, gb.residual_add(hop(graph), graph).edges)
 
 
