@@ -115,6 +115,7 @@ OURS = [
 ]
 OURS_KEYS = list(dict.fromkeys(v.key for v in OURS))
 BENCHMARL = [("ippo", "GraphConv"), ("mappo", "GraphConv"), ("ippo", "GATv2Conv")]
+BENCHMARL_KEYS = [f"{algorithm}+{conv}" for algorithm, conv in BENCHMARL]
 
 
 def one_thread_env() -> dict[str, str]:
@@ -360,7 +361,7 @@ class Row:
 
 
 def table(rows: list[Row]) -> str:
-    reference = next((r for r in rows if r.system == "BenchMARL"), None)
+    reference = next((r for r in rows if (r.system, r.algorithm, r.model) == ("BenchMARL", "IPPO", "GraphConv")), None)
     lines = [
         (
             "| system | task | algorithm | model | agent-steps/s (median) | min-max over rounds "
@@ -434,6 +435,14 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         default=OURS_KEYS,
         help=f"our rows to run (default all): {', '.join(OURS_KEYS)}",
     )
+    parser.add_argument(
+        "--benchmarl",
+        nargs="+",
+        choices=BENCHMARL_KEYS,
+        default=BENCHMARL_KEYS,
+        help=f"BenchMARL's rows to run (default all; the ratio column needs {BENCHMARL_KEYS[0]}): "
+        + ", ".join(BENCHMARL_KEYS),
+    )
     parser.add_argument("--benchmarl-python", help=f"python of BenchMARL's venv (default {DEFAULT_BENCHMARL_PYTHON})")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny shape, 1 round, 3 iterations")
@@ -457,7 +466,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     python = check_benchmarl_python(args.benchmarl_python) if "benchmarl" in args.systems else None
     ours = [v for v in OURS if v.key in args.ours] if "ours" in args.systems else []
     rows = [Row("ours", v.task, "PPO", v.model, overrides=v.overrides) for v in ours] + (
-        [Row("BenchMARL", "VMAS dispersion", alg.upper(), conv) for alg, conv in BENCHMARL] if python else []
+        [
+            Row("BenchMARL", "VMAS dispersion", alg.upper(), conv)
+            for alg, conv in BENCHMARL
+            if f"{alg}+{conv}" in args.benchmarl
+        ]
+        if python
+        else []
     )
     load_before = os.getloadavg()[0]
     start = time.perf_counter()
@@ -470,6 +485,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                 algorithm, conv = row.algorithm.lower(), row.model
                 timers = run_benchmarl(python, algorithm, conv, shape, args.iterations, args.seed)
             row.add_round(timers, shape.agent_steps)
+        if round_index + 1 < args.rounds:  # the table so far, so that an interrupted run still tells something
+            print(f"after round {round_index + 1}:\n{table(rows)}", file=sys.stderr, flush=True)
     print(table(rows))
     print()
     print(settings(shape, args.iterations, args.rounds, benchmarl_versions(python) if python else ""))

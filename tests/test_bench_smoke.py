@@ -11,6 +11,7 @@ import pytest
 import torch
 
 import graphblocks as gb
+import ppo
 
 BENCH_DIR = Path(__file__).resolve().parents[1] / "bench"
 

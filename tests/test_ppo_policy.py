@@ -9,9 +9,11 @@ import pytest
 import torch
 from test_ppo_fake_env import make as fake_make
 
+import graphblocks as gb
+import swarm
 from graphblocks import GraphsTuple, HeteroGraphsTuple, batch
 from graphblocks.testing import assert_permutation_equivariant
-from ppo.config import PolicyConfig
+from ppo.config import ConfigError, PolicyConfig
 from ppo.policy import GNNActorCritic, gaussian_entropy, gaussian_log_prob
 
 torch.set_num_threads(1)
@@ -34,6 +36,8 @@ CASES = [
     ("rendezvous", {"value_mode": "max", "share_gnn": True, "reducer": "max"}),
     ("rendezvous", {"num_hops": 0}),
     ("rendezvous", {"residual": False, "num_hops": 3, "value_mode": "min"}),
+    ("rendezvous", {"message": "linear"}),
+    ("rendezvous", {"message": "linear", "share_gnn": True, "reducer": "sum", "value_mode": "node"}),
     ("pursuit", {}),
     ("pursuit", {"type_combine": "mean", "value_mode": "node", "share_gnn": True}),
     ("pursuit", {"num_hops": 0}),
@@ -118,3 +122,42 @@ def test_hetero_needs_agent_type() -> None:
     with pytest.raises(ValueError, match="agent_type"):
         GNNActorCritic(obs, 2, PolicyConfig())
     assert isinstance(obs, HeteroGraphsTuple) and not isinstance(obs, GraphsTuple)
+
+
+def test_linear_messages_build_graph_conv_hops_without_an_edge_encoder() -> None:
+    _, obs = obs_of("rendezvous")
+    policy = policy_for("rendezvous", obs, message="linear")
+    assert policy.actor_trunk.encoder.edge_model is None  # raw edge features go into the aggregation
+    assert all(isinstance(hop, gb.GraphConv) for hop in policy.actor_trunk.gnn.blocks)
+    assert not any(isinstance(m, gb.GraphNetwork) for m in policy.modules())
+
+
+@pytest.mark.parametrize("share_gnn", [False, True])
+def test_linear_messages_on_fully_connected_worlds_equal_the_generic_path(share_gnn: bool) -> None:
+    # The swarm observation without culling is complete: the O(N) sender aggregation must give what the
+    # per-edge gather gives (outputs and gradients).
+    env = swarm.make("rendezvous", num_envs=3, num_agents=5)
+    obs = env.reset(seed=0)
+    policy = policy_for("rendezvous", obs, message="linear", share_gnn=share_gnn).double()
+    graph = obs.replace(nodes=obs.nodes.double(), edges=obs.edges.double())
+    assert gb.complete_graph_size(graph) == 5
+
+    def run(fast: bool):
+        policy.zero_grad()
+        with gb.fast_paths(fast):
+            mean, value = policy.mean_and_value(graph)
+        (mean.square().sum() + value.sum()).backward()
+        return [mean, value] + [p.grad.clone() for p in policy.parameters() if p.grad is not None]
+
+    for fast, generic in zip(run(True), run(False)):
+        torch.testing.assert_close(fast, generic)
+
+
+def test_linear_messages_need_a_linear_reducer_and_a_homogeneous_graph() -> None:
+    with pytest.raises(ConfigError, match="policy.message: 'linear' needs policy.reducer 'sum' or 'mean'"):
+        PolicyConfig(message="linear", reducer="max")
+    with pytest.raises(ConfigError, match="policy.message: expected one of"):
+        PolicyConfig(message="attention")
+    _, obs = obs_of("pursuit")
+    with pytest.raises(ConfigError, match="policy.message: 'linear' supports homogeneous observation graphs only"):
+        policy_for("pursuit", obs, message="linear")
