@@ -87,8 +87,11 @@ ROWS: dict[str, tuple[Optional[str], list[str]]] = {
     "normalize_value": (THESIS, ["ppo.normalize_value=true"]),
     "linear messages": (THESIS, ["policy.message=linear"]),
     "share_gnn + linear messages": (THESIS, ["policy.share_gnn=true", "policy.message=linear"]),
+    "linear messages, edge MLP": (THESIS, ["policy.message=linear_edge_mlp"]),
+    "share_gnn + linear messages, edge MLP": (THESIS, ["policy.share_gnn=true", "policy.message=linear_edge_mlp"]),
     "preset": (None, []),
     "preset + linear messages": (None, ["policy.message=linear"]),
+    "preset + linear messages, edge MLP": (None, ["policy.message=linear_edge_mlp"]),
 }
 #: the solve table's default rows (a run to solved takes 10-100 iterations)
 SOLVE_ROWS = ["thesis", "share_gnn", "normalize_value", "preset"]

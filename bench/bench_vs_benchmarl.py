@@ -33,7 +33,8 @@ Build it once (torch first, then the rest with torch pinned)::
 
 Our rows: the thesis settings (``thesis``, on rendezvous and dispersion), and levers on top of them at the
 same shape: ``share_gnn`` (one GNN for actor and critic), ``linear`` (``policy.message = "linear"``:
-GraphConv hops, messages linear in sender and edge features) and ``linear+share_gnn``.
+GraphConv hops, messages linear in sender and edge features), ``linear_edge_mlp`` (the same with the edges
+encoded once by an MLP) and their ``+share_gnn`` combinations.
 """
 
 from __future__ import annotations
@@ -105,12 +106,18 @@ OURS = [
     OursVariant("thesis", "dispersion", "GNN, edge MLP (thesis)"),
     OursVariant("share_gnn", "rendezvous", "GNN, edge MLP, share_gnn", ("policy.share_gnn=true",)),
     OursVariant("linear", "rendezvous", "GNN, linear messages", ("policy.message=linear",)),
-    OursVariant("linear", "dispersion", "GNN, linear messages", ("policy.message=linear",)),
     OursVariant(
         "linear+share_gnn",
         "rendezvous",
         "GNN, linear messages, share_gnn",
         ("policy.message=linear", "policy.share_gnn=true"),
+    ),
+    OursVariant("linear_edge_mlp", "rendezvous", "GNN, linear messages, edge MLP", ("policy.message=linear_edge_mlp",)),
+    OursVariant(
+        "linear_edge_mlp+share_gnn",
+        "rendezvous",
+        "GNN, linear messages, edge MLP, share_gnn",
+        ("policy.message=linear_edge_mlp", "policy.share_gnn=true"),
     ),
 ]
 OURS_KEYS = list(dict.fromkeys(v.key for v in OURS))
@@ -398,7 +405,9 @@ def settings(shape: Shape, iterations: int, rounds: int, versions: str) -> str:
             "ours, levers on top (same shape): share_gnn = --set policy.share_gnn=true (one encoder + GNN for "
             "actor and critic); linear messages = --set policy.message=linear (graphblocks GraphConv hops: "
             "messages linear in sender and edge features, mean-aggregated, then the node MLP; no per-edge "
-            "model, O(N) on the fully connected worlds; the class of BenchMARL's GraphConv)."
+            "model, O(N) on the fully connected worlds; the class of BenchMARL's GraphConv); linear messages, "
+            "edge MLP = --set policy.message=linear_edge_mlp (the same, the edges encoded once per forward pass "
+            "by an MLP of their own features)."
         ),
     ]
     if versions:

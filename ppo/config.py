@@ -160,8 +160,9 @@ class PolicyConfig:
         "message function of each hop: 'mlp' = GraphNetwork (an edge MLP on [edge, receiver, sender] of every "
         "edge, then the node MLP); 'linear' = GraphConv (messages linear in sender and edge features, "
         "aggregated, then the node MLP: no per-edge model, O(N) on fully connected worlds; homogeneous "
-        "graphs, reducer sum or mean; docs/ppo.md, The policy)",
-        choices=("mlp", "linear"),
+        "graphs, reducer sum or mean; docs/ppo.md, The policy); 'linear_edge_mlp' = 'linear' with the edges "
+        "encoded once per forward pass by an MLP of their own features (one hidden layer, tanh)",
+        choices=("mlp", "linear", "linear_edge_mlp"),
     )
     share_gnn: bool = opt(False, "actor and critic share the encoder + GNN (False: each has its own)")
     actor_hidden_sizes: list = opt((16,), "hidden layers of the actor head MLP (tanh)", kind=list)
@@ -180,10 +181,10 @@ class PolicyConfig:
     )
 
     def __attrs_post_init__(self) -> None:
-        if self.message == "linear" and self.reducer not in ("sum", "mean"):
+        if self.message != "mlp" and self.reducer not in ("sum", "mean"):
             raise ConfigError(
-                f"policy.message: 'linear' needs policy.reducer 'sum' or 'mean' (a linear message commutes only "
-                f"with those), got policy.reducer = {self.reducer!r}"
+                f"policy.message: {self.message!r} needs policy.reducer 'sum' or 'mean' (a linear message commutes "
+                f"only with those), got policy.reducer = {self.reducer!r}"
             )
 
 

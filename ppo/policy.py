@@ -9,6 +9,10 @@ Data flow of one trunk (actor and critic each have one unless ``share_gnn``)::
              graph has globals), each one hidden layer of latent_size with tanh, in a Stack with
              residual connections; num_hops = 0 keeps only the encoded node features (debug mode).
              The last hop updates only what the heads read (agent nodes; no globals).
+             message = "linear": GraphConv hops instead (messages linear in sender latent and raw
+             edge features, mean/sum-aggregated, then the node MLP; the encoder leaves the edges
+             raw; homogeneous graphs only): no per-edge model, O(N) on fully connected worlds.
+             message = "linear_edge_mlp": the same, the edges encoded once by an MLP of their features.
 
 Heads, on the latent of each agent node (node type ``agent_type`` in heterogeneous graphs):
 
@@ -104,13 +108,18 @@ class GraphTrunk(nn.Module):
                 global_model=global_encoder,
             )
 
-            if config.message == "linear":
-                # GraphConv: the raw edge features are aggregated as they are (a linear encoding of them
-                # would be folded into the node model's first layer), so no edge encoder.
+            if config.message in ("linear", "linear_edge_mlp"):
+                # GraphConv: "linear" aggregates the raw edge features as they are (a linear encoding of them
+                # would fold into the node model's first layer), so no edge encoder; "linear_edge_mlp"
+                # encodes each edge once per forward pass with an MLP of its own features (the only per-edge
+                # nonlinearity; the messages stay linear in the sender's latent).
+                edge_mlp = config.message == "linear_edge_mlp" and example.edges is not None and hops > 0
                 self.encoder = GraphIndependent(
-                    node_model=_linear(_feature_width(example.nodes, "nodes"), L), global_model=global_encoder
+                    edge_model=_hop_mlp(_feature_width(example.edges, "edges"), L) if edge_mlp else None,
+                    node_model=_linear(_feature_width(example.nodes, "nodes"), L),
+                    global_model=global_encoder,
                 )
-                e_in = 0 if example.edges is None else example.edges.shape[-1]
+                e_in = 0 if example.edges is None else (L if edge_mlp else example.edges.shape[-1])
 
                 def make_hop(last: bool) -> nn.Module:
                     return GraphConv(

@@ -98,10 +98,17 @@ def test_peer_benchmark_without_benchmarl_venv_stops_with_one_line(python, probl
 
 def test_peer_benchmark_lever_rows_are_valid_configs_after_the_thesis_settings():
     bench = load_bench("bench_vs_benchmarl")
-    assert {v.key for v in bench.OURS} == {"thesis", "share_gnn", "linear", "linear+share_gnn"}
+    assert {v.key for v in bench.OURS} == {
+        "thesis",
+        "share_gnn",
+        "linear",
+        "linear+share_gnn",
+        "linear_edge_mlp",
+        "linear_edge_mlp+share_gnn",
+    }
     for variant in bench.OURS:
         overrides = bench.ours_overrides(bench.PROOF_OF_CONCEPT, 3, seed=1, extra=variant.overrides)
         assert overrides[len(overrides) - len(variant.overrides) :] == list(variant.overrides)  # the lever wins
         config = ppo.make_config(variant.task, overrides=overrides)
-        assert (config.policy.message == "linear") == ("linear" in variant.key)
+        assert config.policy.message == (variant.key.split("+")[0] if "linear" in variant.key else "mlp")
         assert config.policy.share_gnn == ("share_gnn" in variant.key)

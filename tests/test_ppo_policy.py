@@ -38,6 +38,7 @@ CASES = [
     ("rendezvous", {"residual": False, "num_hops": 3, "value_mode": "min"}),
     ("rendezvous", {"message": "linear"}),
     ("rendezvous", {"message": "linear", "share_gnn": True, "reducer": "sum", "value_mode": "node"}),
+    ("rendezvous", {"message": "linear_edge_mlp"}),
     ("pursuit", {}),
     ("pursuit", {"type_combine": "mean", "value_mode": "node", "share_gnn": True}),
     ("pursuit", {"num_hops": 0}),
@@ -130,15 +131,17 @@ def test_linear_messages_build_graph_conv_hops_without_an_edge_encoder() -> None
     assert policy.actor_trunk.encoder.edge_model is None  # raw edge features go into the aggregation
     assert all(isinstance(hop, gb.GraphConv) for hop in policy.actor_trunk.gnn.blocks)
     assert not any(isinstance(m, gb.GraphNetwork) for m in policy.modules())
+    edge_mlp = policy_for("rendezvous", obs, message="linear_edge_mlp")
+    assert isinstance(edge_mlp.actor_trunk.encoder.edge_model, gb.MLP)  # the edges' one nonlinearity
 
 
-@pytest.mark.parametrize("share_gnn", [False, True])
-def test_linear_messages_on_fully_connected_worlds_equal_the_generic_path(share_gnn: bool) -> None:
+@pytest.mark.parametrize("message, share_gnn", [("linear", False), ("linear", True), ("linear_edge_mlp", False)])
+def test_linear_messages_on_fully_connected_worlds_equal_the_generic_path(message: str, share_gnn: bool) -> None:
     # The swarm observation without culling is complete: the O(N) sender aggregation must give what the
     # per-edge gather gives (outputs and gradients).
     env = swarm.make("rendezvous", num_envs=3, num_agents=5)
     obs = env.reset(seed=0)
-    policy = policy_for("rendezvous", obs, message="linear", share_gnn=share_gnn).double()
+    policy = policy_for("rendezvous", obs, message=message, share_gnn=share_gnn).double()
     graph = obs.replace(nodes=obs.nodes.double(), edges=obs.edges.double())
     assert gb.complete_graph_size(graph) == 5
 
