@@ -12,6 +12,12 @@ action: the 64 random starts of the evaluation protocol, ``eval_random_mean_retu
 it: ``eval_mean_return``). Dashed lines: Ruede et al.'s reported medians, about -250 untrained and
 -6.4 after about 20 M agent-steps (mean aggregation); dotted lines: the mean returns of the scripted
 baselines in ``--baselines`` (a JSON of ``bench/eval_pursuit_baselines.py``).
+
+``--multi`` (runs of ``experiments/configs/pursuit-multi-ma-envs.toml``): catches per 1024-step episode
+instead: of the training iterations (sampled actions; the mean reward per step, which counts catches,
+times 1024, so every iteration gives a point although episodes end only every 16 iterations) and of the
+evaluations (``eval_random_final_episode_catches``); dashed: Ruede et al.'s 0.3 untrained and 39.6 after
+40 M agent-steps; dotted: the baselines' ``catches_per_episode``.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ppo.plots import pyplot, save_figure  # noqa: E402
 
 RUEDE_UNTRAINED, RUEDE_TRAINED, RUEDE_AGENT_STEPS = -250.0, -6.4, 20e6
+RUEDE_MULTI_UNTRAINED, RUEDE_MULTI_TRAINED, RUEDE_MULTI_AGENT_STEPS = 0.3, 39.6, 40e6
 
 
 def read_curve(run: str, key: str) -> tuple[list[float], list[float]]:
@@ -41,7 +48,10 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+")
     p.add_argument("--out", required=True, help="PNG to write")
     p.add_argument("--baselines", help="JSON of bench/eval_pursuit_baselines.py: draw their mean returns")
+    p.add_argument("--multi", action="store_true", help="multi-evader runs: catches per episode")
     args = p.parse_args(argv)
+    if args.multi:
+        return plot_multi(args)
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for i, run in enumerate(args.runs):
@@ -75,6 +85,40 @@ def main(argv=None) -> int:
     ax.set_xlim(left=0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    save_figure(fig, args.out)
+    return 0
+
+
+def plot_multi(args) -> int:
+    """The ``--multi`` figure: catches per 1024-step episode against agent-steps."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for i, run in enumerate(args.runs):
+        name = Path(run).name
+        xs, ys = read_curve(run, "mean_reward")
+        ax.plot(xs, [1024 * y for y in ys], color=f"C{i}", alpha=0.6, label=f"{name}: training (sampled)")
+        xs, ys = read_curve(run, "eval_random_final_episode_catches")
+        ax.plot(xs, ys, color=f"C{i}", marker="o", ls="none", label=f"{name}: evaluation (mean action)")
+    label_at = ax.get_yaxis_transform()
+    for level, text in (
+        (RUEDE_MULTI_UNTRAINED, "Ruede et al.: untrained"),
+        (RUEDE_MULTI_TRAINED, f"Ruede et al.: after {RUEDE_MULTI_AGENT_STEPS / 1e6:.0f} M agent-steps"),
+    ):
+        ax.axhline(level, color="k", ls="--", lw=1)
+        ax.text(0.01, level + 0.6, text, fontsize=8, transform=label_at)
+    if args.baselines:
+        with open(args.baselines) as f:
+            for k, row in enumerate(json.load(f)["results"]):
+                ax.axhline(row["catches_per_episode"], color=f"C{k + 5}", ls=":", lw=1.2)
+                text = f"{row['policy']} (scripted)"
+                ax.text(0.01, row["catches_per_episode"] + 0.6, text, fontsize=8, color=f"C{k + 5}", transform=label_at)
+    ax.set_xlabel("agent-steps")
+    ax.set_ylabel("catches per 1024-step episode")
+    ax.set_ylim(-1, 45)
+    ax.set_xlim(left=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center right")
     fig.tight_layout()
     save_figure(fig, args.out)
     return 0

@@ -8,6 +8,8 @@ read the env's state (positions, evaders) rather than the observation graph:
 - :func:`gather_policy`: each agent heads for the mean minimum-image offset of the others (rendezvous);
 - :func:`spread_policy`: each agent runs away from the others, inverse-square weighted (dispersion);
 - :func:`chase_policy`: each agent runs at full speed toward its nearest active evader (pursuit);
+- :func:`hop_limited_chase_policy`: chase, but only of the evaders an agent could know of after ``hops``
+  rounds of message passing on the observation graph; the others stand still (pursuit);
 - :func:`herd_policy`: each agent pushes its nearest stray box toward its cluster's centroid (box clustering);
 - :func:`voronoi_pursuit_policy`: the agents next to the evader's Voronoi cell shrink it (Zhou et al.
   2016), the others chase (pursuit).
@@ -27,6 +29,7 @@ __all__ = [
     "Policy",
     "chase_policy",
     "gather_policy",
+    "hop_limited_chase_policy",
     "herd_policy",
     "random_policy",
     "spread_policy",
@@ -96,6 +99,40 @@ def chase_policy() -> Policy:
         idx = d.argmin(-1)  # [B, N]
         target = torch.gather(v, 2, idx[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
         return _unit(target)
+
+    return policy
+
+
+def hop_limited_chase_policy(hops: int) -> Policy:
+    """Chase with the information ``hops`` message-passing hops can carry (pursuit): a scripted upper bound.
+
+    Agent ``i`` knows of evader ``m`` if the observation graph has a path ``m -> ... -> i`` of at most
+    ``hops`` edges: the evader -> agent edge of an agent that observes it, then agent -> agent edges (the
+    graph ``obs`` as the env culls it, e.g. with ``evader_edge_radius`` and radius culling). It runs at full
+    speed toward the nearest evader it knows of (true minimum-image position, as :func:`chase_policy`);
+    an agent that knows of none stands still. ``hops >= 1`` (int). With every edge present (no culling)
+    any ``hops >= 1`` is :func:`chase_policy`.
+    """
+    if isinstance(hops, bool) or not isinstance(hops, int) or hops < 1:
+        raise ValueError(f"hops: expected an int >= 1, got {hops!r}")
+
+    def policy(obs: Any, env: Any) -> Tensor:
+        B, N, M = env.num_envs, env.num_agents, env.num_evaders
+        ea, aa = (t for t in obs.edge_types if t.src != t.dst), (t for t in obs.edge_types if t.src == t.dst)
+        evader_edges, agent_edges = next(ea), next(aa)
+        known = torch.zeros(B * N, M, dtype=torch.int32, device=env.device)  # [B N, M]: paths to evader m
+        known[obs.receivers[evader_edges], obs.senders[evader_edges] % M] = 1
+        s, r = obs.senders[agent_edges], obs.receivers[agent_edges]
+        for _ in range(hops - 1):
+            known = known.index_add(0, r, known[s]).clamp_(max=1)
+        known_b = known.reshape(B, N, M).bool() & env.evader_active[:, None, :]
+        v = minimum_image(
+            env.evader_positions[:, None, :, :] - env.positions[:, :, None, :], env.world_size, env.torus
+        )  # [B, N, M, 2]
+        d = torch.linalg.vector_norm(v, dim=-1).masked_fill(~known_b, float("inf"))
+        idx = d.argmin(-1)  # [B, N]
+        target = torch.gather(v, 2, idx[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+        return torch.where(known_b.any(-1, keepdim=True), _unit(target), torch.zeros_like(target))
 
     return policy
 

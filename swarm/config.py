@@ -298,6 +298,11 @@ class PursuitConfig(SwarmConfig):
       a number ``c``: ``min(d, c) / c`` (ma_envs: ``c = r_obs``, ``reward = -min(d_min, r_obs) / r_obs``).
     - ``respawn`` (multi): caught evaders respawn uniformly (default); if False they are removed from
       play (no edges, no moves) and the episode terminates once all are caught.
+    - ``evader_edge_radius`` (world units): the agents' observation radius of the evaders: an agent receives
+      an ``("evader", "agent")`` edge only from the evaders at ``d < evader_edge_radius``, whatever ``culling``
+      (which then culls the agent -> agent edges only: a communication radius or kNN). ``None`` (default):
+      the evader edges follow ``culling`` too. Agents beyond it learn of an evader only through multi-hop
+      messages (ma_envs' ``obs_radius`` beside its ``comm_radius``).
     - ``voronoi_grid``: ``G`` (default 32): the voronoi evader samples its Voronoi cell on a ``G x G`` grid;
       ``None``: it uses the exact cell (closed form; see :mod:`swarm.evaders`).
     """
@@ -317,6 +322,7 @@ class PursuitConfig(SwarmConfig):
     evader_obs_radius: Optional[float] = None
     evader_max_visible: int = 10
     distance_clip: Optional[float] = None
+    evader_edge_radius: Optional[float] = None
 
     def _check(self) -> None:
         super()._check()
@@ -357,6 +363,11 @@ class PursuitConfig(SwarmConfig):
         need(
             self.distance_clip is None or (_is_num(self.distance_clip) and self.distance_clip > 0),
             "distance_clip",
+            "None or a finite number > 0 (world units)",
+        )
+        need(
+            self.evader_edge_radius is None or (_is_num(self.evader_edge_radius) and self.evader_edge_radius > 0),
+            "evader_edge_radius",
             "None or a finite number > 0 (world units)",
         )
         if self.distance_clip is not None and self.multi:

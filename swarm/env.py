@@ -495,18 +495,21 @@ class SwarmEnv:
 
         return self._memo("source_pairs", (self.positions, src_positions), compute)
 
-    def _bipartite(self, src_positions: Tensor, src_active: Optional[Tensor] = None):
-        """Source -> agent edges by the configured culling, with features ``[E, 3]``."""
+    def _bipartite(self, src_positions: Tensor, src_active: Optional[Tensor] = None, radius: Optional[float] = None):
+        """Source -> agent edges by the configured culling, with features ``[E, 3]``.
+
+        ``radius``: cull these edges by ``d < radius`` instead (whatever the configured culling)."""
         cfg = self.config
         v, d = self._source_planes(src_positions)
         B, N, M = d.shape
         feats = stack_columns([v[..., 0], v[..., 1], d])  # rows in (world, agent, source) order
-        if cfg.culling is None and (src_active is None or bool(src_active.all())):
+        culling, cull_radius = (cfg.culling, cfg.radius) if radius is None else ("radius", radius)
+        if culling is None and (src_active is None or bool(src_active.all())):
             if self._full_bipartite_cache is None:  # depends on the sizes only
                 self._full_bipartite_cache = bipartite_edges_from_distances(d, None)
             s, r, n = self._full_bipartite_cache
             return s, r, n, feats.div_(self.world_size)
-        s, r, n = bipartite_edges_from_distances(d, cfg.culling, radius=cfg.radius, k=cfg.k, src_active=src_active)
+        s, r, n = bipartite_edges_from_distances(d, culling, radius=cull_radius, k=cfg.k, src_active=src_active)
         f = feats[r * M + s % M]
         return s, r, n, f.div_(self.world_size)
 

@@ -23,8 +23,11 @@ Observation: one :class:`graphblocks.HeteroGraphsTuple` of B graphs with node ty
 columns; velocity / the agents' max speed, so a 2x evader at full speed has norm 2), and edge types
 ``EdgeType("agent", "agent")`` (culled as in rendezvous) and ``EdgeType("evader", "agent")`` (an agent
 receives from the evaders it observes: all; within ``radius`` (``d < r``); or its ``min(k, M)``
-nearest evaders for kNN, chosen among the evaders only). Edge features ``(p_sender - p_receiver) / W``
-(minimum image) and distance / W. Inactive evaders (``respawn=False``) have no edges.
+nearest evaders for kNN, chosen among the evaders only; with ``evader_edge_radius = r_o`` set, those
+within ``r_o`` whatever ``culling`` says, so that an agent farther than ``r_o`` from every evader learns
+of one only through agent -> agent messages: after 2 hops from a neighbour that sees it, and so on).
+Edge features ``(p_sender - p_receiver) / W`` (minimum image) and distance / W. Inactive evaders
+(``respawn=False``) have no edges.
 
 Start: ``"random"``: evaders uniform like the agents, random headings; ``"circle"``: a single evader at
 the centre, several evenly on a circle of diameter W/4 (evader ``m`` at angle ``pi / M + 2 pi m / M``),
@@ -311,7 +314,7 @@ class PursuitEnv(SwarmEnv):
 
     def observe(self) -> HeteroGraphsTuple:
         s, r, n, f = self._agent_edges()
-        es, er, en, ef = self._bipartite(self.evader_positions, self.evader_active)
+        es, er, en, ef = self._bipartite(self.evader_positions, self.evader_active, self.config.evader_edge_radius)
         return HeteroGraphsTuple(
             nodes={AGENT: self._agent_nodes(), EVADER: self._evader_nodes()},
             n_node={AGENT: self._n_agent_nodes, EVADER: self._n_evader_nodes},

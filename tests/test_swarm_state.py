@@ -18,6 +18,27 @@ CASES = {
     "multi-pursuit-respawn": dict(
         name="pursuit", num_agents=4, num_evaders=3, max_steps=8, world_size=10.0, catch_radius=2.5
     ),
+    "multi-pursuit-ridge": dict(
+        name="pursuit",
+        num_agents=6,
+        num_evaders=3,
+        max_steps=8,
+        world_size=10.0,
+        catch_radius=1.5,
+        evader_policy="ridge",
+        evader_obs_radius=10.0 * 2**0.5,
+        velocity_coef=0.0,
+    ),
+    "pursuit-evader-edge-radius": dict(
+        name="pursuit",
+        num_agents=5,
+        max_steps=9,
+        world_size=20.0,
+        catch_radius=2.0,
+        culling="radius",
+        radius=6.0,
+        evader_edge_radius=4.0,
+    ),
     "multi-pursuit-no-respawn": dict(
         name="pursuit", num_agents=4, num_evaders=3, max_steps=30, world_size=10.0, catch_radius=2.0, respawn=False
     ),
