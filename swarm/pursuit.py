@@ -23,8 +23,11 @@ Observation: one :class:`graphblocks.HeteroGraphsTuple` of B graphs with node ty
 columns; velocity / the agents' max speed, so a 2x evader at full speed has norm 2), and edge types
 ``EdgeType("agent", "agent")`` (culled as in rendezvous) and ``EdgeType("evader", "agent")`` (an agent
 receives from the evaders it observes: all; within ``radius`` (``d < r``); or its ``min(k, M)``
-nearest evaders for kNN, chosen among the evaders only). Edge features ``(p_sender - p_receiver) / W``
-(minimum image) and distance / W. Inactive evaders (``respawn=False``) have no edges.
+nearest evaders for kNN, chosen among the evaders only; with ``evader_edge_radius = r_o`` set, those
+within ``r_o`` whatever ``culling`` says, so that an agent farther than ``r_o`` from every evader learns
+of one only through agent -> agent messages: after 2 hops from a neighbour that sees it, and so on).
+Edge features ``(p_sender - p_receiver) / W`` (minimum image) and distance / W. Inactive evaders
+(``respawn=False``) have no edges.
 
 External evaders (``evader_policy = "external"``, for a learned evader team): ``step`` takes a dict
 ``{"agent": [B, N, 2], "evader": [B, M, 2]}`` (:attr:`PursuitEnv.action_nodes`); an evader moves by
@@ -407,7 +410,7 @@ class PursuitEnv(SwarmEnv):
 
     def observe(self) -> HeteroGraphsTuple:
         s, r, n, f = self._agent_edges()
-        es, er, en, ef = self._bipartite(self.evader_positions, self.evader_active)
+        es, er, en, ef = self._bipartite(self.evader_positions, self.evader_active, self.config.evader_edge_radius)
         edges = {AGENT_TO_AGENT: (s, r, n, f), EVADER_TO_AGENT: (es, er, en, ef)}
         if self.config.observes_evaders:
             edges.update(self._evader_edges())
