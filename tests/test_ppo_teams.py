@@ -368,3 +368,36 @@ def test_sweeps_expand_grids_over_team_keys(tmp_path) -> None:
     spec_path.write_text('task = "pursuit"\n[grid]\n"teams.evaders.learning_rate" = [1e-3]\n')
     with pytest.raises(SpecError, match=r"expected teams.<name>.node_type or teams.<name>.<policy\|ppo\|scripted>"):
         load_spec(str(spec_path))
+
+
+def test_arms_race_experiment_runs_small(tmp_path) -> None:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("teams_arms_race", ROOT / "experiments" / "teams_arms_race.py")
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    small = [
+        "env.num_envs=2",
+        "env.num_agents=3",
+        "env.options.max_steps=4",
+        "ppo.num_steps=4",
+        "ppo.update_epochs=1",
+        "ppo.num_minibatches=1",
+        "policy.latent_size=4",
+        "train.num_iterations=2",
+        "train.eval_every=1",
+        "train.checkpoint_every=1",
+        "train.progress=false",
+        "train.plots=false",
+        "eval.episodes=2",
+    ]
+    out, figure, table = tmp_path / "run", tmp_path / "f.png", tmp_path / "t.csv"
+    args = ["--out", str(out), "--figure", str(figure), "--csv", str(table), "--crossplay", "2"]
+    assert script.main(args + [a for s in small for a in ("--set", s)]) == 0
+    assert figure.stat().st_size > 0
+    rows = table.read_text().splitlines()
+    assert rows[0].startswith("iteration,agent_steps,vs_learned_capture_rate") and len(rows) == 3
+    assert rows[0].endswith("chase_vs_learned_capture_rate,chase_vs_learned_low,chase_vs_learned_high")
+    cross = (tmp_path / "t_crossplay.csv").read_text().splitlines()
+    assert len(cross) == 1 + 4 and sorted(os.listdir(out / "snapshots")) == ["iter_0001", "iter_0002"]
