@@ -17,6 +17,9 @@ group: ``--aggregate iqm`` (default) is the interquartile mean with its 95 % per
 interval over the runs (``ppo.statistics.aggregate_runs``, Agarwal et al. 2021), ``iqm [low, high]``;
 ``--aggregate mean`` is the mean +- standard error. One run: its value.
 ``--no-solved`` leaves that column out. ``--where KEY=VALUE`` keeps only the runs with that summary value (repeatable).
+``--seeds-csv PATH`` also writes the per-seed values behind the table (one row per finished run: the
+``--group-by`` keys, ``seed``, ``--metric``, each ``--columns`` entry and ``wall_s``), the CSV that
+docs/ publishes next to each table.
 """
 
 from __future__ import annotations
@@ -81,6 +84,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     threshold.add_argument("--solved-above", type=float, default=None)
     threshold.add_argument("--no-solved", action="store_true", help="leave out the iterations-to-solve column")
     parser.add_argument("--where", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--seeds-csv", metavar="PATH", help="also write the per-seed values of the table here")
     parser.add_argument(
         "--aggregate",
         choices=("iqm", "mean"),
@@ -102,6 +106,13 @@ def main(argv: Optional[list[str]] = None) -> None:
     for key in args.group_by + [args.metric] + args.columns:
         if rows and key not in rows[0]:
             parser.error(f"{key}: no such column in {args.sweep}/summary.csv")
+    if args.seeds_csv:
+        fields = list(dict.fromkeys(args.group_by + ["seed", args.metric] + args.columns + ["wall_s"]))
+        ordered = sorted(rows, key=lambda r: _order(tuple(r[k] for k in args.group_by) + (r.get("seed", ""),)))
+        with open(args.seeds_csv, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore", lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(ordered)
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[tuple(r[k] for k in args.group_by)].append(r)

@@ -124,3 +124,21 @@ def test_table_unknown_column_is_a_clear_error(sweep: Path, capsys) -> None:
     with pytest.raises(SystemExit):
         _table_module().main([str(sweep), "--group-by", "policy.num_hops", "--metric", "eval_missing"])
     assert "eval_missing: no such column" in capsys.readouterr().err
+
+
+def test_table_writes_the_per_seed_values(sweep: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "seeds.csv"
+    _table_module().main(
+        [str(sweep), "--group-by", "policy.num_hops", "--metric", "eval_d", "--columns", "eval_n5_d"]
+        + ["--no-solved", "--seeds-csv", str(out)]
+    )
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["policy.num_hops", "seed", "eval_d", "eval_n5_d", "wall_s"]
+    # the four finished runs (not the failed one), by group then seed
+    assert [(r["policy.num_hops"], r["seed"], float(r["eval_d"])) for r in rows] == [
+        ("1", "0", 0.01),
+        ("1", "1", 0.01),
+        ("2", "0", 0.2),
+        ("2", "1", 0.005),
+    ]
