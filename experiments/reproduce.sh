@@ -3,6 +3,9 @@
 #
 #   bash experiments/reproduce.sh 6.2          # one experiment
 #   bash experiments/reproduce.sh all          # 6.1 to 6.5 in order
+#   bash experiments/reproduce.sh 6.1b         # issue 12: hops and aggregation on rendezvous, 5 seeds
+#   bash experiments/reproduce.sh 6.1c         # issue 12: hops 1, 2, 4 at 60 iterations, 5 seeds
+#   bash experiments/reproduce.sh 6.3b         # issue 12: aggregation on dispersion, 5 seeds
 #   RUNS=/data/sweeps WORKERS=4 bash experiments/reproduce.sh 6.4
 #
 # RUNS (default experiments/runs) holds the sweep directories, WORKERS (default 2) the runs trained at
@@ -83,8 +86,43 @@ run_6_5() {
   python bench/eval_pursuit_baselines.py "$first" --episodes 32 --json "$S/baselines.json"
 }
 
+# issue 12, chapter-6 gaps: random starts, 5 seeds, IQM [95 % bootstrap] over seeds; per-seed CSVs in docs/
+run_6_1b() {
+  local S=$RUNS/6.1b-rendezvous-hops-aggregation
+  local d=eval_random_final_mean_pairwise_distance
+  sweep 6.1b-rendezvous-hops-aggregation
+  python -m ppo summarize "$S"
+  table "$S" --group-by setting --metric $d --solved-below 0.1 \
+    --columns eval_random_solved_rate eval_final_mean_pairwise_distance --seeds-csv docs/results_6_1b_rendezvous_seeds.csv
+  python -m ppo plot "$S" --y $d --group-by setting --filter setting=mean-h1 --filter setting=mean-h2 \
+    --filter setting=mean-h3 --filter setting=mean-h4 --out $FIG/results_6_1b_hops.png
+  python -m ppo plot "$S" --y $d --group-by setting --filter setting=mean-h2 --filter setting=sum-h2 \
+    --filter setting=max-h2 --filter setting=attention-h2 --out $FIG/results_6_3b_rendezvous_aggregation.png
+}
+
+run_6_1c() {
+  local S=$RUNS/6.1c-rendezvous-hops-60it
+  sweep 6.1c-rendezvous-hops-60it
+  python -m ppo summarize "$S"
+  table "$S" --group-by setting --metric eval_random_final_mean_pairwise_distance --solved-below 0.1 \
+    --columns eval_random_solved_rate eval_final_mean_pairwise_distance --seeds-csv docs/results_6_1c_rendezvous_hops_60it_seeds.csv
+  python -m ppo plot "$S" --y eval_random_final_mean_pairwise_distance --group-by setting --out $FIG/results_6_1c_hops_60it.png
+}
+
+run_6_3b() {
+  local S=$RUNS/6.3b-dispersion-aggregation
+  sweep 6.3b-dispersion-aggregation
+  python -m ppo summarize "$S"
+  python experiments/dispersion_baselines.py --start random --episodes 64 --functions x
+  table "$S" --group-by policy.reducer --metric eval_random_mean_return --no-solved \
+    --columns eval_random_final_dispersion_score eval_random_final_nearest_neighbor_distance eval_mean_return \
+    eval_final_nearest_neighbor_distance --seeds-csv docs/results_6_3b_dispersion_aggregation_seeds.csv
+  python -m ppo plot "$S" --y eval_random_mean_return --group-by agg --out $FIG/results_6_3b_dispersion_aggregation.png
+}
+
 case "${1:-}" in
   6.1) run_6_1 ;; 6.2) run_6_2 ;; 6.3) run_6_3 ;; 6.4) run_6_4 ;; 6.5) run_6_5 ;;
+  6.1b) run_6_1b ;; 6.1c) run_6_1c ;; 6.3b) run_6_3b ;;
   all) run_6_1; run_6_2; run_6_3; run_6_4; run_6_5 ;;
-  *) echo "usage: bash experiments/reproduce.sh 6.1|6.2|6.3|6.4|6.5|all" >&2; exit 2 ;;
+  *) echo "usage: bash experiments/reproduce.sh 6.1|6.2|6.3|6.4|6.5|6.1b|6.1c|6.3b|all" >&2; exit 2 ;;
 esac

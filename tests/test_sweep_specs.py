@@ -18,6 +18,10 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.3-dispersion-reward-hops": (45, ["env.options.dispersion_fn", "policy.num_hops"], "dispersion"),
     "6.4-rendezvous-culling-hops": (84, ["observation", "policy.num_hops"], "rendezvous"),
     "6.5-pursuit-single-evader": (18, ["policy.num_hops", "policy.type_combine"], "pursuit"),
+    # issue 12's chapter-6 gaps: 5 seeds, equal budgets (no early stop, constant learning rate)
+    "6.1b-rendezvous-hops-aggregation": (35, ["setting"], "rendezvous"),
+    "6.1c-rendezvous-hops-60it": (15, ["setting"], "rendezvous"),
+    "6.3b-dispersion-aggregation": (20, ["policy.reducer"], "dispersion"),
 }
 
 
@@ -39,10 +43,25 @@ def test_spec_resolves(path, tmp_path):
         assert c.env.task == task and c.train.seed in spec.seeds
         assert c.ppo.num_steps % c.env.options.get("max_steps", 24) == 0  # reset_each_iteration holds
         assert c.train.num_iterations <= 200  # laptop scale
+    if spec.name[3:4] in ("b", "c"):  # issue 12's reruns: >= 5 seeds, one budget for every setting
+        assert len(spec.seeds) >= 5
+        assert {(p.config.train.stop_metric, p.config.ppo.anneal_lr, p.config.train.num_iterations) for p in plans} == {
+            ("", False, plans[0].config.train.num_iterations)
+        }
+        settings = {(p.config.policy.reducer, p.config.policy.num_hops) for p in plans}
+        assert (
+            settings
+            == {
+                "6.1b-rendezvous-hops-aggregation": {("mean", 1), ("mean", 2), ("mean", 3), ("mean", 4)}
+                | {("sum", 2), ("max", 2), ("attention", 2)},
+                "6.1c-rendezvous-hops-60it": {("mean", 1), ("mean", 2), ("mean", 4)},
+                "6.3b-dispersion-aggregation": {("mean", 2), ("sum", 2), ("max", 2), ("attention", 2)},
+            }[spec.name]
+        )
     if spec.name.startswith("6.2"):
         assert spec.evaluate["agents"] == [5, 10, 20]
         assert {p.config.env.num_agents for p in plans} == {5, 20}
-    if spec.name.startswith("6.3"):
+    if spec.name.startswith("6.3-"):
         assert {p.config.env.options["dispersion_fn"] for p in plans} == {"x", "x^2", "sqrt", "min", "max"}
     if spec.name.startswith("6.4"):
         culling = {
