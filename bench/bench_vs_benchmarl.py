@@ -125,6 +125,29 @@ BENCHMARL = [("ippo", "GraphConv"), ("mappo", "GraphConv"), ("ippo", "GATv2Conv"
 BENCHMARL_KEYS = [f"{algorithm}+{conv}" for algorithm, conv in BENCHMARL]
 
 
+def cpu_clock() -> object:
+    """The ``time`` module with ``time``, ``perf_counter`` and ``monotonic`` reading the process CPU time.
+
+    ``--clock cpu`` puts it in place of the ``time`` module of our trainer (``ppo.train``) and of BenchMARL's
+    experiment loop, so that each system's own iteration timers count the CPU time of its (one-thread)
+    process: on a loaded machine the time spent waiting for a core is left out; on an idle one the clocks
+    agree."""
+    import types
+
+    clock = types.SimpleNamespace(**{k: getattr(time, k) for k in dir(time) if not k.startswith("__")})
+    clock.time = clock.perf_counter = clock.monotonic = time.process_time
+    return clock
+
+
+# `python -c` program: `python -m ppo ARGS` with ppo.train's clock replaced by what cpu_clock() gives
+OURS_WITH_CPU_CLOCK = (
+    "import runpy, sys, time, types; import ppo.train; "
+    "clock = types.SimpleNamespace(**{k: getattr(time, k) for k in dir(time) if not k.startswith('__')}); "
+    "clock.time = clock.perf_counter = clock.monotonic = time.process_time; "
+    "ppo.train.time = clock; sys.argv[0] = 'ppo'; runpy.run_module('ppo', run_name='__main__')"
+)
+
+
 def one_thread_env() -> dict[str, str]:
     return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -161,12 +184,15 @@ def ours_overrides(shape: Shape, iterations: int, seed: int, extra: Sequence[str
     ]
 
 
-def run_ours(task: str, shape: Shape, iterations: int, seed: int, extra: Sequence[str] = ()) -> dict[str, list[float]]:
+def run_ours(
+    task: str, shape: Shape, iterations: int, seed: int, extra: Sequence[str] = (), clock: str = "wall"
+) -> dict[str, list[float]]:
     """``python -m ppo train TASK`` (``extra``: the row's overrides) in a subprocess; per-iteration seconds
     from its metrics.csv, the first (warm-up) iteration dropped: ``{"collection": [...], "update": [...]}``."""
     with tempfile.TemporaryDirectory(prefix="bench_vs_benchmarl_") as tmp:
         out = os.path.join(tmp, "run")
-        command = [sys.executable, "-m", "ppo", "train", task, "--out", out]
+        start = ["-m", "ppo"] if clock == "wall" else ["-c", OURS_WITH_CPU_CLOCK]
+        command = [sys.executable, *start, "train", task, "--out", out]
         for override in ours_overrides(shape, iterations, seed, extra):
             command += ["--set", override]
         done = subprocess.run(command, cwd=REPO, env=one_thread_env(), capture_output=True, text=True, check=False)
@@ -200,7 +226,7 @@ def check_benchmarl_python(path: str | None) -> str:
 
 
 def run_benchmarl(
-    python: str, algorithm: str, conv: str, shape: Shape, iterations: int, seed: int
+    python: str, algorithm: str, conv: str, shape: Shape, iterations: int, seed: int, clock: str = "wall"
 ) -> dict[str, list[float]]:
     """One BenchMARL experiment in the venv's python (this file's ``--benchmarl-child`` mode); its own
     per-iteration timers, the first (warm-up) iteration dropped."""
@@ -212,6 +238,7 @@ def run_benchmarl(
             "iterations": iterations,
             "seed": seed,
             "save_folder": tmp,
+            "clock": clock,
         }
         done = subprocess.run(
             [python, str(Path(__file__).resolve()), "--benchmarl-child", json.dumps(spec)],
@@ -313,6 +340,10 @@ def benchmarl_child(spec: dict) -> None:
         seed=spec["seed"],
         config=config,
     )
+    if spec.get("clock") == "cpu":
+        import benchmarl.experiment.experiment as loop  # its iteration timers read time.time()
+
+        loop.time = cpu_clock()  # type: ignore[assignment]
     experiment.run()
 
     def timer(name: str) -> list[float]:  # the CSV logger's scalars/<name>.csv: "iteration,value" lines
@@ -454,6 +485,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--benchmarl-python", help=f"python of BenchMARL's venv (default {DEFAULT_BENCHMARL_PYTHON})")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="what each system's iteration timers read: the wall clock (default), or the CPU time of its "
+        "one-thread process (for a loaded machine: waiting for a core is left out)",
+    )
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny shape, 1 round, 3 iterations")
     parser.add_argument("--benchmarl-child", help=argparse.SUPPRESS)  # internal: run one experiment in the venv
     args = parser.parse_args(argv)
@@ -489,16 +527,18 @@ def main(argv: Sequence[str] | None = None) -> None:
         for row in rows:
             print(f"round {round_index + 1}/{args.rounds}: {row.label} on {row.task}", file=sys.stderr, flush=True)
             if row.system == "ours":
-                timers = run_ours(row.task, shape, args.iterations, args.seed, row.overrides)
+                timers = run_ours(row.task, shape, args.iterations, args.seed, row.overrides, args.clock)
             else:
                 algorithm, conv = row.algorithm.lower(), row.model
-                timers = run_benchmarl(python, algorithm, conv, shape, args.iterations, args.seed)
+                timers = run_benchmarl(python, algorithm, conv, shape, args.iterations, args.seed, args.clock)
             row.add_round(timers, shape.agent_steps)
         if round_index + 1 < args.rounds:  # the table so far, so that an interrupted run still tells something
             print(f"after round {round_index + 1}:\n{table(rows)}", file=sys.stderr, flush=True)
     print(table(rows))
     print()
     print(settings(shape, args.iterations, args.rounds, benchmarl_versions(python) if python else ""))
+    if args.clock == "cpu":
+        print("Clock: CPU time of each one-thread process (--clock cpu), not wall time.")
     print(
         f"Wall time {time.perf_counter() - start:.0f} s; 1-minute load average {load_before:.1f} before, "
         f"{os.getloadavg()[0]:.1f} after ({os.cpu_count()} cores)."
