@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -112,3 +113,28 @@ def test_peer_benchmark_lever_rows_are_valid_configs_after_the_thesis_settings()
         config = ppo.make_config(variant.task, overrides=overrides)
         assert config.policy.message == (variant.key.split("+")[0] if "linear" in variant.key else "mlp")
         assert config.policy.share_gnn == ("share_gnn" in variant.key)
+
+
+def test_peer_benchmark_cpu_clock_reads_the_process_cpu_time():
+    bench = load_bench("bench_vs_benchmarl")
+    clock = bench.cpu_clock()
+    assert clock.time is clock.perf_counter is clock.monotonic is time.process_time
+    assert clock.sleep is time.sleep  # the rest of the time module as it is
+    # ours under --clock cpu: the trainer's timers run on that clock, in the child process
+    timers = bench.run_ours("rendezvous", bench.QUICK, iterations=2, seed=1, clock="cpu")
+    assert len(timers["collection"]) == 1 and timers["collection"][0] > 0 and timers["update"][0] > 0
+
+
+def test_peer_benchmark_cpu_clock_program_replaces_the_trainers_clock(monkeypatch):
+    import runpy
+
+    import ppo.train
+
+    bench = load_bench("bench_vs_benchmarl")
+    seen = {}
+    monkeypatch.setattr(runpy, "run_module", lambda name, run_name: seen.update(name=name, clock=ppo.train.time))
+    monkeypatch.setattr(ppo.train, "time", ppo.train.time)  # restored afterwards
+    monkeypatch.setattr(sys, "argv", ["-c", "train", "rendezvous"])
+    exec(bench.OURS_WITH_CPU_CLOCK, {})
+    assert seen["name"] == "ppo" and seen["clock"].perf_counter is time.process_time
+    assert sys.argv == ["ppo", "train", "rendezvous"]
