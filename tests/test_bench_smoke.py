@@ -138,3 +138,14 @@ def test_peer_benchmark_cpu_clock_program_replaces_the_trainers_clock(monkeypatc
     exec(bench.OURS_WITH_CPU_CLOCK, {})
     assert seen["name"] == "ppo" and seen["clock"].perf_counter is time.process_time
     assert sys.argv == ["ppo", "train", "rendezvous"]
+
+
+def test_iteration_profile_splits_the_iteration_into_parts_that_add_up():
+    bench = load_bench("profile_iteration")
+    shape = load_bench("bench_vs_benchmarl").QUICK
+    r = bench.profile(["policy.message=linear"], shape, iterations=1)
+    assert r["rollout"] > 0 and r["update"] > 0
+    assert all(r[p] > 0 for p in bench.ROLLOUT_PARTS + bench.UPDATE_PARTS)  # every part was seen
+    assert sum(r[p] for p in bench.ROLLOUT_PARTS + ["rollout rest"]) == pytest.approx(r["rollout"])
+    assert sum(r[p] for p in bench.UPDATE_PARTS + ["update rest"]) == pytest.approx(r["update"])
+    assert "| GNN, linear messages |" in bench.table({"GNN, linear messages": r})
