@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -135,3 +136,39 @@ def test_profile_pursuit_prints_each_rule_and_restores_the_evaders(capsys):
         assert f"{rule}: " in out
     assert "evader: polygon_walk" in out and "evader: _grid_centroids" in out
     assert (swarm.evaders.polygon_walk, swarm.pursuit.voronoi_directions) == before
+
+
+def test_peer_benchmark_cpu_clock_reads_the_process_cpu_time():
+    bench = load_bench("bench_vs_benchmarl")
+    clock = bench.cpu_clock()
+    assert clock.time is clock.perf_counter is clock.monotonic is time.process_time
+    assert clock.sleep is time.sleep  # the rest of the time module as it is
+    # ours under --clock cpu: the trainer's timers run on that clock, in the child process
+    timers = bench.run_ours("rendezvous", bench.QUICK, iterations=2, seed=1, clock="cpu")
+    assert len(timers["collection"]) == 1 and timers["collection"][0] > 0 and timers["update"][0] > 0
+
+
+def test_peer_benchmark_cpu_clock_program_replaces_the_trainers_clock(monkeypatch):
+    import runpy
+
+    import ppo.train
+
+    bench = load_bench("bench_vs_benchmarl")
+    seen = {}
+    monkeypatch.setattr(runpy, "run_module", lambda name, run_name: seen.update(name=name, clock=ppo.train.time))
+    monkeypatch.setattr(ppo.train, "time", ppo.train.time)  # restored afterwards
+    monkeypatch.setattr(sys, "argv", ["-c", "train", "rendezvous"])
+    exec(bench.OURS_WITH_CPU_CLOCK, {})
+    assert seen["name"] == "ppo" and seen["clock"].perf_counter is time.process_time
+    assert sys.argv == ["ppo", "train", "rendezvous"]
+
+
+def test_iteration_profile_splits_the_iteration_into_parts_that_add_up():
+    bench = load_bench("profile_iteration")
+    shape = load_bench("bench_vs_benchmarl").QUICK
+    r = bench.profile(["policy.message=linear"], shape, iterations=1)
+    assert r["rollout"] > 0 and r["update"] > 0
+    assert all(r[p] > 0 for p in bench.ROLLOUT_PARTS + bench.UPDATE_PARTS)  # every part was seen
+    assert sum(r[p] for p in bench.ROLLOUT_PARTS + ["rollout rest"]) == pytest.approx(r["rollout"])
+    assert sum(r[p] for p in bench.UPDATE_PARTS + ["update rest"]) == pytest.approx(r["update"])
+    assert "| GNN, linear messages |" in bench.table({"GNN, linear messages": r})
