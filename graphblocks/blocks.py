@@ -37,7 +37,7 @@ from .aggregation import (
 )
 from .graphs import AnyGraph, GraphsTuple, GraphValidationError
 from .layout import graph_block_layout, graph_repeat_count
-from .mlp import MLP, BlockIndex, Part, RepeatIndex, call_model, gather_part
+from .mlp import MLP, BlockIndex, Part, RepeatIndex, call_model, gather_part, has_forward_hooks
 
 __all__ = [
     "EdgeBlock",
@@ -245,6 +245,8 @@ def split_last_linear(model: Any) -> Optional[LastLinearSplit]:
     no ``layer_norm``, at least one hidden layer), else ``None``."""
     if type(model) is not MLP or len(model.rest) == 0 or type(model.rest[-1]) is not nn.Linear:
         return None
+    if has_forward_hooks(model):
+        return None  # the split calls the layers directly: hooks on the model would not run
     return LastLinearSplit(model, model.rest[-1])
 
 

@@ -32,6 +32,7 @@ from typing import Any, Callable, NamedTuple, Optional, Sequence, Union, cast
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.nn.modules import module as _module
 from torch.nn.modules.lazy import LazyModuleMixin
 from torch.nn.parameter import UninitializedParameter
 
@@ -120,10 +121,21 @@ def concat_parts(parts: Sequence[Part]) -> Tensor:
     return gathered[0] if len(gathered) == 1 else torch.cat(gathered, dim=-1)
 
 
+def has_forward_hooks(module: nn.Module) -> bool:
+    """Whether a forward (pre-)hook is registered on ``module``, any of its submodules, or globally."""
+    if _module._global_forward_hooks or _module._global_forward_pre_hooks:
+        return True
+    return any(m._forward_hooks or m._forward_pre_hooks for m in module.modules())
+
+
 def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
-    """Run ``model`` on ``parts``: ``forward_parts`` where the model has it, else on the concat."""
+    """Run ``model`` on ``parts``: ``forward_parts`` where the model has it, else on the concat.
+
+    A model with forward hooks is called on the concat (``model(x)``), so that its hooks run: the parts
+    path would bypass ``nn.Module.__call__``.
+    """
     forward_parts = getattr(model, "forward_parts", None)
-    if forward_parts is None:
+    if forward_parts is None or (isinstance(model, nn.Module) and has_forward_hooks(model)):
         out: Tensor = model(concat_parts(parts))
         return out
     # A forward_parts written against the plain protocol gets tensor indices only.

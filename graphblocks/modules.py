@@ -14,7 +14,6 @@ from typing import Any, Callable, Mapping, Optional, Sequence, Union, cast
 
 import torch
 from torch import Tensor, nn
-from torch.nn.modules import module as _module
 
 from .aggregation import ReducerLike
 from .blocks import (
@@ -28,6 +27,7 @@ from .blocks import (
 )
 from .graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
 from .layout import fast_paths_enabled, graph_repeat_count
+from .mlp import has_forward_hooks
 
 __all__ = ["GraphIndependent", "GraphNetwork", "Stack", "residual_add"]
 
@@ -173,16 +173,9 @@ class GraphNetwork(nn.Module):
             return None
         if node_block.use_sent_edges and graph_repeat_count(graph, "senders", graph.senders, graph.num_nodes) is None:
             return None
-        if type(self).forward is not GraphNetwork.forward or _has_forward_hooks(self):
+        if type(self).forward is not GraphNetwork.forward or has_forward_hooks(self):
             return None  # a subclass's forward, or hooks that expect the blocks to be called
         return split
-
-
-def _has_forward_hooks(module: nn.Module) -> bool:
-    """Whether a forward (pre-)hook is registered on ``module``, any of its submodules, or globally."""
-    if _module._global_forward_hooks or _module._global_forward_pre_hooks:
-        return True
-    return any(m._forward_hooks or m._forward_pre_hooks for m in module.modules())
 
 
 class GraphIndependent(nn.Module):

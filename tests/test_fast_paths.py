@@ -927,3 +927,35 @@ def test_residual_fold_keeps_the_kit_checks():
     stack = residual_stack(graph, "mean")
     assert_permutation_equivariant(stack, graph)
     assert_batch_consistent(stack, graph)
+
+
+# ----------------------------------------------------------------------------- forward hooks on block models
+
+
+@pytest.mark.parametrize("nodes_only", [False, True])
+def test_forward_hooks_on_an_mlp_block_model_run_and_change_nothing(nodes_only):
+    """Blocks call an MLP's ``forward_parts`` (which bypasses ``nn.Module.__call__``) only where it has no
+    hooks: a hook on an edge or node MLP runs once per call, and the outputs equal the hook-free ones."""
+    torch.manual_seed(0)
+    net = gb.GraphNetwork(edge_model=gb.MLP([8], 4, in_size=3 * 4), node_model=gb.MLP([8], 4, in_size=2 * 4))
+    graph = gb.GraphsTuple(
+        nodes=torch.randn(3, 4),
+        edges=torch.randn(6, 4),
+        senders=torch.tensor([1, 2, 0, 2, 0, 1]),
+        receivers=torch.tensor([0, 0, 1, 1, 2, 2]),
+        n_node=torch.tensor([3]),
+        n_edge=torch.tensor([6]),
+        globals=None,
+    )
+    run = (lambda g: net.forward_nodes(g)) if nodes_only else (lambda g: net(g).nodes)
+    plain = run(graph)
+    calls: list[str] = []
+    handles = [
+        net.edge_block.model.register_forward_hook(lambda m, args, out: calls.append("edge")),
+        net.node_block.model.register_forward_pre_hook(lambda m, args: calls.append("node")),
+    ]
+    hooked = run(graph)
+    for handle in handles:
+        handle.remove()
+    assert sorted(calls) == ["edge", "node"]
+    torch.testing.assert_close(hooked, plain)
