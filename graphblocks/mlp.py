@@ -122,10 +122,21 @@ def concat_parts(parts: Sequence[Part]) -> Tensor:
 
 
 def has_forward_hooks(module: nn.Module) -> bool:
-    """Whether a forward (pre-)hook is registered on ``module``, any of its submodules, or globally."""
+    """Whether a user's forward (pre-)hook is registered on ``module``, any of its submodules, or globally.
+
+    The pre-hook by which a lazy layer materializes its parameters does not count: the parts path
+    materializes them too, so a lazy model takes the same path on its first call as later.
+    """
     if _module._global_forward_hooks or _module._global_forward_pre_hooks:
         return True
-    return any(m._forward_hooks or m._forward_pre_hooks for m in module.modules())
+    return any(
+        m._forward_hooks or any(not _is_lazy_init_hook(h) for h in m._forward_pre_hooks.values())
+        for m in module.modules()
+    )
+
+
+def _is_lazy_init_hook(hook: Callable) -> bool:
+    return getattr(hook, "__func__", None) is LazyModuleMixin._infer_parameters
 
 
 def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
