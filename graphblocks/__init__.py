@@ -24,7 +24,7 @@ from .aggregation import (
 )
 
 # attention and segment utilities
-from .attention import GAT, AttentionBlock, HeteroAttentionBlock, SelfAttention
+from .attention import GAT, AttentionBlock, AttentionReducer, HeteroAttentionBlock, SelfAttention
 from .blocks import (
     EdgeBlock,
     GlobalBlock,
@@ -152,6 +152,7 @@ __all__ = [
     "from_homogeneous",
     # attention and segment utilities
     "AttentionBlock",
+    "AttentionReducer",
     "GAT",
     "HeteroAttentionBlock",
     "SelfAttention",

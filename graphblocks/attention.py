@@ -1,4 +1,5 @@
-"""Attention over graph edges: ``AttentionBlock``, ``GAT``, ``HeteroAttentionBlock``, ``SelfAttention``.
+"""Attention over graph edges: ``AttentionBlock``, ``GAT``, ``HeteroAttentionBlock``, ``SelfAttention``,
+and the learned reducer ``AttentionReducer``.
 
 An attention hop updates every node from its in-edges, weighting each edge's value by a softmax
 of edge logits over the node's in-edges (``H`` heads, ``F`` features per head):
@@ -37,7 +38,16 @@ from .hetero import _edge_models, _node_models
 from .mlp import Part, call_model, gather_part
 from .segment_ops import segment_softmax
 
-__all__ = ["AttentionBlock", "GAT", "GATLogits", "HEAD_COMBINES", "HeteroAttentionBlock", "SelfAttention", "attend"]
+__all__ = [
+    "AttentionBlock",
+    "AttentionReducer",
+    "GAT",
+    "GATLogits",
+    "HEAD_COMBINES",
+    "HeteroAttentionBlock",
+    "SelfAttention",
+    "attend",
+]
 
 HEAD_COMBINES: tuple[str, ...] = ("concat", "mean")
 
@@ -662,3 +672,35 @@ class SelfAttention(nn.Module):
             )
         attended = attend(weights, values.index_select(0, attention_graph.senders), attention_graph.receivers, N)
         return attention_graph.replace(nodes=attended.reshape(N, attended.shape[1] * attended.shape[2]))
+
+
+# ----------------------------------------------------------------------------- a learned reducer
+
+
+class AttentionReducer(nn.Module):
+    """A learned softmax-weighted sum, usable wherever blocks take a reducer (a ``gb.SegmentReduceFn``).
+
+    ``forward(values [R, F], index [R], num_segments S) -> [S, F]``: row ``r`` of segment ``s`` gets the
+    weight ``softmax_{q in s}(w . values[q])[r]``, one logit per row from a linear map ``w [F, 1]`` of the
+    row itself (for an edge block's messages, which read receiver and sender, a learned weight
+    ``a(v_r, v_s)``: one-head attention whose logits come from the messages). An empty segment gives
+    zeros. No bias: the softmax ignores a shift shared by a segment's logits. ``w`` starts at zero, so an
+    untrained reducer is the mean (up to float rounding), and building one draws no random numbers (a
+    model built under one seed is initialized as with a built-in reducer, apart from ``w``). Each block
+    that should learn its own weighting needs its own instance; all rows it reduces are ``F`` wide.
+    PyG's counterpart is ``AttentionalAggregation`` with a linear gate.
+    """
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.logit_weight = nn.Parameter(torch.zeros(size, 1))
+
+    def reset_parameters(self) -> None:
+        nn.init.zeros_(self.logit_weight)
+
+    def weights(self, values: Tensor, index: Tensor, num_segments: int) -> Tensor:
+        """``[R, 1]``: each row's weight within its segment (they sum to 1 per non-empty segment)."""
+        return segment_softmax(values @ self.logit_weight, index, num_segments)
+
+    def forward(self, values: Tensor, index: Tensor, num_segments: int) -> Tensor:
+        return aggregate(self.weights(values, index, num_segments) * values, index, num_segments, "sum")

@@ -41,6 +41,7 @@ from torch import Tensor, nn
 from graphblocks import (
     MLP,
     AnyGraph,
+    AttentionReducer,
     GraphConv,
     GraphIndependent,
     GraphNetwork,
@@ -50,12 +51,11 @@ from graphblocks import (
     HeteroGraphsTuple,
     Stack,
     aggregate,
-    segment_softmax,
 )
 
 from .config import ConfigError, PolicyConfig
 
-__all__ = ["AttentionReducer", "GNNActorCritic", "GraphTrunk", "gaussian_entropy", "gaussian_log_prob"]
+__all__ = ["GNNActorCritic", "GraphTrunk", "gaussian_entropy", "gaussian_log_prob"]
 
 
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
@@ -81,35 +81,6 @@ def _linear(in_size: int, out_size: int) -> nn.Linear:
 def _hop_mlp(in_size: int, latent: int) -> MLP:
     """Edge/node/global model of one hop: one hidden layer of ``latent``, tanh."""
     return MLP([latent], latent, in_size=in_size, activation="tanh")
-
-
-class AttentionReducer(nn.Module):
-    """Learned attention aggregation (``policy.reducer = "attention"``): a softmax-weighted sum.
-
-    ``forward(values [R, F], index [R], num_segments S) -> [S, F]``: row ``r`` of segment ``s`` gets
-    the weight ``softmax_{q in s}(w . values[q])[r]``, one logit per row from a linear map of the
-    row itself (for a hop's messages, the edge MLP's output, which reads the receiver and the sender:
-    a learnable weight ``a(x_i, x_j)`` as in the thesis' attentional GNNs, one head). An empty
-    segment gives zeros. No bias: the softmax ignores a shift shared by a segment's logits. ``w``
-    starts at zero (:meth:`reset_parameters`), so an untrained hop aggregates like ``mean`` (up to
-    float rounding). A graphblocks callable reducer (``gb.SegmentReduceFn``).
-    """
-
-    def __init__(self, size: int) -> None:
-        super().__init__()
-        # a plain parameter, not an nn.Linear: it draws no random numbers, so under one seed the rest
-        # of the policy is initialized exactly as with a built-in reducer
-        self.logit_weight = nn.Parameter(torch.zeros(size, 1))
-
-    def reset_parameters(self) -> None:
-        nn.init.zeros_(self.logit_weight)
-
-    def weights(self, values: Tensor, index: Tensor, num_segments: int) -> Tensor:
-        """``[R, 1]``: each row's weight within its segment (they sum to 1 per non-empty segment)."""
-        return segment_softmax(values @ self.logit_weight, index, num_segments)
-
-    def forward(self, values: Tensor, index: Tensor, num_segments: int) -> Tensor:
-        return aggregate(self.weights(values, index, num_segments) * values, index, num_segments, "sum")
 
 
 def _hop_reducer(config: PolicyConfig) -> Union[str, AttentionReducer]:

@@ -725,3 +725,37 @@ def test_self_attention_two_dimensional_inputs_are_one_head_and_shapes_are_check
         attention(x, x.view(9, 2, 2), x.view(9, 2, 2), graph)
     with pytest.raises(TypeError, match=r"^node_values: expected a tensor"):
         attention(None, x, x, graph)
+
+
+# ----------------------------------------------------------------------------- AttentionReducer
+
+
+def test_attention_reducer_matches_a_loop_over_segments() -> None:
+    torch.manual_seed(3)
+    reducer = gb.AttentionReducer(4)
+    with torch.no_grad():
+        reducer.logit_weight.normal_()
+    values = torch.randn(7, 4)
+    index = torch.tensor([0, 2, 2, 0, 2, 3, 0])  # segment 1 is empty
+    out = reducer(values, index, 4)
+    assert out.shape == (4, 4)
+    for s in range(4):
+        rows = values[index == s]
+        if len(rows) == 0:
+            torch.testing.assert_close(out[s], torch.zeros(4))
+        else:
+            w = torch.softmax(rows @ reducer.logit_weight[:, 0], dim=0)
+            torch.testing.assert_close(out[s], (w[:, None] * rows).sum(0))
+
+
+def test_attention_reducer_in_a_graph_network_is_equivariant_and_starts_as_the_mean():
+    seeded(4)
+    graph = corner_case_batch(F64)
+    reducer = gb.AttentionReducer(4).double()
+    attention = gb.GraphNetwork(mlp(4), mlp(3), reducer=reducer).double()
+    mean = gb.GraphNetwork(attention.edge_block.model, attention.node_block.model, reducer="mean").double()
+    torch.testing.assert_close(attention(graph).nodes, mean(graph).nodes)  # zero logits: equal weights
+    with torch.no_grad():
+        reducer.logit_weight.normal_()
+    assert not torch.allclose(attention(graph).nodes, mean(graph).nodes)
+    check_properties(attention, graph)

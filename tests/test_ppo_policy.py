@@ -11,10 +11,10 @@ from test_ppo_fake_env import make as fake_make
 
 import graphblocks as gb
 import swarm
-from graphblocks import GraphsTuple, HeteroGraphsTuple, batch
+from graphblocks import AttentionReducer, GraphsTuple, HeteroGraphsTuple, batch
 from graphblocks.testing import assert_permutation_equivariant
 from ppo.config import ConfigError, PolicyConfig
-from ppo.policy import AttentionReducer, GNNActorCritic, gaussian_entropy, gaussian_log_prob
+from ppo.policy import GNNActorCritic, gaussian_entropy, gaussian_log_prob
 
 torch.set_num_threads(1)
 
@@ -45,24 +45,6 @@ CASES = [
     ("rendezvous", {"reducer": "attention", "num_hops": 2}),
     ("pursuit", {"reducer": "attention"}),
 ]
-
-
-def test_attention_reducer_matches_a_loop_over_segments() -> None:
-    torch.manual_seed(3)
-    reducer = AttentionReducer(4)
-    with torch.no_grad():
-        reducer.logit_weight.normal_()
-    values = torch.randn(7, 4)
-    index = torch.tensor([0, 2, 2, 0, 2, 3, 0])  # segment 1 is empty
-    out = reducer(values, index, 4)
-    assert out.shape == (4, 4)
-    for s in range(4):
-        rows = values[index == s]
-        if len(rows) == 0:
-            torch.testing.assert_close(out[s], torch.zeros(4))
-        else:
-            w = torch.softmax(rows @ reducer.logit_weight[:, 0], dim=0)
-            torch.testing.assert_close(out[s], (w[:, None] * rows).sum(0))
 
 
 @pytest.mark.parametrize("task", ["rendezvous", "pursuit"])
