@@ -108,6 +108,12 @@ RESUMABLE_CHANGES = {
 }
 
 
+def _resumable_change(key: str) -> bool:
+    """Whether a changed config key may differ on resume: :data:`RESUMABLE_CHANGES`, and a team's ``scripted``
+    table (``teams.<name>.scripted``: the stand-in the evaluations play against, not what is learned)."""
+    return key in RESUMABLE_CHANGES or (key.startswith("teams.") and key.endswith(".scripted"))
+
+
 def _swarm_make(*args: Any, **kwargs: Any) -> Any:
     import swarm  # imported here so that ppo imports without the swarm package
 
@@ -492,7 +498,7 @@ class Trainer:
         except FileNotFoundError:
             return False
         saved = Config.from_dict(state["config"])
-        changed = [k for k in config_diff(saved, self.config) if k not in RESUMABLE_CHANGES]
+        changed = [k for k in config_diff(saved, self.config) if not _resumable_change(k)]
         if changed:
             raise ConfigError(
                 f"{changed[0]}: the run in {self.run_dir} was trained with a different value "

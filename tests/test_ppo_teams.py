@@ -231,6 +231,11 @@ def test_resume_with_teams_is_bit_identical(tmp_path, monkeypatch) -> None:
         _quiet(config, tmp_path / "stopped").run()
     monkeypatch.setattr(TeamTrainer, "rollout", rollout)
     assert load_checkpoint(str(tmp_path / "stopped" / "checkpoint.pt"))["iteration"] == 3
+    with pytest.raises(ConfigError, match="teams.evaders.ppo: the run in .* was trained with a different value"):
+        _quiet(_config(*TEAMS, "train.checkpoint_every=3", "teams.evaders.ppo.gamma=0.5"), tmp_path / "stopped").run()
+    # the scripted stand-in only changes what the evaluations play against: a resumable change
+    ridge = _config(*TEAMS, "train.checkpoint_every=3", "teams.evaders.scripted.evader_policy=ridge")
+    assert _quiet(ridge, tmp_path / "stopped").try_resume()
     resumed = _quiet(config, tmp_path / "stopped")
     resumed.run()
     assert resumed.iteration == 6
