@@ -112,7 +112,7 @@ def plot_multi(args) -> int:
             for k, row in enumerate(json.load(f)["results"]):
                 ax.axhline(row["catches_per_episode"], color=f"C{k + 5}", ls=":", lw=1.2)
                 text = f"{row['policy']} (scripted)"
-                ax.text(0.01, row["catches_per_episode"] + 0.6, text, fontsize=8, color=f"C{k + 5}", transform=label_at)
+                ax.text(0.4, row["catches_per_episode"] + 0.6, text, fontsize=8, color=f"C{k + 5}", transform=label_at)
     ax.set_xlabel("agent-steps")
     ax.set_ylabel("catches per 1024-step episode")
     ax.set_ylim(-1, 45)

@@ -18,6 +18,7 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.3-dispersion-reward-hops": (45, ["env.options.dispersion_fn", "policy.num_hops"], "dispersion"),
     "6.4-rendezvous-culling-hops": (84, ["observation", "policy.num_hops"], "rendezvous"),
     "6.5-pursuit-single-evader": (18, ["policy.num_hops", "policy.type_combine"], "pursuit"),
+    "6.6-pursuit-hops-observation-radius": (12, ["policy.num_hops"], "pursuit"),
 }
 
 
@@ -39,6 +40,9 @@ def test_spec_resolves(path, tmp_path):
         assert c.env.task == task and c.train.seed in spec.seeds
         assert c.ppo.num_steps % c.env.options.get("max_steps", 24) == 0  # reset_each_iteration holds
         assert c.train.num_iterations <= 200  # laptop scale
+    if spec.name.startswith("6.6"):  # the evader only within 20, agents within 25: hops carry the target
+        options = {(p.config.env.options["evader_edge_radius"], p.config.env.options["radius"]) for p in plans}
+        assert options == {(20.0, 25.0)} and {p.config.policy.num_hops for p in plans} == {1, 2, 3, 4}
     if spec.name.startswith("6.2"):
         assert spec.evaluate["agents"] == [5, 10, 20]
         assert {p.config.env.num_agents for p in plans} == {5, 20}
