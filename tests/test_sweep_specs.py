@@ -23,6 +23,7 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.1b-rendezvous-hops-aggregation": (35, ["setting"], "rendezvous"),
     "6.1c-rendezvous-hops-60it": (15, ["setting"], "rendezvous"),
     "6.3b-dispersion-aggregation": (20, ["policy.reducer"], "dispersion"),
+    "6.6-pursuit-hops-observation-radius": (12, ["policy.num_hops"], "pursuit"),
 }
 
 
@@ -59,6 +60,9 @@ def test_spec_resolves(path, tmp_path):
                 "6.3b-dispersion-aggregation": {("mean", 2), ("sum", 2), ("max", 2), ("attention", 2)},
             }[spec.name]
         )
+    if spec.name.startswith("6.6"):  # the evader only within 20, agents within 25: hops carry the target
+        options = {(p.config.env.options["evader_edge_radius"], p.config.env.options["radius"]) for p in plans}
+        assert options == {(20.0, 25.0)} and {p.config.policy.num_hops for p in plans} == {1, 2, 3, 4}
     if spec.name.startswith("6.2"):
         assert spec.evaluate["agents"] == [5, 10, 20]
         assert {p.config.env.num_agents for p in plans} == {5, 20}
