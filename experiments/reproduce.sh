@@ -106,7 +106,7 @@ run_6_1c() {
   python -m ppo summarize "$S"
   table "$S" --group-by setting --metric eval_random_final_mean_pairwise_distance --solved-below 0.1 \
     --columns eval_random_solved_rate eval_final_mean_pairwise_distance --seeds-csv docs/results_6_1c_rendezvous_hops_60it_seeds.csv
-  python -m ppo plot "$S" --y eval_random_final_mean_pairwise_distance --group-by setting --out $FIG/results_6_1c_hops_60it.png
+  python -m ppo plot "$S" --y eval_random_solved_rate --group-by setting --out $FIG/results_6_1c_hops_60it.png
 }
 
 run_6_3b() {

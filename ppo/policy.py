@@ -94,7 +94,7 @@ class AttentionReducer(nn.Module):
         super().__init__()
         # a plain parameter, not an nn.Linear: it draws no random numbers, so under one seed the rest
         # of the policy is initialized exactly as with a built-in reducer
-        self.logit_weight = nn.Parameter(torch.zeros(size, 1))
+        self.logit_weight = nn.Parameter(torch.zeros(size, 1, device="cpu"))
 
     def reset_parameters(self) -> None:
         nn.init.zeros_(self.logit_weight)
