@@ -16,9 +16,10 @@ in one step.
 
 Reward (shared by the agents of a world):
 
-    reward = -(c_v * mean_i |a_i|^2 + c_d * sum_c mean_{j<k in c} d_jk / W)
+    reward = -(c_v * mean_i |a_i|^2 + c_d * sum_c mean_{j<k in c} d_jk / W + c_a * mean_i min_m d_im / W)
 
-with ``d_jk`` the (minimum-image) distance of boxes ``j`` and ``k`` after the push.
+with ``d_jk`` the (minimum-image) distance of boxes ``j`` and ``k`` after the push and ``d_im`` the
+distance of agent ``i`` to box ``m`` after the push (``c_a = approach_coef``, default 0: the thesis' reward).
 
 Observation: one :class:`graphblocks.HeteroGraphsTuple` with node types ``"agent"`` and ``"box"``, both
 with the columns ``[1, one-hot cluster (C), [position / W], [velocity / max speed]]`` (agents: a zero
@@ -161,6 +162,9 @@ class BoxClusteringEnv(SwarmEnv):
         distance = per_cluster.sum(-1)
         vp = velocity_penalty(actions)
         reward = -(self.velocity_coef * vp + self.config.distance_coef * distance)
+        if self.config.approach_coef > 0:
+            near = vector_norm(self._source_planes(self.box_positions)[0]).amin(-1).mean(-1) / self.world_size  # [B]
+            reward = reward - self.config.approach_coef * near
         info = {"cluster_distance": distance, "max_cluster_distance": per_cluster.amax(-1), "velocity_penalty": vp}
         return reward, torch.zeros_like(distance, dtype=torch.bool), info
 

@@ -424,6 +424,9 @@ class BoxClusteringConfig(SwarmConfig):
       (``None``: 0.04 W, twice the agents' default step, so an agent cannot jump over a box).
     - ``success_distance`` (units of W): an episode counts as a success when it ends with every
       cluster's mean pairwise box distance ``<= success_distance`` (default 0.1).
+    - ``approach_coef`` (default 0: the documented reward): adds ``-approach_coef * mean_i min_m d_im / W``
+      to the reward, each agent's distance to its nearest box, a dense shaping term that leads exploring
+      agents to the boxes (docs/results.md, Box Clustering, "Diagnosis").
     """
 
     max_steps: int = 200
@@ -433,9 +436,12 @@ class BoxClusteringConfig(SwarmConfig):
     num_clusters: int = 2
     box_radius: Optional[float] = None
     success_distance: float = 0.1
+    approach_coef: float = 0.0
 
     def _check(self) -> None:
         super()._check()
+        if not (_is_num(self.approach_coef) and self.approach_coef >= 0):
+            raise ConfigError(f"approach_coef: expected a finite number >= 0, got {self.approach_coef!r}")
         if not (_is_int(self.num_clusters) and self.num_clusters >= 1):
             raise ConfigError(f"num_clusters: expected an int >= 1, got {self.num_clusters!r}")
         if not (_is_int(self.num_boxes) and self.num_boxes >= 2 * self.num_clusters):

@@ -111,6 +111,29 @@ def test_reward_matches_a_brute_force_computation():
         assert info["cluster_distance"].tolist() == pytest.approx((-reward - 0.3 * info["velocity_penalty"]).tolist())
 
 
+def test_approach_coef_adds_each_agents_distance_to_its_nearest_box():
+    kw = dict(num_envs=3, num_agents=4, num_boxes=6, num_clusters=2, seed=2)
+    plain, shaped = swarm.make("box_clustering", **kw), swarm.make("box_clustering", approach_coef=2.5, **kw)
+    plain.reset(seed=2)
+    shaped.reset(seed=2)
+    actions = torch.rand(3, 4, 2, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    _, r0, _, _, _ = plain.step(actions)
+    _, r1, _, _, _ = shaped.step(actions)
+    assert torch.equal(plain.box_positions, shaped.box_positions)
+    boxes, agents = shaped.box_positions, shaped.positions
+    nearest = [
+        sum(
+            min(math.hypot(*swarm.minimum_image(boxes[b, m] - agents[b, i], 12.0, True).tolist()) for m in range(6))
+            for i in range(4)
+        )
+        / 4
+        / 12.0
+        for b in range(3)
+    ]
+    assert (r0 - r1).tolist() == pytest.approx([2.5 * n for n in nearest], abs=1e-5)
+    assert swarm.BoxClusteringConfig().approach_coef == 0.0  # the documented reward by default
+
+
 def test_success_when_every_cluster_is_tight():
     env = swarm.make("box_clustering", num_envs=2, num_agents=2, num_boxes=4, num_clusters=2, seed=0)
     env.reset(seed=0)
@@ -230,6 +253,8 @@ def test_circle_start_is_fixed_and_mixes_the_clusters():
         (dict(box_radius=0.0), "box_radius"),
         (dict(box_radius=float("nan")), "box_radius"),
         (dict(success_distance=-1.0), "success_distance"),
+        (dict(approach_coef=-0.5), "approach_coef"),
+        (dict(approach_coef=float("nan")), "approach_coef"),
         (dict(num_evaders=2), "num_evaders"),
     ],
 )
