@@ -4,6 +4,7 @@
 
     python experiments/box_clustering_probes.py signal
     python experiments/box_clustering_probes.py capacity [--steps 400] [--set policy.latent_size=64 ...]
+    python experiments/box_clustering_probes.py rollout RUN_DIR [RUN_DIR ...]
 
 ``signal``: on 64 random starts of the env defaults (10 agents, 6 boxes, C = 2, W = 12), the fraction of
 agent-steps inside a box and of box-steps in which a box moves, under uniform actions, Gaussian noise of
@@ -15,6 +16,10 @@ distance when one agent pushes a box straight toward / away from the rest of its
 its action mean on the unit vector from each agent to its nearest box (the first thing a box-pushing
 policy must do) for ``--steps`` Adam steps (lr 3e-3) on 32 worlds that move on with the target plus noise;
 prints the mean squared error and cosine similarity every 100 steps.
+
+``rollout``: each trained run's action mean (its latest checkpoint) and ``still`` (actions 0) on the same 64
+random starts (seed 12345, 100 steps, the run's env options): the mean distance from an agent to its
+nearest box and the summed cluster distance (units of W) at steps 0 and 99, and the mean ``|a|``.
 """
 
 from __future__ import annotations
@@ -103,15 +108,43 @@ def capacity(steps: int, overrides: list[str]) -> None:
         obs = env.step(a.clamp(-1, 1))[0]
 
 
+def rollout(runs: list[str]) -> None:
+    from ppo.train import load_run
+
+    def play(name: str, act: Callable[[Any], torch.Tensor], options: dict[str, Any]) -> None:
+        env = swarm.make("box_clustering", num_envs=64, num_agents=10, seed=12345, **options)
+        obs = env.reset(seed=12345)
+        near0, d0, speed = vector_norm(_offsets(env)).amin(-1).mean(), env.cluster_distances().sum(-1).mean(), 0.0
+        with torch.no_grad():
+            for _ in range(99):
+                a = act(obs).reshape(64, 10, 2).clamp(-1, 1)
+                speed += vector_norm(a).mean().item() / 99
+                obs = env.step(a)[0]
+        near, d = vector_norm(_offsets(env)).amin(-1).mean(), env.cluster_distances().sum(-1).mean()
+        print(
+            f"{name}: nearest box {near0:.2f} -> {near:.2f} (world units), "
+            f"cluster distance {d0:.4f} -> {d:.4f} (W), mean |a| {speed:.3f}"
+        )
+
+    for run in runs:
+        trainer = load_run(run)
+        options = {k: v for k, v in trainer.config.env.options.items() if k != "device"}
+        play(run, trainer.policy.action_mean, options)
+    play("still", lambda obs: torch.zeros(640, 2), {"max_steps": 100})
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("probe", choices=("signal", "capacity"))
+    p.add_argument("probe", choices=("signal", "capacity", "rollout"))
+    p.add_argument("runs", nargs="*", help="rollout: run directories")
     p.add_argument("--steps", type=int, default=400)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args()
     torch.set_num_threads(1)
     if args.probe == "signal":
         signal()
+    elif args.probe == "rollout":
+        rollout(args.runs)
     else:
         capacity(args.steps, args.overrides)
 
