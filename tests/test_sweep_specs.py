@@ -19,6 +19,9 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.4-rendezvous-culling-hops": (84, ["observation", "policy.num_hops"], "rendezvous"),
     "6.5-pursuit-single-evader": (18, ["policy.num_hops", "policy.type_combine"], "pursuit"),
     "7.2-box-clustering-hops": (30, ["clusters", "policy.num_hops"], "box_clustering"),
+    # issue 13: PPO vs TRL-W2 on pursuit, with and without the code-level optimizations
+    "7.2-pursuit-trl-vs-ppo": (10, ["algo"], "pursuit"),
+    "7.2-pursuit-trl-vs-ppo-bare": (10, ["algo"], "pursuit"),
     # issue 12's chapter-6 gaps: 5 seeds, equal budgets (no early stop, constant learning rate)
     "6.1b-rendezvous-hops-aggregation": (35, ["setting"], "rendezvous"),
     "6.1c-rendezvous-hops-60it": (15, ["setting"], "rendezvous"),
@@ -87,7 +90,21 @@ def test_spec_resolves(path, tmp_path):
             env = swarm.make("pursuit", num_envs=1, num_agents=p.config.env.num_agents, **p.config.env.options)
             assert (env.config.evader_policy, env.config.num_evaders) == ("voronoi", 1)
         assert {(p.config.train.start, p.config.env.num_agents) for p in plans} == {("circle", 10)}
-    if spec.name.startswith("7.2"):
+    if spec.name.startswith("7.2-pursuit-trl"):
+        # PPO against TRL-W2 at equal agent-steps, >= 5 seeds; "bare": the code-level optimizations off
+        algos = {(p.config.algo.name, p.config.algo.projection if p.config.algo.name == "trl" else "") for p in plans}
+        assert algos == {("ppo", ""), ("trl", "w2")} and len(spec.seeds) >= 5
+        bare = spec.name.endswith("-bare")
+        assert {
+            (
+                p.config.ppo.normalize_obs,
+                p.config.ppo.normalize_reward,
+                p.config.ppo.anneal_lr,
+                p.config.train.num_iterations,
+            )
+            for p in plans
+        } == {(not bare, not bare, not bare, 40)}
+    if spec.name.startswith("7.2-box"):
         # C = 2 and C = 3 (3 boxes per cluster) under one tight radius (W / 4, boxes and agents alike)
         opts = {
             (p.config.env.options["num_clusters"], p.config.env.options["num_boxes"], p.config.env.options["radius"])
