@@ -32,7 +32,7 @@ def _env() -> dict:
 
 
 def test_sigkill_then_rerun_loses_nothing(tmp_path):
-    iterations = 10
+    iterations = 40  # the killed run's rest outlasts the worker's parent check (0.5 s) on an idle machine
     body = "seeds = [0, 1]\n" + TINY_BASE.replace(
         '"train.num_iterations" = 2', f'"train.num_iterations" = {iterations}'
     )
@@ -79,11 +79,17 @@ def test_sigkill_then_rerun_loses_nothing(tmp_path):
     # killed mid-training, or after the last checkpoint while the final evaluation ran (no DONE yet)
     assert 1 <= at_kill <= iterations
 
+    # A worker checks its parent every 0.5 s: one that was about to finish may still write DONE
+    # (nothing lost either way); otherwise the rerun resumes the run where it stopped.
+    finished_by_orphan = os.path.exists(os.path.join(partial, DONE))
     result = run_sweep(str(spec), out=str(out), workers=0, progress=False)
     status = {r["name"]: r for r in result["runs"]}
     assert status[os.path.basename(finished)]["skipped"] is True
     assert status[os.path.basename(partial)]["status"] == "done"
-    assert status[os.path.basename(partial)]["resumed_from"] >= at_kill  # resumed, not restarted
+    if finished_by_orphan:
+        assert status[os.path.basename(partial)]["skipped"] is True
+    else:
+        assert status[os.path.basename(partial)]["resumed_from"] >= at_kill  # resumed, not restarted
     # the finished run was not retrained
     assert open(os.path.join(finished, DONE)).read() == done_before
     assert {n: os.stat(os.path.join(finished, n)).st_mtime_ns for n in stamps} == stamps
