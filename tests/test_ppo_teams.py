@@ -5,14 +5,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
+from test_ppo_train import kill_after_first_checkpoint
 
 from ppo.checkpoint import load_checkpoint
 from ppo.cli import main as cli_main
@@ -182,27 +181,6 @@ def test_adversarial_pursuit_trains_both_teams_and_logs_each(tmp_path) -> None:
     assert state["teams"]["evaders"]["node_type"] == "evader"
 
 
-# A wrapper that slows the team trainer down after its first checkpoint and signals it, so that the
-# SIGKILL lands in the middle of a later iteration (as tests/test_ppo_train.py does for one policy).
-SLOW_WRAPPER = """
-import sys, time, pathlib
-import ppo.teams as t
-flag = pathlib.Path(sys.argv[1])
-save, rollout = t.TeamTrainer.save, t.TeamTrainer.rollout
-def slow_save(self):
-    save(self)
-    flag.write_text(str(self.iteration))
-def slow_rollout(self, iteration):
-    if flag.exists():
-        time.sleep(0.3)
-    return rollout(self, iteration)
-t.TeamTrainer.save, t.TeamTrainer.rollout = slow_save, slow_rollout
-from ppo.cli import main
-sys.argv = ["ppo"] + sys.argv[2:]
-sys.exit(main())
-"""
-
-
 def _train_args(out: Path) -> list[str]:
     return ["-m", "ppo", "train", "pursuit", "--out", str(out)] + [a for s in TINY + TEAMS for a in ("--set", s)]
 
@@ -249,16 +227,7 @@ def test_resume_with_teams_is_bit_identical(tmp_path, monkeypatch) -> None:
 @pytest.mark.slow
 def test_kill_and_resume_with_teams_is_bit_identical(tmp_path) -> None:
     straight, killed = tmp_path / "straight", tmp_path / "killed"
-    flag, wrapper = tmp_path / "checkpointed", tmp_path / "slow.py"
-    wrapper.write_text(SLOW_WRAPPER)
-    p_killed = _cli([str(wrapper), str(flag)] + _train_args(killed)[2:])
-    deadline = time.time() + 90
-    while not flag.exists() and p_killed.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
-    assert flag.exists(), p_killed.communicate()[0]
-    time.sleep(0.4)  # inside a later iteration
-    os.kill(p_killed.pid, signal.SIGKILL)
-    p_killed.wait()
+    kill_after_first_checkpoint(tmp_path, _train_args(killed)[2:], "ppo.teams", "TeamTrainer")
     interrupted_at = load_checkpoint(str(killed / "checkpoint.pt"))["iteration"]
     assert 2 <= interrupted_at < 6
     torch.set_num_threads(1)

@@ -68,12 +68,12 @@ def _train_args(out: Path) -> list[str]:
 
 
 # A wrapper that slows training down after the first checkpoint and signals it, so that the
-# SIGKILL lands in the middle of a later iteration.
+# SIGKILL lands in the middle of a later iteration; `{module}.{trainer}` is the trainer class it slows.
 SLOW_WRAPPER = """
 import sys, time, pathlib
-import ppo.train as t
+import {module} as t
 flag = pathlib.Path(sys.argv[1])
-save, rollout = t.Trainer.save, t.Trainer.rollout
+save, rollout = t.{trainer}.save, t.{trainer}.rollout
 def slow_save(self):
     save(self)
     flag.write_text(str(self.iteration))
@@ -81,26 +81,33 @@ def slow_rollout(self, iteration):
     if flag.exists():
         time.sleep(0.3)
     return rollout(self, iteration)
-t.Trainer.save, t.Trainer.rollout = slow_save, slow_rollout
+t.{trainer}.save, t.{trainer}.rollout = slow_save, slow_rollout
 from ppo.cli import main
 sys.argv = ["ppo"] + sys.argv[2:]
 sys.exit(main())
 """
 
 
+def kill_after_first_checkpoint(
+    tmp_path: Path, train_args: list[str], module: str = "ppo.train", trainer: str = "Trainer"
+) -> None:
+    """Run ``python -m ppo train ...`` (``train_args`` without ``-m ppo``) slowed after its first checkpoint,
+    and SIGKILL it inside a later iteration."""
+    flag, wrapper = tmp_path / "checkpointed", tmp_path / "slow.py"
+    wrapper.write_text(SLOW_WRAPPER.format(module=module, trainer=trainer))
+    process = _cli([str(wrapper), str(flag)] + train_args)
+    deadline = time.time() + 300  # generous: a loaded 2-core machine can take a minute to import torch and checkpoint
+    while not flag.exists() and process.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    assert flag.exists(), process.communicate()[0]
+    time.sleep(0.4)  # inside a later iteration
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+
+
 def test_kill_and_resume_is_bit_identical(tmp_path, capsys) -> None:
     straight, killed = tmp_path / "straight", tmp_path / "killed"
-    flag = tmp_path / "checkpointed"
-    wrapper = tmp_path / "slow.py"
-    wrapper.write_text(SLOW_WRAPPER)
-    p_killed = _cli([str(wrapper), str(flag)] + _train_args(killed)[2:])
-    deadline = time.time() + 300  # generous: a loaded 2-core machine can take a minute to import torch and checkpoint
-    while not flag.exists() and p_killed.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
-    assert flag.exists(), p_killed.communicate()[0]
-    time.sleep(0.4)  # inside a later iteration
-    os.kill(p_killed.pid, signal.SIGKILL)
-    p_killed.wait()
+    kill_after_first_checkpoint(tmp_path, _train_args(killed)[2:])
     interrupted_at = load_checkpoint(str(killed / "checkpoint.pt"))["iteration"]
     assert 2 <= interrupted_at < 6
     # the uninterrupted run, in this process (same code path as the CLI)
