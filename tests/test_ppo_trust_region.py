@@ -7,13 +7,10 @@ from __future__ import annotations
 
 import csv
 import math
-import os
-import signal
-import time
 
 import pytest
 import torch
-from test_ppo_train import SLOW_WRAPPER, TINY, TINY_PURSUIT, _cli, _train_args
+from test_ppo_train import TINY, TINY_PURSUIT, _cli, _train_args, kill_after_first_checkpoint
 
 from ppo.checkpoint import load_checkpoint
 from ppo.cli import main as cli_main
@@ -356,17 +353,8 @@ def test_a_trl_run_stopped_after_a_checkpoint_resumes_bit_identically(tmp_path, 
 def test_a_trl_run_killed_and_resumed_is_bit_identical(tmp_path) -> None:
     """kill -9 in the middle of an iteration (the slow wrapper of test_ppo_train), resume, compare."""
     extra = [a for s in TRL + ["algo.projection=kl", "algo.entropy_schedule=linear"] for a in ("--set", s)]
-    straight, killed, flag = tmp_path / "straight", tmp_path / "killed", tmp_path / "checkpointed"
-    wrapper = tmp_path / "slow.py"
-    wrapper.write_text(SLOW_WRAPPER)
-    p_killed = _cli([str(wrapper), str(flag)] + _train_args(killed)[2:] + extra)
-    deadline = time.time() + 60
-    while not flag.exists() and p_killed.poll() is None and time.time() < deadline:
-        time.sleep(0.02)
-    assert flag.exists(), p_killed.communicate()[0]
-    time.sleep(0.4)
-    os.kill(p_killed.pid, signal.SIGKILL)
-    p_killed.wait()
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    kill_after_first_checkpoint(tmp_path, _train_args(killed)[2:] + extra)
     assert 2 <= load_checkpoint(str(killed / "checkpoint.pt"))["iteration"] < 6
     torch.set_num_threads(1)
     assert cli_main(_train_args(straight)[2:] + extra) == 0
