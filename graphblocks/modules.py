@@ -97,6 +97,12 @@ class GraphNetwork(nn.Module):
         if split is None or node_block.reducer not in ("sum", "mean") or not fast_paths_enabled():
             return node_block.updated_nodes(self.edge_block(graph))
         hidden = split.hidden(self.edge_block.model_parts(graph), inplace_activation=True)
+        return self._nodes_from_hidden(graph, hidden, split)
+
+    def _nodes_from_hidden(self, graph: GraphsTuple, hidden: Tensor, split: LastLinearSplit) -> Tensor:
+        """``[N, Fn']``: the node update from the edge model's hidden layer ``hidden [E, H]``, aggregated
+        before the last linear layer (``sum`` / ``mean`` commute with it), which then runs on node rows."""
+        node_block = self.node_block
         reducer = str(node_block.reducer)
         received = (
             aggregate_through_last_linear(graph, hidden, split.last, reducer, received=True)
@@ -131,19 +137,7 @@ class GraphNetwork(nn.Module):
         edges = graph.edges
         assert edges is not None  # checked by _residual_fold
         hidden = split.hidden(self.edge_block.model_parts(graph), inplace_activation=True)
-        node_block = self.node_block
-        reducer = str(node_block.reducer)
-        received = (
-            aggregate_through_last_linear(graph, hidden, split.last, reducer, received=True)
-            if node_block.use_received_edges
-            else None
-        )
-        sent = (
-            aggregate_through_last_linear(graph, hidden, split.last, reducer, received=False)
-            if node_block.use_sent_edges
-            else None
-        )
-        nodes = node_block.updated_nodes(graph, received, sent)
+        nodes = self._nodes_from_hidden(graph, hidden, split)
         bias: Optional[Tensor] = split.last.bias  # None for Linear(bias=False), whatever the stubs say
         # A fresh buffer (add's backward reads no output), so the in-place addmm_ is safe for autograd.
         start = edges.clone() if bias is None else torch.add(edges, bias)
