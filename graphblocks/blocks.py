@@ -67,6 +67,15 @@ def require_field(graph_field: Optional[Tensor], block: str, flag: str, field: s
     return graph_field
 
 
+def _add_if_same_shape(new: Optional[Tensor], old: Optional[Tensor]) -> Optional[Tensor]:
+    """``new + old`` where both are tensors of one shape (a residual connection), else ``new``."""
+    # `new is old`: the hop passed the field through unchanged (e.g. a NodeBlock leaves the edges);
+    # adding it to itself would double it on every hop.
+    if new is not None and old is not None and new is not old and new.shape == old.shape:
+        return new + old
+    return new
+
+
 # ----------------------------------------------------------------------------- layouts
 
 
@@ -255,10 +264,8 @@ def aggregate_through_last_linear(
 ) -> Tensor:
     """``[N, out]``: the ``reducer`` (``sum`` or ``mean``) of ``last(hidden)`` over each node's in-edges
     (``received``) or out-edges, computed as ``last`` of the reduced ``hidden`` (a linear map commutes
-    with both): the last layer runs on the ``N`` node rows instead of the ``E`` edge rows.
-
-    The bias is counted once per edge (``sum``) or once where the node has edges (``mean``), so a
-    node without such edges gets 0, as the plain aggregation gives it.
+    with both): the last layer runs on the ``N`` node rows instead of the ``E`` edge rows (the bias as
+    :func:`reduce_through_last_linear` counts it).
     """
     hidden_graph = graph.replace(edges=hidden)
     if received:
@@ -267,14 +274,31 @@ def aggregate_through_last_linear(
     else:
         reduced = sent_edges_to_nodes(hidden_graph, reducer)
         name, degree, index = "senders", "out_degree", graph.senders
+    times = graph_repeat_count(graph, name, index, graph.num_nodes)
+    return reduce_through_last_linear(
+        reduced, last, reducer, times, lambda: _counts(graph, degree, index, graph.num_nodes, hidden)
+    )
+
+
+def reduce_through_last_linear(
+    reduced: Tensor, last: nn.Linear, reducer: str, times: Optional[int], counts: Callable[[], Tensor]
+) -> Tensor:
+    """``[N, out]``: ``last`` applied to ``reduced [N, H]``, the ``sum`` or ``mean`` of a hidden layer over
+    each node's edges, with the bias counted as the reduction of ``last``'s output would count it.
+
+    ``times``: the edges per node where every node has the same number (a regular layout), else ``None``
+    and ``counts()`` gives the edges per node ``[N]``. The bias is counted once per edge (``sum``) or once
+    where the node has edges (``mean``), so a node without such edges gets 0, as the plain aggregation
+    gives it.
+    """
     bias: Optional[Tensor] = last.bias  # None for Linear(bias=False), whatever the stubs say
     if bias is None:
         return F.linear(reduced, last.weight)
-    times = graph_repeat_count(graph, name, index, graph.num_nodes)
     if times is not None:  # every node has `times` >= 1 such edges
         return F.linear(reduced, last.weight, bias * times if reducer == "sum" else bias)
-    counts = _counts(graph, degree, index, graph.num_nodes, hidden)
-    per_node = counts if reducer == "sum" else (counts > 0).to(hidden.dtype)
+    per_node = counts()
+    if reducer != "sum":
+        per_node = (per_node > 0).to(reduced.dtype)
     return F.linear(reduced, last.weight) + per_node.unsqueeze(-1) * bias
 
 

@@ -18,12 +18,22 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union, cast
 
+import torch
 from torch import Tensor, nn
 
 from .aggregation import REDUCERS, ReducerLike, check_reducer, combine, segment_counts
-from .blocks import Model, part_index, reduce_segments, require_field
+from .blocks import (
+    Model,
+    _add_if_same_shape,
+    part_index,
+    reduce_segments,
+    reduce_through_last_linear,
+    require_field,
+    split_last_linear,
+)
 from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple, edge_type_key
-from .mlp import Part, call_model
+from .layout import fast_paths_enabled, graph_repeat_count, hetero_block_layout
+from .mlp import BlockIndex, Part, RepeatIndex, call_model, has_forward_hooks
 
 __all__ = [
     "HeteroEdgeBlock",
@@ -103,15 +113,41 @@ def _edges_to_nodes(
     node_type = et.dst if side == "receivers" else et.src
     index = getattr(graph, side)[et]
     rows = graph.num_nodes[node_type]
-    return reduce_segments(
-        graph,
-        (side, et),
-        edges,
-        index,
-        rows,
-        reducer,
-        lambda: graph.cached((side, et, edges.dtype, edges.device), lambda: segment_counts(index, rows, edges.dtype)),
-    )
+    return reduce_segments(graph, (side, et), edges, index, rows, reducer, _counts_of(graph, et, side, edges))
+
+
+def _through_last_linear(
+    graph: HeteroGraphsTuple, et: EdgeType, side: str, hidden: Tensor, last: nn.Linear, reducer: str
+) -> Tensor:
+    """``[N_t, out]``: the ``reducer`` of ``last(hidden)`` over edge type ``et`` onto its ``side`` nodes,
+    computed as ``last`` of the reduced ``hidden [E_et, H]`` (the bias counted as
+    :func:`~graphblocks.blocks.reduce_through_last_linear` counts it)."""
+    node_type = et.dst if side == "receivers" else et.src
+    index = getattr(graph, side)[et]
+    rows = graph.num_nodes[node_type]
+    counts = _counts_of(graph, et, side, hidden)
+    reduced = reduce_segments(graph, (side, et), hidden, index, rows, reducer, counts)
+    times = graph_repeat_count(graph, (side, et), index, rows)
+    return reduce_through_last_linear(reduced, last, reducer, times, counts)
+
+
+def _foldable(graph: HeteroGraphsTuple, et: EdgeType, sides: list[str], old: Optional[Tensor], last: nn.Linear) -> bool:
+    """Whether the residual of edge type ``et`` folds into ``last`` (its edges ``old [E, F]`` of ``last``'s
+    width and dtype) and its aggregates onto ``sides`` are over a regular layout (where the fold pays)."""
+    if old is None or old.dim() != 2 or old.shape[1] != last.out_features or old.dtype != last.weight.dtype:
+        return False
+    for side in sides:
+        rows = graph.num_nodes[et.dst if side == "receivers" else et.src]
+        if graph_repeat_count(graph, (side, et), getattr(graph, side)[et], rows) is None:
+            return False
+    return True
+
+
+def _counts_of(graph: HeteroGraphsTuple, et: EdgeType, side: str, like: Tensor) -> Callable[[], Tensor]:
+    """Rows per ``side`` node of edge type ``et``, in ``like``'s dtype, cached on the structure."""
+    index = getattr(graph, side)[et]
+    rows = graph.num_nodes[et.dst if side == "receivers" else et.src]
+    return lambda: graph.cached((side, et, like.dtype, like.device), lambda: segment_counts(index, rows, like.dtype))
 
 
 class HeteroEdgeBlock(nn.Module):
@@ -140,28 +176,42 @@ class HeteroEdgeBlock(nn.Module):
     def forward(self, graph: HeteroGraphsTuple) -> HeteroGraphsTuple:
         edges = dict(graph.edges)
         for et, key in self._keys.items():
-            if et not in graph.n_edge:
-                raise GraphValidationError(
-                    f"edge type {et}: HeteroEdgeBlock has a model for it but the graph has edge types "
-                    f"{[str(e) for e in graph.edge_types]}"
-                )
-            parts: list[Part] = []
-            name = "HeteroEdgeBlock"
-            if self.use_edges:
-                parts.append((require_field(graph.edges.get(et), name, "use_edges", f"edges[{et}]"), None))
-            if self.use_receiver_nodes:
-                nodes = require_field(graph.nodes.get(et.dst), name, "use_receiver_nodes", f"nodes[{et.dst!r}]")
-                receivers = part_index(graph, ("receivers", et), graph.receivers[et], graph.num_nodes[et.dst])
-                parts.append((nodes, receivers))
-            if self.use_sender_nodes:
-                nodes = require_field(graph.nodes.get(et.src), name, "use_sender_nodes", f"nodes[{et.src!r}]")
-                parts.append((nodes, graph.senders[et]))
-            if self.use_globals:
-                globals_ = require_field(graph.globals, name, "use_globals", "globals")
-                graph_of_edge = part_index(graph, ("edge_graph", et), graph.edge_graph_index(et), graph.num_graphs)
-                parts.append((globals_, graph_of_edge))
-            edges[et] = call_model(self.models[key], parts)
+            edges[et] = call_model(self.models[key], self.model_parts(graph, et))
         return graph.replace(edges=edges)
+
+    def model_parts(self, graph: HeteroGraphsTuple, et: EdgeType) -> list[Part]:
+        """The model input of edge type ``et`` as parts ``[edges, receiver nodes, sender nodes, globals]``
+        (those whose ``use_*`` flag is on; see :mod:`graphblocks.mlp`): the node parts as
+        :class:`~graphblocks.BlockIndex` where the graphs are copies of one structure of this edge type."""
+        if et not in graph.n_edge:
+            raise GraphValidationError(
+                f"edge type {et}: HeteroEdgeBlock has a model for it but the graph has edge types "
+                f"{[str(e) for e in graph.edge_types]}"
+            )
+        parts: list[Part] = []
+        name = "HeteroEdgeBlock"
+        if self.use_edges:
+            parts.append((require_field(graph.edges.get(et), name, "use_edges", f"edges[{et}]"), None))
+        receivers: Union[Tensor, RepeatIndex, BlockIndex] = graph.receivers[et]
+        senders: Union[Tensor, BlockIndex] = graph.senders[et]
+        if self.use_receiver_nodes or self.use_sender_nodes:
+            receivers = part_index(graph, ("receivers", et), graph.receivers[et], graph.num_nodes[et.dst])
+            layout = hetero_block_layout(graph, et)
+            if layout is not None:
+                times = receivers.times if isinstance(receivers, RepeatIndex) else None
+                receivers = BlockIndex(graph.receivers[et], layout.receivers, layout.nodes, times)
+                senders = BlockIndex(graph.senders[et], layout.senders, layout.source_nodes)
+        if self.use_receiver_nodes:
+            nodes = require_field(graph.nodes.get(et.dst), name, "use_receiver_nodes", f"nodes[{et.dst!r}]")
+            parts.append((nodes, receivers))
+        if self.use_sender_nodes:
+            nodes = require_field(graph.nodes.get(et.src), name, "use_sender_nodes", f"nodes[{et.src!r}]")
+            parts.append((nodes, senders))
+        if self.use_globals:
+            globals_ = require_field(graph.globals, name, "use_globals", "globals")
+            graph_of_edge = part_index(graph, ("edge_graph", et), graph.edge_graph_index(et), graph.num_graphs)
+            parts.append((globals_, graph_of_edge))
+        return parts
 
 
 class HeteroNodeBlock(nn.Module):
@@ -194,9 +244,27 @@ class HeteroNodeBlock(nn.Module):
         self.type_combine = check_type_combine(type_combine)
 
     def forward(self, graph: HeteroGraphsTuple) -> HeteroGraphsTuple:
+        return graph.replace(nodes=self.updated_nodes(graph))
+
+    def updated_nodes(
+        self, graph: HeteroGraphsTuple, aggregates: Optional[Mapping[tuple[str, EdgeType], Tensor]] = None
+    ) -> dict[str, Optional[Tensor]]:
+        """The ``nodes`` dict of ``self(graph)``: every node type with a model updated, the others as they are.
+
+        ``aggregates``: ``{("receivers" | "senders", edge type): [N_t, F]}``, aggregates of edge types
+        computed elsewhere (by :meth:`HeteroGraphNetwork.forward_nodes`, from the edge model's hidden
+        layer); every other aggregate is reduced from ``graph.edges``.
+        """
         nodes = dict(graph.nodes)
         edge_types = _sorted_edge_types(graph)
         name = "HeteroNodeBlock"
+        given = aggregates or {}
+
+        def aggregated(et: EdgeType, side: str, flag: str) -> Tensor:
+            if (side, et) in given:
+                return given[(side, et)]
+            return _edges_to_nodes(graph, et, side, self.reducer, name, flag)
+
         for t, model in self.models.items():
             if t not in graph.n_node:
                 raise GraphValidationError(
@@ -207,18 +275,10 @@ class HeteroNodeBlock(nn.Module):
             if self.use_nodes:
                 parts.append((require_field(graph.nodes.get(t), name, "use_nodes", f"nodes[{t!r}]"), None))
             if self.use_received_edges:
-                received = [
-                    _edges_to_nodes(graph, et, "receivers", self.reducer, name, "use_received_edges")
-                    for et in edge_types
-                    if et.dst == t
-                ]
+                received = [aggregated(et, "receivers", "use_received_edges") for et in edge_types if et.dst == t]
                 parts += [(a, None) for a in combine_types(received, self.type_combine, f"received edges of {t!r}")]
             if self.use_sent_edges:
-                sent = [
-                    _edges_to_nodes(graph, et, "senders", self.reducer, name, "use_sent_edges")
-                    for et in edge_types
-                    if et.src == t
-                ]
+                sent = [aggregated(et, "senders", "use_sent_edges") for et in edge_types if et.src == t]
                 parts += [(a, None) for a in combine_types(sent, self.type_combine, f"sent edges of {t!r}")]
             if self.use_globals:
                 globals_ = require_field(graph.globals, name, "use_globals", "globals")
@@ -231,7 +291,7 @@ class HeteroNodeBlock(nn.Module):
                     "no edge type arrives); set use_nodes=True or use_globals=True"
                 )
             nodes[t] = call_model(model, parts)
-        return graph.replace(nodes=nodes)
+        return nodes
 
 
 class HeteroGlobalBlock(nn.Module):
@@ -344,6 +404,105 @@ class HeteroGraphNetwork(nn.Module):
     def forward(self, graph: HeteroGraphsTuple) -> HeteroGraphsTuple:
         graph = self.node_block(self.edge_block(graph))
         return cast(HeteroGraphsTuple, graph if self.global_block is None else self.global_block(graph))
+
+    def forward_nodes(self, graph: HeteroGraphsTuple) -> dict[str, Optional[Tensor]]:
+        """``{node type: [N_t, F_t']}``: ``self(graph).nodes``, computing only what the node update reads.
+
+        As :meth:`GraphNetwork.forward_nodes`, per edge type: no global update, no edge update of an edge
+        type whose aggregate no node model reads, and where its edge model is a ``gb.MLP`` ending in a
+        linear layer and the reducer is ``sum`` or ``mean``, that last layer applied after the
+        aggregation, on the node rows (equal up to float rounding). ``gb.fast_paths(False)`` computes
+        ``self(graph).nodes`` instead.
+        """
+        node_block = self.node_block
+        if not (node_block.use_received_edges or node_block.use_sent_edges):
+            return node_block.updated_nodes(graph)
+        if not fast_paths_enabled() or node_block.reducer not in ("sum", "mean"):
+            return node_block.updated_nodes(self.edge_block(graph))
+        _, aggregates = self._edge_updates(graph, residual=False)
+        return node_block.updated_nodes(graph, aggregates)
+
+    def forward_residual(self, graph: HeteroGraphsTuple) -> HeteroGraphsTuple:
+        """``residual_add(self(graph), graph)``: one residual hop, as ``Stack(residual=True)`` runs it.
+
+        As :meth:`GraphNetwork.forward_residual`, per edge type: where the fast paths are on, the hop has no
+        global model and the node block reduces with ``sum`` or ``mean``, an edge type whose model is a
+        ``gb.MLP`` ending in a linear layer of its edges' width, and whose aggregates the node models read
+        over a regular layout, gets its new edges as ``edges + bias + hidden @ W^T`` (one buffer) and its
+        aggregates from the hidden layer (the last layer on the node rows). Every other edge type, and any
+        other hop, is computed as ``residual_add`` computes it; the same numbers up to float rounding.
+        """
+        node_block = self.node_block
+        if (
+            not fast_paths_enabled()
+            or self.global_block is not None
+            or type(self).forward is not HeteroGraphNetwork.forward
+            or has_forward_hooks(self)
+            or (node_block.use_received_edges or node_block.use_sent_edges)
+            and node_block.reducer not in ("sum", "mean")
+        ):
+            out: HeteroGraphsTuple = self(graph)
+            return out.replace(
+                nodes={t: _add_if_same_shape(v, graph.nodes.get(t)) for t, v in out.nodes.items()},
+                edges={et: _add_if_same_shape(v, graph.edges.get(et)) for et, v in out.edges.items()},
+                globals=_add_if_same_shape(out.globals, graph.globals),
+            )
+        edges, aggregates = self._edge_updates(graph, residual=True)
+        nodes = node_block.updated_nodes(graph, aggregates)
+        return graph.replace(
+            nodes={t: _add_if_same_shape(v, graph.nodes.get(t)) for t, v in nodes.items()}, edges=edges
+        )
+
+    def _edge_updates(
+        self, graph: HeteroGraphsTuple, residual: bool
+    ) -> tuple[dict[EdgeType, Optional[Tensor]], dict[tuple[str, EdgeType], Tensor]]:
+        """The edge update of every edge type with a model and the aggregates the node models read of it.
+
+        Returns ``(edges, aggregates)``: ``edges`` the graph's edges dict with each updated type replaced
+        (plus its input where ``residual``; ``residual=False`` leaves out the edge types whose update
+        needs no computing), ``aggregates`` ``{(side, edge type): [N_t, F]}`` as
+        :meth:`HeteroNodeBlock.updated_nodes` takes them. Needs a ``sum`` or ``mean`` reducer.
+        """
+        node_block = self.node_block
+        reducer = str(node_block.reducer)
+        updated = set(node_block.models)
+        edges = dict(graph.edges)
+        aggregates: dict[tuple[str, EdgeType], Tensor] = {}
+        for et, key in self.edge_block._keys.items():
+            sides = [
+                side
+                for side, used, node_type in (
+                    ("receivers", node_block.use_received_edges, et.dst),
+                    ("senders", node_block.use_sent_edges, et.src),
+                )
+                if used and node_type in updated
+            ]
+            if not sides and not residual:
+                continue  # no node model reads this edge type's update
+            model = self.edge_block.models[key]
+            parts = self.edge_block.model_parts(graph, et)
+            split = split_last_linear(model)
+            old = graph.edges.get(et)
+            if split is not None and residual and not _foldable(graph, et, sides, old, split.last):
+                split = None
+            if split is None:
+                new = call_model(model, parts)
+                updated_graph = graph.replace(edges={**graph.edges, et: new})
+                for side in sides:
+                    flag = "use_received_edges" if side == "receivers" else "use_sent_edges"
+                    aggregates[(side, et)] = _edges_to_nodes(updated_graph, et, side, reducer, "HeteroNodeBlock", flag)
+                edges[et] = _add_if_same_shape(new, old) if residual else new
+                continue
+            hidden = split.hidden(parts, inplace_activation=True)
+            for side in sides:
+                aggregates[(side, et)] = _through_last_linear(graph, et, side, hidden, split.last, reducer)
+            if residual:
+                assert old is not None  # checked above
+                bias: Optional[Tensor] = split.last.bias  # None for Linear(bias=False)
+                # A fresh buffer (add's backward reads no output), so the in-place addmm_ is safe for autograd.
+                start = old.clone() if bias is None else torch.add(old, bias)
+                edges[et] = start.addmm_(hidden, split.last.weight.t())
+        return edges, aggregates
 
 
 class HeteroGraphIndependent(nn.Module):

@@ -36,7 +36,7 @@ from typing import Any, Iterator, NamedTuple, Optional
 import torch
 from torch import Tensor
 
-from .graphs import AnyGraph, GraphsTuple, is_tracing
+from .graphs import AnyGraph, EdgeType, GraphsTuple, HeteroGraphsTuple, is_tracing
 
 __all__ = [
     "BlockLayout",
@@ -45,6 +45,7 @@ __all__ = [
     "fast_paths_enabled",
     "graph_block_layout",
     "graph_repeat_count",
+    "hetero_block_layout",
     "repeat_count",
     "set_fast_paths",
 ]
@@ -108,35 +109,56 @@ def graph_repeat_count(graph: AnyGraph, name: Any, index: Tensor, num_segments: 
 class BlockLayout(NamedTuple):
     """The shared structure of a batch of identical graphs (see the module docstring).
 
-    ``nodes``: nodes per graph ``n``; ``receivers``, ``senders``: ``[m]`` int64 local node (in
-    ``[0, n)``) of each of a graph's ``m`` edges, the same in every graph.
+    ``nodes``: (receiver) nodes per graph ``n``; ``receivers``, ``senders``: ``[m]`` int64 local node
+    (receivers in ``[0, n)``, senders in ``[0, source_nodes)``) of each of a graph's ``m`` edges, the
+    same in every graph; ``sender_nodes``: sender nodes per graph where they are another node set (an
+    edge type of a heterogeneous graph), ``None`` where senders and receivers share the ``n`` nodes.
     """
 
     nodes: int
     receivers: Tensor
     senders: Tensor
+    sender_nodes: Optional[int] = None
+
+    @property
+    def source_nodes(self) -> int:
+        """Sender nodes per graph: ``sender_nodes``, or ``nodes`` where they are the same set."""
+        return self.nodes if self.sender_nodes is None else self.sender_nodes
 
 
 def block_layout(
-    senders: Tensor, receivers: Tensor, n_node: Tensor, n_edge: Tensor, num_nodes: int
+    senders: Tensor,
+    receivers: Tensor,
+    n_node: Tensor,
+    n_edge: Tensor,
+    num_nodes: int,
+    sender_n_node: Optional[Tensor] = None,
+    num_sender_nodes: Optional[int] = None,
 ) -> Optional[BlockLayout]:
     """The :class:`BlockLayout` of a batch whose graphs are copies of one structure, else ``None``.
 
     ``senders, receivers [E]`` global node rows, ``n_node, n_edge [G]``, ``num_nodes = n_node.sum()``.
+    For an edge type between two node sets (heterogeneous graphs), ``n_node`` / ``num_nodes`` count the
+    receivers' node type and ``sender_n_node [G]`` / ``num_sender_nodes`` the senders'.
     One host sync (a ``bool``); none when the sizes already rule it out.
     """
+    bipartite = sender_n_node is not None
+    source_n_node = sender_n_node if sender_n_node is not None else n_node
+    num_sources = num_nodes if num_sender_nodes is None else num_sender_nodes
     graphs, edges = n_node.shape[0], senders.shape[0]
-    if graphs == 0 or edges == 0 or num_nodes % graphs or edges % graphs:
+    if graphs == 0 or edges == 0 or num_nodes % graphs or num_sources % graphs or edges % graphs:
         return None
-    nodes, per_graph = num_nodes // graphs, edges // graphs
-    offsets = (torch.arange(graphs, device=senders.device) * nodes).unsqueeze(1)
-    local_receivers = receivers.reshape(graphs, per_graph) - offsets
-    local_senders = senders.reshape(graphs, per_graph) - offsets
-    same = (n_node == nodes).all() & (n_edge == per_graph).all()
-    for local in (local_receivers, local_senders):
+    nodes, sources, per_graph = num_nodes // graphs, num_sources // graphs, edges // graphs
+    graph_index = torch.arange(graphs, device=senders.device).unsqueeze(1)
+    local_receivers = receivers.reshape(graphs, per_graph) - graph_index * nodes
+    local_senders = senders.reshape(graphs, per_graph) - graph_index * sources
+    same = (n_node == nodes).all() & (source_n_node == sources).all() & (n_edge == per_graph).all()
+    for local, size in ((local_receivers, nodes), (local_senders, sources)):
         # The same row in every graph, inside the graph: then each edge's nodes are its graph's own.
-        same &= (local == local[0]).all() & (local[0] >= 0).all() & (local[0] < nodes).all()
-    return BlockLayout(nodes, local_receivers[0].clone(), local_senders[0].clone()) if bool(same) else None
+        same &= (local == local[0]).all() & (local[0] >= 0).all() & (local[0] < size).all()
+    if not bool(same):
+        return None
+    return BlockLayout(nodes, local_receivers[0].clone(), local_senders[0].clone(), sources if bipartite else None)
 
 
 def graph_block_layout(graph: GraphsTuple) -> Optional[BlockLayout]:
@@ -153,4 +175,32 @@ def graph_block_layout(graph: GraphsTuple) -> Optional[BlockLayout]:
         return layout
     return graph.cached(
         key, lambda: block_layout(graph.senders, graph.receivers, graph.n_node, graph.n_edge, graph.num_nodes)
+    )
+
+
+def hetero_block_layout(graph: HeteroGraphsTuple, edge_type: EdgeType) -> Optional[BlockLayout]:
+    """:func:`block_layout` of one edge type of ``graph`` (its receivers of type ``edge_type.dst``, its
+    senders of type ``edge_type.src``), cached on the structure under ``("block_layout", edge_type)``.
+
+    ``None`` when the fast paths are off, and under ``torch.compile`` unless an eager call already
+    cached the layout.
+    """
+    if not _enabled:
+        return None
+    key = ("block_layout", edge_type)
+    senders, receivers = graph.senders[edge_type], graph.receivers[edge_type]
+    if is_tracing(senders):
+        layout: Optional[BlockLayout] = graph.peek_cached(key)
+        return layout
+    return graph.cached(
+        key,
+        lambda: block_layout(
+            senders,
+            receivers,
+            graph.n_node[edge_type.dst],
+            graph.n_edge[edge_type],
+            graph.num_nodes[edge_type.dst],
+            sender_n_node=graph.n_node[edge_type.src],
+            num_sender_nodes=graph.num_nodes[edge_type.src],
+        ),
     )

@@ -22,10 +22,12 @@ from .blocks import (
     LastLinearSplit,
     Model,
     NodeBlock,
+    _add_if_same_shape,
     aggregate_through_last_linear,
     split_last_linear,
 )
 from .graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
+from .hetero import HeteroGraphNetwork
 from .layout import fast_paths_enabled, graph_repeat_count
 from .mlp import has_forward_hooks
 
@@ -199,14 +201,6 @@ class GraphIndependent(nn.Module):
         return graph.replace(**fields)
 
 
-def _add_if_same_shape(new: Optional[Tensor], old: Optional[Tensor]) -> Optional[Tensor]:
-    # `new is old`: the hop passed the field through unchanged (e.g. a NodeBlock leaves the edges);
-    # adding it to itself would double it on every hop.
-    if new is not None and old is not None and new is not old and new.shape == old.shape:
-        return new + old
-    return new
-
-
 def residual_add(out: AnyGraph, inp: AnyGraph) -> AnyGraph:
     """``out`` with ``inp`` added to every feature tensor whose shape matches (per type if hetero).
 
@@ -294,6 +288,8 @@ class Stack(nn.Module):
             return out
         if isinstance(block, GraphNetwork) and isinstance(graph, GraphsTuple):
             return block.forward_residual(graph)
+        if isinstance(block, HeteroGraphNetwork) and isinstance(graph, HeteroGraphsTuple):
+            return block.forward_residual(graph)
         return residual_add(block(graph), graph)
 
     def forward_nodes(self, graph: AnyGraph) -> Union[Tensor, Mapping[str, Optional[Tensor]], None]:
@@ -308,6 +304,11 @@ class Stack(nn.Module):
         for hop in range(self.num_hops - 1):
             graph = self._hop(hop, graph)
         last = self.blocks[-1]
+        if isinstance(last, HeteroGraphNetwork) and isinstance(graph, HeteroGraphsTuple):
+            typed = last.forward_nodes(graph)
+            if not self.residual:
+                return typed
+            return {t: _add_if_same_shape(v, graph.nodes.get(t)) for t, v in typed.items()}
         if not isinstance(last, GraphNetwork) or not isinstance(graph, GraphsTuple):
             out = last(graph)
             return (residual_add(out, graph) if self.residual else out).nodes

@@ -959,3 +959,193 @@ def test_forward_hooks_on_an_mlp_block_model_run_and_change_nothing(nodes_only):
         handle.remove()
     assert sorted(calls) == ["edge", "node"]
     torch.testing.assert_close(hooked, plain)
+
+
+# ----------------------------------------------------------------------------- hetero block layout, nodes only, fold
+
+
+def block_hetero(num_graphs: int = 3, a: int = 4, b: int = 2, globals_: bool = False) -> gb.HeteroGraphsTuple:
+    """Copies of one structure, as the pursuit observations: ``a->a`` fully connected (no self-loops) and
+    every ``b`` sending to every ``a``, both sorted by receiver; float64 features of widths 3 (nodes) and 2."""
+    gen = torch.Generator().manual_seed(5)
+    idx = torch.arange(a)
+    r, s = torch.meshgrid(idx, idx, indexing="ij")
+    keep = r != s
+    aa_r, aa_s = r[keep], s[keep]
+    ba_r, ba_s = idx.repeat_interleave(b), torch.arange(b).repeat(a)
+    graphs = torch.arange(num_graphs)
+
+    def tile(local: torch.Tensor, size: int) -> torch.Tensor:
+        return (local.repeat(num_graphs) + (graphs * size).repeat_interleave(local.numel())).long()
+
+    return gb.HeteroGraphsTuple(
+        nodes={
+            "a": torch.randn(num_graphs * a, 3, generator=gen, dtype=torch.float64),
+            "b": torch.randn(num_graphs * b, 3, generator=gen, dtype=torch.float64),
+        },
+        n_node={"a": torch.full((num_graphs,), a), "b": torch.full((num_graphs,), b)},
+        edges={
+            ET: torch.randn(num_graphs * aa_r.numel(), 2, generator=gen, dtype=torch.float64),
+            BA: torch.randn(num_graphs * ba_r.numel(), 2, generator=gen, dtype=torch.float64),
+        },
+        senders={ET: tile(aa_s, a), BA: tile(ba_s, b)},
+        receivers={ET: tile(aa_r, a), BA: tile(ba_r, a)},
+        n_edge={ET: torch.full((num_graphs,), aa_r.numel()), BA: torch.full((num_graphs,), ba_r.numel())},
+        globals=torch.randn(num_graphs, 2, generator=gen, dtype=torch.float64) if globals_ else None,
+    )
+
+
+def residual_hetero_hop(reducer: str, activation: str = "tanh", seed: int = 0, update_b: bool = True):
+    """A hetero hop whose edge outputs have their input widths (2): ``forward_residual`` folds them."""
+    torch.manual_seed(seed)
+    node_models = {"a": gb.MLP([5], 3, in_size=3 + 2 + 2, activation=activation)}
+    if update_b:
+        node_models["b"] = gb.MLP([5], 3, in_size=3, activation=activation)
+    return gb.HeteroGraphNetwork(
+        {et: gb.MLP([5], 2, in_size=2 + 3 + 3, activation=activation) for et in (ET, BA)},
+        node_models,
+        reducer=reducer,
+    ).double()
+
+
+def hetero_outputs_and_grads(fn, graph: gb.HeteroGraphsTuple, params, edges_too: bool = True) -> list[torch.Tensor]:
+    """``fn``'s node (and edge) outputs and the gradients of a fixed weighting of them wrt the inputs and ``params``."""
+    nodes = {t: x.detach().requires_grad_() for t, x in graph.nodes.items()}
+    edges = {et: x.detach().requires_grad_() for et, x in graph.edges.items()}
+    out = fn(graph.replace(nodes=nodes, edges=edges))
+    out_nodes = out if isinstance(out, dict) else out.nodes
+    fields = [out_nodes[t] for t in sorted(out_nodes)]
+    if edges_too:
+        fields += [out.edges[et] for et in sorted(out.edges)]
+    loss = sum((torch.linspace(-1, 1, t.numel(), dtype=t.dtype).view_as(t) * t).sum() for t in fields)
+    inputs = [nodes[t] for t in sorted(nodes)] + [edges[et] for et in sorted(edges)]
+    grads = torch.autograd.grad(loss, inputs + list(params), allow_unused=True)
+    return [t.detach() for t in fields] + [
+        torch.zeros_like(p) if g is None else g for p, g in zip(inputs + list(params), grads)
+    ]
+
+
+def test_hetero_block_layout_has_the_sender_node_count_of_its_own_type():
+    graph = block_hetero(3, a=4, b=2)
+    layout = gb.layout.hetero_block_layout(graph, BA)
+    assert layout is not None and (layout.nodes, layout.sender_nodes, layout.source_nodes) == (4, 2, 2)
+    assert layout.receivers.tolist() == [0, 0, 1, 1, 2, 2, 3, 3] and layout.senders.tolist() == [0, 1] * 4
+    same = gb.layout.hetero_block_layout(graph, ET)
+    assert same is not None and same.source_nodes == 4
+    assert gb.block_layout(graph.senders[ET], graph.receivers[ET], graph.n_node["a"], graph.n_edge[ET], 12) is not None
+    assert (
+        gb.block_layout(graph.senders[ET], graph.receivers[ET], graph.n_node["a"], graph.n_edge[ET], 12).sender_nodes
+        is None
+    )
+    # a sender outside its graph's own b nodes, or another structure in one graph: no layout
+    moved = graph.replace(senders={**graph.senders, BA: torch.roll(graph.senders[BA], 1)})
+    assert gb.layout.hetero_block_layout(moved, BA) is None
+    with gb.fast_paths(False):
+        assert gb.layout.hetero_block_layout(graph, BA) is None
+
+
+@pytest.mark.parametrize("reducer", ["sum", "mean", "max"])
+@pytest.mark.parametrize("make", [block_hetero, regular_hetero], ids=["block", "regular"])
+def test_hetero_forward_nodes_equals_the_nodes_of_forward(make, reducer):
+    graph = make()
+    graph = graph.replace(globals=None)
+    net = residual_hetero_hop(reducer)
+    with gb.fast_paths(False):
+        want = hetero_outputs_and_grads(lambda g: net(g).nodes, graph, net.parameters(), edges_too=False)
+    got = hetero_outputs_and_grads(net.forward_nodes, graph, net.parameters(), edges_too=False)
+    for i, (a, b) in enumerate(zip(got, want)):
+        torch.testing.assert_close(a, b, msg=f"output/gradient {i}")
+
+
+def test_hetero_forward_nodes_moves_the_last_edge_layer_onto_the_nodes_and_skips_unread_edge_types():
+    graph = block_hetero()
+    net = residual_hetero_hop("mean", update_b=False)
+    last = net.edge_block.models[str(ET)].rest[-1].weight
+    with _LinearRows(last) as mode:
+        net.forward_nodes(graph)
+    assert mode.rows == [graph.num_nodes["a"]]
+    with _LinearRows(last) as mode, gb.fast_paths(False):
+        net.forward_nodes(graph)
+    assert mode.rows == [graph.num_edges[ET]]
+    # no node model reads the edges of a type that only reaches "b": its edge model is not run
+    ab = gb.EdgeType("a", "b")
+    flipped = graph.replace(
+        edges={ab: graph.edges[BA]},
+        senders={ab: graph.receivers[BA]},
+        receivers={ab: graph.senders[BA]},
+        n_edge={ab: graph.n_edge[BA]},
+    )
+    torch.manual_seed(0)
+    only_a = gb.HeteroGraphNetwork(
+        {ab: gb.MLP([5], 2, in_size=8)}, {"a": gb.MLP([5], 3, in_size=3)}, reducer="sum"
+    ).double()
+    unread = only_a.edge_block.models[str(ab)].first.weight
+    with _LinearRows(unread) as mode:
+        nodes = only_a.forward_nodes(flipped)
+    assert mode.rows == [] and nodes["b"] is flipped.nodes["b"]
+    torch.testing.assert_close(nodes["a"], only_a(flipped).nodes["a"])
+
+
+@pytest.mark.parametrize("activation", ["relu", "tanh"])
+@pytest.mark.parametrize("reducer", ["sum", "mean", "max"])
+@pytest.mark.parametrize("make", [block_hetero, regular_hetero], ids=["block", "regular"])
+def test_hetero_residual_fold_equals_the_generic_path(make, reducer, activation):
+    graph = make().replace(globals=None)
+    stack = gb.Stack([residual_hetero_hop(reducer, activation, seed) for seed in range(2)], residual=True)
+    with gb.fast_paths(False):
+        want = hetero_outputs_and_grads(stack, graph, stack.parameters())
+    got = hetero_outputs_and_grads(stack, graph, stack.parameters())
+    for i, (a, b) in enumerate(zip(got, want)):
+        torch.testing.assert_close(a, b, msg=f"output/gradient {i}")
+    with gb.fast_paths(False):
+        want_nodes = hetero_outputs_and_grads(stack.forward_nodes, graph, stack.parameters(), edges_too=False)
+    got_nodes = hetero_outputs_and_grads(stack.forward_nodes, graph, stack.parameters(), edges_too=False)
+    for i, (a, b) in enumerate(zip(got_nodes, want_nodes)):
+        torch.testing.assert_close(a, b, msg=f"forward_nodes output/gradient {i}")
+
+
+def test_hetero_residual_fold_applies_the_last_edge_layer_on_node_rows():
+    graph = block_hetero()
+    hop = residual_hetero_hop("mean")
+    last = hop.edge_block.models[str(ET)].rest[-1].weight
+    with _LinearRows(last) as mode:
+        out = gb.Stack([hop], residual=True)(graph)
+    assert mode.rows == [graph.num_nodes["a"]] and mode.addmm_ >= 2  # each edge type's edges by addmm_
+    gb.testing.assert_graphs_close(out, gb.residual_add(hop(graph), graph))
+
+
+def test_hetero_residual_fold_falls_back_with_a_global_model_or_hooks():
+    graph = block_hetero(globals_=True)
+    torch.manual_seed(0)
+    with_global = gb.HeteroGraphNetwork(
+        {et: gb.MLP([5], 2, in_size=8) for et in (ET, BA)},
+        {"a": gb.MLP([5], 3, in_size=7)},
+        gb.MLP([5], 2, in_size=3 + 3 + 2 + 2),
+        reducer="mean",
+    ).double()
+    hooked = residual_hetero_hop("mean")
+    calls = []
+    hooked.edge_block.register_forward_hook(lambda module, args, out: calls.append(1))
+    for hop in (with_global, hooked):
+        last = hop.edge_block.models[str(ET)].rest[-1].weight
+        with _LinearRows(last) as mode:
+            got = gb.Stack([hop], residual=True)(graph)
+        assert mode.rows == [graph.num_edges[ET]]
+        gb.testing.assert_graphs_close(got, gb.residual_add(hop(graph), graph))
+    assert calls
+
+
+def test_hetero_fast_paths_keep_the_kit_checks_and_gradcheck():
+    graph = block_hetero(2, a=3, b=1).replace(globals=None)
+    stack = gb.Stack([residual_hetero_hop("mean", seed=s) for s in range(2)], residual=True)
+    assert_permutation_equivariant(stack, graph)
+    assert_batch_consistent(stack, graph)
+
+    def fn(a, b, e_aa, e_ba):
+        out = stack(graph.replace(nodes={"a": a, "b": b}, edges={ET: e_aa, BA: e_ba}))
+        return out.nodes["a"], out.edges[ET], out.edges[BA]
+
+    inputs = tuple(
+        x.detach().requires_grad_() for x in (graph.nodes["a"], graph.nodes["b"], graph.edges[ET], graph.edges[BA])
+    )
+    assert torch.autograd.gradcheck(fn, inputs)
