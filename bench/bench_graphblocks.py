@@ -13,6 +13,12 @@ Workloads (``--workload``):
   (random in-degrees, unsorted edges: no fast path applies), latent 64; also against PyG's
   ``GINEConv`` (3 residual layers with an MLP of the same shape: a lighter layer, no edge update).
 - ``batching``: ``gb.batch`` of 10,000 small graphs against PyG's ``Batch.from_data_list``.
+- ``hetero``: the pursuit policy's trunk shape: 1024 worlds of 10 agents and one evader, the agents
+  fully connected (``agent->agent``, sorted by receiver) and the evader sending to every agent
+  (``evader->agent``), 2 residual ``HeteroGraphNetwork`` hops at latent 32 with tanh, the loss on the
+  agent nodes; generic path, the default fast paths (``Stack.forward_nodes``: per edge type block
+  layouts, ``HeteroGraphNetwork.forward_residual`` and ``forward_nodes``), and the fast paths without
+  the hetero fold and nodes-only hop (the code before them, in the same run).
 
 Rows of the message-passing workloads:
 
@@ -45,6 +51,7 @@ is checked against the generic eager path (outputs equal up to float rounding). 
     python bench/bench_graphblocks.py                      # swarm shapes, 1 and 2 threads
     python bench/bench_graphblocks.py --workload sparse
     python bench/bench_graphblocks.py --workload batching
+    python bench/bench_graphblocks.py --workload hetero --threads 1 --clock cpu
     python bench/bench_graphblocks.py --threads 1 --reps 9 --no-compile
     python bench/bench_graphblocks.py --shapes ppo         # only the PPO minibatch shape
     python bench/bench_graphblocks.py --clock cpu          # CPU time instead of wall time (loaded machine)
@@ -140,6 +147,34 @@ def random_sparse(
         globals=None,
         n_node=n_node,
         n_edge=n_edge,
+    )
+
+
+def pursuit_hetero(num_graphs: int, agents: int, latent: int, generator: torch.Generator) -> gb.HeteroGraphsTuple:
+    """Per graph ``agents`` agent nodes fully connected (sorted by receiver) and one evader sending to each."""
+    idx = torch.arange(agents)
+    r, s = torch.meshgrid(idx, idx, indexing="ij")
+    keep = s != r
+    aa_s, aa_r = s[keep], r[keep]
+    graphs = torch.arange(num_graphs)
+
+    def tile(local: torch.Tensor, size: int) -> torch.Tensor:
+        return local.repeat(num_graphs) + (graphs * size).repeat_interleave(local.numel())
+
+    aa, ea = gb.EdgeType("agent", "agent"), gb.EdgeType("evader", "agent")
+    return gb.HeteroGraphsTuple(
+        nodes={
+            "agent": torch.randn(num_graphs * agents, latent, generator=generator),
+            "evader": torch.randn(num_graphs, latent, generator=generator),
+        },
+        n_node={"agent": torch.full((num_graphs,), agents), "evader": torch.ones(num_graphs, dtype=torch.int64)},
+        edges={
+            aa: torch.randn(num_graphs * aa_s.numel(), latent, generator=generator),
+            ea: torch.randn(num_graphs * agents, latent, generator=generator),
+        },
+        senders={aa: tile(aa_s, agents), ea: graphs.repeat_interleave(agents)},
+        receivers={aa: tile(aa_r, agents), ea: torch.arange(num_graphs * agents)},
+        n_edge={aa: torch.full((num_graphs,), aa_s.numel()), ea: torch.full((num_graphs,), agents)},
     )
 
 
@@ -285,6 +320,90 @@ def hidden_block_layout() -> Iterator[None]:
         yield
     finally:
         blocks.graph_block_layout = lookup
+
+
+@contextlib.contextmanager
+def no_hetero_fold() -> Iterator[None]:
+    """Hetero hops as ``residual_add(hop(graph), graph)`` and ``hop(graph).nodes``, no per-edge-type block
+    layouts: the code before them (a benchmark-only switch: it patches the methods and the lookup)."""
+    from graphblocks import hetero
+
+    saved = (gb.HeteroGraphNetwork.forward_residual, gb.HeteroGraphNetwork.forward_nodes, hetero.hetero_block_layout)
+    gb.HeteroGraphNetwork.forward_residual = lambda self, graph: gb.residual_add(self(graph), graph)  # type: ignore[method-assign]
+    gb.HeteroGraphNetwork.forward_nodes = lambda self, graph: self(graph).nodes  # type: ignore[method-assign]
+    hetero.hetero_block_layout = lambda graph, edge_type: None
+    try:
+        yield
+    finally:
+        gb.HeteroGraphNetwork.forward_residual, gb.HeteroGraphNetwork.forward_nodes = saved[:2]  # type: ignore[method-assign]
+        hetero.hetero_block_layout = saved[2]
+
+
+def hetero_variants(graph: gb.HeteroGraphsTuple, latent: int) -> tuple[dict[str, Variant], list[torch.Tensor]]:
+    """The hetero workload's rows (see the module docstring) and the parameters to clear between them."""
+    torch.manual_seed(0)
+
+    def hop() -> gb.HeteroGraphNetwork:
+        return gb.HeteroGraphNetwork(
+            {et: gb.MLP([latent], latent, in_size=3 * latent, activation="tanh") for et in graph.edge_types},
+            {
+                "agent": gb.MLP([latent], latent, in_size=3 * latent, activation="tanh"),
+                "evader": gb.MLP([latent], latent, in_size=latent, activation="tanh"),
+            },
+            reducer="mean",
+        )
+
+    stack = gb.Stack([hop(), hop()], residual=True)
+    inputs = graph.replace(nodes={t: x.requires_grad_() for t, x in graph.nodes.items()})
+
+    def generic() -> torch.Tensor:
+        with gb.fast_paths(False):
+            return stack.forward_nodes(inputs)["agent"].sum()
+
+    def fast() -> torch.Tensor:
+        return stack.forward_nodes(inputs)["agent"].sum()
+
+    def without_fold() -> torch.Tensor:
+        with no_hetero_fold():
+            return stack.forward_nodes(inputs)["agent"].sum()
+
+    variants = {
+        "graphblocks eager, generic": generic,
+        "graphblocks eager, fast paths (default)": fast,
+        "graphblocks eager, fast paths without hetero block layout, fold and nodes only": without_fold,
+    }
+    for name, forward in variants.items():
+        check_same(name, forward, generic)
+    gen = torch.Generator().manual_seed(1)
+    floor_inputs = []  # every MLP of both hops on random inputs of its input's size: no gather, no scatter
+    for block in stack.blocks:
+        assert isinstance(block, gb.HeteroGraphNetwork)
+        for et in graph.edge_types:
+            floor_inputs.append(
+                (block.edge_block.models[str(et)], torch.randn(graph.num_edges[et], 3 * latent, generator=gen))
+            )
+        for t, model in block.node_block.models.items():
+            width = model.first.in_features
+            floor_inputs.append((model, torch.randn(graph.num_nodes[t], width, generator=gen)))
+
+    def floor() -> torch.Tensor:
+        return sum((mlp(x).sum() for mlp, x in floor_inputs), torch.zeros(()))
+
+    variants["bare-MLP floor"] = floor
+    return variants, list(stack.parameters()) + list(inputs.nodes.values())
+
+
+def run_hetero(args) -> None:
+    graphs, agents, latent = (3, 4, 4) if args.quick else (1024, 10, 32)
+    columns, medians = [], []
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        graph = pursuit_hetero(graphs, agents, latent, torch.Generator().manual_seed(0))
+        variants, params = hetero_variants(graph, latent)
+        columns.append(f"{graphs} worlds x ({agents} agents + 1 evader), latent {latent}, {threads} thr")
+        medians.append(interleaved_medians(variants, params, args.reps, args.warmup, CLOCKS[args.clock]))
+    print(f"forward+backward, hetero workload, median of {args.reps} interleaved repetitions, {args.clock} clock")
+    print_table(columns, medians, "graphblocks eager, generic")
 
 
 def first_call_seconds(forward: Variant) -> float:
@@ -486,7 +605,7 @@ def run_batching(args, num_graphs: int) -> None:
 
 def main(argv: Optional[list[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--workload", choices=("swarm", "sparse", "batching"), default="swarm")
+    parser.add_argument("--workload", choices=("swarm", "sparse", "batching", "hetero"), default="swarm")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--hops", type=int, default=None, help="default: 2 (swarm), 3 (sparse)")
     parser.add_argument(
@@ -515,6 +634,8 @@ def main(argv: Optional[list[str]] = None) -> None:
         run_message_passing(args, [table[name] for name in args.shapes], "swarm")
     elif args.workload == "sparse":
         run_message_passing(args, [Shape(4, 5, 8)] if args.quick else [Shape(512, 20, 64)], "sparse")
+    elif args.workload == "hetero":
+        run_hetero(args)
     else:
         run_batching(args, 50 if args.quick else 10_000)
 

@@ -31,6 +31,7 @@ def load_bench(name: str = "bench_graphblocks"):
         ("swarm", ["graphblocks eager, generic", "graphblocks eager, regular fast path", "bare-MLP floor"]),
         ("sparse", ["graphblocks eager, generic", "bare-MLP floor"]),
         ("batching", ["gb.batch"]),
+        ("hetero", ["graphblocks eager, generic", "graphblocks eager, fast paths (default)"]),
     ],
 )
 def test_quick_run_prints_its_table(workload, rows, capsys):
@@ -38,7 +39,7 @@ def test_quick_run_prints_its_table(workload, rows, capsys):
     out = capsys.readouterr().out
     for row in rows:
         assert f"| {row} |" in out, out
-    if importlib.util.find_spec("torch_geometric") is not None:
+    if workload != "hetero" and importlib.util.find_spec("torch_geometric") is not None:
         assert "PyG" in out
 
 
