@@ -14,8 +14,10 @@ all-pairs reward (``pairwise_method="auto"``).
 
 Rows per (B, N): swarm ``dispersion`` with each culling mode (``none``: everyone sees everyone,
 ``radius`` with ``r`` chosen so that an agent has about 8 neighbours on average, ``knn`` with ``k = 8``),
-swarm ``pursuit`` (1 evader, no culling: the voronoi evader with its default sampled 32 x 32 cell, with the
-``exact cell`` (``voronoi_grid=None``), and ma_envs' ``ridge`` evader), swarm ``box_clustering`` ("boxes": 6
+swarm ``pursuit`` (1 evader, no culling: the voronoi evader with the ``exact cell`` (``voronoi_grid=None``), with
+the sampled ``grid 32`` cell (``voronoi_grid=32``), ma_envs' ``ridge`` evader, and with ``--compile-evader`` the
+exact cell ``compiled`` (``compile_evader=True``; the first step, which compiles it, is timed separately and
+printed)), swarm ``box_clustering`` ("boxes": 6
 boxes of 2 clusters, no culling and radius culling; the push model, the cluster reward and the agent/box graph)
 and VMAS. The variants of one (B, N) are built
 together and timed interleaved (repetition by repetition), and medians are reported, so the ratios
@@ -27,6 +29,9 @@ Usage::
     python bench/bench_swarm.py            # B in {64, 1024} x N in {10, 20, 100}, plus N = 1000 (radius, B = 4)
     python bench/bench_swarm.py --quick    # B = 64, N in {10, 20}; a few seconds
     python bench/bench_swarm.py --no-vmas --threads 2
+    # pursuit rows (and the compiled evader) at B = 1024, N = 10, thread CPU time:
+    python -m bench.bench_swarm --batch 1024 --agents 10 --cullings none --no-large --no-boxes \
+        --compile-evader --clock cpu
     python bench/bench_swarm.py --scale 1000 10000 --no-vmas --batch --agents   # only the large-swarm rows
     python bench/bench_swarm.py --pair-accuracy   # error of the sampled all-pairs reward (docs/swarm.md)
 
@@ -56,6 +61,13 @@ if str(ROOT) not in sys.path:
 import swarm  # noqa: E402
 
 NEIGHBOURS = 8  # target mean number of neighbours for the radius and kNN rows
+# the pursuit rows (1 evader, no culling): label, env options
+PURSUIT_ROWS = (
+    ("exact cell", {"voronoi_grid": None}),
+    ("grid 32", {"voronoi_grid": 32}),
+    ("ridge", {"evader_policy": "ridge"}),
+)
+COMPILED_OPTIONS = {"voronoi_grid": None, "compile_evader": True}
 
 
 def load_package_copy(path: str, alias: str = "swarm_baseline") -> Any:
@@ -166,6 +178,10 @@ def vmas_variant(B: int, N: int, seed: int, max_seconds: float) -> Optional[Vari
     return v
 
 
+#: the timer of time_variants (``--clock``): wall clock, or this thread's CPU time
+clock: Callable[[], float] = time.perf_counter
+
+
 def time_variants(variants: list[Variant], reps: int, steps: Optional[int], budget: float = 0.2) -> None:
     """Warm up, then ``reps`` rounds; in each round every variant runs its steps (interleaved).
 
@@ -176,17 +192,17 @@ def time_variants(variants: list[Variant], reps: int, steps: Optional[int], budg
     counts = {}
     for v in active:
         v.step(1)
-        t = time.perf_counter()
+        t = clock()
         v.step(2)
-        per = max(time.perf_counter() - t, 1e-5)
+        per = max(clock() - t, 1e-5)
         counts[v.label] = steps or max(1, min(50, int(budget / per)))
     for _ in range(reps):
         for v in active:
             n = counts[v.label]
-            t = time.perf_counter()
+            t = clock()
             for i in range(n):
                 v.step(i)
-            v.times.append((time.perf_counter() - t) / n)
+            v.times.append((clock() - t) / n)
 
 
 def main(argv: Optional[list[str]] = None) -> None:
@@ -226,6 +242,17 @@ def main(argv: Optional[list[str]] = None) -> None:
     )
     p.add_argument("--reps", type=int, default=None, help="repetitions (default 7, --quick 3)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument(
+        "--clock",
+        choices=["wall", "cpu"],
+        default="wall",
+        help="wall clock (default) or this thread's CPU time (less sensitive to other processes on a loaded machine)",
+    )
+    p.add_argument(
+        "--compile-evader",
+        action="store_true",
+        help="add the pursuit row with compile_evader=True (its first step compiles the exact cell: about a minute)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--pair-accuracy",
@@ -234,6 +261,8 @@ def main(argv: Optional[list[str]] = None) -> None:
     )
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    global clock
+    clock = time.thread_time if args.clock == "cpu" else time.perf_counter
     if args.pair_accuracy:
         pair_accuracy()
         return
@@ -250,9 +279,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     scale = args.scale if args.scale is not None else ([1000, 10000] if full else [])
 
     print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); seconds per step are medians of "
+        f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); {args.clock} seconds per step are medians of "
         f"{reps} interleaved repetitions"
     )
+    compile_notes: list[str] = []
     header = f"{'B':>5} {'N':>5}  {'variant':<28} {'ms/step':>9} {'agent-steps/s':>14} {'x VMAS':>7} {'x base':>7}"
     print(header)
     print("-" * len(header))
@@ -264,25 +294,18 @@ def main(argv: Optional[list[str]] = None) -> None:
             if baseline is not None:
                 variants.append(swarm_variant(baseline, f"  before: dispersion {c}", "dispersion", B, N, c, args.seed))
         if not args.no_pursuit and N <= 100:
-            variants.append(swarm_variant(swarm, "swarm pursuit none", "pursuit", B, N, "none", args.seed))
-            variants.append(
-                swarm_variant(swarm, "swarm pursuit exact cell", "pursuit", B, N, "none", args.seed, voronoi_grid=None)
-            )
-            variants.append(
-                swarm_variant(swarm, "swarm pursuit ridge", "pursuit", B, N, "none", args.seed, evader_policy="ridge")
-            )
-            if baseline is not None:
-                variants.append(swarm_variant(baseline, "  before: pursuit none", "pursuit", B, N, "none", args.seed))
-                variants.append(
-                    swarm_variant(
-                        baseline, "  before: pursuit exact cell", "pursuit", B, N, "none", args.seed, voronoi_grid=None
-                    )
+            for label, options in PURSUIT_ROWS:
+                for module, name in ((swarm, f"swarm pursuit {label}"), (baseline, f"  before: pursuit {label}")):
+                    if module is not None:
+                        variants.append(swarm_variant(module, name, "pursuit", B, N, "none", args.seed, **options))
+            if args.compile_evader:
+                t = time.perf_counter()
+                v = swarm_variant(
+                    swarm, "swarm pursuit exact compiled", "pursuit", B, N, "none", args.seed, **COMPILED_OPTIONS
                 )
-                variants.append(
-                    swarm_variant(
-                        baseline, "  before: pursuit ridge", "pursuit", B, N, "none", args.seed, evader_policy="ridge"
-                    )
-                )
+                v.step(0)  # the first step compiles the cell's kernel
+                compile_notes.append(f"B = {B}, N = {N}: build + first step {time.perf_counter() - t:.1f} s")
+                variants.append(v)
         if not args.no_boxes and N <= 100:
             for c in ("none", "radius"):
                 variants.append(swarm_variant(swarm, f"swarm boxes {c}", "box_clustering", B, N, c, args.seed))
@@ -324,6 +347,8 @@ def main(argv: Optional[list[str]] = None) -> None:
             print(f"{1:>5} {N:>5}  {v.label:<28} {sec * 1e3:9.2f} {N / sec:14,.0f}       - {base}")
         print()
 
+    for note in compile_notes:
+        print(f"compile_evader (wall clock, includes compiling the cell's kernel): {note}")
     # growth with N at fixed B: time per step relative to the smallest N
     print("cost growth with N (ms/step relative to the smallest N at the same B; N^1 would be linear):")
     labels = sorted({lab for (_, _, lab) in results if not lab.startswith("  before")})

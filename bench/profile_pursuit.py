@@ -10,6 +10,7 @@ Usage::
 
     python -m bench.profile_pursuit                 # B = 1024, N = 10, 7 rounds
     python -m bench.profile_pursuit --batch 64 --agents 20 --rounds 3 --no-vmas
+    python -m bench.profile_pursuit --compile-evader   # also the compiled exact cell (compiles first: ~1 min)
 """
 
 from __future__ import annotations
@@ -32,9 +33,14 @@ import swarm  # noqa: E402
 import swarm.evaders as evaders  # noqa: E402
 import swarm.pursuit as pursuit  # noqa: E402
 
-RULES = {"sampled cell": {}, "exact cell": {"voronoi_grid": None}, "ridge": {"evader_policy": "ridge"}}
+RULES: dict[str, dict[str, Any]] = {
+    "sampled cell": {"voronoi_grid": 32},
+    "exact cell": {"voronoi_grid": None},
+    "ridge": {"evader_policy": "ridge"},
+}
+COMPILED_RULE = {"exact compiled": {"voronoi_grid": None, "compile_evader": True}}
 ENV_PARTS = ("_check_actions", "task_pre_move", "task_outcome", "observe", "_agent_edges", "_pair_planes", "_bipartite")
-EVADER_PARTS = ("polygon_walk", "halfplane_polygon", "_grid_centroids", "_torus_images")
+EVADER_PARTS = ("polygon_walk", "halfplane_polygon", "_grid_centroids", "_torus_images", "_compiled_cells")
 
 
 def main(argv: Optional[list[str]] = None) -> None:
@@ -44,6 +50,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     p.add_argument("--rounds", type=int, default=7)
     p.add_argument("--steps", type=int, default=6, help="steps per variant and round")
     p.add_argument("--no-vmas", action="store_true")
+    p.add_argument("--compile-evader", action="store_true", help="add the exact cell with compile_evader=True")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     spent: dict[str, float] = collections.defaultdict(float)
@@ -72,7 +79,7 @@ def main(argv: Optional[list[str]] = None) -> None:
 def run(args: argparse.Namespace, timed: Callable[..., Any], spent: dict[str, float]) -> None:
     B, N = args.batch, args.agents
     steppers: dict[str, Callable[[int], Any]] = {}
-    for rule, options in RULES.items():
+    for rule, options in {**RULES, **(COMPILED_RULE if args.compile_evader else {})}.items():
         env = swarm.make("pursuit", num_envs=B, num_agents=N, seed=0, world_size=100.0, **options)
         env.reset(seed=0)
         for name in ENV_PARTS:

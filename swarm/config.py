@@ -312,6 +312,11 @@ class PursuitConfig(SwarmConfig):
       messages (ma_envs' ``obs_radius`` beside its ``comm_radius``).
     - ``voronoi_grid``: ``G`` (default 32): the voronoi evader samples its Voronoi cell on a ``G x G`` grid;
       ``None``: it uses the exact cell (closed form; see :mod:`swarm.evaders`).
+    - ``compile_evader`` (default False; the voronoi evader's exact cell only, ``voronoi_grid = None``): compute
+      the cell with a kernel built by ``torch.compile`` (inductor; on CPU it needs a C++ compiler). The same
+      cells up to float rounding, several times faster (torus with N <= 10, bordered with N <= 30; larger N
+      stay eager); the first step compiles it (about a minute on CPU, once per process, plus once more for a
+      second batch shape). Where compiling fails it warns once and runs eager. See docs/swarm.md.
     """
 
     world_size: float = 100.0
@@ -331,6 +336,7 @@ class PursuitConfig(SwarmConfig):
     distance_clip: Optional[float] = None
     evader_edges: bool = False
     evader_edge_radius: Optional[float] = None
+    compile_evader: bool = False
 
     def _check(self) -> None:
         super()._check()
@@ -354,6 +360,12 @@ class PursuitConfig(SwarmConfig):
         need(self.distance_penalty in PURSUIT_DISTANCES, "distance_penalty", f"one of {PURSUIT_DISTANCES}")
         need(isinstance(self.respawn, bool), "respawn", "a bool")
         need(isinstance(self.evader_edges, bool), "evader_edges", "a bool")
+        need(isinstance(self.compile_evader, bool), "compile_evader", "a bool")
+        if self.compile_evader and (self.evader_policy != "voronoi" or self.voronoi_grid is not None):
+            raise ConfigError(
+                "compile_evader: only the voronoi evader's exact cell is compiled (needs evader_policy='voronoi' and "
+                f"voronoi_grid=None; got {self.evader_policy!r}, {self.voronoi_grid!r})"
+            )
         need(
             self.voronoi_grid is None or (_is_int(self.voronoi_grid) and self.voronoi_grid >= 2),
             "voronoi_grid",

@@ -19,7 +19,10 @@ All are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N, 
       the world, and its area centroid is computed in closed form (:func:`voronoi_cell_centroids`,
       :func:`polygon_walk`: the cell's edges are walked one by one, all cells in step, and each edge's
       segment is cut by every line): vectorized over worlds and evaders, ``O(B M L E)`` for ``L`` lines
-      (34 for 10 agents on a torus: 3 images each and the square) and ``E`` edges (about 6).
+      (34 for 10 agents on a torus: 3 images each and the square) and ``E`` edges (about 7). Its cost is the
+      number of small tensor operations (the walk is sequential per cell), so for a few hundred cells or fewer
+      :func:`halfplane_polygon` (``O(L^2)`` per cell, in fewer operations) is used instead; the env's
+      ``compile_evader`` runs the walk as one kernel built by ``torch.compile`` (:func:`fixed_walk_cells`).
     * sampled (``grid=G``, the env's ``voronoi_grid=G``, default 32): a fixed
       ``G x G`` grid of points (cell centres of a G x G partition of the world) is labelled with its
       nearest agent and the centroid is the mean offset of the grid points closer to the evader than to
@@ -47,7 +50,8 @@ All are batched over worlds and evaders: evaders ``[B, M, 2]``, agents ``[B, N, 
 from __future__ import annotations
 
 import math
-from typing import Optional
+import warnings
+from typing import Any, Optional
 
 import torch
 from torch import Tensor
@@ -96,16 +100,17 @@ def voronoi_grid(grid: int, world_size: float, device: torch.device, dtype: torc
 # The exact cell is built in two levels: first from a few sites (torus with 3 N <= _CELL_SITES: the agents' minimum
 # images and their images across one border; else the nearest _CELL_SITES sites); rows where that is not provably
 # the whole cell (an unused site could cut it) are redone with every site (see voronoi_cell_centroids).
-# polygon_walk follows up to _WALK_STEPS edges; cells with more (about 10 % of those of 10 random agents), and the
-# redone rows when they are few (_FEW_ELEMENTS = rows x L^2), get halfplane_polygon.
+# polygon_walk follows up to _WALK_STEPS edges; cells with more (about 10 % of those of 10 random agents), and all
+# rows when they are few (rows x L^2 <= _FEW_ELEMENTS: a few hundred rows of 34 lines, where the walk's per-operation
+# overhead costs more than halfplane_polygon's L^2 arithmetic), get halfplane_polygon.
 _CELL_SITES = 30
 _WALK_STEPS = 8
-_FEW_ELEMENTS = 1 << 18
+_FEW_ELEMENTS = 1 << 17
 _CELL_CHUNK_ELEMENTS = 1 << 20  # L^2 x rows per halfplane_polygon call
 
 
 def voronoi_cell_centroids(
-    evader_positions: Tensor, agent_offsets: Tensor, world_size: float, torus: bool
+    evader_positions: Tensor, agent_offsets: Tensor, world_size: float, torus: bool, compiled: bool = False
 ) -> tuple[Tensor, Tensor]:
     """Exact Voronoi cells of the evaders against the agents: centroid offsets ``[B, M, 2]``, ``[B, M]`` non-empty.
 
@@ -124,6 +129,13 @@ def voronoi_cell_centroids(
     the polygon's farthest vertex (it cannot cut it); rows where that fails (about 1 % with 10 random
     agents) are redone with every site. Empty cell (an agent exactly on the evader): non-empty False,
     centroid 0.
+
+    ``compiled=True`` (torus with ``N <= 10`` or bordered with ``N <= 30``; else ignored): the first level
+    runs as one kernel built by ``torch.compile`` (:func:`fixed_walk_cells`: a fixed number of walk steps, every
+    row), and the rows it leaves unfinished or cannot vouch for are redone by the eager path: the same cells up
+    to float rounding. The first call compiles it (about a minute on CPU; a second shape compiles once more, a
+    shape-generic kernel). Where compiling fails (no C++ compiler for inductor, say), it warns once and stays
+    eager.
     """
     B, M, _ = evader_positions.shape
     N = agent_offsets.shape[2]
@@ -136,6 +148,10 @@ def voronoi_cell_centroids(
     else:
         e = evader_positions.reshape(R, 2)
         box = torch.stack([world_size - e[:, 0], e[:, 0], world_size - e[:, 1], e[:, 1]], dim=1)
+    if compiled and (N <= _CELL_SITES // 3 if torus else N <= _CELL_SITES):
+        cells = _compiled_cells(p, box, world_size, torus)
+        if cells is not None:
+            return _finish_compiled(cells, p, box, empty, world_size, torus, B, M)
     centroid = p.new_zeros(R, 2)
     area = p.new_zeros(R)
     rows: Optional[Tensor] = None
@@ -172,13 +188,12 @@ def _exact_cells(p: Tensor, d2: Tensor, box: Tensor, world_size: float, torus: b
         # the minimum images and those across one border, no selection needed: the cell unless the nearest image
         # across both borders (at least W / sqrt(2) away) is closer than twice the farthest vertex
         images = _torus_images(p, world_size)  # [R, N, 4, 2]
-        centroid, area, reach = _cell_polygon(images[:, :, :3].reshape(R, 3 * N, 2), box, world_size, _WALK_STEPS)
+        centroid, area, reach = _cell_polygon(images[:, :, :3].reshape(R, 3 * N, 2), box, world_size)
         corner = images[:, :, 3]
         far_enough = (corner[..., 0] * corner[..., 0] + corner[..., 1] * corner[..., 1]).amin(-1)
         redo = (far_enough < 4.0 * reach).nonzero().squeeze(1)
         if redo.numel() > 0:
-            steps = 0 if redo.numel() * (4 * N + 4) ** 2 <= _FEW_ELEMENTS else _WALK_STEPS
-            c, a, _ = _cell_polygon(images[redo].reshape(redo.numel(), 4 * N, 2), box[redo], world_size, steps)
+            c, a, _ = _cell_polygon(images[redo].reshape(redo.numel(), 4 * N, 2), box[redo], world_size)
             centroid.index_copy_(0, redo, c)
             area.index_copy_(0, redo, a)
         return centroid, area
@@ -188,35 +203,167 @@ def _exact_cells(p: Tensor, d2: Tensor, box: Tensor, world_size: float, torus: b
     S = p.shape[1]
     used = min(S, _CELL_SITES)
     if used == S:
-        centroid, area, _ = _cell_polygon(p, box, world_size, _WALK_STEPS)
+        centroid, area, _ = _cell_polygon(p, box, world_size)
         return centroid, area
     near_d2, near = torch.topk(d2, used + 1, dim=-1, largest=False, sorted=True)
     sites = torch.gather(p, 1, near[:, :used, None].expand(R, used, 2))
-    centroid, area, reach = _cell_polygon(sites, box, world_size, _WALK_STEPS)
+    centroid, area, reach = _cell_polygon(sites, box, world_size)
     # an unused site cannot cut the polygon when it is at least twice as far as the farthest vertex
     redo = (near_d2[:, used] < 4.0 * reach).nonzero().squeeze(1)
     if redo.numel() > 0:
-        steps = 0 if redo.numel() * (S + 4) ** 2 <= _FEW_ELEMENTS else _WALK_STEPS
-        c, a, _ = _cell_polygon(p[redo], box[redo], world_size, steps)
+        c, a, _ = _cell_polygon(p[redo], box[redo], world_size)
         centroid.index_copy_(0, redo, c)
         area.index_copy_(0, redo, a)
     return centroid, area
 
 
-def _cell_polygon(sites: Tensor, box: Tensor, world_size: float, walk_steps: int = 0) -> tuple[Tensor, Tensor, Tensor]:
-    """Centroid ``[R, 2]``, area ``[R]`` and squared farthest-vertex distance ``[R]`` (an upper bound) of the
-    polygon of the bisectors of ``sites [R, S, 2]`` (offsets from the evader, non-zero) and the box
-    ``q_x <= b0, -q_x <= b1, q_y <= b2, -q_y <= b3`` (``box [R, 4]``): :func:`polygon_walk` for up to
-    ``walk_steps`` edges, :func:`halfplane_polygon` for the rows with more (all rows when ``walk_steps = 0``)."""
+#: Walk steps of the compiled first level (:func:`fixed_walk_cells`): the cells of 10 random agents on a torus have
+#: 3 to 13 edges (0.1 % more than 11); rows with more are finished by the eager path.
+COMPILED_WALK_STEPS = 11
+_COMPILED: dict[str, Any] = {}
+
+
+def fixed_walk_cells(
+    p: Tensor, box: Tensor, world_size: float, torus: bool, steps: int = COMPILED_WALK_STEPS
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The first level of :func:`voronoi_cell_centroids` for every row, written for ``torch.compile``: centroids
+    ``[R, 2]``, areas ``[R]`` and ``[R]`` whether the row must be redone (its walk is unfinished after ``steps``
+    edges, or on a torus an image across both borders could cut the cell).
+
+    ``p [R, N, 2]``: the minimum-image offsets (rows with a zero offset give garbage; the caller masks them),
+    ``box [R, 4]``. Sites: torus, the minimum images and those across one border (``3 N`` of them); bordered,
+    the agents. The walk is :func:`polygon_walk_fixed`."""
+    R, N, _ = p.shape
+    if torus:
+        images = _torus_images(p, world_size)  # [R, N, 4, 2]
+        sites = images[:, :, :3].reshape(R, 3 * N, 2)
+        corner = images[:, :, 3]
+        far = (corner[..., 0] * corner[..., 0] + corner[..., 1] * corner[..., 1]).amin(-1)
+    else:
+        sites, far = p, None
+    px, py = _cell_lines(sites, box, world_size)
+    centroid, area, reach, unfinished = polygon_walk_fixed(px, py, 2.0 * world_size, steps)
+    redo = unfinished if far is None else unfinished | (far < 4.0 * reach)
+    return centroid, area, redo
+
+
+def polygon_walk_fixed(px: Tensor, py: Tensor, bound: float, steps: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`polygon_walk` with ``max_steps = steps`` written for ``torch.compile``: the same walk and returns
+    (centroid ``[R, 2]``, area ``[R]``, reach ``[R]``, unfinished ``[R]``), equal up to float rounding (the
+    triangles are summed step by step).
+
+    Every step walks every row (no data-dependent stop), and the walked line's values are picked by one-hot
+    sums over the lines instead of gathers: the compiled kernel then reads each ``[L, R]`` operand in place
+    (a gather of the walked line inside the fused loop is repeated for every line). In eager mode this is
+    slower than :func:`polygon_walk`."""
+    L, R = px.shape
+    dtype, device = px.dtype, px.device
+    tiny = torch.finfo(dtype).tiny
+    d2 = px * px + py * py  # [L, R]
+    index = torch.arange(L, device=device, dtype=dtype)[:, None]
+    kf = torch.add(index, torch.sign(d2 - d2.amin(0)), alpha=-2.0 * L).amax(0)  # the nearest line
+    unwalked = torch.ones(L, R, dtype=dtype, device=device)
+    active = torch.ones(R, dtype=dtype, device=device)
+    area = torch.zeros(R, dtype=dtype, device=device)
+    sum_x, sum_y, reach = torch.zeros_like(area), torch.zeros_like(area), torch.zeros_like(area)
+    for _ in range(steps):
+        side = torch.sign(kf - index)  # [L, R]: sign(k - j)
+        onehot = 1.0 - side * side  # j == k
+        pxk, pyk = (px * onehot).sum(0), (py * onehot).sum(0)
+        d2k = pxk * pxk + pyk * pyk  # as d2 (the same operations)
+        limk = bound / d2k.sqrt()
+        # as in polygon_walk (separate multiplies and adds)
+        cross = (py * (2.0 * pxk) - px * (2.0 * pyk)) + side * tiny
+        rhs = (d2 + onehot) - (px * pxk + py * pyk)
+        ratio = torch.maximum(torch.minimum(rhs / cross, limk), -limk)
+        shifted = torch.addcmul(ratio, torch.sign(cross), limk, value=-4.0)
+        low = shifted.amin(0)
+        big = 4.0 * limk
+        upper = low + big
+        lower = shifted.amax(0) - big
+        triangle = 0.25 * d2k * ((upper - lower).clamp(min=0.0) * active)
+        mid = lower + upper  # start + end = p + (t_lo + t_hi) tau
+        area = area + triangle
+        sum_x = sum_x + triangle * torch.addcmul(pxk, mid, pyk, value=-1.0)
+        sum_y = sum_y + triangle * torch.addcmul(pyk, mid, pxk)
+        reach = torch.maximum(reach, torch.addcmul(0.25 * d2k, d2k, upper * upper) * active)
+        kf = torch.add(index, torch.sign(shifted - low), alpha=-2.0 * L).amax(0)  # the line that ends the edge
+        unwalked = unwalked * (1.0 - onehot)
+        ahead = torch.sign(kf - index)
+        active = active * (unwalked * (1.0 - ahead * ahead)).sum(0)
+    reach = reach * (1.0 + 1024.0 * torch.finfo(dtype).eps)
+    scale = 1.0 / (3.0 * area.clamp(min=tiny))
+    return torch.stack([sum_x * scale, sum_y * scale], dim=-1), area, reach, active > 0
+
+
+def _compiled_cells(p: Tensor, box: Tensor, world_size: float, torus: bool) -> Optional[tuple[Tensor, Tensor, Tensor]]:
+    """:func:`fixed_walk_cells` through ``torch.compile`` (compiled on the first call: static shapes first, a
+    shape-generic kernel on a second shape), or None where compiling failed (then once a warning, and the eager
+    path from there on)."""
+    if "failed" in _COMPILED:
+        return None
+    fn = _COMPILED.get("fixed_walk_cells")
+    if fn is None:
+        fn = _COMPILED["fixed_walk_cells"] = torch.compile(fixed_walk_cells)
+    try:
+        return fn(p, box, world_size, torus)
+    except Exception as error:  # inductor raises many kinds (no compiler, a failed build, an unsupported op)
+        _COMPILED["failed"] = True
+        warnings.warn(
+            f"compile_evader: torch.compile of the exact Voronoi cell failed ({type(error).__name__}: "
+            f"{str(error).strip().splitlines()[0] if str(error).strip() else ''}); using the eager exact cell",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
+
+
+def _finish_compiled(
+    cells: tuple[Tensor, Tensor, Tensor],
+    p: Tensor,
+    box: Tensor,
+    empty: Tensor,
+    world_size: float,
+    torus: bool,
+    B: int,
+    M: int,
+) -> tuple[Tensor, Tensor]:
+    """Centroids ``[B, M, 2]`` and non-empty ``[B, M]`` from the compiled first level: the rows it flagged (and
+    that are not empty) redone with every site by :func:`_cell_polygon`; empty rows get centroid 0."""
+    centroid, area, redo = cells
+    rows = (redo & ~empty).nonzero().squeeze(1)
+    if rows.numel() > 0:
+        R, N, _ = p.shape
+        sites = _torus_images(p[rows], world_size).reshape(rows.numel(), 4 * N, 2) if torus else p[rows]
+        c, a, _ = _cell_polygon(sites, box[rows], world_size)
+        centroid, area = centroid.index_copy(0, rows, c), area.index_copy(0, rows, a)
+    nonempty = ~empty & (area > 0)
+    centroid = torch.where(nonempty[:, None], centroid, torch.zeros_like(centroid))
+    return centroid.reshape(B, M, 2), nonempty.reshape(B, M)
+
+
+def _cell_lines(sites: Tensor, box: Tensor, world_size: float) -> tuple[Tensor, Tensor]:
+    """``px, py [S + 4, R]``: the points whose bisectors bound the cell: ``sites [R, S, 2]`` (offsets from the
+    evader, non-zero) and the box ``q_x <= b0, -q_x <= b1, q_y <= b2, -q_y <= b3`` (``box [R, 4]``)."""
     # A box side at distance b is the bisector of the point 2 b n; b = 0 (an evader on a wall) would make
     # that point the origin: keep it a hair (1e-6 W) outside.
     b = 2.0 * box.clamp(min=1e-6 * world_size).T  # [4, R]
     zeros = torch.zeros_like(b[0])
     px = torch.cat([sites[..., 0].T, torch.stack([b[0], -b[1], zeros, zeros])])
     py = torch.cat([sites[..., 1].T, torch.stack([zeros, zeros, b[2], -b[3]])])
+    return px, py
+
+
+def _cell_polygon(sites: Tensor, box: Tensor, world_size: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Centroid ``[R, 2]``, area ``[R]`` and squared farthest-vertex distance ``[R]`` (an upper bound) of the
+    polygon of the bisectors of ``sites [R, S, 2]`` (offsets from the evader, non-zero) and the box
+    ``q_x <= b0, -q_x <= b1, q_y <= b2, -q_y <= b3`` (``box [R, 4]``, :func:`_cell_lines`): :func:`polygon_walk`
+    for up to ``_WALK_STEPS`` edges, :func:`halfplane_polygon` for the rows with more (all rows when they are few:
+    ``R L^2 <= _FEW_ELEMENTS``)."""
+    px, py = _cell_lines(sites, box, world_size)
     L, R = px.shape
-    if walk_steps > 0:
-        centroid, area, reach, unfinished = polygon_walk(px, py, 2.0 * world_size, walk_steps)
+    if R * L * L > _FEW_ELEMENTS:
+        centroid, area, reach, unfinished = polygon_walk(px, py, 2.0 * world_size, _WALK_STEPS)
         rows: Optional[Tensor] = unfinished.nonzero().squeeze(1)
     else:
         centroid, area, reach = px.new_empty(R, 2), px.new_empty(R), px.new_empty(R)
@@ -261,26 +408,28 @@ def polygon_walk(
     limit = bound / d2.sqrt()  # |t| of a point within `bound`, per bisector [L, R]
     # what the walk needs of the walked line of each row, in one index_select: [6, L R]
     table = torch.stack([px, py, 2.0 * px, 2.0 * py, limit, -limit]).view(6, L * R)
-    # 2 p_j . tau_k gets +-tiny for j < k / j > k (exactly parallel bisectors, see halfplane_polygon) and the
-    # diagonal a right-hand side of 1: the columns k of these two [L, L] tables
-    ones = torch.ones(L, L, dtype=dtype, device=device)
-    tables = torch.cat([ones.triu(1).sub_(ones.tril(-1)).mul_(tiny), torch.eye(L, dtype=dtype, device=device)])
-    # j as a column: amax(j - 2 L sign(x - min x)) is the last index of the minimum of x >= min x
-    index = torch.arange(L, device=device, dtype=dtype)[:, None]
+    # j as a column, [L, R] (contiguous: a broadcast [L, 1] operand is several times slower on CPU):
+    # amax(j - 2 L sign(x - min x)) is the last index of the minimum of x >= min x
+    index = torch.arange(L, device=device, dtype=dtype)[:, None].expand(L, R).contiguous()
     cols = torch.arange(R, device=device, dtype=dtype)
     kf = torch.add(index, torch.sign(d2 - d2.amin(0)), alpha=-2.0 * L).amax(0)  # the nearest line
-    k = kf.long()
     flat = torch.add(cols, kf, alpha=float(R)).long()
     unwalked = torch.ones(L * R, dtype=dtype, device=device)
     active = torch.ones(R, dtype=dtype, device=device)
+    side = torch.empty(L, R, dtype=dtype, device=device)  # sign(k - j) of the walked line k
+    diagonal = torch.empty(L, R, dtype=dtype, device=device)  # j == k
     # per step: the walked line (flat index), whether the row was still walking, the end points' t
     flats, actives, lows, highs = [], [], [], []
     for step in range(L if max_steps is None else min(L, max_steps)):
         pxk, pyk, px2k, py2k, limk, neg_limk = table.index_select(1, flat)
-        extra = tables.index_select(1, k)
+        # 2 p_j . tau_k gets +-tiny for j < k / j > k (exactly parallel bisectors, see halfplane_polygon) and the
+        # diagonal a right-hand side of 1 (computed from k: gathering the columns of [L, L] tables is slower)
+        torch.sub(kf, index, out=side)
+        torch.eq(side, 0.0, out=diagonal)
+        torch.sign(side, out=side)
         # the operations of halfplane_polygon, for line k against every line j (separate multiplies and adds)
-        cross = torch.mul(py, px2k).sub_(torch.mul(px, py2k)).add_(extra[:L])
-        rhs = torch.add(d2, extra[L:]).sub_(torch.mul(px, pxk).add_(torch.mul(py, pyk)))
+        cross = torch.mul(py, px2k).sub_(torch.mul(px, py2k)).add_(side, alpha=tiny)
+        rhs = torch.add(d2, diagonal).sub_(torch.mul(px, pxk).add_(torch.mul(py, pyk)))
         ratio = torch.maximum(torch.minimum(rhs.div_(cross), limk), neg_limk)
         shifted = torch.addcmul(ratio, torch.sign(cross), limk, value=-4.0)
         low = shifted.amin(0)
@@ -288,9 +437,9 @@ def polygon_walk(
         actives.append(active.clone())
         lows.append(low)
         highs.append(shifted.amax(0))
-        kf = torch.add(index, torch.sign(shifted - low), alpha=-2.0 * L).amax(0)  # the line that ends the edge
+        torch.sign(torch.sub(shifted, low, out=side), out=side)
+        kf = torch.add(index, side, alpha=-2.0 * L).amax(0)  # the line that ends the edge
         unwalked.index_fill_(0, flat, 0.0)
-        k = kf.long()
         flat = torch.add(cols, kf, alpha=float(R)).long()
         active.mul_(unwalked.index_select(0, flat))
         if step >= 2 and not bool(active.any()):
@@ -379,6 +528,7 @@ def voronoi_directions(
     grid: Optional[int] = 32,
     axis: Optional[Tensor] = None,
     agent_offsets: Optional[Tensor] = None,
+    compiled: bool = False,
 ) -> Tensor:
     """``[B, M, 2]`` displacement toward each evader's Voronoi-cell centroid (see the module docstring).
 
@@ -387,7 +537,8 @@ def voronoi_directions(
     ``axis``: the exact cell (:func:`voronoi_cell_centroids`). Returns the vector from the evader to its cell
     centroid (world units), or, for an empty cell, a unit vector away from the nearest agent scaled by
     ``W`` (so the caller's step cap makes it a full-speed flight). ``agent_offsets [B, M, N, 2]``:
-    the minimum-image vectors from each evader to each agent, when the caller has them already.
+    the minimum-image vectors from each evader to each agent, when the caller has them already. ``compiled``:
+    the exact cell's first level through ``torch.compile`` (see :func:`voronoi_cell_centroids`).
     """
     B, M, _ = evader_positions.shape
     if agent_offsets is None:
@@ -397,7 +548,7 @@ def voronoi_directions(
     if axis is None and grid is not None:
         axis = voronoi_grid(grid, world_size, evader_positions.device, evader_positions.dtype)
     if axis is None:
-        centroid, nonempty = voronoi_cell_centroids(evader_positions, agent_offsets, world_size, torus)
+        centroid, nonempty = voronoi_cell_centroids(evader_positions, agent_offsets, world_size, torus, compiled)
     else:
         centroid, nonempty = _grid_centroids(evader_positions, agent_positions, world_size, torus, axis)
     if bool(nonempty.all()):

@@ -211,6 +211,7 @@ class PursuitEnv(SwarmEnv):
                 grid=cfg.voronoi_grid,
                 axis=self._grid_axis,
                 agent_offsets=agent_offsets,
+                compiled=cfg.compile_evader,
             )
             length = offset.norm(dim=-1, keepdim=True)
             step = offset * (torch.clamp(length, max=self.evader_speed) / length.clamp(min=1e-12))

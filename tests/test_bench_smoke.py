@@ -134,7 +134,8 @@ def test_profile_pursuit_prints_each_rule_and_restores_the_evaders(capsys):
     out = capsys.readouterr().out
     for rule in ("sampled cell", "exact cell", "ridge"):
         assert f"{rule}: " in out
-    assert "evader: polygon_walk" in out and "evader: _grid_centroids" in out
+    # 4 cells are few: halfplane_polygon, not the walk (swarm.evaders._FEW_ELEMENTS)
+    assert "evader: halfplane_polygon" in out and "evader: _grid_centroids" in out
     assert (swarm.evaders.polygon_walk, swarm.pursuit.voronoi_directions) == before
 
 

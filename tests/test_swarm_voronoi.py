@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
+import shutil
+import warnings
 
 import pytest
 import torch
@@ -54,14 +57,29 @@ def clip(poly, nx, ny, c):
     return out
 
 
-def exact_centroids(evaders, agents, world_size, torus):
+def exact_centroids(evaders, agents, world_size, torus, compiled=False):
     offsets = swarm.relative_vectors(agents[:, None, :, :], evaders[:, :, None, :], world_size, torus)
-    return voronoi_cell_centroids(evaders, offsets, world_size, torus)
+    return voronoi_cell_centroids(evaders, offsets, world_size, torus, compiled)
+
+
+@pytest.fixture(params=["auto", "walk", "fixed walk", "fixed walk, 3 steps"])
+def cell_path(request, monkeypatch):
+    """Which code computes the exact cells: the default choice (few rows: halfplane_polygon), always the walk
+    (polygon_walk, halfplane_polygon for its unfinished rows), or the compiled path's code run eagerly
+    (fixed_walk_cells in place of its torch.compile'd kernel; with 3 steps most rows are unfinished and
+    redone by the eager path). Returns the ``compiled`` argument."""
+    if request.param == "walk":
+        monkeypatch.setattr(swarm.evaders, "_FEW_ELEMENTS", 0)
+    if request.param.startswith("fixed walk"):
+        steps = 3 if "3 steps" in request.param else swarm.evaders.COMPILED_WALK_STEPS
+        kernel = functools.partial(swarm.evaders.fixed_walk_cells, steps=steps)
+        monkeypatch.setattr(swarm.evaders, "_COMPILED", {"fixed_walk_cells": kernel})
+    return request.param.startswith("fixed walk")
 
 
 @pytest.mark.parametrize("torus", [True, False])
 @pytest.mark.parametrize("num_agents,num_evaders", [(1, 1), (3, 2), (10, 1), (30, 3)])
-def test_exact_cell_matches_per_world_reference(torus, num_agents, num_evaders):
+def test_exact_cell_matches_per_world_reference(torus, num_agents, num_evaders, cell_path):
     g = torch.Generator().manual_seed(num_agents * 7 + num_evaders)
     B, W = 24, 100.0
     evaders = torch.rand(B, num_evaders, 2, generator=g, dtype=torch.float64) * W
@@ -71,12 +89,13 @@ def test_exact_cell_matches_per_world_reference(torus, num_agents, num_evaders):
         agents[1, 1] = agents[1, 0]  # two agents at one place: identical bisectors
     if not torus:
         agents = agents.clamp(0, W)
-    centroid, nonempty = exact_centroids(evaders, agents, W, torus)
+    agents[2, -1] = evaders[2, 0]  # an agent on the evader: an empty cell
+    centroid, nonempty = exact_centroids(evaders, agents, W, torus, cell_path)
     for b in range(B):
         for m in range(num_evaders):
             ref = reference_cell(evaders[b, m].tolist(), agents[b].tolist(), W, torus)
             assert bool(nonempty[b, m]) == (ref is not None)
-            assert centroid[b, m].tolist() == pytest.approx(ref, abs=1e-6)
+            assert centroid[b, m].tolist() == pytest.approx(ref if ref is not None else [0.0, 0.0], abs=1e-6)
 
 
 def test_exact_cell_float32_close_to_float64():
@@ -164,13 +183,13 @@ def test_polygon_walk_equals_halfplane_polygon(dtype):
 
 
 @pytest.mark.parametrize("torus", [True, False])
-def test_exact_cell_of_large_cells_and_many_agents(torus):
+def test_exact_cell_of_large_cells_and_many_agents(torus, cell_path):
     # few agents (the cell reaches across the torus border: the second level) and many (the nearest-sites level)
     for num_agents, seed in ((2, 1), (4, 2), (40, 3)):
         g = torch.Generator().manual_seed(seed)
         evaders = torch.rand(16, 1, 2, generator=g, dtype=torch.float64) * 100
         agents = torch.rand(16, num_agents, 2, generator=g, dtype=torch.float64) * 100
-        centroid, nonempty = exact_centroids(evaders, agents, 100.0, torus)
+        centroid, nonempty = exact_centroids(evaders, agents, 100.0, torus, cell_path)
         for b in range(16):
             ref = reference_cell(evaders[b, 0].tolist(), agents[b].tolist(), 100.0, torus)
             assert bool(nonempty[b, 0]) and centroid[b, 0].tolist() == pytest.approx(ref, abs=1e-6)
@@ -196,3 +215,46 @@ def test_sampled_cell_equals_the_plain_grid_test_bit_for_bit(torus):
     expected = torch.stack([(cols * ex).sum(-1), (rows * ey).sum(-1)], dim=-1) / count.clamp(min=1.0)[..., None]
     centroid, nonempty = swarm.evaders._grid_centroids(evaders, agents, W, torus, axis)
     assert torch.equal(centroid, expected) and torch.equal(nonempty, count > 0)
+
+
+def test_compile_evader_falls_back_to_the_eager_cell_with_one_warning(monkeypatch):
+    def broken(*args):
+        raise RuntimeError("no C++ compiler\nmore detail")
+
+    monkeypatch.setattr(swarm.evaders, "_COMPILED", {"fixed_walk_cells": broken})
+    g = torch.Generator().manual_seed(2)
+    evaders, agents = torch.rand(8, 1, 2, generator=g) * 100, torch.rand(8, 10, 2, generator=g) * 100
+    with pytest.warns(RuntimeWarning, match="compile_evader: .*RuntimeError: no C\\+\\+ compiler\\); using the eager"):
+        first = exact_centroids(evaders, agents, 100.0, True, compiled=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once only
+        second = exact_centroids(evaders, agents, 100.0, True, compiled=True)
+    eager = exact_centroids(evaders, agents, 100.0, True)
+    assert all(torch.equal(a, b) and torch.equal(a, c) for a, b, c in zip(first, second, eager))
+
+
+def test_compile_evader_needs_the_exact_voronoi_cell():
+    assert not swarm.make("pursuit").config.compile_evader
+    for options in ({}, {"voronoi_grid": 32}, {"evader_policy": "ridge", "voronoi_grid": None}):
+        with pytest.raises(swarm.ConfigError, match="compile_evader"):
+            swarm.make("pursuit", compile_evader=True, **options)
+    with pytest.raises(swarm.ConfigError, match="compile_evader"):
+        swarm.make("pursuit", compile_evader=1, voronoi_grid=None)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None, reason="inductor needs a C++ compiler")
+def test_compiled_evader_moves_as_the_eager_exact_cell():
+    # the real torch.compile (about a minute on CPU): the same evader steps up to float rounding
+    def run(**options):
+        env = swarm.make("pursuit", num_envs=16, num_agents=10, seed=0, voronoi_grid=None, **options)
+        env.reset(seed=0)
+        g = torch.Generator().manual_seed(1)
+        for _ in range(3):
+            env.step(torch.rand(16, 10, 2, generator=g) * 2 - 1)
+        return env.evader_positions
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no fallback
+        compiled = run(compile_evader=True)
+    assert torch.allclose(compiled, run(), atol=1e-3, rtol=0)
