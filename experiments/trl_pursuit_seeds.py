@@ -2,10 +2,17 @@
 
     python experiments/trl_pursuit_seeds.py /work/runs/h13trl/on /work/runs/h13trl/bare \\
         --csv docs/results_trl_pursuit_seeds.csv
+    python experiments/trl_pursuit_seeds.py /work/runs/trlproj/projections/on /work/runs/trlproj/seeds6-10/on \\
+        --csv docs/results_trl_pursuit_seeds.csv --update
 
 One row per finished run of each sweep (``SWEEP/summary.csv``, via ``experiments/table.py --seeds-csv``),
-with the sweep's directory name as ``optimizations`` (``on`` / ``bare``) and ``first_training_catch``: the
-first iteration of the run's ``metrics.csv`` in which a training episode ended in a catch (empty: never).
+with the sweep's directory name as ``optimizations`` (``on`` / ``bare``), ``first_training_catch``: the
+first iteration of the run's ``metrics.csv`` in which a training episode ended in a catch (empty: never),
+and, for TRL runs, the fraction of samples whose mean (``mean_projected_*``) or std (``cov_projected_*``)
+the layer moved onto its bound: the average over the run's iterations and the largest iteration's value
+(empty for PPO). ``--update`` keeps the rows of the existing ``--csv`` that the given sweeps do not
+replace (same ``optimizations``, ``algo``, ``seed``), so sweeps run later extend the published CSV
+(their new columns are empty in the older rows).
 """
 
 from __future__ import annotations
@@ -33,10 +40,33 @@ def first_training_catch(run_dir: str) -> Optional[float]:
     return table.first_solved(run_dir, "episode_caught", lambda v: v > 0)
 
 
+def projected_fractions(run_dir: str) -> dict[str, object]:
+    """Average and largest ``mean_projected`` / ``cov_projected`` over ``run_dir/metrics.csv``'s iterations.
+
+    Keys ``{mean,cov}_projected_{avg,max}``; a value is ``""`` where the run logged none (PPO).
+    """
+    values: dict[str, list[float]] = {"mean_projected": [], "cov_projected": []}
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        for row in csv.DictReader(f):
+            for key, column in values.items():
+                if row.get(key) not in (None, ""):
+                    column.append(float(row[key]))
+    out: dict[str, object] = {}
+    for key, column in values.items():
+        out[f"{key}_avg"] = sum(column) / len(column) if column else ""
+        out[f"{key}_max"] = max(column) if column else ""
+    return out
+
+
+def _key(row: dict) -> tuple[str, str, str]:
+    return (str(row["optimizations"]), str(row["algo"]), str(row["seed"]))
+
+
 def main(argv: Optional[list[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sweeps", nargs="+")
     parser.add_argument("--csv", required=True)
+    parser.add_argument("--update", action="store_true", help="keep the rows of --csv the sweeps do not replace")
     args = parser.parse_args(argv)
     out: list[dict] = []
     for sweep in args.sweeps:
@@ -57,10 +87,21 @@ def main(argv: Optional[list[str]] = None) -> None:
                             "optimizations": os.path.basename(os.path.normpath(sweep)),
                             **row,
                             "first_training_catch": "" if first is None else int(first),
+                            **projected_fractions(run_dirs[(row["algo"], row["seed"])]),
                         }
                     )
+    if not out:
+        raise SystemExit(f"sweeps: no finished run in {args.sweeps}")
+    fieldnames = list(out[0])
+    if args.update:
+        with open(args.csv, newline="") as f:
+            reader = csv.DictReader(f)
+            old = list(reader)
+            fieldnames = list(reader.fieldnames or []) + [c for c in fieldnames if c not in (reader.fieldnames or [])]
+        new_keys = {_key(r) for r in out}
+        out = [r for r in old if _key(r) not in new_keys] + out
     with open(args.csv, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(out[0]), lineterminator="\n")
+        writer = csv.DictWriter(f, fieldnames=fieldnames, lineterminator="\n", restval="")
         writer.writeheader()
         writer.writerows(out)
 

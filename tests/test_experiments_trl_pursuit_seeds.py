@@ -6,6 +6,8 @@ import csv
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -51,3 +53,45 @@ def test_rows_per_run_with_sweep_name_and_first_training_catch(tmp_path: Path) -
         ("bare", "ppo", ""),
     ]
     assert rows[0]["eval_random_capture_rate"] == "0.5"
+
+
+def test_projected_fractions_average_and_max_empty_for_ppo(tmp_path: Path) -> None:
+    trl = tmp_path / "trl"
+    trl.mkdir()
+    _write_csv(trl / "metrics.csv", [{"mean_projected": m, "cov_projected": 0.0} for m in (0.25, 0.05, 0.0)])
+    ppo = tmp_path / "ppo"
+    ppo.mkdir()
+    _write_csv(ppo / "metrics.csv", [{"iteration": 1, "episode_caught": 0.0}])
+    assert _module().projected_fractions(str(trl)) == {
+        "mean_projected_avg": pytest.approx(0.1),
+        "mean_projected_max": 0.25,
+        "cov_projected_avg": 0.0,
+        "cov_projected_max": 0.0,
+    }
+    assert set(_module().projected_fractions(str(ppo)).values()) == {""}
+
+
+def test_update_keeps_the_rows_the_new_sweeps_do_not_replace(tmp_path: Path) -> None:
+    out = tmp_path / "seeds.csv"
+    _write_csv(
+        out,
+        [
+            {"optimizations": "on", "algo": "ppo", "seed": 1, "first_training_catch": "9"},
+            {"optimizations": "on", "algo": "trl-kl", "seed": 1, "first_training_catch": "9"},
+        ],
+    )
+    later = tmp_path / "later"
+    later.mkdir()
+    on = _sweep(later, "on", {("trl-kl", 1): [0.0, 1.0], ("trl-kl", 2): [1.0]})
+    _module().main([str(on), "--csv", str(out), "--update"])
+    with open(out, newline="") as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    assert reader.fieldnames[:4] == ["optimizations", "algo", "seed", "first_training_catch"]
+    assert "mean_projected_avg" in reader.fieldnames
+    assert [(r["algo"], r["seed"], r["first_training_catch"]) for r in rows] == [
+        ("ppo", "1", "9"),
+        ("trl-kl", "1", "2"),
+        ("trl-kl", "2", "1"),
+    ]
+    assert rows[0]["mean_projected_avg"] == ""
