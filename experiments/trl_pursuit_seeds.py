@@ -13,6 +13,13 @@ the layer moved onto its bound: the average over the run's iterations and the la
 (empty for PPO). ``--update`` keeps the rows of the existing ``--csv`` that the given sweeps do not
 replace (same ``optimizations``, ``algo``, ``seed``), so sweeps run later extend the published CSV
 (their new columns are empty in the older rows).
+
+    python experiments/trl_pursuit_seeds.py --counts --csv docs/results_trl_pursuit_seeds.csv
+
+``--counts`` writes nothing: it reads ``--csv`` and prints, per ``optimizations`` and ``algo``, how many runs
+caught in training (and their first-catch iterations) and how many final policies caught from the circle
+start, with Fisher's exact test of each count against PPO's in the same ``optimizations`` (two-sided, and
+one-sided for "more than PPO").
 """
 
 from __future__ import annotations
@@ -58,16 +65,53 @@ def projected_fractions(run_dir: str) -> dict[str, object]:
     return out
 
 
+def counts(rows: list[dict]) -> list[str]:
+    """Markdown lines: per (optimizations, algo) the exploration counts of :func:`main`'s ``--counts``."""
+    from scipy.stats import fisher_exact
+
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["optimizations"], row["algo"]), []).append(row)
+
+    def tally(group: list[dict]) -> tuple[int, int, list[int]]:
+        firsts = sorted(int(r["first_training_catch"]) for r in group if r["first_training_catch"] != "")
+        circle = sum(float(r["eval_capture_rate"]) > 0 for r in group)
+        return len(firsts), circle, firsts
+
+    lines = ["| optimizations | algo | runs | caught in training (first catch) | p vs PPO | circle start | p vs PPO |"]
+    lines.append("|---|---|---|---|---|---|---|")
+    for (opt, algo), group in groups.items():
+        n, (caught, circle, firsts) = len(group), tally(group)
+        cells = [f"{caught}/{n} ({', '.join(map(str, firsts)) or '-'})", "", f"{circle}/{n}", ""]
+        base = groups.get((opt, "ppo"))
+        if base is not None and algo != "ppo":
+            m, (b_caught, b_circle, _) = len(base), tally(base)
+            for i, (k, b) in ((1, (caught, b_caught)), (3, (circle, b_circle))):
+                table_2x2 = [[k, n - k], [b, m - b]]
+                two = fisher_exact(table_2x2)[1]
+                one = fisher_exact(table_2x2, alternative="greater")[1]
+                cells[i] = f"{two:.3g} (one-sided {one:.3g})"
+        lines.append(f"| {opt} | {algo} | {n} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _key(row: dict) -> tuple[str, str, str]:
     return (str(row["optimizations"]), str(row["algo"]), str(row["seed"]))
 
 
 def main(argv: Optional[list[str]] = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("sweeps", nargs="+")
+    parser.add_argument("sweeps", nargs="*")
     parser.add_argument("--csv", required=True)
     parser.add_argument("--update", action="store_true", help="keep the rows of --csv the sweeps do not replace")
+    parser.add_argument("--counts", action="store_true", help="print the exploration counts of --csv, write nothing")
     args = parser.parse_args(argv)
+    if args.counts:
+        with open(args.csv, newline="") as f:
+            print("\n".join(counts(list(csv.DictReader(f)))))
+        return
+    if not args.sweeps:
+        parser.error("sweeps: at least one sweep directory (or --counts)")
     out: list[dict] = []
     for sweep in args.sweeps:
         with open(os.path.join(sweep, "summary.csv"), newline="") as f:

@@ -95,3 +95,20 @@ def test_update_keeps_the_rows_the_new_sweeps_do_not_replace(tmp_path: Path) -> 
         ("trl-kl", "2", "1"),
     ]
     assert rows[0]["mean_projected_avg"] == ""
+
+
+def test_counts_with_fisher_against_ppo() -> None:
+    def row(algo: str, seed: int, first: str, circle: float) -> dict:
+        return {
+            "optimizations": "on",
+            "algo": algo,
+            "seed": seed,
+            "first_training_catch": first,
+            "eval_capture_rate": circle,
+        }
+
+    rows = [row("ppo", s, "", 0.0) for s in range(3)] + [row("trl-w2", s, str(10 + s), 1.0) for s in range(3)]
+    lines = _module().counts(rows)
+    assert lines[2] == "| on | ppo | 3 | 0/3 (-) |  | 0/3 |  |"
+    # 3/3 against 0/3: two-sided p = 2 / C(6, 3) = 0.1, one-sided 0.05
+    assert lines[3] == "| on | trl-w2 | 3 | 3/3 (10, 11, 12) | 0.1 (one-sided 0.05) | 3/3 | 0.1 (one-sided 0.05) |"
