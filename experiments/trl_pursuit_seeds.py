@@ -10,9 +10,10 @@ with the sweep's directory name as ``optimizations`` (``on`` / ``bare``), ``firs
 first iteration of the run's ``metrics.csv`` in which a training episode ended in a catch (empty: never),
 and, for TRL runs, the fraction of samples whose mean (``mean_projected_*``) or std (``cov_projected_*``)
 the layer moved onto its bound: the average over the run's iterations and the largest iteration's value
-(empty for PPO). ``--update`` keeps the rows of the existing ``--csv`` that the given sweeps do not
-replace (same ``optimizations``, ``algo``, ``seed``), so sweeps run later extend the published CSV
-(their new columns are empty in the older rows).
+(empty for PPO); ``eval_capture_rate_it20``: the circle-start capture of the policy evaluated at iteration
+20 (the specs' halfway evaluation; empty if none). ``--update`` keeps the rows of the existing ``--csv``
+that the given sweeps do not replace (same ``optimizations``, ``algo``, ``seed``), so sweeps run later
+extend the published CSV (their new columns are empty in the older rows).
 
     python experiments/trl_pursuit_seeds.py --counts --csv docs/results_trl_pursuit_seeds.csv
 
@@ -45,6 +46,15 @@ COLUMNS += ["final_episode_caught", "final_episode_return", "final_mean_projecte
 def first_training_catch(run_dir: str) -> Optional[float]:
     """The first iteration with ``episode_caught > 0`` in ``run_dir/metrics.csv`` (None: never)."""
     return table.first_solved(run_dir, "episode_caught", lambda v: v > 0)
+
+
+def logged_at(run_dir: str, metric: str, iteration: int) -> object:
+    """``metric`` at ``iteration`` of ``run_dir/metrics.csv`` as a float (``""``: not logged there)."""
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        for row in csv.DictReader(f):
+            if int(float(row["iteration"])) == iteration and row.get(metric) not in (None, ""):
+                return float(row[metric])
+    return ""
 
 
 def projected_fractions(run_dir: str) -> dict[str, object]:
@@ -132,6 +142,9 @@ def main(argv: Optional[list[str]] = None) -> None:
                             **row,
                             "first_training_catch": "" if first is None else int(first),
                             **projected_fractions(run_dirs[(row["algo"], row["seed"])]),
+                            "eval_capture_rate_it20": logged_at(
+                                run_dirs[(row["algo"], row["seed"])], "eval_capture_rate", 20
+                            ),
                         }
                     )
     if not out:

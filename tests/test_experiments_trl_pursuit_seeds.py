@@ -112,3 +112,11 @@ def test_counts_with_fisher_against_ppo() -> None:
     assert lines[2] == "| on | ppo | 3 | 0/3 (-) |  | 0/3 |  |"
     # 3/3 against 0/3: two-sided p = 2 / C(6, 3) = 0.1, one-sided 0.05
     assert lines[3] == "| on | trl-w2 | 3 | 3/3 (10, 11, 12) | 0.1 (one-sided 0.05) | 3/3 | 0.1 (one-sided 0.05) |"
+
+
+def test_logged_at_an_iteration(tmp_path: Path) -> None:
+    _write_csv(
+        tmp_path / "metrics.csv", [{"iteration": i, "eval_capture_rate": "1.0" if i == 2 else ""} for i in (1, 2)]
+    )
+    assert _module().logged_at(str(tmp_path), "eval_capture_rate", 2) == 1.0
+    assert _module().logged_at(str(tmp_path), "eval_capture_rate", 1) == ""
