@@ -9,11 +9,12 @@ One row per finished run of each sweep (``SWEEP/summary.csv``, via ``experiments
 with the sweep's directory name as ``optimizations`` (``on`` / ``bare``), ``first_training_catch``: the
 first iteration of the run's ``metrics.csv`` in which a training episode ended in a catch (empty: never),
 and, for TRL runs, the fraction of samples whose mean (``mean_projected_*``) or std (``cov_projected_*``)
-the layer moved onto its bound: the average over the run's iterations and the largest iteration's value
-(empty for PPO); ``eval_capture_rate_it20``: the circle-start capture of the policy evaluated at iteration
-20 (the specs' halfway evaluation; empty if none). ``--update`` keeps the rows of the existing ``--csv``
-that the given sweeps do not replace (same ``optimizations``, ``algo``, ``seed``), so sweeps run later
-extend the published CSV (their new columns are empty in the older rows).
+the layer moved onto its bound: the average over the run's iterations and the largest iteration's value,
+and the largest logged covariance distance ``cov_distance_max`` (empty for PPO). ``eval_capture_rate_it20``:
+the circle-start capture of the policy evaluated at iteration 20 (the specs' halfway evaluation; empty if
+none). ``--update`` keeps the rows of the existing ``--csv`` that the given sweeps do not replace (same
+``optimizations``, ``algo``, ``seed``), so sweeps run later extend the published CSV (their new columns
+are empty in the older rows).
 
     python experiments/trl_pursuit_seeds.py --counts --csv docs/results_trl_pursuit_seeds.csv
 
@@ -60,18 +61,21 @@ def logged_at(run_dir: str, metric: str, iteration: int) -> object:
 def projected_fractions(run_dir: str) -> dict[str, object]:
     """Average and largest ``mean_projected`` / ``cov_projected`` over ``run_dir/metrics.csv``'s iterations.
 
-    Keys ``{mean,cov}_projected_{avg,max}``; a value is ``""`` where the run logged none (PPO).
+    Keys ``{mean,cov}_projected_{avg,max}`` and ``cov_distance_max`` (the largest per-iteration mean covariance
+    distance, to set against ``algo.cov_bound``); a value is ``""`` where the run logged none (PPO).
     """
-    values: dict[str, list[float]] = {"mean_projected": [], "cov_projected": []}
+    values: dict[str, list[float]] = {"mean_projected": [], "cov_projected": [], "cov_distance": []}
     with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
         for row in csv.DictReader(f):
             for key, column in values.items():
                 if row.get(key) not in (None, ""):
                     column.append(float(row[key]))
     out: dict[str, object] = {}
-    for key, column in values.items():
+    for key in ("mean_projected", "cov_projected"):
+        column = values[key]
         out[f"{key}_avg"] = sum(column) / len(column) if column else ""
         out[f"{key}_max"] = max(column) if column else ""
+    out["cov_distance_max"] = max(values["cov_distance"]) if values["cov_distance"] else ""
     return out
 
 

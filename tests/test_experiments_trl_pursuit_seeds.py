@@ -58,7 +58,10 @@ def test_rows_per_run_with_sweep_name_and_first_training_catch(tmp_path: Path) -
 def test_projected_fractions_average_and_max_empty_for_ppo(tmp_path: Path) -> None:
     trl = tmp_path / "trl"
     trl.mkdir()
-    _write_csv(trl / "metrics.csv", [{"mean_projected": m, "cov_projected": 0.0} for m in (0.25, 0.05, 0.0)])
+    _write_csv(
+        trl / "metrics.csv",
+        [{"mean_projected": m, "cov_projected": 0.0, "cov_distance": m / 100} for m in (0.25, 0.05, 0.0)],
+    )
     ppo = tmp_path / "ppo"
     ppo.mkdir()
     _write_csv(ppo / "metrics.csv", [{"iteration": 1, "episode_caught": 0.0}])
@@ -67,6 +70,7 @@ def test_projected_fractions_average_and_max_empty_for_ppo(tmp_path: Path) -> No
         "mean_projected_max": 0.25,
         "cov_projected_avg": 0.0,
         "cov_projected_max": 0.0,
+        "cov_distance_max": 0.0025,
     }
     assert set(_module().projected_fractions(str(ppo)).values()) == {""}
 
