@@ -6,6 +6,7 @@
 #   bash experiments/reproduce.sh 6.1b         # issue 12: hops and aggregation on rendezvous, 5 seeds
 #   bash experiments/reproduce.sh 6.1c         # issue 12: hops 1, 2, 4 at 60 iterations, 5 seeds
 #   bash experiments/reproduce.sh 6.3b         # issue 12: aggregation on dispersion, 5 seeds
+#   bash experiments/reproduce.sh 6.4b         # issue 12: culling x hops at 1.54 M agent-steps, random starts, 5 seeds
 #   RUNS=/data/sweeps WORKERS=4 bash experiments/reproduce.sh 6.4
 #
 # RUNS (default experiments/runs) holds the sweep directories, WORKERS (default 2) the runs trained at
@@ -120,9 +121,20 @@ run_6_3b() {
   python -m ppo plot "$S" --y eval_random_mean_return --group-by agg --out $FIG/results_6_3b_dispersion_aggregation.png
 }
 
+run_6_4b() {
+  local S=$RUNS/6.4b-rendezvous-culling-random-starts
+  sweep 6.4b-rendezvous-culling-random-starts
+  python -m ppo summarize "$S"
+  python experiments/culling_baselines.py
+  table "$S" --group-by setting --metric eval_random_final_mean_pairwise_distance --solved-below 0.1 \
+    --columns eval_random_solved_rate eval_final_mean_pairwise_distance --seeds-csv docs/results_6_4b_culling_seeds.csv
+  python -m ppo plot "$S" --y eval_random_solved_rate --group-by setting --out $FIG/results_6_4b_solved.png
+  python -m ppo plot "$S" --y eval_random_final_mean_pairwise_distance --group-by setting --out $FIG/results_6_4b_distance.png
+}
+
 case "${1:-}" in
   6.1) run_6_1 ;; 6.2) run_6_2 ;; 6.3) run_6_3 ;; 6.4) run_6_4 ;; 6.5) run_6_5 ;;
-  6.1b) run_6_1b ;; 6.1c) run_6_1c ;; 6.3b) run_6_3b ;;
+  6.1b) run_6_1b ;; 6.1c) run_6_1c ;; 6.3b) run_6_3b ;; 6.4b) run_6_4b ;;
   all) run_6_1; run_6_2; run_6_3; run_6_4; run_6_5 ;;
-  *) echo "usage: bash experiments/reproduce.sh 6.1|6.2|6.3|6.4|6.5|6.1b|6.1c|6.3b|all" >&2; exit 2 ;;
+  *) echo "usage: bash experiments/reproduce.sh 6.1|6.2|6.3|6.4|6.5|6.1b|6.1c|6.3b|6.4b|all" >&2; exit 2 ;;
 esac

@@ -27,6 +27,8 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.1c-rendezvous-hops-60it": (15, ["setting"], "rendezvous"),
     "6.3b-dispersion-aggregation": (20, ["policy.reducer"], "dispersion"),
     "6.6-pursuit-hops-observation-radius": (12, ["policy.num_hops"], "pursuit"),
+    # 6.4 at a budget where no culling solves (the preset's annealed learning rate), random starts
+    "6.4b-rendezvous-culling-random-starts": (35, ["setting"], "rendezvous"),
 }
 
 
@@ -50,8 +52,11 @@ def test_spec_resolves(path, tmp_path):
         assert c.train.num_iterations <= 200  # laptop scale
     if spec.name[3:4] in ("b", "c"):  # issue 12's reruns: >= 5 seeds, one budget for every setting
         assert len(spec.seeds) >= 5
+        # 6.4b keeps the preset's annealed learning rate (one run length for all); the others hold it
+        # constant, so that a longer run can resume a shorter one (6.1c from 6.1b)
+        anneal = spec.name.startswith("6.4b")
         assert {(p.config.train.stop_metric, p.config.ppo.anneal_lr, p.config.train.num_iterations) for p in plans} == {
-            ("", False, plans[0].config.train.num_iterations)
+            ("", anneal, plans[0].config.train.num_iterations)
         }
         settings = {(p.config.policy.reducer, p.config.policy.num_hops) for p in plans}
         assert (
@@ -61,6 +66,7 @@ def test_spec_resolves(path, tmp_path):
                 | {("sum", 2), ("max", 2), ("attention", 2)},
                 "6.1c-rendezvous-hops-60it": {("mean", 1), ("mean", 2), ("mean", 4)},
                 "6.3b-dispersion-aggregation": {("mean", 2), ("sum", 2), ("max", 2), ("attention", 2)},
+                "6.4b-rendezvous-culling-random-starts": {("mean", 1), ("mean", 2), ("mean", 3)},
             }[spec.name]
         )
     if spec.name.startswith("6.6"):  # the evader only within 20, agents within 25: hops carry the target
@@ -71,7 +77,19 @@ def test_spec_resolves(path, tmp_path):
         assert {p.config.env.num_agents for p in plans} == {5, 20}
     if spec.name.startswith("6.3-"):
         assert {p.config.env.options["dispersion_fn"] for p in plans} == {"x", "x^2", "sqrt", "min", "max"}
-    if spec.name.startswith("6.4"):
+    if spec.name.startswith("6.4b"):  # no culling, kNN 25 %, distance 25 % and 12.5 % (8 agents)
+        culling = {
+            (p.config.env.options.get("culling"), p.config.env.options.get("k"), p.config.env.options.get("radius"))
+            for p in plans
+        }
+        n, w = plans[0].config.env.num_agents, plans[0].config.env.options["world_size"]
+        assert n == 8 and culling == {
+            (None, None, None),
+            ("knn", n // 4, None),
+            ("radius", None, w / 4),
+            ("radius", None, w / 8),
+        }
+    if spec.name.startswith("6.4-"):
         culling = {
             (p.config.env.options.get("culling"), p.config.env.options.get("k"), p.config.env.options.get("radius"))
             for p in plans
