@@ -16,10 +16,14 @@ in one step.
 
 Reward (shared by the agents of a world):
 
-    reward = -(c_v * mean_i |a_i|^2 + c_d * sum_c mean_{j<k in c} d_jk / W + c_a * mean_i min_m d_im / W)
+    reward = -(c_v * mean_i |a_i|^2 + c_d * D + c_a * mean_i min_m d_im / W) + c_p * (D_before - D)
 
-with ``d_jk`` the (minimum-image) distance of boxes ``j`` and ``k`` after the push and ``d_im`` the
-distance of agent ``i`` to box ``m`` after the push (``c_a = approach_coef``, default 0: the thesis' reward).
+with ``D = sum_c mean_{j<k in c} d_jk / W`` the summed cluster distance after the push (``D_before``:
+before it), ``d_jk`` the (minimum-image) distance of boxes ``j`` and ``k`` and ``d_im`` the distance of
+agent ``i`` to box ``m`` after the push (``c_a = approach_coef``, ``c_p = progress_coef``, both default 0:
+the thesis' reward). The progress term is potential-based shaping (Ng et al. 1999) with the potential
+``-c_p D`` (for gamma = 1): it pays each push at once, and an episode's shaped return is the plain one
+plus ``c_p (D_0 - D_T)``, its decrease of the cluster distance.
 
 Observation: one :class:`graphblocks.HeteroGraphsTuple` with node types ``"agent"`` and ``"box"``, both
 with the columns ``[1, one-hot cluster (C), [position / W], [velocity / max speed]]`` (agents: a zero
@@ -155,6 +159,7 @@ class BoxClusteringEnv(SwarmEnv):
         offsets = self._source_planes(self.box_positions)[0]  # box - agent [B, N, M, 2]
         push = box_pushes(offsets, displacements, self.box_radius, self.max_speed)
         old = self.box_positions
+        before = self.cluster_distances().sum(-1) if self.config.progress_coef > 0 else None
         self.box_positions = wrap(old + push, self.world_size, self.torus)
         # the actual displacement (a bordered world clips it at the walls)
         self.box_velocities = minimum_image(self.box_positions - old, self.world_size, self.torus) / self.max_speed
@@ -165,6 +170,8 @@ class BoxClusteringEnv(SwarmEnv):
         if self.config.approach_coef > 0:
             near = vector_norm(self._source_planes(self.box_positions)[0]).amin(-1).mean(-1) / self.world_size  # [B]
             reward = reward - self.config.approach_coef * near
+        if before is not None:
+            reward = reward + self.config.progress_coef * (before - distance)
         info = {"cluster_distance": distance, "max_cluster_distance": per_cluster.amax(-1), "velocity_penalty": vp}
         return reward, torch.zeros_like(distance, dtype=torch.bool), info
 

@@ -427,6 +427,9 @@ class BoxClusteringConfig(SwarmConfig):
     - ``approach_coef`` (default 0: the documented reward): adds ``-approach_coef * mean_i min_m d_im / W``
       to the reward, each agent's distance to its nearest box, a dense shaping term that leads exploring
       agents to the boxes (docs/results.md, Box Clustering, "Diagnosis").
+    - ``progress_coef`` (default 0: the documented reward): adds ``progress_coef * (D_before - D)``, the
+      step's decrease of the summed cluster distance ``D`` (units of W): potential-based shaping with the
+      potential ``-progress_coef * D``, so a push toward the cluster pays at once (swarm.boxes).
     """
 
     max_steps: int = 200
@@ -437,11 +440,14 @@ class BoxClusteringConfig(SwarmConfig):
     box_radius: Optional[float] = None
     success_distance: float = 0.1
     approach_coef: float = 0.0
+    progress_coef: float = 0.0
 
     def _check(self) -> None:
         super()._check()
         if not (_is_num(self.approach_coef) and self.approach_coef >= 0):
             raise ConfigError(f"approach_coef: expected a finite number >= 0, got {self.approach_coef!r}")
+        if not (_is_num(self.progress_coef) and self.progress_coef >= 0):
+            raise ConfigError(f"progress_coef: expected a finite number >= 0, got {self.progress_coef!r}")
         if not (_is_int(self.num_clusters) and self.num_clusters >= 1):
             raise ConfigError(f"num_clusters: expected an int >= 1, got {self.num_clusters!r}")
         if not (_is_int(self.num_boxes) and self.num_boxes >= 2 * self.num_clusters):

@@ -134,6 +134,31 @@ def test_approach_coef_adds_each_agents_distance_to_its_nearest_box():
     assert swarm.BoxClusteringConfig().approach_coef == 0.0  # the documented reward by default
 
 
+def test_progress_coef_pays_the_steps_decrease_of_the_cluster_distance():
+    kw = dict(num_envs=3, num_agents=4, num_boxes=6, num_clusters=2, seed=2, max_steps=3)
+    plain, shaped = swarm.make("box_clustering", **kw), swarm.make("box_clustering", progress_coef=4.0, **kw)
+    plain.reset(seed=2)
+    shaped.reset(seed=2)
+    g = torch.Generator().manual_seed(1)
+    # agents on the boxes of worlds 0-2, so the steps push boxes
+    shaped.set_state(positions=shaped.box_positions[:, :4] - 0.1)
+    plain.set_state(positions=plain.box_positions[:, :4] - 0.1)
+    start = shaped.cluster_distances().sum(-1)
+    before, total = start, torch.zeros(3)
+    for _ in range(2):
+        actions = torch.rand(3, 4, 2, generator=g) * 2 - 1
+        _, r0, _, _, _ = plain.step(actions)
+        _, r1, _, _, info = shaped.step(actions)
+        assert torch.equal(plain.box_positions, shaped.box_positions)
+        assert (r1 - r0).tolist() == pytest.approx((4.0 * (before - info["cluster_distance"])).tolist(), abs=1e-5)
+        total = total + (r1 - r0)
+        before = info["cluster_distance"]
+    assert not torch.equal(start, before)  # the boxes moved
+    # potential-based: the shaping terms of an episode telescope to c_p (D_0 - D_T)
+    assert total.tolist() == pytest.approx((4.0 * (start - before)).tolist(), abs=1e-5)
+    assert swarm.BoxClusteringConfig().progress_coef == 0.0  # the documented reward by default
+
+
 def test_success_when_every_cluster_is_tight():
     env = swarm.make("box_clustering", num_envs=2, num_agents=2, num_boxes=4, num_clusters=2, seed=0)
     env.reset(seed=0)
@@ -255,6 +280,8 @@ def test_circle_start_is_fixed_and_mixes_the_clusters():
         (dict(success_distance=-1.0), "success_distance"),
         (dict(approach_coef=-0.5), "approach_coef"),
         (dict(approach_coef=float("nan")), "approach_coef"),
+        (dict(progress_coef=-1.0), "progress_coef"),
+        (dict(progress_coef=float("inf")), "progress_coef"),
         (dict(num_evaders=2), "num_evaders"),
     ],
 )
