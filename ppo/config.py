@@ -231,6 +231,12 @@ class PPOConfig:
         "(MAPPO's value normalization); its outputs are de-normalized for GAE",
     )
     norm_epsilon: float = opt(1e-8, "epsilon under the square root of the normalizers", gt=0.0)
+    agent_rewards: bool = opt(
+        False,
+        "GAE on the env's per-agent rewards info['agent_reward'] [B, N] instead of the shared world reward "
+        "(box_clustering with env.options.agent_rewards = true: difference rewards); needs "
+        "policy.value_mode = 'node'; the logged returns stay the shared reward's",
+    )
 
 
 @attrs.define

@@ -177,6 +177,8 @@ class TeamTrainer(Trainer):
     # ------------------------------------------------------------------ construction
     def _build_learners(self) -> None:
         c = self.config
+        if c.ppo.agent_rewards:
+            raise ConfigError("ppo.agent_rewards: not supported with teams (each team learns its shared reward)")
         acting = dict(getattr(self.env, "action_nodes", {}))
         agent_type = self.env.agent_type or "agent"
         covered = sorted(t.node_type for t in c.teams.values())

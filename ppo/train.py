@@ -361,6 +361,17 @@ class Trainer:
                 f"length ({max_steps}), got {c.ppo.num_steps}; set train.reset_each_iteration = false to run "
                 "episodes across iterations"
             )
+        if c.ppo.agent_rewards:
+            if c.policy.value_mode != "node":
+                raise ConfigError(
+                    "ppo.agent_rewards: needs policy.value_mode = 'node' (one value per agent), "
+                    f"got {c.policy.value_mode!r}"
+                )
+            if not getattr(getattr(self.env, "config", None), "agent_rewards", False):
+                raise ConfigError(
+                    f"ppo.agent_rewards: the {c.env.task!r} env returns no per-agent rewards "
+                    "(box_clustering: set env.options.agent_rewards = true)"
+                )
         self.next_obs = self.env.reset(seed=reset_seed(c.train.seed, 0), start=c.train.start)
         graphs = c.ppo.num_steps * self.num_envs
         size = minibatch_graphs(graphs, self.num_agents, c.ppo.num_minibatches, c.ppo.max_minibatch_agents)
@@ -399,7 +410,7 @@ class Trainer:
             self.next_obs, clip=c.ppo.obs_clip, epsilon=c.ppo.norm_epsilon, enabled=c.ppo.normalize_obs
         )
         self.reward_scaler = RewardScaler(
-            self.num_envs,
+            self.num_envs * (self.num_agents if c.ppo.agent_rewards else 1),  # one return per reward stream
             c.ppo.gamma,
             clip=c.ppo.reward_clip,
             epsilon=c.ppo.norm_epsilon,
@@ -582,8 +593,9 @@ class Trainer:
         log_probs = torch.zeros(T, B, N, device=device)
         values = torch.zeros(value_shape, device=device)
         final_values = torch.zeros(value_shape, device=device)  # V(final_obs) where an episode ended at t
+        agent_rewards = c.ppo.agent_rewards  # rewards [T, B, N] from info["agent_reward"] (value_mode node)
         raw_rewards = torch.zeros(T, B, dtype=torch.float64, device=device)
-        rewards = torch.zeros(T, B, device=device)
+        rewards = torch.zeros((T, B, N) if agent_rewards else (T, B), device=device)
         terminated = torch.zeros(T, B, dtype=torch.bool, device=device)
         dones = torch.zeros(T, B, dtype=torch.bool, device=device)
         ep_returns, ep_final_rewards = [], []
@@ -604,7 +616,12 @@ class Trainer:
             obs_raw, reward, term, trunc, info = self.env.step(action.view(B, N, D))
             done = term | trunc
             raw_rewards[t] = reward.to(torch.float64)
-            rewards[t] = self.reward_scaler(reward, done).to(rewards.dtype)
+            if agent_rewards:
+                per_agent = info["agent_reward"]  # [B, N]
+                scaled = self.reward_scaler(per_agent.reshape(-1), done.repeat_interleave(N))
+                rewards[t] = scaled.view(B, N).to(rewards.dtype)
+            else:
+                rewards[t] = self.reward_scaler(reward, done).to(rewards.dtype)
             terminated[t], dones[t] = term, done
             if "final_obs" in info:
                 final_obs = info["final_obs"]
@@ -661,8 +678,9 @@ class Trainer:
         T, B, N, D = c.num_steps, self.num_envs, self.num_agents, self.action_size
         node_values = self.policy.value_mode == "node"
         rewards, terminated, dones = data["rewards"], data["terminated"], data["dones"]
-        if node_values:  # MAPPO-style: every agent gets the shared world reward
-            rewards = rewards.unsqueeze(-1).expand(T, B, N)
+        if node_values:  # MAPPO-style: every agent gets the shared world reward (ppo.agent_rewards: its own)
+            if rewards.dim() == 2:
+                rewards = rewards.unsqueeze(-1).expand(T, B, N)
             terminated = terminated.unsqueeze(-1).expand(T, B, N)
             dones = dones.unsqueeze(-1).expand(T, B, N)
         advantages, returns = compute_gae(

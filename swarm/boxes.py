@@ -25,6 +25,14 @@ the thesis' reward). The progress term is potential-based shaping (Ng et al. 199
 ``-c_p D`` (for gamma = 1): it pays each push at once, and an episode's shaped return is the plain one
 plus ``c_p (D_0 - D_T)``, its decrease of the cluster distance.
 
+Per-agent rewards (``agent_rewards = True``; the shared reward is unchanged): ``info["agent_reward"] [B, N]``,
+
+    r_i = -(c_v |a_i|^2 + c_d D + c_a min_m d_im / W) + c_p (D_{-i} - D)
+
+with ``D_{-i}`` the summed cluster distance had agent ``i`` pushed nothing this step (the other agents'
+pushes summed and clipped as above): a difference reward (Wolpert and Tumer 2002), so only the agents
+that pushed get the push's progress. The mean over agents of the first three terms is the shared reward's.
+
 Observation: one :class:`graphblocks.HeteroGraphsTuple` with node types ``"agent"`` and ``"box"``, both
 with the columns ``[1, one-hot cluster (C), [position / W], [velocity / max speed]]`` (agents: a zero
 one-hot), and edge types ``EdgeType("agent", "agent")`` (culled as in rendezvous) and
@@ -57,14 +65,22 @@ from .geometry import circle_positions, minimum_image, pairwise_distances, unifo
 from .pursuit import AGENT, AGENT_TO_AGENT
 from .rewards import velocity_penalty
 
-__all__ = ["BOX", "BOX_TO_AGENT", "BoxClusteringEnv", "box_pushes", "cluster_mean_distances"]
+__all__ = [
+    "BOX",
+    "BOX_TO_AGENT",
+    "BoxClusteringEnv",
+    "agent_pushes",
+    "box_pushes",
+    "clip_push",
+    "cluster_mean_distances",
+]
 
 BOX = "box"
 BOX_TO_AGENT = EdgeType(BOX, AGENT)
 
 
-def box_pushes(offsets: Tensor, displacements: Tensor, box_radius: float, max_speed: float) -> Tensor:
-    """``[B, M, 2]`` box displacements of the push model (module docstring), clipped to ``max_speed``.
+def agent_pushes(offsets: Tensor, displacements: Tensor, box_radius: float) -> Tensor:
+    """``[B, N, M, 2]`` each agent's push on each box (module docstring), before the sum and the clip.
 
     ``offsets [B, N, M, 2]``: box centre - agent position (minimum image, after the agents moved);
     ``displacements [B, N, 2]``: the agents' displacement of this step.
@@ -73,9 +89,22 @@ def box_pushes(offsets: Tensor, displacements: Tensor, box_radius: float, max_sp
     touching = (d < box_radius) & (d > 0)
     unit = offsets / d.clamp(min=1e-12)[..., None]
     along = (displacements[:, :, None, :] * unit).sum(-1).clamp(min=0) * touching  # [B, N, M]
-    push = (along[..., None] * unit).sum(1)  # [B, M, 2]
+    return along[..., None] * unit
+
+
+def clip_push(push: Tensor, max_speed: float) -> Tensor:
+    """``push [..., 2]`` with its length clipped to ``max_speed``."""
     length = vector_norm(push)[..., None]
     return push * (length.clamp(max=max_speed) / length.clamp(min=1e-12))
+
+
+def box_pushes(offsets: Tensor, displacements: Tensor, box_radius: float, max_speed: float) -> Tensor:
+    """``[B, M, 2]`` box displacements of the push model (module docstring), clipped to ``max_speed``.
+
+    ``offsets [B, N, M, 2]``: box centre - agent position (minimum image, after the agents moved);
+    ``displacements [B, N, 2]``: the agents' displacement of this step.
+    """
+    return clip_push(agent_pushes(offsets, displacements, box_radius).sum(1), max_speed)
 
 
 def cluster_mean_distances(distances: Tensor, clusters: Tensor, num_clusters: int) -> Tensor:
@@ -157,7 +186,9 @@ class BoxClusteringEnv(SwarmEnv):
     def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
         displacements = minimum_image(self.positions - self._moved_from, self.world_size, self.torus)
         offsets = self._source_planes(self.box_positions)[0]  # box - agent [B, N, M, 2]
-        push = box_pushes(offsets, displacements, self.box_radius, self.max_speed)
+        parts = agent_pushes(offsets, displacements, self.box_radius)  # [B, N, M, 2]
+        total = parts.sum(1)
+        push = clip_push(total, self.max_speed)
         old = self.box_positions
         before = self.cluster_distances().sum(-1) if self.config.progress_coef > 0 else None
         self.box_positions = wrap(old + push, self.world_size, self.torus)
@@ -167,13 +198,40 @@ class BoxClusteringEnv(SwarmEnv):
         distance = per_cluster.sum(-1)
         vp = velocity_penalty(actions)
         reward = -(self.velocity_coef * vp + self.config.distance_coef * distance)
+        near = None
         if self.config.approach_coef > 0:
-            near = vector_norm(self._source_planes(self.box_positions)[0]).amin(-1).mean(-1) / self.world_size  # [B]
-            reward = reward - self.config.approach_coef * near
+            near = vector_norm(self._source_planes(self.box_positions)[0]).amin(-1) / self.world_size  # [B, N]
+            reward = reward - self.config.approach_coef * near.mean(-1)
         if before is not None:
             reward = reward + self.config.progress_coef * (before - distance)
         info = {"cluster_distance": distance, "max_cluster_distance": per_cluster.amax(-1), "velocity_penalty": vp}
+        if self.config.agent_rewards:
+            info["agent_reward"] = self._agent_rewards(actions, old, parts, total, distance, near)
         return reward, torch.zeros_like(distance, dtype=torch.bool), info
+
+    def _agent_rewards(
+        self, actions: Tensor, old: Tensor, parts: Tensor, total: Tensor, distance: Tensor, near: Tensor | None
+    ) -> Tensor:
+        """``[B, N]`` per-agent rewards (``agent_rewards``, module docstring): the shared reward's terms with
+        each agent's own action and nearest box, and the progress term as a difference reward.
+
+        ``old [B, M, 2]``: box positions before the push; ``parts [B, N, M, 2]``: each agent's push;
+        ``total [B, M, 2]``: their sum (before the clip); ``distance [B]``: ``D`` after the push;
+        ``near [B, N]`` (or None when ``approach_coef = 0``): each agent's nearest box / W.
+        """
+        cfg = self.config
+        own = (actions * actions).sum(-1)  # [B, N]
+        reward = -(self.velocity_coef * own + cfg.distance_coef * distance[:, None])
+        if near is not None:
+            reward = reward - cfg.approach_coef * near
+        if cfg.progress_coef > 0:
+            B, N, M = parts.shape[:3]
+            without = clip_push(total[:, None] - parts, self.max_speed)  # [B, N, M, 2]: agent i pushed nothing
+            moved = wrap(old[:, None] + without, self.world_size, self.torus).reshape(B * N, M, 2)
+            d = pairwise_distances(moved, self.world_size, self.torus) / self.world_size
+            alone = cluster_mean_distances(d, self.box_clusters, self.num_clusters).sum(-1).view(B, N)
+            reward = reward + cfg.progress_coef * (alone - distance[:, None])
+        return reward
 
     def cluster_distances(self) -> Tensor:
         """``[B, C]`` mean pairwise distance of each cluster's boxes now, units of W."""

@@ -430,6 +430,9 @@ class BoxClusteringConfig(SwarmConfig):
     - ``progress_coef`` (default 0: the documented reward): adds ``progress_coef * (D_before - D)``, the
       step's decrease of the summed cluster distance ``D`` (units of W): potential-based shaping with the
       potential ``-progress_coef * D``, so a push toward the cluster pays at once (swarm.boxes).
+    - ``agent_rewards`` (default False): also return ``info["agent_reward"] [B, N]``, per-agent rewards
+      whose progress term is a difference reward (each agent's own contribution; swarm.boxes), for
+      ``ppo.agent_rewards``. The shared reward is unchanged.
     """
 
     max_steps: int = 200
@@ -441,6 +444,7 @@ class BoxClusteringConfig(SwarmConfig):
     success_distance: float = 0.1
     approach_coef: float = 0.0
     progress_coef: float = 0.0
+    agent_rewards: bool = False
 
     def _check(self) -> None:
         super()._check()
@@ -448,6 +452,8 @@ class BoxClusteringConfig(SwarmConfig):
             raise ConfigError(f"approach_coef: expected a finite number >= 0, got {self.approach_coef!r}")
         if not (_is_num(self.progress_coef) and self.progress_coef >= 0):
             raise ConfigError(f"progress_coef: expected a finite number >= 0, got {self.progress_coef!r}")
+        if not isinstance(self.agent_rewards, bool):
+            raise ConfigError(f"agent_rewards: expected true or false, got {self.agent_rewards!r}")
         if not (_is_int(self.num_clusters) and self.num_clusters >= 1):
             raise ConfigError(f"num_clusters: expected an int >= 1, got {self.num_clusters!r}")
         if not (_is_int(self.num_boxes) and self.num_boxes >= 2 * self.num_clusters):

@@ -158,3 +158,49 @@ def test_resume_across_episodes_is_bit_identical(tmp_path, monkeypatch) -> None:
         assert torch.equal(tensor, b["model"][name]), name
     ea, eb = a["env_state"]["state"], b["env_state"]["state"]
     assert torch.equal(ea["box_positions"], eb["box_positions"])
+
+
+AGENT_REWARDS = ["env.options.agent_rewards=true", "env.options.progress_coef=5.0", 'policy.value_mode="node"']
+
+
+def test_agent_rewards_train_resume_bit_identical_and_change_the_update(tmp_path, monkeypatch) -> None:
+    """ppo.agent_rewards: GAE on info["agent_reward"] [B, N] (difference rewards); one reward scaler
+    stream per agent, checkpointed, so a resumed run ends as an uninterrupted one; other numbers than
+    the shared reward's."""
+    overrides = (
+        TINY_BOXES + AGENT_REWARDS + ["train.reset_each_iteration=false", "ppo.num_steps=4", "train.eval_every=0"]
+    )
+    shared = _train(make_config("box_clustering", overrides=overrides), tmp_path / "shared")
+    config = make_config("box_clustering", overrides=overrides + ["ppo.agent_rewards=true"])
+    a = _train(config, tmp_path / "straight")
+    assert a["reward_scaler"]["returns"].shape == (3 * 3,)
+    assert any(not torch.equal(t, shared["model"][k]) for k, t in a["model"].items())
+    save = Trainer.save
+
+    def save_then_die(self: Trainer) -> None:
+        save(self)
+        if self.iteration == 2:
+            raise _Killed
+
+    monkeypatch.setattr(Trainer, "save", save_then_die)
+    with pytest.raises(_Killed):
+        Trainer(config, str(tmp_path / "killed"), log=lambda s: None).run()
+    monkeypatch.setattr(Trainer, "save", save)
+    b = _train(config, tmp_path / "killed")
+    for name, tensor in a["model"].items():
+        assert torch.equal(tensor, b["model"][name]), name
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["ppo.agent_rewards=true", "env.options.agent_rewards=true"], "value_mode"),  # the preset's: mean
+        (["ppo.agent_rewards=true", 'policy.value_mode="node"'], "env.options.agent_rewards"),
+    ],
+)
+def test_agent_rewards_need_node_values_and_the_envs_rewards(tmp_path, overrides, message) -> None:
+    config = make_config("box_clustering", overrides=TINY_BOXES + overrides)
+    with pytest.raises(ConfigError, match=message) as e:
+        Trainer(config, str(tmp_path / "run"), log=lambda s: None)
+    assert "\n" not in str(e.value)
+    assert not (tmp_path / "run").exists()

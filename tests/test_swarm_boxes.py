@@ -159,6 +159,49 @@ def test_progress_coef_pays_the_steps_decrease_of_the_cluster_distance():
     assert swarm.BoxClusteringConfig().progress_coef == 0.0  # the documented reward by default
 
 
+def test_agent_rewards_credit_each_push_to_its_pusher():
+    """agent_rewards: info["agent_reward"] [B, N]; the agent that pushed gets the step's progress (a
+    difference reward), the others none; the other terms are the shared reward's per agent."""
+    kw = dict(num_envs=1, num_agents=3, num_boxes=4, num_clusters=2, seed=0, progress_coef=5.0, approach_coef=0.5)
+    env = swarm.make("box_clustering", agent_rewards=True, **kw)
+    env.reset(seed=0)
+    boxes = torch.tensor([[[2.0, 2.0], [8.0, 8.0], [5.0, 2.0], [8.0, 3.0]]])  # clusters (0, 2), (1, 3)
+    agents = torch.tensor([[[1.7, 2.0], [10.0, 10.0], [11.0, 6.0]]])  # agent 0 just left of box 0
+    env.set_state(positions=agents, box_positions=boxes)
+    before = env.cluster_distances().sum(-1)
+    actions = torch.tensor([[[1.0, 0.0], [0.0, 0.5], [0.0, 0.0]]])  # agent 0 pushes box 0 toward box 2
+    _, reward, _, _, info = env.step(actions)
+    per_agent = info["agent_reward"]
+    assert per_agent.shape == (1, 3)
+    progress = before - info["cluster_distance"]
+    assert float(progress) > 0  # box 0 moved toward box 2
+    near = (
+        torch.stack(
+            [
+                torch.stack(
+                    [
+                        swarm.minimum_image(env.box_positions[0, m] - env.positions[0, i], 12.0, True).norm()
+                        for m in range(4)
+                    ]
+                ).min()
+                for i in range(3)
+            ]
+        )
+        / 12.0
+    )
+    base = -(
+        env.velocity_coef * (actions[0] ** 2).sum(-1) + env.config.distance_coef * info["cluster_distance"] + 0.5 * near
+    )
+    assert per_agent[0].tolist() == pytest.approx(
+        (base + 5.0 * torch.tensor([float(progress), 0.0, 0.0])).tolist(), abs=1e-5
+    )
+    assert float(reward) == pytest.approx(float(base.mean() + 5.0 * progress), abs=1e-5)  # shared reward unchanged
+    plain = swarm.make("box_clustering", **kw)
+    plain.reset(seed=0)
+    assert "agent_reward" not in plain.step(torch.zeros(1, 3, 2))[4]
+    assert swarm.BoxClusteringConfig().agent_rewards is False
+
+
 def test_success_when_every_cluster_is_tight():
     env = swarm.make("box_clustering", num_envs=2, num_agents=2, num_boxes=4, num_clusters=2, seed=0)
     env.reset(seed=0)
@@ -282,6 +325,7 @@ def test_circle_start_is_fixed_and_mixes_the_clusters():
         (dict(approach_coef=float("nan")), "approach_coef"),
         (dict(progress_coef=-1.0), "progress_coef"),
         (dict(progress_coef=float("inf")), "progress_coef"),
+        (dict(agent_rewards=1), "agent_rewards"),
         (dict(num_evaders=2), "num_evaders"),
     ],
 )
