@@ -39,7 +39,9 @@ one-hot), and edge types ``EdgeType("agent", "agent")`` (culled as in rendezvous
 ``EdgeType("box", "agent")`` (an agent receives from all boxes, those within ``radius``, or its
 ``min(k, M)`` nearest boxes), edge features ``(p_sender - p_receiver) / W`` and distance / W.
 
-Start: ``"random"``: boxes uniform in ``[m W, (1-m) W]^2`` like the agents; ``"circle"``: boxes evenly on a
+Start: ``"random"``: boxes uniform in ``[m W, (1-m) W]^2`` like the agents (``near_box_start = p > 0``:
+then each agent with probability ``p`` is moved into a random box, uniform in its disc; an easier start
+for training, default 0); ``"circle"``: boxes evenly on a
 circle of diameter W/4 (box ``j`` at angle ``pi / M + 2 pi j / M``, so neighbours belong to different
 clusters), fixed.
 
@@ -179,6 +181,22 @@ class BoxClusteringEnv(SwarmEnv):
         m = mask[:, None, None]
         self.box_positions = torch.where(m, pos, self.box_positions)
         self.box_velocities = torch.where(m, torch.zeros_like(self.box_velocities), self.box_velocities)
+        if self.config.near_box_start > 0 and self.start_mode == "random":
+            self._start_near_boxes(mask)
+
+    def _start_near_boxes(self, mask: Tensor) -> None:
+        """``near_box_start``: move a random subset of each reset world's agents into random boxes (uniform
+        in the box's disc), the easier starts of a curriculum (``mask [B]``: the worlds being reset)."""
+        B, N, M = self.num_envs, self.num_agents, self.num_boxes
+        g, dev, dt = self._generator, self.device, self.dtype
+        chosen = torch.rand(B, N, generator=g, device=dev, dtype=dt) < self.config.near_box_start  # [B, N]
+        box = torch.randint(M, (B, N), generator=g, device=dev)
+        angle = 2 * math.pi * torch.rand(B, N, generator=g, device=dev, dtype=dt)
+        radius = self.box_radius * torch.rand(B, N, generator=g, device=dev, dtype=dt).sqrt()  # uniform in the disc
+        offset = torch.stack([angle.cos(), angle.sin()], -1) * radius[..., None]
+        centre = torch.gather(self.box_positions, 1, box[..., None].expand(B, N, 2))
+        near = wrap(centre + offset, self.world_size, self.torus)
+        self.positions = torch.where((mask[:, None] & chosen)[..., None], near, self.positions)
 
     def task_pre_move(self) -> None:
         self._moved_from = self.positions

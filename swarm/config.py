@@ -433,6 +433,9 @@ class BoxClusteringConfig(SwarmConfig):
     - ``agent_rewards`` (default False): also return ``info["agent_reward"] [B, N]``, per-agent rewards
       whose progress term is a difference reward (each agent's own contribution; swarm.boxes), for
       ``ppo.agent_rewards``. The shared reward is unchanged.
+    - ``near_box_start`` (default 0: the documented starts): random starts move each agent with this
+      probability into a random box (uniform in its disc), so pushes happen from the first step: easier
+      starts for a curriculum. The circle start ignores it.
     """
 
     max_steps: int = 200
@@ -445,6 +448,7 @@ class BoxClusteringConfig(SwarmConfig):
     approach_coef: float = 0.0
     progress_coef: float = 0.0
     agent_rewards: bool = False
+    near_box_start: float = 0.0
 
     def _check(self) -> None:
         super()._check()
@@ -454,6 +458,8 @@ class BoxClusteringConfig(SwarmConfig):
             raise ConfigError(f"progress_coef: expected a finite number >= 0, got {self.progress_coef!r}")
         if not isinstance(self.agent_rewards, bool):
             raise ConfigError(f"agent_rewards: expected true or false, got {self.agent_rewards!r}")
+        if not (_is_num(self.near_box_start) and 0 <= self.near_box_start <= 1):
+            raise ConfigError(f"near_box_start: expected a probability in [0, 1], got {self.near_box_start!r}")
         if not (_is_int(self.num_clusters) and self.num_clusters >= 1):
             raise ConfigError(f"num_clusters: expected an int >= 1, got {self.num_clusters!r}")
         if not (_is_int(self.num_boxes) and self.num_boxes >= 2 * self.num_clusters):

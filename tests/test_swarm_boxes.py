@@ -202,6 +202,27 @@ def test_agent_rewards_credit_each_push_to_its_pusher():
     assert swarm.BoxClusteringConfig().agent_rewards is False
 
 
+def test_near_box_start_puts_agents_into_boxes_and_zero_keeps_the_starts():
+    kw = dict(num_envs=64, num_agents=5, num_boxes=6, num_clusters=2)
+    plain, zero = swarm.make("box_clustering", **kw), swarm.make("box_clustering", near_box_start=0.0, **kw)
+    plain.reset(seed=3)
+    zero.reset(seed=3)
+    assert torch.equal(plain.positions, zero.positions) and torch.equal(plain.box_positions, zero.box_positions)
+    inside = lambda env: (  # noqa: E731
+        swarm.minimum_image(env.box_positions[:, None] - env.positions[:, :, None], 12.0, True).norm(dim=-1)
+        < env.box_radius
+    ).any(-1)
+    every = swarm.make("box_clustering", near_box_start=1.0, **kw)
+    every.reset(seed=3)
+    assert bool(inside(every).all())
+    half = swarm.make("box_clustering", near_box_start=0.5, **kw)
+    half.reset(seed=3)
+    assert 0.3 < float(inside(half).float().mean()) < 0.7
+    every.reset(seed=3, start="circle")  # the fixed start is left alone
+    plain.reset(seed=3, start="circle")
+    assert torch.equal(every.positions, plain.positions)
+
+
 def test_success_when_every_cluster_is_tight():
     env = swarm.make("box_clustering", num_envs=2, num_agents=2, num_boxes=4, num_clusters=2, seed=0)
     env.reset(seed=0)
@@ -326,6 +347,8 @@ def test_circle_start_is_fixed_and_mixes_the_clusters():
         (dict(progress_coef=-1.0), "progress_coef"),
         (dict(progress_coef=float("inf")), "progress_coef"),
         (dict(agent_rewards=1), "agent_rewards"),
+        (dict(near_box_start=1.5), "near_box_start"),
+        (dict(near_box_start=-0.1), "near_box_start"),
         (dict(num_evaders=2), "num_evaders"),
     ],
 )
