@@ -18,8 +18,9 @@ policy must do) for ``--steps`` Adam steps (lr 3e-3) on 32 worlds that move on w
 prints the mean squared error and cosine similarity every 100 steps.
 
 ``rollout``: each trained run's action mean (its latest checkpoint) and ``still`` (actions 0) on the same 64
-random starts (seed 12345, 100 steps, the run's env options): the mean distance from an agent to its
-nearest box and the summed cluster distance (units of W) at steps 0 and 99, and the mean ``|a|``.
+random starts (seed 12345, 100 steps, the run's env options; a run trained with ``near_box_start`` also
+on the documented starts without it): the mean distance from an agent to its nearest box and the summed
+cluster distance (units of W) at steps 0 and 99, and the mean ``|a|``.
 """
 
 from __future__ import annotations
@@ -130,6 +131,9 @@ def rollout(runs: list[str]) -> None:
         trainer = load_run(run)
         options = {k: v for k, v in trainer.config.env.options.items() if k != "device"}
         play(run, trainer.policy.action_mean, options)
+        if options.get("near_box_start", 0) > 0:  # trained on easier starts: also on the documented ones
+            standard = {k: v for k, v in options.items() if k != "near_box_start"}
+            play(f"{run} (documented starts)", trainer.policy.action_mean, standard)
     play("still", lambda obs: torch.zeros(640, 2), {"max_steps": 100})
 
 

@@ -25,13 +25,19 @@ the thesis' reward). The progress term is potential-based shaping (Ng et al. 199
 ``-c_p D`` (for gamma = 1): it pays each push at once, and an episode's shaped return is the plain one
 plus ``c_p (D_0 - D_T)``, its decrease of the cluster distance.
 
+``behind_coef = c_b > 0`` adds ``c_b mean_i (g_i(before) - g_i(after))``, with ``g_i`` agent ``i``'s distance / W
+to the nearest *push point* (:func:`push_points`: half a box radius behind a box, on the side away from its
+cluster mates, where a push moves it straight toward them): potential-based shaping with the potential
+``-c_b mean_i g_i`` that leads agents behind the boxes (default 0).
+
 Per-agent rewards (``agent_rewards = True``; the shared reward is unchanged): ``info["agent_reward"] [B, N]``,
 
     r_i = -(c_v |a_i|^2 + c_d D + c_a min_m d_im / W) + c_p (D_{-i} - D)
 
-with ``D_{-i}`` the summed cluster distance had agent ``i`` pushed nothing this step (the other agents'
-pushes summed and clipped as above): a difference reward (Wolpert and Tumer 2002), so only the agents
-that pushed get the push's progress. The mean over agents of the first three terms is the shared reward's.
+(plus ``c_b (g_i(before) - g_i(after))``) with ``D_{-i}`` the summed cluster distance had agent ``i``
+pushed nothing this step (the other agents' pushes summed and clipped as above): a difference reward
+(Wolpert and Tumer 2002), so only the agents that pushed get the push's progress. The mean over agents
+of the terms other than the progress term is the shared reward's.
 
 Observation: one :class:`graphblocks.HeteroGraphsTuple` with node types ``"agent"`` and ``"box"``, both
 with the columns ``[1, one-hot cluster (C), [position / W], [velocity / max speed]]`` (agents: a zero
@@ -107,6 +113,23 @@ def box_pushes(offsets: Tensor, displacements: Tensor, box_radius: float, max_sp
     ``displacements [B, N, 2]``: the agents' displacement of this step.
     """
     return clip_push(agent_pushes(offsets, displacements, box_radius).sum(1), max_speed)
+
+
+def push_points(
+    box_positions: Tensor, clusters: Tensor, num_clusters: int, depth: float, world_size: float, torus: bool
+) -> Tensor:
+    """``[B, M, 2]`` each box's push point: ``depth`` (world units) behind its centre, on the side away from
+    the mean position of its cluster mates (minimum image), where a push moves it straight toward them.
+
+    ``box_positions [B, M, 2]``, ``clusters [M]`` int64 in ``[0, C)``, every cluster with >= 2 boxes.
+    """
+    rel = minimum_image(
+        box_positions[:, None] - box_positions[:, :, None], world_size, torus
+    )  # [B, M(j), M(k), 2]: k - j
+    mates = (clusters[:, None] == clusters[None, :]).to(box_positions.dtype)  # [M, M], the diagonal's rel is 0
+    toward = (rel * mates[None, ..., None]).sum(2) / (mates.sum(1)[None, :, None] - 1)  # [B, M, 2]
+    unit = toward / vector_norm(toward).clamp(min=1e-12)[..., None]
+    return wrap(box_positions - depth * unit, world_size, torus)
 
 
 def cluster_mean_distances(distances: Tensor, clusters: Tensor, num_clusters: int) -> Tensor:
@@ -216,6 +239,11 @@ class BoxClusteringEnv(SwarmEnv):
         distance = per_cluster.sum(-1)
         vp = velocity_penalty(actions)
         reward = -(self.velocity_coef * vp + self.config.distance_coef * distance)
+        if self.config.behind_coef > 0:
+            gained = self._push_point_distance(self._moved_from, old) - self._push_point_distance(
+                self.positions, self.box_positions
+            )  # [B, N]
+            reward = reward + self.config.behind_coef * gained.mean(-1)
         near = None
         if self.config.approach_coef > 0:
             near = vector_norm(self._source_planes(self.box_positions)[0]).amin(-1) / self.world_size  # [B, N]
@@ -225,6 +253,8 @@ class BoxClusteringEnv(SwarmEnv):
         info = {"cluster_distance": distance, "max_cluster_distance": per_cluster.amax(-1), "velocity_penalty": vp}
         if self.config.agent_rewards:
             info["agent_reward"] = self._agent_rewards(actions, old, parts, total, distance, near)
+            if self.config.behind_coef > 0:
+                info["agent_reward"] = info["agent_reward"] + self.config.behind_coef * gained
         return reward, torch.zeros_like(distance, dtype=torch.bool), info
 
     def _agent_rewards(
@@ -250,6 +280,15 @@ class BoxClusteringEnv(SwarmEnv):
             alone = cluster_mean_distances(d, self.box_clusters, self.num_clusters).sum(-1).view(B, N)
             reward = reward + cfg.progress_coef * (alone - distance[:, None])
         return reward
+
+    def _push_point_distance(self, agents: Tensor, boxes: Tensor) -> Tensor:
+        """``[B, N]`` distance / W from each agent (``agents [B, N, 2]``) to the nearest push point of the
+        boxes ``boxes [B, M, 2]`` (:func:`push_points`, half a box radius behind the centre)."""
+        points = push_points(
+            boxes, self.box_clusters, self.num_clusters, 0.5 * self.box_radius, self.world_size, self.torus
+        )
+        d = vector_norm(minimum_image(points[:, None] - agents[:, :, None], self.world_size, self.torus))
+        return d.amin(-1) / self.world_size
 
     def cluster_distances(self) -> Tensor:
         """``[B, C]`` mean pairwise distance of each cluster's boxes now, units of W."""

@@ -436,6 +436,9 @@ class BoxClusteringConfig(SwarmConfig):
     - ``near_box_start`` (default 0: the documented starts): random starts move each agent with this
       probability into a random box (uniform in its disc), so pushes happen from the first step: easier
       starts for a curriculum. The circle start ignores it.
+    - ``behind_coef`` (default 0: the documented reward): adds the step's decrease of each agent's distance
+      to the nearest push point (behind a box, away from its cluster mates), times ``behind_coef``:
+      potential-based shaping that leads agents behind the boxes (swarm.boxes).
     """
 
     max_steps: int = 200
@@ -449,6 +452,7 @@ class BoxClusteringConfig(SwarmConfig):
     progress_coef: float = 0.0
     agent_rewards: bool = False
     near_box_start: float = 0.0
+    behind_coef: float = 0.0
 
     def _check(self) -> None:
         super()._check()
@@ -456,6 +460,8 @@ class BoxClusteringConfig(SwarmConfig):
             raise ConfigError(f"approach_coef: expected a finite number >= 0, got {self.approach_coef!r}")
         if not (_is_num(self.progress_coef) and self.progress_coef >= 0):
             raise ConfigError(f"progress_coef: expected a finite number >= 0, got {self.progress_coef!r}")
+        if not (_is_num(self.behind_coef) and self.behind_coef >= 0):
+            raise ConfigError(f"behind_coef: expected a finite number >= 0, got {self.behind_coef!r}")
         if not isinstance(self.agent_rewards, bool):
             raise ConfigError(f"agent_rewards: expected true or false, got {self.agent_rewards!r}")
         if not (_is_num(self.near_box_start) and 0 <= self.near_box_start <= 1):

@@ -223,6 +223,46 @@ def test_near_box_start_puts_agents_into_boxes_and_zero_keeps_the_starts():
     assert torch.equal(every.positions, plain.positions)
 
 
+def test_push_points_lie_behind_each_box_away_from_its_mates():
+    boxes = torch.tensor([[[2.0, 2.0], [8.0, 8.0], [5.0, 2.0], [8.0, 3.0]]])  # clusters (0, 2), (1, 3)
+    points = swarm.boxes.push_points(boxes, torch.tensor([0, 1, 0, 1]), 2, 0.25, 12.0, True)
+    expected = [1.75, 2.0, 8.0, 8.25, 5.25, 2.0, 8.0, 2.75]
+    assert points[0].flatten().tolist() == pytest.approx(expected)
+    wrapped = swarm.boxes.push_points(
+        torch.tensor([[[11.0, 1.0], [1.0, 1.0]]]), torch.tensor([0, 0]), 1, 0.5, 12.0, True
+    )
+    assert wrapped[0].flatten().tolist() == pytest.approx(
+        [10.5, 1.0, 1.5, 1.0]
+    )  # the mate is 2 units away across the edge
+
+
+def test_behind_coef_pays_the_steps_approach_to_the_push_points():
+    kw = dict(num_envs=2, num_agents=3, num_boxes=4, num_clusters=2, seed=4)
+    plain = swarm.make("box_clustering", **kw)
+    shaped = swarm.make("box_clustering", behind_coef=3.0, agent_rewards=True, **kw)
+    plain.reset(seed=4)
+    shaped.reset(seed=4)
+
+    def gap(env):
+        points = swarm.boxes.push_points(env.box_positions, env.box_clusters, 2, 0.5 * env.box_radius, 12.0, True)
+        rel = swarm.minimum_image(points[:, None] - env.positions[:, :, None], 12.0, True)
+        return rel.norm(dim=-1).amin(-1) / 12.0  # [B, N]
+
+    before = gap(shaped)
+    actions = torch.rand(2, 3, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    _, r0, _, _, _ = plain.step(actions)
+    _, r1, _, _, info = shaped.step(actions)
+    gained = before - gap(shaped)
+    assert (r1 - r0).tolist() == pytest.approx((3.0 * gained.mean(-1)).tolist(), abs=1e-5)
+    plain_agent = swarm.make("box_clustering", agent_rewards=True, **kw)
+    plain_agent.reset(seed=4)
+    base = plain_agent.step(actions)[4]["agent_reward"]
+    assert (info["agent_reward"] - base).flatten().tolist() == pytest.approx(
+        (3.0 * gained).flatten().tolist(), abs=1e-5
+    )
+    assert swarm.BoxClusteringConfig().behind_coef == 0.0
+
+
 def test_success_when_every_cluster_is_tight():
     env = swarm.make("box_clustering", num_envs=2, num_agents=2, num_boxes=4, num_clusters=2, seed=0)
     env.reset(seed=0)
@@ -349,6 +389,7 @@ def test_circle_start_is_fixed_and_mixes_the_clusters():
         (dict(agent_rewards=1), "agent_rewards"),
         (dict(near_box_start=1.5), "near_box_start"),
         (dict(near_box_start=-0.1), "near_box_start"),
+        (dict(behind_coef=-1.0), "behind_coef"),
         (dict(num_evaders=2), "num_evaders"),
     ],
 )
