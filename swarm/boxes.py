@@ -16,10 +16,28 @@ in one step.
 
 Reward (shared by the agents of a world):
 
-    reward = -(c_v * mean_i |a_i|^2 + c_d * sum_c mean_{j<k in c} d_jk / W + c_a * mean_i min_m d_im / W)
+    reward = -(c_v * mean_i |a_i|^2 + c_d * D + c_a * mean_i min_m d_im / W) + c_p * (D_before - D)
 
-with ``d_jk`` the (minimum-image) distance of boxes ``j`` and ``k`` after the push and ``d_im`` the
-distance of agent ``i`` to box ``m`` after the push (``c_a = approach_coef``, default 0: the thesis' reward).
+with ``D = sum_c mean_{j<k in c} d_jk / W`` the summed cluster distance after the push (``D_before``:
+before it), ``d_jk`` the (minimum-image) distance of boxes ``j`` and ``k`` and ``d_im`` the distance of
+agent ``i`` to box ``m`` after the push (``c_a = approach_coef``, ``c_p = progress_coef``, both default 0:
+the thesis' reward). The progress term is potential-based shaping (Ng et al. 1999) with the potential
+``-c_p D`` (for gamma = 1): it pays each push at once, and an episode's shaped return is the plain one
+plus ``c_p (D_0 - D_T)``, its decrease of the cluster distance.
+
+``behind_coef = c_b > 0`` adds ``c_b mean_i (g_i(before) - g_i(after))``, with ``g_i`` agent ``i``'s distance / W
+to the nearest *push point* (:func:`push_points`: half a box radius behind a box, on the side away from its
+cluster mates, where a push moves it straight toward them): potential-based shaping with the potential
+``-c_b mean_i g_i`` that leads agents behind the boxes (default 0).
+
+Per-agent rewards (``agent_rewards = True``; the shared reward is unchanged): ``info["agent_reward"] [B, N]``,
+
+    r_i = -(c_v |a_i|^2 + c_d D + c_a min_m d_im / W) + c_p (D_{-i} - D)
+
+(plus ``c_b (g_i(before) - g_i(after))``) with ``D_{-i}`` the summed cluster distance had agent ``i``
+pushed nothing this step (the other agents' pushes summed and clipped as above): a difference reward
+(Wolpert and Tumer 2002), so only the agents that pushed get the push's progress. The mean over agents
+of the terms other than the progress term is the shared reward's.
 
 Observation: one :class:`graphblocks.HeteroGraphsTuple` with node types ``"agent"`` and ``"box"``, both
 with the columns ``[1, one-hot cluster (C), [position / W], [velocity / max speed]]`` (agents: a zero
@@ -27,7 +45,9 @@ one-hot), and edge types ``EdgeType("agent", "agent")`` (culled as in rendezvous
 ``EdgeType("box", "agent")`` (an agent receives from all boxes, those within ``radius``, or its
 ``min(k, M)`` nearest boxes), edge features ``(p_sender - p_receiver) / W`` and distance / W.
 
-Start: ``"random"``: boxes uniform in ``[m W, (1-m) W]^2`` like the agents; ``"circle"``: boxes evenly on a
+Start: ``"random"``: boxes uniform in ``[m W, (1-m) W]^2`` like the agents (``near_box_start = p > 0``:
+then each agent with probability ``p`` is moved into a random box, uniform in its disc; an easier start
+for training, default 0); ``"circle"``: boxes evenly on a
 circle of diameter W/4 (box ``j`` at angle ``pi / M + 2 pi j / M``, so neighbours belong to different
 clusters), fixed.
 
@@ -53,14 +73,22 @@ from .geometry import circle_positions, minimum_image, pairwise_distances, unifo
 from .pursuit import AGENT, AGENT_TO_AGENT
 from .rewards import velocity_penalty
 
-__all__ = ["BOX", "BOX_TO_AGENT", "BoxClusteringEnv", "box_pushes", "cluster_mean_distances"]
+__all__ = [
+    "BOX",
+    "BOX_TO_AGENT",
+    "BoxClusteringEnv",
+    "agent_pushes",
+    "box_pushes",
+    "clip_push",
+    "cluster_mean_distances",
+]
 
 BOX = "box"
 BOX_TO_AGENT = EdgeType(BOX, AGENT)
 
 
-def box_pushes(offsets: Tensor, displacements: Tensor, box_radius: float, max_speed: float) -> Tensor:
-    """``[B, M, 2]`` box displacements of the push model (module docstring), clipped to ``max_speed``.
+def agent_pushes(offsets: Tensor, displacements: Tensor, box_radius: float) -> Tensor:
+    """``[B, N, M, 2]`` each agent's push on each box (module docstring), before the sum and the clip.
 
     ``offsets [B, N, M, 2]``: box centre - agent position (minimum image, after the agents moved);
     ``displacements [B, N, 2]``: the agents' displacement of this step.
@@ -69,9 +97,39 @@ def box_pushes(offsets: Tensor, displacements: Tensor, box_radius: float, max_sp
     touching = (d < box_radius) & (d > 0)
     unit = offsets / d.clamp(min=1e-12)[..., None]
     along = (displacements[:, :, None, :] * unit).sum(-1).clamp(min=0) * touching  # [B, N, M]
-    push = (along[..., None] * unit).sum(1)  # [B, M, 2]
+    return along[..., None] * unit
+
+
+def clip_push(push: Tensor, max_speed: float) -> Tensor:
+    """``push [..., 2]`` with its length clipped to ``max_speed``."""
     length = vector_norm(push)[..., None]
     return push * (length.clamp(max=max_speed) / length.clamp(min=1e-12))
+
+
+def box_pushes(offsets: Tensor, displacements: Tensor, box_radius: float, max_speed: float) -> Tensor:
+    """``[B, M, 2]`` box displacements of the push model (module docstring), clipped to ``max_speed``.
+
+    ``offsets [B, N, M, 2]``: box centre - agent position (minimum image, after the agents moved);
+    ``displacements [B, N, 2]``: the agents' displacement of this step.
+    """
+    return clip_push(agent_pushes(offsets, displacements, box_radius).sum(1), max_speed)
+
+
+def push_points(
+    box_positions: Tensor, clusters: Tensor, num_clusters: int, depth: float, world_size: float, torus: bool
+) -> Tensor:
+    """``[B, M, 2]`` each box's push point: ``depth`` (world units) behind its centre, on the side away from
+    the mean position of its cluster mates (minimum image), where a push moves it straight toward them.
+
+    ``box_positions [B, M, 2]``, ``clusters [M]`` int64 in ``[0, C)``, every cluster with >= 2 boxes.
+    """
+    rel = minimum_image(
+        box_positions[:, None] - box_positions[:, :, None], world_size, torus
+    )  # [B, M(j), M(k), 2]: k - j
+    mates = (clusters[:, None] == clusters[None, :]).to(box_positions.dtype)  # [M, M], the diagonal's rel is 0
+    toward = (rel * mates[None, ..., None]).sum(2) / (mates.sum(1)[None, :, None] - 1)  # [B, M, 2]
+    unit = toward / vector_norm(toward).clamp(min=1e-12)[..., None]
+    return wrap(box_positions - depth * unit, world_size, torus)
 
 
 def cluster_mean_distances(distances: Tensor, clusters: Tensor, num_clusters: int) -> Tensor:
@@ -146,6 +204,22 @@ class BoxClusteringEnv(SwarmEnv):
         m = mask[:, None, None]
         self.box_positions = torch.where(m, pos, self.box_positions)
         self.box_velocities = torch.where(m, torch.zeros_like(self.box_velocities), self.box_velocities)
+        if self.config.near_box_start > 0 and self.start_mode == "random":
+            self._start_near_boxes(mask)
+
+    def _start_near_boxes(self, mask: Tensor) -> None:
+        """``near_box_start``: move a random subset of each reset world's agents into random boxes (uniform
+        in the box's disc), the easier starts of a curriculum (``mask [B]``: the worlds being reset)."""
+        B, N, M = self.num_envs, self.num_agents, self.num_boxes
+        g, dev, dt = self._generator, self.device, self.dtype
+        chosen = torch.rand(B, N, generator=g, device=dev, dtype=dt) < self.config.near_box_start  # [B, N]
+        box = torch.randint(M, (B, N), generator=g, device=dev)
+        angle = 2 * math.pi * torch.rand(B, N, generator=g, device=dev, dtype=dt)
+        radius = self.box_radius * torch.rand(B, N, generator=g, device=dev, dtype=dt).sqrt()  # uniform in the disc
+        offset = torch.stack([angle.cos(), angle.sin()], -1) * radius[..., None]
+        centre = torch.gather(self.box_positions, 1, box[..., None].expand(B, N, 2))
+        near = wrap(centre + offset, self.world_size, self.torus)
+        self.positions = torch.where((mask[:, None] & chosen)[..., None], near, self.positions)
 
     def task_pre_move(self) -> None:
         self._moved_from = self.positions
@@ -153,8 +227,11 @@ class BoxClusteringEnv(SwarmEnv):
     def task_outcome(self, actions: Tensor) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
         displacements = minimum_image(self.positions - self._moved_from, self.world_size, self.torus)
         offsets = self._source_planes(self.box_positions)[0]  # box - agent [B, N, M, 2]
-        push = box_pushes(offsets, displacements, self.box_radius, self.max_speed)
+        parts = agent_pushes(offsets, displacements, self.box_radius)  # [B, N, M, 2]
+        total = parts.sum(1)
+        push = clip_push(total, self.max_speed)
         old = self.box_positions
+        before = self.cluster_distances().sum(-1) if self.config.progress_coef > 0 else None
         self.box_positions = wrap(old + push, self.world_size, self.torus)
         # the actual displacement (a bordered world clips it at the walls)
         self.box_velocities = minimum_image(self.box_positions - old, self.world_size, self.torus) / self.max_speed
@@ -162,11 +239,56 @@ class BoxClusteringEnv(SwarmEnv):
         distance = per_cluster.sum(-1)
         vp = velocity_penalty(actions)
         reward = -(self.velocity_coef * vp + self.config.distance_coef * distance)
+        if self.config.behind_coef > 0:
+            gained = self._push_point_distance(self._moved_from, old) - self._push_point_distance(
+                self.positions, self.box_positions
+            )  # [B, N]
+            reward = reward + self.config.behind_coef * gained.mean(-1)
+        near = None
         if self.config.approach_coef > 0:
-            near = vector_norm(self._source_planes(self.box_positions)[0]).amin(-1).mean(-1) / self.world_size  # [B]
-            reward = reward - self.config.approach_coef * near
+            near = vector_norm(self._source_planes(self.box_positions)[0]).amin(-1) / self.world_size  # [B, N]
+            reward = reward - self.config.approach_coef * near.mean(-1)
+        if before is not None:
+            reward = reward + self.config.progress_coef * (before - distance)
         info = {"cluster_distance": distance, "max_cluster_distance": per_cluster.amax(-1), "velocity_penalty": vp}
+        if self.config.agent_rewards:
+            info["agent_reward"] = self._agent_rewards(actions, old, parts, total, distance, near)
+            if self.config.behind_coef > 0:
+                info["agent_reward"] = info["agent_reward"] + self.config.behind_coef * gained
         return reward, torch.zeros_like(distance, dtype=torch.bool), info
+
+    def _agent_rewards(
+        self, actions: Tensor, old: Tensor, parts: Tensor, total: Tensor, distance: Tensor, near: Tensor | None
+    ) -> Tensor:
+        """``[B, N]`` per-agent rewards (``agent_rewards``, module docstring): the shared reward's terms with
+        each agent's own action and nearest box, and the progress term as a difference reward.
+
+        ``old [B, M, 2]``: box positions before the push; ``parts [B, N, M, 2]``: each agent's push;
+        ``total [B, M, 2]``: their sum (before the clip); ``distance [B]``: ``D`` after the push;
+        ``near [B, N]`` (or None when ``approach_coef = 0``): each agent's nearest box / W.
+        """
+        cfg = self.config
+        own = (actions * actions).sum(-1)  # [B, N]
+        reward = -(self.velocity_coef * own + cfg.distance_coef * distance[:, None])
+        if near is not None:
+            reward = reward - cfg.approach_coef * near
+        if cfg.progress_coef > 0:
+            B, N, M = parts.shape[:3]
+            without = clip_push(total[:, None] - parts, self.max_speed)  # [B, N, M, 2]: agent i pushed nothing
+            moved = wrap(old[:, None] + without, self.world_size, self.torus).reshape(B * N, M, 2)
+            d = pairwise_distances(moved, self.world_size, self.torus) / self.world_size
+            alone = cluster_mean_distances(d, self.box_clusters, self.num_clusters).sum(-1).view(B, N)
+            reward = reward + cfg.progress_coef * (alone - distance[:, None])
+        return reward
+
+    def _push_point_distance(self, agents: Tensor, boxes: Tensor) -> Tensor:
+        """``[B, N]`` distance / W from each agent (``agents [B, N, 2]``) to the nearest push point of the
+        boxes ``boxes [B, M, 2]`` (:func:`push_points`, half a box radius behind the centre)."""
+        points = push_points(
+            boxes, self.box_clusters, self.num_clusters, 0.5 * self.box_radius, self.world_size, self.torus
+        )
+        d = vector_norm(minimum_image(points[:, None] - agents[:, :, None], self.world_size, self.torus))
+        return d.amin(-1) / self.world_size
 
     def cluster_distances(self) -> Tensor:
         """``[B, C]`` mean pairwise distance of each cluster's boxes now, units of W."""

@@ -439,6 +439,18 @@ class BoxClusteringConfig(SwarmConfig):
     - ``approach_coef`` (default 0: the documented reward): adds ``-approach_coef * mean_i min_m d_im / W``
       to the reward, each agent's distance to its nearest box, a dense shaping term that leads exploring
       agents to the boxes (docs/results.md, Box Clustering, "Diagnosis").
+    - ``progress_coef`` (default 0: the documented reward): adds ``progress_coef * (D_before - D)``, the
+      step's decrease of the summed cluster distance ``D`` (units of W): potential-based shaping with the
+      potential ``-progress_coef * D``, so a push toward the cluster pays at once (swarm.boxes).
+    - ``agent_rewards`` (default False): also return ``info["agent_reward"] [B, N]``, per-agent rewards
+      whose progress term is a difference reward (each agent's own contribution; swarm.boxes), for
+      ``ppo.agent_rewards``. The shared reward is unchanged.
+    - ``near_box_start`` (default 0: the documented starts): random starts move each agent with this
+      probability into a random box (uniform in its disc), so pushes happen from the first step: easier
+      starts for a curriculum. The circle start ignores it.
+    - ``behind_coef`` (default 0: the documented reward): adds the step's decrease of each agent's distance
+      to the nearest push point (behind a box, away from its cluster mates), times ``behind_coef``:
+      potential-based shaping that leads agents behind the boxes (swarm.boxes).
     """
 
     max_steps: int = 200
@@ -449,11 +461,23 @@ class BoxClusteringConfig(SwarmConfig):
     box_radius: Optional[float] = None
     success_distance: float = 0.1
     approach_coef: float = 0.0
+    progress_coef: float = 0.0
+    agent_rewards: bool = False
+    near_box_start: float = 0.0
+    behind_coef: float = 0.0
 
     def _check(self) -> None:
         super()._check()
         if not (_is_num(self.approach_coef) and self.approach_coef >= 0):
             raise ConfigError(f"approach_coef: expected a finite number >= 0, got {self.approach_coef!r}")
+        if not (_is_num(self.progress_coef) and self.progress_coef >= 0):
+            raise ConfigError(f"progress_coef: expected a finite number >= 0, got {self.progress_coef!r}")
+        if not (_is_num(self.behind_coef) and self.behind_coef >= 0):
+            raise ConfigError(f"behind_coef: expected a finite number >= 0, got {self.behind_coef!r}")
+        if not isinstance(self.agent_rewards, bool):
+            raise ConfigError(f"agent_rewards: expected true or false, got {self.agent_rewards!r}")
+        if not (_is_num(self.near_box_start) and 0 <= self.near_box_start <= 1):
+            raise ConfigError(f"near_box_start: expected a probability in [0, 1], got {self.near_box_start!r}")
         if not (_is_int(self.num_clusters) and self.num_clusters >= 1):
             raise ConfigError(f"num_clusters: expected an int >= 1, got {self.num_clusters!r}")
         if not (_is_int(self.num_boxes) and self.num_boxes >= 2 * self.num_clusters):

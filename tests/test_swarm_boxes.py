@@ -134,6 +134,135 @@ def test_approach_coef_adds_each_agents_distance_to_its_nearest_box():
     assert swarm.BoxClusteringConfig().approach_coef == 0.0  # the documented reward by default
 
 
+def test_progress_coef_pays_the_steps_decrease_of_the_cluster_distance():
+    kw = dict(num_envs=3, num_agents=4, num_boxes=6, num_clusters=2, seed=2, max_steps=3)
+    plain, shaped = swarm.make("box_clustering", **kw), swarm.make("box_clustering", progress_coef=4.0, **kw)
+    plain.reset(seed=2)
+    shaped.reset(seed=2)
+    g = torch.Generator().manual_seed(1)
+    # agents on the boxes of worlds 0-2, so the steps push boxes
+    shaped.set_state(positions=shaped.box_positions[:, :4] - 0.1)
+    plain.set_state(positions=plain.box_positions[:, :4] - 0.1)
+    start = shaped.cluster_distances().sum(-1)
+    before, total = start, torch.zeros(3)
+    for _ in range(2):
+        actions = torch.rand(3, 4, 2, generator=g) * 2 - 1
+        _, r0, _, _, _ = plain.step(actions)
+        _, r1, _, _, info = shaped.step(actions)
+        assert torch.equal(plain.box_positions, shaped.box_positions)
+        assert (r1 - r0).tolist() == pytest.approx((4.0 * (before - info["cluster_distance"])).tolist(), abs=1e-5)
+        total = total + (r1 - r0)
+        before = info["cluster_distance"]
+    assert not torch.equal(start, before)  # the boxes moved
+    # potential-based: the shaping terms of an episode telescope to c_p (D_0 - D_T)
+    assert total.tolist() == pytest.approx((4.0 * (start - before)).tolist(), abs=1e-5)
+    assert swarm.BoxClusteringConfig().progress_coef == 0.0  # the documented reward by default
+
+
+def test_agent_rewards_credit_each_push_to_its_pusher():
+    """agent_rewards: info["agent_reward"] [B, N]; the agent that pushed gets the step's progress (a
+    difference reward), the others none; the other terms are the shared reward's per agent."""
+    kw = dict(num_envs=1, num_agents=3, num_boxes=4, num_clusters=2, seed=0, progress_coef=5.0, approach_coef=0.5)
+    env = swarm.make("box_clustering", agent_rewards=True, **kw)
+    env.reset(seed=0)
+    boxes = torch.tensor([[[2.0, 2.0], [8.0, 8.0], [5.0, 2.0], [8.0, 3.0]]])  # clusters (0, 2), (1, 3)
+    agents = torch.tensor([[[1.7, 2.0], [10.0, 10.0], [11.0, 6.0]]])  # agent 0 just left of box 0
+    env.set_state(positions=agents, box_positions=boxes)
+    before = env.cluster_distances().sum(-1)
+    actions = torch.tensor([[[1.0, 0.0], [0.0, 0.5], [0.0, 0.0]]])  # agent 0 pushes box 0 toward box 2
+    _, reward, _, _, info = env.step(actions)
+    per_agent = info["agent_reward"]
+    assert per_agent.shape == (1, 3)
+    progress = before - info["cluster_distance"]
+    assert float(progress) > 0  # box 0 moved toward box 2
+    near = (
+        torch.stack(
+            [
+                torch.stack(
+                    [
+                        swarm.minimum_image(env.box_positions[0, m] - env.positions[0, i], 12.0, True).norm()
+                        for m in range(4)
+                    ]
+                ).min()
+                for i in range(3)
+            ]
+        )
+        / 12.0
+    )
+    base = -(
+        env.velocity_coef * (actions[0] ** 2).sum(-1) + env.config.distance_coef * info["cluster_distance"] + 0.5 * near
+    )
+    assert per_agent[0].tolist() == pytest.approx(
+        (base + 5.0 * torch.tensor([float(progress), 0.0, 0.0])).tolist(), abs=1e-5
+    )
+    assert float(reward) == pytest.approx(float(base.mean() + 5.0 * progress), abs=1e-5)  # shared reward unchanged
+    plain = swarm.make("box_clustering", **kw)
+    plain.reset(seed=0)
+    assert "agent_reward" not in plain.step(torch.zeros(1, 3, 2))[4]
+    assert swarm.BoxClusteringConfig().agent_rewards is False
+
+
+def test_near_box_start_puts_agents_into_boxes_and_zero_keeps_the_starts():
+    kw = dict(num_envs=64, num_agents=5, num_boxes=6, num_clusters=2)
+    plain, zero = swarm.make("box_clustering", **kw), swarm.make("box_clustering", near_box_start=0.0, **kw)
+    plain.reset(seed=3)
+    zero.reset(seed=3)
+    assert torch.equal(plain.positions, zero.positions) and torch.equal(plain.box_positions, zero.box_positions)
+    inside = lambda env: (  # noqa: E731
+        swarm.minimum_image(env.box_positions[:, None] - env.positions[:, :, None], 12.0, True).norm(dim=-1)
+        < env.box_radius
+    ).any(-1)
+    every = swarm.make("box_clustering", near_box_start=1.0, **kw)
+    every.reset(seed=3)
+    assert bool(inside(every).all())
+    half = swarm.make("box_clustering", near_box_start=0.5, **kw)
+    half.reset(seed=3)
+    assert 0.3 < float(inside(half).float().mean()) < 0.7
+    every.reset(seed=3, start="circle")  # the fixed start is left alone
+    plain.reset(seed=3, start="circle")
+    assert torch.equal(every.positions, plain.positions)
+
+
+def test_push_points_lie_behind_each_box_away_from_its_mates():
+    boxes = torch.tensor([[[2.0, 2.0], [8.0, 8.0], [5.0, 2.0], [8.0, 3.0]]])  # clusters (0, 2), (1, 3)
+    points = swarm.boxes.push_points(boxes, torch.tensor([0, 1, 0, 1]), 2, 0.25, 12.0, True)
+    expected = [1.75, 2.0, 8.0, 8.25, 5.25, 2.0, 8.0, 2.75]
+    assert points[0].flatten().tolist() == pytest.approx(expected)
+    wrapped = swarm.boxes.push_points(
+        torch.tensor([[[11.0, 1.0], [1.0, 1.0]]]), torch.tensor([0, 0]), 1, 0.5, 12.0, True
+    )
+    assert wrapped[0].flatten().tolist() == pytest.approx(
+        [10.5, 1.0, 1.5, 1.0]
+    )  # the mate is 2 units away across the edge
+
+
+def test_behind_coef_pays_the_steps_approach_to_the_push_points():
+    kw = dict(num_envs=2, num_agents=3, num_boxes=4, num_clusters=2, seed=4)
+    plain = swarm.make("box_clustering", **kw)
+    shaped = swarm.make("box_clustering", behind_coef=3.0, agent_rewards=True, **kw)
+    plain.reset(seed=4)
+    shaped.reset(seed=4)
+
+    def gap(env):
+        points = swarm.boxes.push_points(env.box_positions, env.box_clusters, 2, 0.5 * env.box_radius, 12.0, True)
+        rel = swarm.minimum_image(points[:, None] - env.positions[:, :, None], 12.0, True)
+        return rel.norm(dim=-1).amin(-1) / 12.0  # [B, N]
+
+    before = gap(shaped)
+    actions = torch.rand(2, 3, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    _, r0, _, _, _ = plain.step(actions)
+    _, r1, _, _, info = shaped.step(actions)
+    gained = before - gap(shaped)
+    assert (r1 - r0).tolist() == pytest.approx((3.0 * gained.mean(-1)).tolist(), abs=1e-5)
+    plain_agent = swarm.make("box_clustering", agent_rewards=True, **kw)
+    plain_agent.reset(seed=4)
+    base = plain_agent.step(actions)[4]["agent_reward"]
+    assert (info["agent_reward"] - base).flatten().tolist() == pytest.approx(
+        (3.0 * gained).flatten().tolist(), abs=1e-5
+    )
+    assert swarm.BoxClusteringConfig().behind_coef == 0.0
+
+
 def test_success_when_every_cluster_is_tight():
     env = swarm.make("box_clustering", num_envs=2, num_agents=2, num_boxes=4, num_clusters=2, seed=0)
     env.reset(seed=0)
@@ -255,6 +384,12 @@ def test_circle_start_is_fixed_and_mixes_the_clusters():
         (dict(success_distance=-1.0), "success_distance"),
         (dict(approach_coef=-0.5), "approach_coef"),
         (dict(approach_coef=float("nan")), "approach_coef"),
+        (dict(progress_coef=-1.0), "progress_coef"),
+        (dict(progress_coef=float("inf")), "progress_coef"),
+        (dict(agent_rewards=1), "agent_rewards"),
+        (dict(near_box_start=1.5), "near_box_start"),
+        (dict(near_box_start=-0.1), "near_box_start"),
+        (dict(behind_coef=-1.0), "behind_coef"),
         (dict(num_evaders=2), "num_evaders"),
     ],
 )
