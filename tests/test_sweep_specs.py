@@ -22,6 +22,9 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     # issue 13: PPO vs TRL-W2 on pursuit, with and without the code-level optimizations
     "7.2-pursuit-trl-vs-ppo": (10, ["algo"], "pursuit"),
     "7.2-pursuit-trl-vs-ppo-bare": (10, ["algo"], "pursuit"),
+    # the KL and Frobenius projections, and PPO / TRL-W2 on 5 more seeds (the exploration question)
+    "7.2-pursuit-trl-projections": (10, ["algo"], "pursuit"),
+    "7.2-pursuit-trl-vs-ppo-seeds6-10": (10, ["algo"], "pursuit"),
     # issue 12's chapter-6 gaps: 5 seeds, equal budgets (no early stop, constant learning rate)
     "6.1b-rendezvous-hops-aggregation": (35, ["setting"], "rendezvous"),
     "6.1c-rendezvous-hops-60it": (15, ["setting"], "rendezvous"),
@@ -113,9 +116,11 @@ def test_spec_resolves(path, tmp_path):
             assert (env.config.evader_policy, env.config.num_evaders) == ("voronoi", 1)
         assert {(p.config.train.start, p.config.env.num_agents) for p in plans} == {("circle", 10)}
     if spec.name.startswith("7.2-pursuit-trl"):
-        # PPO against TRL-W2 at equal agent-steps, >= 5 seeds; "bare": the code-level optimizations off
+        # PPO against TRL-W2 at equal agent-steps, >= 5 seeds (the projections spec: KL and Frobenius at the
+        # same setting); "bare": the code-level optimizations off
         algos = {(p.config.algo.name, p.config.algo.projection if p.config.algo.name == "trl" else "") for p in plans}
-        assert algos == {("ppo", ""), ("trl", "w2")} and len(spec.seeds) >= 5
+        want = {("trl", "kl"), ("trl", "frob")} if spec.name.endswith("-projections") else {("ppo", ""), ("trl", "w2")}
+        assert algos == want and len(spec.seeds) >= 5
         bare = spec.name.endswith("-bare")
         assert {
             (
