@@ -55,6 +55,17 @@ _ALL_FIELDS = ("nodes", "edges", "senders", "receivers", "globals", "n_node", "n
 _HETERO_FIELDS = ("nodes", "n_node", "edges", "senders", "receivers", "n_edge", "globals")  # constructor order
 
 
+def _same_objects(new: Any, old: Any) -> bool:
+    """Whether a structure field given to ``replace`` is the one the graph has: the same tensor object, or (hetero)
+    a mapping of the same types to the same tensor objects. Then the cached structure (layouts, counts) carries over.
+    """
+    if new is old:
+        return True
+    if not (isinstance(new, Mapping) and isinstance(old, Mapping)) or len(new) != len(old):
+        return False
+    return all(k in old and old[k] is v for k, v in new.items())
+
+
 class GraphValidationError(InputError):
     """A graph container got a field of the wrong shape, dtype or value.
 
@@ -388,11 +399,15 @@ class GraphsTuple(_Frozen):
 
     # ---- functional updates
     def replace(self, **fields: Any) -> GraphsTuple:
-        """A copy with the given fields replaced (like ``attrs.evolve`` / ``NamedTuple._replace``)."""
+        """A copy with the given fields replaced (like ``attrs.evolve`` / ``NamedTuple._replace``).
+
+        The copy keeps the structure cache (:meth:`cached`: layouts, counts) unless a structure field
+        (``senders``, ``receivers``, ``n_node``, ``n_edge``) is given as another tensor object.
+        """
         unknown = set(fields) - set(_ALL_FIELDS)
         if unknown:
             raise GraphValidationError(f"replace: unknown field(s) {sorted(unknown)}; fields are {list(_ALL_FIELDS)}")
-        same_structure = not any(k in fields for k in _STRUCTURE_FIELDS)
+        same_structure = all(k not in fields or _same_objects(fields[k], getattr(self, k)) for k in _STRUCTURE_FIELDS)
         values = {k: fields[k] if k in fields else getattr(self, k) for k in _ALL_FIELDS}
         return GraphsTuple(**values, _cache=self._cache if same_structure else None)
 
@@ -671,13 +686,17 @@ class HeteroGraphsTuple(_Frozen):
 
     # ---- functional updates
     def replace(self, **fields: Any) -> HeteroGraphsTuple:
-        """A copy with the given fields replaced. Mappings are replaced whole."""
+        """A copy with the given fields replaced. Mappings are replaced whole.
+
+        The copy keeps the structure cache unless a structure field is given with another tensor object
+        for some type (see :meth:`GraphsTuple.replace`).
+        """
         unknown = set(fields) - set(_HETERO_FIELDS)
         if unknown:
             raise GraphValidationError(
                 f"replace: unknown field(s) {sorted(unknown)}; fields are {list(_HETERO_FIELDS)}"
             )
-        same_structure = not any(k in fields for k in _STRUCTURE_FIELDS)
+        same_structure = all(k not in fields or _same_objects(fields[k], getattr(self, k)) for k in _STRUCTURE_FIELDS)
         values = {k: fields[k] if k in fields else getattr(self, k) for k in _HETERO_FIELDS}
         return HeteroGraphsTuple(**values, _cache=self._cache if same_structure else None)
 

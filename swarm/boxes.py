@@ -346,7 +346,8 @@ class BoxClusteringEnv(SwarmEnv):
         bs, br, bn, bf = self._bipartite(self.box_positions)
         agent_nodes = self._nodes(self.positions.new_zeros(B * N, C), self.positions, self.velocities)
         box_nodes = self._nodes(self._box_one_hot.repeat(B, 1), self.box_positions, self.box_velocities)
-        return HeteroGraphsTuple(
+        graph: HeteroGraphsTuple = self._graph(
+            HeteroGraphsTuple,
             nodes={AGENT: agent_nodes, BOX: box_nodes},
             n_node={AGENT: self._n_agent_nodes, BOX: self._n_box_nodes},
             edges={AGENT_TO_AGENT: f, BOX_TO_AGENT: bf},
@@ -355,3 +356,4 @@ class BoxClusteringEnv(SwarmEnv):
             n_edge={AGENT_TO_AGENT: n, BOX_TO_AGENT: bn},
             globals=None,
         )
+        return graph

@@ -43,7 +43,7 @@ from typing import Any, Optional, Union
 import torch
 from torch import Tensor
 
-from graphblocks import GraphsTuple
+from graphblocks import AnyGraph, GraphsTuple
 
 from .config import START_MODES, SwarmConfig, build_config
 from .culling import (
@@ -142,6 +142,7 @@ class SwarmEnv:
         self._ready = False
         self._full_edges_cache: Optional[tuple[Tensor, Tensor, Tensor]] = None
         self._full_bipartite_cache: Optional[tuple[Tensor, Tensor, Tensor]] = None
+        self._last_graph: Optional[AnyGraph] = None  # the last observation graph built (see _graph)
         # Per-state memo (see _memo): pairwise geometry computed once per step and shared by rewards,
         # metrics, culling and edge features.
         self._memo_store: dict[str, tuple[tuple[Tensor, ...], tuple[int, ...], Any]] = {}
@@ -542,7 +543,8 @@ class SwarmEnv:
 
     def _homogeneous_observation(self) -> GraphsTuple:
         s, r, n, f = self._agent_edges()
-        return GraphsTuple(
+        graph: GraphsTuple = self._graph(
+            GraphsTuple,
             nodes=self._agent_nodes(),
             edges=f,
             senders=s,
@@ -551,6 +553,17 @@ class SwarmEnv:
             n_node=self._n_agent_nodes,
             n_edge=n,
         )
+        return graph
+
+    def _graph(self, cls: type, **fields: Any) -> Any:
+        """``cls(**fields)`` (a ``GraphsTuple`` or ``HeteroGraphsTuple``), built as ``replace`` of the last
+        observation: where its index tensors are the same objects (the cached fully connected edges when
+        nothing is culled), the new graph keeps what a model derived from the structure of the last one
+        (``graph.cached``: regular and block layouts, counts), so the layouts are detected once, not every step."""
+        last = self._last_graph
+        graph: AnyGraph = last.replace(**fields) if last is not None and type(last) is cls else cls(**fields)
+        self._last_graph = graph
+        return graph
 
     # ------------------------------------------------------------------ task hooks
     # A task subclasses SwarmEnv and overrides these (docs/swarm.md, "Writing a new task"). Only

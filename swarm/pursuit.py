@@ -415,7 +415,8 @@ class PursuitEnv(SwarmEnv):
         edges = {AGENT_TO_AGENT: (s, r, n, f), EVADER_TO_AGENT: (es, er, en, ef)}
         if self.config.observes_evaders:
             edges.update(self._evader_edges())
-        return HeteroGraphsTuple(
+        graph: HeteroGraphsTuple = self._graph(
+            HeteroGraphsTuple,
             nodes={AGENT: self._agent_nodes(), EVADER: self._evader_nodes()},
             n_node={AGENT: self._n_agent_nodes, EVADER: self._n_evader_nodes},
             edges={et: e[3] for et, e in edges.items()},
@@ -424,3 +425,4 @@ class PursuitEnv(SwarmEnv):
             n_edge={et: e[2] for et, e in edges.items()},
             globals=None,
         )
+        return graph

@@ -252,3 +252,37 @@ def test_hetero_replace_map_to():
     assert_graphs_equal(d.to(torch.float32), h)
     c = hetero_corner_case_batch()
     assert all(et.dst != "source" for et in c.edge_types) and any(et.src == "source" for et in c.edge_types)
+
+
+def test_replace_keeps_the_structure_cache_where_the_index_tensors_are_the_same_objects():
+    graph = gb.GraphsTuple(
+        nodes=torch.zeros(3, 1),
+        edges=torch.zeros(2, 1),
+        senders=torch.tensor([0, 1]),
+        receivers=torch.tensor([1, 2]),
+        globals=None,
+        n_node=torch.tensor([3]),
+        n_edge=torch.tensor([2]),
+    )
+    graph.cached(("probe",), lambda: 7)
+    same = graph.replace(nodes=torch.ones(3, 1), senders=graph.senders, receivers=graph.receivers, n_node=graph.n_node)
+    assert same.peek_cached(("probe",)) == 7
+    # an equal but other tensor may be changed later in place: the cache is not carried over
+    assert graph.replace(senders=graph.senders.clone()).peek_cached(("probe",)) is None
+
+
+def test_hetero_replace_keeps_the_structure_cache_for_mappings_of_the_same_tensors():
+    et = gb.EdgeType("a", "b")
+    graph = gb.HeteroGraphsTuple(
+        nodes={"a": torch.zeros(2, 1), "b": torch.zeros(1, 1)},
+        n_node={"a": torch.tensor([2]), "b": torch.tensor([1])},
+        edges={et: torch.zeros(2, 1)},
+        senders={et: torch.tensor([0, 1])},
+        receivers={et: torch.tensor([0, 0])},
+        n_edge={et: torch.tensor([2])},
+    )
+    graph.cached(("probe",), lambda: 7)
+    copies = {name: dict(getattr(graph, name)) for name in ("senders", "receivers", "n_node", "n_edge")}
+    assert graph.replace(**copies).peek_cached(("probe",)) == 7
+    cloned = {k: v.clone() for k, v in graph.senders.items()}
+    assert graph.replace(senders=cloned).peek_cached(("probe",)) is None

@@ -119,3 +119,19 @@ def test_final_positions_are_the_state_before_the_autoreset():
         _, _, term, trunc, info = env.step(a)
     assert "final_positions" in info and "final_evader_positions" in info
     assert torch.allclose(info["final_positions"], swarm.wrap(prev + env.max_speed * a, 100.0, True))
+
+
+@pytest.mark.parametrize("task", ["rendezvous", "pursuit", "box_clustering"])
+def test_unculled_observations_share_their_structure_cache_step_to_step(task):
+    # without culling the index tensors are the env's cached full edges: the layouts a model detects on one
+    # step's graph are those of the next (no detection per step); with culling every step builds its own
+    env = swarm.make(task, num_envs=3, num_agents=4, seed=0)
+    first = env.reset(seed=0)
+    first.cached(("probe",), lambda: 1)
+    second, *_ = env.step(torch.zeros(3, 4, 2))
+    assert second.peek_cached(("probe",)) == 1
+    culled = swarm.make(task, num_envs=3, num_agents=4, seed=0, culling="knn", k=2)
+    first = culled.reset(seed=0)
+    first.cached(("probe",), lambda: 1)
+    second, *_ = culled.step(torch.zeros(3, 4, 2))
+    assert second.peek_cached(("probe",)) is None
