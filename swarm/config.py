@@ -314,7 +314,7 @@ class PursuitConfig(SwarmConfig):
       ``None``: it uses the exact cell (closed form; see :mod:`swarm.evaders`).
     - ``compile_evader`` (default False; the voronoi evader's exact cell only, ``voronoi_grid = None``): compute
       the cell with a kernel built by ``torch.compile`` (inductor; on CPU it needs a C++ compiler). The same
-      cells up to float rounding, several times faster (torus with N <= 10, bordered with N <= 30; larger N
+      cells up to float rounding, several times faster (torus with N <= 10, bordered with N <= 40; larger N
       stay eager); the first step compiles it (about a minute on CPU, once per process, plus once more for a
       second batch shape). Where compiling fails it warns once and runs eager. See docs/swarm.md.
     """

@@ -130,9 +130,9 @@ def voronoi_cell_centroids(
     agents) are redone with every site. Empty cell (an agent exactly on the evader): non-empty False,
     centroid 0.
 
-    ``compiled=True`` (torus with ``N <= 10`` or bordered with ``N <= 30``; else ignored): the first level
-    runs as one kernel built by ``torch.compile`` (:func:`fixed_walk_cells`: a fixed number of walk steps, every
-    row), and the rows it leaves unfinished or cannot vouch for are redone by the eager path: the same cells up
+    ``compiled=True`` (torus with ``N <= 10`` or bordered with ``N <= 40``; else ignored): the cells are
+    computed from every site by one kernel built by ``torch.compile`` (:func:`fixed_walk_cells`: a fixed number
+    of walk steps, every row), and the rows it leaves unfinished are redone by the eager path: the same cells up
     to float rounding. The first call compiles it (about a minute on CPU; a second shape compiles once more, a
     shape-generic kernel). Where compiling fails (no C++ compiler for inductor, say), it warns once and stays
     eager.
@@ -148,7 +148,7 @@ def voronoi_cell_centroids(
     else:
         e = evader_positions.reshape(R, 2)
         box = torch.stack([world_size - e[:, 0], e[:, 0], world_size - e[:, 1], e[:, 1]], dim=1)
-    if compiled and (N <= _CELL_SITES // 3 if torus else N <= _CELL_SITES):
+    if compiled and (4 * N if torus else N) <= _COMPILED_SITES:
         cells = _compiled_cells(p, box, world_size, torus)
         if cells is not None:
             return _finish_compiled(cells, p, box, empty, world_size, torus, B, M)
@@ -217,34 +217,29 @@ def _exact_cells(p: Tensor, d2: Tensor, box: Tensor, world_size: float, torus: b
     return centroid, area
 
 
-#: Walk steps of the compiled first level (:func:`fixed_walk_cells`): the cells of 10 random agents on a torus have
-#: 3 to 13 edges (0.1 % more than 11); rows with more are finished by the eager path.
-COMPILED_WALK_STEPS = 11
+#: Walk steps of the compiled cells (:func:`fixed_walk_cells`): the cells of 10 random agents on a torus have 3 to 13
+#: edges (about 0.1 % more than 11); rows with more are finished by the eager path.
+COMPILED_WALK_STEPS = 13
+#: Sites the compiled cells take at most (torus: 4 images per agent, N <= 10; bordered: N <= 40); more stay eager.
+_COMPILED_SITES = 40
 _COMPILED: dict[str, Any] = {}
 
 
 def fixed_walk_cells(
     p: Tensor, box: Tensor, world_size: float, torus: bool, steps: int = COMPILED_WALK_STEPS
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """The first level of :func:`voronoi_cell_centroids` for every row, written for ``torch.compile``: centroids
-    ``[R, 2]``, areas ``[R]`` and ``[R]`` whether the row must be redone (its walk is unfinished after ``steps``
-    edges, or on a torus an image across both borders could cut the cell).
+    """The exact cells of :func:`voronoi_cell_centroids` in one level, written for ``torch.compile``: centroids
+    ``[R, 2]``, areas ``[R]`` and ``[R]`` whether the row is unfinished (more than ``steps`` edges: the caller
+    redoes it).
 
     ``p [R, N, 2]``: the minimum-image offsets (rows with a zero offset give garbage; the caller masks them),
-    ``box [R, 4]``. Sites: torus, the minimum images and those across one border (``3 N`` of them); bordered,
-    the agents. The walk is :func:`polygon_walk_fixed`."""
+    ``box [R, 4]``. Every site at once, no second level: on a torus all 4 images of each agent
+    (:func:`_torus_images`), bordered the agents. The walk is :func:`polygon_walk_fixed`."""
     R, N, _ = p.shape
-    if torus:
-        images = _torus_images(p, world_size)  # [R, N, 4, 2]
-        sites = images[:, :, :3].reshape(R, 3 * N, 2)
-        corner = images[:, :, 3]
-        far = (corner[..., 0] * corner[..., 0] + corner[..., 1] * corner[..., 1]).amin(-1)
-    else:
-        sites, far = p, None
+    sites = _torus_images(p, world_size).reshape(R, 4 * N, 2) if torus else p
     px, py = _cell_lines(sites, box, world_size)
-    centroid, area, reach, unfinished = polygon_walk_fixed(px, py, 2.0 * world_size, steps)
-    redo = unfinished if far is None else unfinished | (far < 4.0 * reach)
-    return centroid, area, redo
+    centroid, area, _, unfinished = polygon_walk_fixed(px, py, 2.0 * world_size, steps)
+    return centroid, area, unfinished
 
 
 def polygon_walk_fixed(px: Tensor, py: Tensor, bound: float, steps: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -328,7 +323,7 @@ def _finish_compiled(
     B: int,
     M: int,
 ) -> tuple[Tensor, Tensor]:
-    """Centroids ``[B, M, 2]`` and non-empty ``[B, M]`` from the compiled first level: the rows it flagged (and
+    """Centroids ``[B, M, 2]`` and non-empty ``[B, M]`` from the compiled cells: the rows it left unfinished (and
     that are not empty) redone with every site by :func:`_cell_polygon`; empty rows get centroid 0."""
     centroid, area, redo = cells
     rows = (redo & ~empty).nonzero().squeeze(1)
@@ -538,7 +533,7 @@ def voronoi_directions(
     centroid (world units), or, for an empty cell, a unit vector away from the nearest agent scaled by
     ``W`` (so the caller's step cap makes it a full-speed flight). ``agent_offsets [B, M, N, 2]``:
     the minimum-image vectors from each evader to each agent, when the caller has them already. ``compiled``:
-    the exact cell's first level through ``torch.compile`` (see :func:`voronoi_cell_centroids`).
+    the exact cell through ``torch.compile`` (see :func:`voronoi_cell_centroids`).
     """
     B, M, _ = evader_positions.shape
     if agent_offsets is None:
