@@ -41,6 +41,7 @@ RULES: dict[str, dict[str, Any]] = {
 COMPILED_RULE = {"exact compiled": {"voronoi_grid": None, "compile_evader": True}}
 ENV_PARTS = ("_check_actions", "task_pre_move", "task_outcome", "observe", "_agent_edges", "_pair_planes", "_bipartite")
 EVADER_PARTS = ("polygon_walk", "halfplane_polygon", "_grid_centroids", "_torus_images", "_compiled_cells")
+COMPILED_CALLS = ("_torus_images",)  # called inside swarm.evaders.fixed_walk_cells
 
 
 def main(argv: Optional[list[str]] = None) -> None:
@@ -65,7 +66,9 @@ def main(argv: Optional[list[str]] = None) -> None:
 
         return g
 
-    saved = [(evaders, name, getattr(evaders, name)) for name in EVADER_PARTS]
+    # a timer inside the compiled cell would break its graph: with --compile-evader the functions it calls are not timed
+    parts = [name for name in EVADER_PARTS if not (args.compile_evader and name in COMPILED_CALLS)]
+    saved = [(evaders, name, getattr(evaders, name)) for name in parts]
     saved += [(pursuit, name, getattr(pursuit, name)) for name in ("voronoi_directions", "ridge_directions")]
     try:
         for module, name, f in saved:

@@ -100,11 +100,11 @@ def voronoi_grid(grid: int, world_size: float, device: torch.device, dtype: torc
 # The exact cell is built in two levels: first from a few sites (torus with 3 N <= _CELL_SITES: the agents' minimum
 # images and their images across one border; else the nearest _CELL_SITES sites); rows where that is not provably
 # the whole cell (an unused site could cut it) are redone with every site (see voronoi_cell_centroids).
-# polygon_walk follows up to _WALK_STEPS edges; cells with more (about 10 % of those of 10 random agents), and all
+# polygon_walk follows up to _WALK_STEPS edges; cells with more (about 3 % of those of 10 random agents), and all
 # rows when they are few (rows x L^2 <= _FEW_ELEMENTS: a few hundred rows of 34 lines, where the walk's per-operation
 # overhead costs more than halfplane_polygon's L^2 arithmetic), get halfplane_polygon.
 _CELL_SITES = 30
-_WALK_STEPS = 8
+_WALK_STEPS = 9  # at B = 1024, N = 10, 8 and 10 steps measured 4-28 % slower per evader step (docs/swarm.md)
 _FEW_ELEMENTS = 1 << 17
 _CELL_CHUNK_ELEMENTS = 1 << 20  # L^2 x rows per halfplane_polygon call
 
