@@ -110,15 +110,16 @@ def capacity(steps: int, overrides: list[str]) -> None:
 
 
 def rollout(runs: list[str]) -> None:
+    from ppo.evaluate import policy_action_fn
     from ppo.train import load_run
 
-    def play(name: str, act: Callable[[Any], torch.Tensor], options: dict[str, Any]) -> None:
+    def play(name: str, act: Callable[[Any, Any], torch.Tensor], options: dict[str, Any]) -> None:
         env = swarm.make("box_clustering", num_envs=64, num_agents=10, seed=12345, **options)
         obs = env.reset(seed=12345)
         near0, d0, speed = vector_norm(_offsets(env)).amin(-1).mean(), env.cluster_distances().sum(-1).mean(), 0.0
         with torch.no_grad():
             for _ in range(99):
-                a = act(obs).reshape(64, 10, 2).clamp(-1, 1)
+                a = act(obs, env).reshape(64, 10, 2).clamp(-1, 1)
                 speed += vector_norm(a).mean().item() / 99
                 obs = env.step(a)[0]
         near, d = vector_norm(_offsets(env)).amin(-1).mean(), env.cluster_distances().sum(-1).mean()
@@ -130,11 +131,13 @@ def rollout(runs: list[str]) -> None:
     for run in runs:
         trainer = load_run(run)
         options = {k: v for k, v in trainer.config.env.options.items() if k != "device"}
-        play(run, trainer.policy.action_mean, options)
+        # the evaluation's action: the Gaussian mean of the observations normalized with the saved statistics
+        act = policy_action_fn(trainer.policy, trainer.obs_normalizer)
+        play(run, act, options)
         if options.get("near_box_start", 0) > 0:  # trained on easier starts: also on the documented ones
             standard = {k: v for k, v in options.items() if k != "near_box_start"}
-            play(f"{run} (documented starts)", trainer.policy.action_mean, standard)
-    play("still", lambda obs: torch.zeros(640, 2), {"max_steps": 100})
+            play(f"{run} (documented starts)", act, standard)
+    play("still", lambda obs, env: torch.zeros(640, 2), {"max_steps": 100})
 
 
 def main() -> None:
