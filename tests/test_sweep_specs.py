@@ -19,6 +19,8 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.4-rendezvous-culling-hops": (84, ["observation", "policy.num_hops"], "rendezvous"),
     "6.5-pursuit-single-evader": (18, ["policy.num_hops", "policy.type_combine"], "pursuit"),
     "7.2-box-clustering-hops": (30, ["clusters", "policy.num_hops"], "box_clustering"),
+    # the same with the learning aids of docs/results.md, "Diagnosis" (shaping, per-agent credit), hops 1-4
+    "7.2-box-clustering-hops-shaped": (40, ["clusters", "policy.num_hops"], "box_clustering"),
     # issue 13: PPO vs TRL-W2 on pursuit, with and without the code-level optimizations
     "7.2-pursuit-trl-vs-ppo": (10, ["algo"], "pursuit"),
     "7.2-pursuit-trl-vs-ppo-bare": (10, ["algo"], "pursuit"),
@@ -115,4 +117,10 @@ def test_spec_resolves(path, tmp_path):
             for p in plans
         }
         assert opts == {(2, 6, 3.0), (3, 9, 3.0)}
-        assert {p.config.policy.num_hops for p in plans} == {1, 2, 4} and len(spec.seeds) >= 5
+        hops = {1, 2, 3, 4} if spec.name.endswith("shaped") else {1, 2, 4}  # the first sweep left 3 out
+        assert {p.config.policy.num_hops for p in plans} == hops and len(spec.seeds) >= 5
+        if spec.name.endswith("shaped"):  # the learning aids, each on in every run
+            for p in plans:
+                o = p.config.env.options
+                assert o["progress_coef"] > 0 and o["behind_coef"] > 0 and o["agent_rewards"]
+                assert p.config.ppo.agent_rewards and p.config.policy.value_mode == "node"
