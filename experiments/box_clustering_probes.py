@@ -5,6 +5,7 @@
     python experiments/box_clustering_probes.py signal
     python experiments/box_clustering_probes.py capacity [--steps 400] [--set policy.latent_size=64 ...]
     python experiments/box_clustering_probes.py rollout RUN_DIR [RUN_DIR ...]
+    python experiments/box_clustering_probes.py scripted
 
 ``signal``: on 64 random starts of the env defaults (10 agents, 6 boxes, C = 2, W = 12), the fraction of
 agent-steps inside a box and of box-steps in which a box moves, under uniform actions, Gaussian noise of
@@ -16,6 +17,10 @@ distance when one agent pushes a box straight toward / away from the rest of its
 its action mean on the unit vector from each agent to its nearest box (the first thing a box-pushing
 policy must do) for ``--steps`` Adam steps (lr 3e-3) on 32 worlds that move on with the target plus noise;
 prints the mean squared error and cosine similarity every 100 steps.
+
+``scripted``: myopic hand-written policies (every agent toward the mean offset of all boxes; toward the
+mean position of its nearest box's cluster mates) against ``still`` and ``herd_policy`` on the same 64
+random starts, from the documented starts and with ``near_box_start = 1`` (every agent inside a box).
 
 ``rollout``: each trained run's action mean (its latest checkpoint) and ``still`` (actions 0) on the same 64
 random starts (seed 12345, 100 steps, the run's env options; a run trained with ``near_box_start`` also
@@ -83,6 +88,39 @@ def signal() -> None:
     print(f"velocity penalty of that one agent at full speed: 0.1 * 1 / 10 agents = {0.1 / 10:.4f} per step")
 
 
+def _toward_mates(env: Any) -> torch.Tensor:
+    """``[B, N, 2]`` unit vectors from each agent toward the mean position of its nearest box's cluster mates."""
+    off = _offsets(env)  # [B, N, M, 2]
+    nearest = vector_norm(off).argmin(-1)  # [B, N]
+    ids = torch.arange(env.num_boxes)
+    mates = (env.box_clusters[nearest][..., None] == env.box_clusters) & (ids != nearest[..., None])  # [B, N, M]
+    target = (off * mates[..., None]).sum(2) / mates.sum(-1, keepdim=True)
+    return target / vector_norm(target)[..., None].clamp(min=1e-9)
+
+
+def scripted() -> None:
+    """Myopic hand-written policies vs still and herd on the 64 random starts of seed 12345 (100 steps)."""
+
+    def toward_boxes(obs: Any, env: Any) -> torch.Tensor:
+        mean = _offsets(env).mean(2)
+        return mean / vector_norm(mean)[..., None].clamp(min=1e-9)
+
+    policies: dict[str, Callable[[Any, Any], torch.Tensor]] = {
+        "still": lambda obs, env: torch.zeros(64, 10, 2),
+        "toward the mean box offset": toward_boxes,
+        "toward the nearest box's cluster mates": lambda obs, env: _toward_mates(env),
+        "herd": swarm.herd_policy(),
+    }
+    for near in (0.0, 1.0):
+        for name, policy in policies.items():
+            env = swarm.make("box_clustering", num_envs=64, num_agents=10, max_steps=100, near_box_start=near)
+            obs = env.reset(seed=12345)
+            for _ in range(99):
+                obs = env.step(policy(obs, env))[0]
+            d = env.cluster_distances().sum(-1).mean().item()
+            print(f"near_box_start {near}: {name:>40}: cluster distance at step 99 {d:.4f} (W)")
+
+
 def capacity(steps: int, overrides: list[str]) -> None:
     torch.manual_seed(0)
     config = make_config("box_clustering", overrides=["train.plots=false", *overrides])
@@ -142,7 +180,7 @@ def rollout(runs: list[str]) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("probe", choices=("signal", "capacity", "rollout"))
+    p.add_argument("probe", choices=("signal", "capacity", "rollout", "scripted"))
     p.add_argument("runs", nargs="*", help="rollout: run directories")
     p.add_argument("--steps", type=int, default=400)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -152,6 +190,8 @@ def main() -> None:
         signal()
     elif args.probe == "rollout":
         rollout(args.runs)
+    elif args.probe == "scripted":
+        scripted()
     else:
         capacity(args.steps, args.overrides)
 
