@@ -59,11 +59,14 @@ from torch import Tensor
 from .geometry import minimum_image, relative_vectors, vector_norm, wrap
 
 __all__ = [
+    "COMPILED_WALK_STEPS",
     "RIDGE_MAX_VISIBLE",
     "bisector_interval",
+    "fixed_walk_cells",
     "halfplane_polygon",
     "linear_step",
     "polygon_walk",
+    "polygon_walk_fixed",
     "ridge_directions",
     "ridge_sites",
     "voronoi_cell_centroids",
