@@ -311,12 +311,14 @@ class PursuitConfig(SwarmConfig):
       the evader edges follow ``culling`` too. Agents beyond it learn of an evader only through multi-hop
       messages (ma_envs' ``obs_radius`` beside its ``comm_radius``).
     - ``voronoi_grid``: ``G`` (default 32): the voronoi evader samples its Voronoi cell on a ``G x G`` grid;
-      ``None``: it uses the exact cell (closed form; see :mod:`swarm.evaders`).
-    - ``compile_evader`` (default False; the voronoi evader's exact cell only, ``voronoi_grid = None``): compute
+      ``None`` or ``"exact"`` (the spelling TOML configs and ``--set`` can give): it uses the exact cell
+      (closed form; see :mod:`swarm.evaders`).
+    - ``compile_evader`` (default False; the voronoi evader's exact cell only, ``voronoi_grid = "exact"``): compute
       the cell with a kernel built by ``torch.compile`` (inductor; on CPU it needs a C++ compiler). The same
-      cells up to float rounding, several times faster (torus with N <= 10, bordered with N <= 40; larger N
-      stay eager); the first step compiles it (about a minute on CPU, once per process, plus once more for a
-      second batch shape). Where compiling fails it warns once and runs eager. See docs/swarm.md.
+      cells up to float rounding, about 3x faster at B = 1024, N = 10 (torus with N <= 10, bordered with
+      N <= 40; larger N stay eager); the first step compiles it (about a minute on CPU, once per process,
+      plus once more for a second batch shape). Where compiling fails it warns once and runs eager. See
+      docs/swarm.md.
     """
 
     world_size: float = 100.0
@@ -330,7 +332,7 @@ class PursuitConfig(SwarmConfig):
     catch_radius: Optional[float] = None
     distance_penalty: str = "min"
     respawn: bool = True
-    voronoi_grid: Optional[int] = 32
+    voronoi_grid: Optional[int | str] = 32
     evader_obs_radius: Optional[float] = None
     evader_max_visible: int = 10
     distance_clip: Optional[float] = None
@@ -361,15 +363,17 @@ class PursuitConfig(SwarmConfig):
         need(isinstance(self.respawn, bool), "respawn", "a bool")
         need(isinstance(self.evader_edges, bool), "evader_edges", "a bool")
         need(isinstance(self.compile_evader, bool), "compile_evader", "a bool")
-        if self.compile_evader and (self.evader_policy != "voronoi" or self.voronoi_grid is not None):
+        if self.compile_evader and (self.evader_policy != "voronoi" or self.grid_points is not None):
             raise ConfigError(
                 "compile_evader: only the voronoi evader's exact cell is compiled (needs evader_policy='voronoi' and "
-                f"voronoi_grid=None; got {self.evader_policy!r}, {self.voronoi_grid!r})"
+                f"voronoi_grid=None or 'exact'; got {self.evader_policy!r}, {self.voronoi_grid!r})"
             )
         need(
-            self.voronoi_grid is None or (_is_int(self.voronoi_grid) and self.voronoi_grid >= 2),
+            self.voronoi_grid is None
+            or self.voronoi_grid == "exact"
+            or (_is_int(self.voronoi_grid) and self.voronoi_grid >= 2),
             "voronoi_grid",
-            "an int >= 2 (a sampled G x G grid) or None (the exact cell)",
+            "an int >= 2 (a sampled G x G grid), or None or 'exact' (the exact cell)",
         )
         need(
             self.evader_obs_radius is None or (_is_num(self.evader_obs_radius) and self.evader_obs_radius > 0),
@@ -393,6 +397,12 @@ class PursuitConfig(SwarmConfig):
         )
         if self.distance_clip is not None and self.multi:
             raise ConfigError(f"distance_clip: only used with a single evader (num_evaders is {self.num_evaders})")
+
+    @property
+    def grid_points(self) -> Optional[int]:
+        """``G`` of the voronoi evader's sampled cell, or None for the exact cell (``voronoi_grid`` None or
+        ``"exact"``)."""
+        return None if self.voronoi_grid is None or self.voronoi_grid == "exact" else int(self.voronoi_grid)
 
     @property
     def multi(self) -> bool:

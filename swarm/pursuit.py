@@ -112,9 +112,7 @@ class PursuitEnv(SwarmEnv):
         self.evader_active = torch.ones(B, M, dtype=torch.bool, device=self.device)
         self._catches = torch.zeros(B, dtype=torch.int64, device=self.device)
         self._grid_axis = (
-            None
-            if cfg.voronoi_grid is None
-            else voronoi_grid(cfg.voronoi_grid, self.world_size, self.device, self.dtype)
+            None if cfg.grid_points is None else voronoi_grid(cfg.grid_points, self.world_size, self.device, self.dtype)
         )
         self._n_evader_nodes = torch.full((B,), M, dtype=torch.int64, device=self.device)
         self.external: bool = cfg.external
@@ -208,7 +206,7 @@ class PursuitEnv(SwarmEnv):
                 self.positions,
                 self.world_size,
                 self.torus,
-                grid=cfg.voronoi_grid,
+                grid=cfg.grid_points,
                 axis=self._grid_axis,
                 agent_offsets=agent_offsets,
                 compiled=cfg.compile_evader,

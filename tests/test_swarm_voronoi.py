@@ -258,3 +258,21 @@ def test_compiled_evader_moves_as_the_eager_exact_cell():
         warnings.simplefilter("error", RuntimeWarning)  # no fallback
         compiled = run(compile_evader=True)
     assert torch.allclose(compiled, run(), atol=1e-3, rtol=0)
+
+
+def test_voronoi_grid_exact_is_the_exact_cell_spelled_for_toml():
+    # TOML (configs, --set) has no None: voronoi_grid = "exact" is the same env as voronoi_grid = None
+    def run(grid):
+        env = swarm.make("pursuit", num_envs=8, num_agents=6, seed=0, voronoi_grid=grid)
+        env.reset(seed=0)
+        g = torch.Generator().manual_seed(1)
+        for _ in range(4):
+            env.step(torch.rand(8, 6, 2, generator=g) * 2 - 1)
+        return env.evader_positions
+
+    assert torch.equal(run("exact"), run(None))
+    assert swarm.make("pursuit", voronoi_grid="exact", compile_evader=True).config.grid_points is None
+    assert swarm.make("pursuit").config.grid_points == 32
+    for bad in ("none", "32", True):
+        with pytest.raises(swarm.ConfigError, match="voronoi_grid"):
+            swarm.make("pursuit", voronoi_grid=bad)
