@@ -25,7 +25,7 @@ attention with given per-node queries, keys and values).
 
 from __future__ import annotations
 
-from typing import Mapping, NamedTuple, Optional, Sequence, Union
+from typing import Mapping, NamedTuple, Optional, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -33,7 +33,7 @@ from torch import Tensor, nn
 
 from .aggregation import aggregate
 from .blocks import Model, require_field
-from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import EdgeType, EdgeTypeLike, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .hetero import _edge_models, _node_models
 from .mlp import Part, call_model, gather_part
 from .segment_ops import segment_softmax
@@ -50,9 +50,6 @@ __all__ = [
 ]
 
 HEAD_COMBINES: tuple[str, ...] = ("concat", "mean")
-
-EdgeTypeLike = Union[EdgeType, tuple]
-
 
 # ----------------------------------------------------------------------------- shared pieces
 

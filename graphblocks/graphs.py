@@ -47,6 +47,7 @@ __all__ = [
 ]
 
 _T = TypeVar("_T")
+_V = TypeVar("_V")
 
 FEATURE_FIELDS = ("nodes", "edges", "globals")
 NODE_FIELDS = FEATURE_FIELDS  # kept for the public name: the fields ``map`` applies to by default.
@@ -88,7 +89,7 @@ class EdgeType(NamedTuple):
     rel: str = "to"
 
     @classmethod
-    def coerce(cls, key: Union[EdgeType, tuple]) -> EdgeType:
+    def coerce(cls, key: EdgeTypeLike) -> EdgeType:
         """Normalize a tuple to an :class:`EdgeType`, with a clear error on anything else."""
         if isinstance(key, EdgeType):
             return key
@@ -104,6 +105,14 @@ class EdgeType(NamedTuple):
 
     def __str__(self) -> str:
         return edge_type_key(self)
+
+
+#: An edge type as arguments take it: an :class:`EdgeType` or a plain ``(src, dst[, rel])`` tuple of str.
+EdgeTypeLike = Union[EdgeType, tuple[str, ...]]
+
+# The structure cache of a container: the sizes under "num_nodes"/"num_edges" and the values of
+# ``cached(key, ...)`` under their keys (index tensors, counts): keys and values of several kinds.
+_Cache = dict[Any, Any]
 
 
 def edge_type_key(edge_type: EdgeType) -> str:
@@ -251,7 +260,7 @@ def _index_to(t: Tensor, device: Any, non_blocking: bool) -> Tensor:
     return t if device is None else t.to(device=device, non_blocking=non_blocking)
 
 
-def _sizes_only(cache: dict) -> dict:
+def _sizes_only(cache: _Cache) -> _Cache:
     """The sizes of a cache (python ints, valid on any device), without its derived tensors."""
     return {k: cache[k] for k in ("num_nodes", "num_edges") if k in cache}
 
@@ -298,7 +307,7 @@ class GraphsTuple(_Frozen):
     n_edge: Tensor
     # Derived index tensors (graph of each node/edge, degrees) and the sizes, carried over by
     # `replace` while the structure fields stay the same: every hop of a Stack reuses them.
-    _cache: dict
+    _cache: _Cache
 
     def __init__(
         self,
@@ -310,7 +319,7 @@ class GraphsTuple(_Frozen):
         n_node: Tensor,
         n_edge: Tensor,
         *,
-        _cache: Optional[dict] = None,
+        _cache: Optional[_Cache] = None,
     ) -> None:
         for name, value in (
             ("nodes", nodes),
@@ -417,7 +426,7 @@ class GraphsTuple(_Frozen):
         return self.replace(**{k: fn(getattr(self, k)) for k in fields if getattr(self, k) is not None})
 
     def _map_all(
-        self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor], cache: Optional[dict]
+        self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor], cache: Optional[_Cache]
     ) -> GraphsTuple:
         def opt(t: Optional[Tensor]) -> Optional[Tensor]:
             return None if t is None else feature(t)
@@ -499,10 +508,10 @@ def _shape(t: Optional[Tensor]) -> str:
 # ----------------------------------------------------------------------------- HeteroGraphsTuple
 
 
-def _edge_keyed(field: str, mapping: Mapping) -> dict:
+def _edge_keyed(field: str, mapping: Mapping[Any, _V]) -> dict[EdgeType, _V]:
     if not isinstance(mapping, Mapping):
         raise _fail(field, "a mapping from edge type to tensor", _describe(mapping))
-    out: dict = {}
+    out: dict[EdgeType, _V] = {}
     for key, value in mapping.items():
         try:
             et = EdgeType.coerce(key)
@@ -514,7 +523,7 @@ def _edge_keyed(field: str, mapping: Mapping) -> dict:
     return out
 
 
-def _node_keyed(field: str, mapping: Mapping) -> dict:
+def _node_keyed(field: str, mapping: Mapping[Any, _V]) -> dict[str, _V]:
     if not isinstance(mapping, Mapping):
         raise _fail(field, "a mapping from node type name to tensor", _describe(mapping))
     for key in mapping:
@@ -548,7 +557,7 @@ class HeteroGraphsTuple(_Frozen):
     receivers: Mapping[EdgeType, Tensor]
     n_edge: Mapping[EdgeType, Tensor]
     globals: Optional[Tensor]
-    _cache: dict
+    _cache: _Cache
 
     def __init__(
         self,
@@ -560,7 +569,7 @@ class HeteroGraphsTuple(_Frozen):
         n_edge: Mapping[Any, Tensor],
         globals: Optional[Tensor] = None,  # noqa: A002 (graph_nets' field name)
         *,
-        _cache: Optional[dict] = None,
+        _cache: Optional[_Cache] = None,
     ) -> None:
         self._set("nodes", _node_keyed("nodes", nodes))
         self._set("n_node", _node_keyed("n_node", n_node))
@@ -665,7 +674,7 @@ class HeteroGraphsTuple(_Frozen):
             ("node_graph", node_type), lambda: _segment_ids(self.n_node[node_type], self._cache["num_nodes"][node_type])
         )
 
-    def edge_graph_index(self, edge_type: Union[EdgeType, tuple]) -> Tensor:
+    def edge_graph_index(self, edge_type: EdgeTypeLike) -> Tensor:
         """``[E_r]`` int64: the graph each edge of ``edge_type`` belongs to."""
         et = EdgeType.coerce(edge_type)
         return self.cached(("edge_graph", et), lambda: _segment_ids(self.n_edge[et], self._cache["num_edges"][et]))
@@ -713,7 +722,7 @@ class HeteroGraphsTuple(_Frozen):
         return self.replace(**out)
 
     def _map_all(
-        self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor], cache: Optional[dict]
+        self, feature: Callable[[Tensor], Tensor], index: Callable[[Tensor], Tensor], cache: Optional[_Cache]
     ) -> HeteroGraphsTuple:
         def opt(t: Optional[Tensor]) -> Optional[Tensor]:
             return None if t is None else feature(t)
@@ -882,7 +891,7 @@ def _unflatten_hetero(values: Iterable[Any], context: _HeteroContext) -> HeteroG
     n_edge = {et: next(it) for et in edge_types}
     globals_ = next(it)
     # Sizes from the shapes and the context while tracing, no host sync (see _unflatten_graphs_tuple).
-    cache: Optional[dict] = None
+    cache: Optional[_Cache] = None
     first = next(iter(n_node.values()), None)
     if isinstance(first, Tensor) and is_tracing(first):
         num_nodes = dict(rows_without_features)

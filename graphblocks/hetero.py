@@ -31,7 +31,7 @@ from .blocks import (
     require_field,
     split_last_linear,
 )
-from .graphs import EdgeType, GraphsTuple, GraphValidationError, HeteroGraphsTuple, edge_type_key
+from .graphs import EdgeType, EdgeTypeLike, GraphsTuple, GraphValidationError, HeteroGraphsTuple, edge_type_key
 from .layout import fast_paths_enabled, graph_repeat_count, hetero_block_layout
 from .mlp import BlockIndex, Part, RepeatIndex, call_model, has_forward_hooks
 
@@ -48,13 +48,11 @@ __all__ = [
 
 TYPE_COMBINES: tuple[str, ...] = ("concat",) + REDUCERS
 
-EdgeTypeLike = Union[EdgeType, tuple]
-
 
 class _Callable(nn.Module):
     """Holds a plain callable model so it can sit in a ``ModuleDict``."""
 
-    def __init__(self, fn: Callable) -> None:
+    def __init__(self, fn: Callable[[Tensor], Tensor]) -> None:
         super().__init__()
         self.fn = fn
 

@@ -232,7 +232,7 @@ def _check_index_range(field: str, index: Tensor, rows: int) -> None:
         )
 
 
-def _check_extra(where: str, keys: Any, known: frozenset, drop_extra: bool) -> None:
+def _check_extra(where: str, keys: Any, known: frozenset[str], drop_extra: bool) -> None:
     extra = sorted(set(keys) - known)
     if extra and not drop_extra:
         raise GraphValidationError(
@@ -443,7 +443,7 @@ def _row(field: str, what: str, value: Any) -> Tensor:
 
 
 def _stack_rows(
-    field: str, attr: str, items: list[tuple[Any, dict]], size: Optional[int], dtype: Optional[torch.dtype]
+    field: str, attr: str, items: list[tuple[str, dict[str, Any]]], size: Optional[int], dtype: Optional[torch.dtype]
 ) -> Optional[Tensor]:
     """``[rows, F]`` from the ``attr`` value of each element (all have it, or none: ``None``)."""
     have = [attr in d for _, d in items]
@@ -470,7 +470,7 @@ def _stack_rows(
     return out if out.is_floating_point() else out.to(torch.get_default_dtype())
 
 
-def _ordered_edges(g: Any) -> list[tuple[Any, Any, Any, dict]]:
+def _ordered_edges(g: Any) -> list[tuple[Any, Any, Any, dict[str, Any]]]:
     """``(u, v, key, data)`` of every edge: by key when the keys are ``0 .. E-1`` (as :func:`to_networkx`
     writes them), else in networkx's order."""
     if not g.is_multigraph():

@@ -135,11 +135,11 @@ def has_forward_hooks(module: nn.Module) -> bool:
     )
 
 
-def _is_lazy_init_hook(hook: Callable) -> bool:
+def _is_lazy_init_hook(hook: Callable[..., Any]) -> bool:
     return getattr(hook, "__func__", None) is LazyModuleMixin._infer_parameters
 
 
-def call_model(model: Callable, parts: Sequence[Part]) -> Tensor:
+def call_model(model: Callable[[Tensor], Tensor], parts: Sequence[Part]) -> Tensor:
     """Run ``model`` on ``parts``: ``forward_parts`` where the model has it, else on the concat.
 
     A model with forward hooks is called on the concat (``model(x)``), so that its hooks run: the parts

@@ -307,7 +307,7 @@ class EncodeProcessDecode(nn.Module):
         decoded: AnyGraph = self.decoder(latent)
         return decoded if self.output_transform is None else self.output_transform(decoded)
 
-    def forward(self, graph: AnyGraph, num_processing_steps: Optional[int] = None) -> Union[list, AnyGraph]:
+    def forward(self, graph: AnyGraph, num_processing_steps: Optional[int] = None) -> Union[list[AnyGraph], AnyGraph]:
         steps = self.num_processing_steps if num_processing_steps is None else _check_steps(num_processing_steps)
         encoded = self.encoder(graph)
         latent = encoded

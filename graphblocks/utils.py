@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import sys
 from collections import abc
-from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence, Union, cast
+from typing import Any, Callable, Mapping, NamedTuple, Optional, Sequence, TypeVar, Union, cast
 
 import torch
 from torch import Tensor
@@ -44,6 +44,8 @@ __all__ = [
     "unbatch",
     "unpad",
 ]
+
+_K = TypeVar("_K")  # a node type or an edge type
 
 
 # ----------------------------------------------------------------------------- batch
@@ -464,7 +466,7 @@ _NO_EDGES = torch.zeros(0, dtype=torch.int64)  # senders/receivers of a dict wit
 # by numpy and converted once: a per-array ``torch.from_numpy`` costs more than the join.
 # graphblocks does not depend on numpy: numpy's array type joins ``_ARRAY_TYPES`` once numpy is
 # loaded (no numpy array can exist before); ``from_data_dicts`` refreshes it on every call.
-_ARRAY_TYPES: tuple = (Tensor,)
+_ARRAY_TYPES: tuple[type, ...] = (Tensor,)
 
 
 def _refresh_array_types() -> None:
@@ -913,11 +915,13 @@ def _absent(field: str, value: Optional[Tensor], fn: str) -> None:
         )
 
 
-def _sizes_per_type(name: str, size: Union[int, Mapping[Any, int]], types: Sequence[Any], key: Callable) -> dict:
+def _sizes_per_type(
+    name: str, size: Union[int, Mapping[Any, int]], types: Sequence[_K], key: Callable[[Any], _K]
+) -> dict[_K, int]:
     """``{type: width}`` from one width for every type or a mapping of some types to widths."""
     if not isinstance(size, Mapping):
         return {t: _check_size(name, size) for t in types}
-    out = {}
+    out: dict[_K, int] = {}
     for k, v in size.items():
         t = key(k)
         if t not in types:

@@ -39,7 +39,7 @@ Every node type has ``node_size`` features and every edge type ``edge_size`` (eq
 
 from __future__ import annotations
 
-from typing import Union
+from typing import Sequence, Union
 
 import torch
 from torch import Tensor
@@ -58,7 +58,7 @@ def _features(gen: torch.Generator, rows: int, width: int, dtype: torch.dtype, s
     return x.to(dtype)
 
 
-def _i64(values: list) -> Tensor:
+def _i64(values: Sequence[int]) -> Tensor:
     return torch.tensor(values, dtype=torch.int64)
 
 

@@ -48,7 +48,12 @@ from .permutations import (
 __all__ = ["OutputKind", "assert_batch_consistent", "assert_permutation_equivariant"]
 
 #: ``"graph" | "nodes" | "edges" | "globals" | ("nodes", node_type) | ("edges", edge_type)``
-OutputKind = Union[str, tuple]
+OutputKind = Union[str, tuple[str, Any]]
+
+# A normalized kind ``(kind, type)``: the type is a node type name, an EdgeType, or None (homogeneous graphs).
+_Kind = tuple[str, Any]
+# ``(label, kind, value)`` of one output: the value is a graph container (kind "graph") or a tensor.
+_Output = tuple[str, _Kind, Any]
 
 _KINDS = ("graph", "nodes", "edges", "globals")
 
@@ -56,7 +61,7 @@ _KINDS = ("graph", "nodes", "edges", "globals")
 # ----------------------------------------------------------------------------- outputs
 
 
-def _normalize_kind(kind: OutputKind, graph: AnyGraph, what: str) -> tuple:
+def _normalize_kind(kind: OutputKind, graph: AnyGraph, what: str) -> _Kind:
     """``(kind, type)``: type is a node type / edge type for hetero graphs, else ``None``."""
     if isinstance(kind, tuple) and len(kind) == 2 and kind[0] in ("nodes", "edges"):
         if not isinstance(graph, HeteroGraphsTuple):
@@ -84,7 +89,7 @@ def _normalize_kind(kind: OutputKind, graph: AnyGraph, what: str) -> tuple:
     return (kind, None)
 
 
-def _flatten_outputs(result: Any, output_kinds: Optional[Any], graph: AnyGraph) -> list[tuple[str, tuple, Any]]:
+def _flatten_outputs(result: Any, output_kinds: Optional[Any], graph: AnyGraph) -> list[_Output]:
     """``[(label, (kind, type), value)]`` for each output of the module."""
     if isinstance(result, (tuple, list)):  # graph containers are not tuples
         values = list(result)
@@ -102,7 +107,7 @@ def _flatten_outputs(result: Any, output_kinds: Optional[Any], graph: AnyGraph) 
         labels = [f"output[{i}]" for i in range(len(values))]
     else:
         values, kinds, labels = [result], [output_kinds], ["output"]
-    out: list[tuple[str, tuple, Any]] = []
+    out: list[_Output] = []
     for label, kind, value in zip(labels, kinds, values):
         if isinstance(value, (GraphsTuple, HeteroGraphsTuple)):
             if kind not in (None, "graph"):
@@ -141,7 +146,7 @@ def _same_structure(label: str, out: AnyGraph, graph: AnyGraph) -> None:
         )
 
 
-def _rows(kind: tuple, graph: AnyGraph) -> tuple[int, Optional[Tensor]]:
+def _rows(kind: _Kind, graph: AnyGraph) -> tuple[int, Optional[Tensor]]:
     """Expected number of rows of a tensor output and the graph id of each row."""
     k, t = kind
     if isinstance(graph, HeteroGraphsTuple):
@@ -157,14 +162,14 @@ def _rows(kind: tuple, graph: AnyGraph) -> tuple[int, Optional[Tensor]]:
     return graph.num_graphs, None
 
 
-def _kind_label(label: str, kind: tuple) -> str:
+def _kind_label(label: str, kind: _Kind) -> str:
     k, t = kind
     if t is None:
         return f"{label} ({k})"
     return f"{label} ({k} of type {t!r})" if k == "nodes" else f"{label} ({k} of type {t})"
 
 
-def _check_rows(label: str, kind: tuple, value: Tensor, graph: AnyGraph) -> None:
+def _check_rows(label: str, kind: _Kind, value: Tensor, graph: AnyGraph) -> None:
     rows, _ = _rows(kind, graph)
     if value.dim() == 0 or value.shape[0] != rows:
         row = kind[0][:-1] if kind[0] != "globals" else "graph"
@@ -201,7 +206,7 @@ class _Transform:
             return permute_edges(graph, self.perm)
         return shuffle_graphs(graph, self.perm)
 
-    def tensor(self, kind: tuple, value: Tensor) -> Tensor:
+    def tensor(self, kind: _Kind, value: Tensor) -> Tensor:
         k, t = kind
         if self.kind == "nodes" and k == "nodes" or self.kind == "edges" and k == "edges":
             perm = self.perm[t] if t is not None else self.perm
@@ -240,7 +245,9 @@ def _nontrivial(perm: Any, counts: Any) -> Any:
     return _avoid_identity(perm, counts)
 
 
-def _make_transforms(graph: AnyGraph, generator: torch.Generator, nodes: bool, edges: bool, graphs: bool) -> list:
+def _make_transforms(
+    graph: AnyGraph, generator: torch.Generator, nodes: bool, edges: bool, graphs: bool
+) -> list[_Transform]:
     out = []
     if nodes:
         perm = _nontrivial(random_node_permutation(graph, generator), graph.n_node)
@@ -264,8 +271,8 @@ def _perm_summary(transform: _Transform) -> str:
 
 
 def _compare_outputs(
-    expected_outputs: list,
-    actual_outputs: list,
+    expected_outputs: list[_Output],
+    actual_outputs: list[_Output],
     transform: _Transform,
     permuted: AnyGraph,
     atol: Optional[float],
@@ -297,7 +304,7 @@ def _compare_outputs(
     return problems
 
 
-def _call(module: Callable, graph: AnyGraph, output_kinds: Any) -> list:
+def _call(module: Callable[[AnyGraph], Any], graph: AnyGraph, output_kinds: Any) -> list[_Output]:
     with torch.no_grad():
         result = module(graph)
     outputs = _flatten_outputs(result, output_kinds, graph)
@@ -372,7 +379,7 @@ def assert_permutation_equivariant(
         raise AssertionError(f"{name} is not permutation equivariant on {graph!r}:\n  " + "\n  ".join(failures))
 
 
-def _batch_outputs(outputs_per_graph: list[list]) -> list:
+def _batch_outputs(outputs_per_graph: list[list[_Output]]) -> list[_Output]:
     from ..utils import batch
 
     merged = []

@@ -20,7 +20,7 @@ used, draw it first with :func:`random_node_permutation` / :func:`random_edge_pe
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping, Optional, Union
+from typing import Any, Callable, Mapping, Optional, TypeVar, Union
 
 import torch
 from torch import Tensor
@@ -38,7 +38,9 @@ __all__ = [
 ]
 
 #: ``[R]`` int64 tensor, a ``{type: tensor}`` mapping for hetero containers, a generator or ``None``.
-Permutation = Union[None, torch.Generator, Tensor, Mapping]
+Permutation = Union[None, torch.Generator, Tensor, Mapping[Any, Tensor]]
+
+_K = TypeVar("_K")  # a node type or an edge type
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -99,14 +101,14 @@ def _resolve(field: str, perm: Permutation, counts: Tensor) -> Tensor:
 
 
 def _resolve_mapping(
-    field: str, perm: Permutation, counts: Mapping, coerce: Optional[Callable[[Any], Any]] = None
-) -> dict:
+    field: str, perm: Permutation, counts: Mapping[_K, Tensor], coerce: Optional[Callable[[Any], _K]] = None
+) -> dict[_K, Tensor]:
     """Per-type permutations for hetero containers (types left out: identity)."""
     if perm is None or isinstance(perm, torch.Generator):
         return {k: _within_segments(c, perm) for k, c in counts.items()}
     if not isinstance(perm, Mapping):
         raise ValueError(f"{field}: expected a mapping per type for a HeteroGraphsTuple, got {type(perm).__name__}")
-    out = {}
+    out: dict[_K, Tensor] = {}
     for key, p in perm.items():
         k = coerce(key) if coerce is not None else key
         if k not in counts:
@@ -125,14 +127,18 @@ def _take(t: Optional[Tensor], perm: Tensor) -> Optional[Tensor]:
 # ----------------------------------------------------------------------------- random permutations
 
 
-def random_node_permutation(graph: AnyGraph, generator: Optional[torch.Generator] = None) -> Union[Tensor, dict]:
+def random_node_permutation(
+    graph: AnyGraph, generator: Optional[torch.Generator] = None
+) -> Union[Tensor, dict[str, Tensor]]:
     """A random node permutation within graphs: ``[N]``, or ``{node_type: [N_t]}`` for hetero."""
     if isinstance(graph, HeteroGraphsTuple):
         return {t: _within_segments(c, generator) for t, c in graph.n_node.items()}
     return _within_segments(graph.n_node, generator)
 
 
-def random_edge_permutation(graph: AnyGraph, generator: Optional[torch.Generator] = None) -> Union[Tensor, dict]:
+def random_edge_permutation(
+    graph: AnyGraph, generator: Optional[torch.Generator] = None
+) -> Union[Tensor, dict[EdgeType, Tensor]]:
     """A random edge permutation within graphs: ``[E]``, or ``{edge_type: [E_r]}`` for hetero."""
     if isinstance(graph, HeteroGraphsTuple):
         return {et: _within_segments(c, generator) for et, c in graph.n_edge.items()}

@@ -24,13 +24,13 @@ only shrinks the seed). Pass ``elements=st.floats(-2, 2)`` to draw every value w
 
 from __future__ import annotations
 
-from typing import Mapping, Optional, Sequence, Union
+from typing import Any, Mapping, Optional, Sequence, TypeVar, Union
 
 import torch
 from hypothesis import strategies as st
 from hypothesis.strategies import SearchStrategy
 
-from ..graphs import EdgeType, GraphsTuple, HeteroGraphsTuple
+from ..graphs import EdgeType, EdgeTypeLike, GraphsTuple, HeteroGraphsTuple
 
 __all__ = ["graphs_tuples", "hetero_graphs_tuples"]
 
@@ -38,6 +38,8 @@ IntOrStrategy = Union[int, SearchStrategy]
 DtypeOrStrategy = Union[torch.dtype, SearchStrategy]
 #: ``True``: always a tensor; ``False``: always ``None``; ``None``: drawn.
 Presence = Optional[bool]
+
+_K = TypeVar("_K")  # a node type or an edge type
 
 SEND_ONLY_TYPE = "send_only"
 
@@ -295,7 +297,7 @@ def graphs_tuples(
 # ----------------------------------------------------------------------------- heterogeneous
 
 
-def _per_type(draw: st.DrawFn, size: Union[IntOrStrategy, Mapping], key: object, name: str) -> int:
+def _per_type(draw: st.DrawFn, size: Union[IntOrStrategy, Mapping[_K, IntOrStrategy]], key: _K, name: str) -> int:
     if isinstance(size, Mapping):
         if key not in size:
             raise ValueError(f"{name}: no width for type {key!s}; the mapping has {sorted(map(str, size))}")
@@ -346,9 +348,9 @@ def _hetero_graphs_tuples(
         ets.append(EdgeType(SEND_ONLY_TYPE, draw(st.sampled_from(types[:-1])), "to"))
     num_graphs = draw(st.integers(min_graphs, max_graphs))
     n_node = {t: [draw(st.integers(min_nodes, max_nodes)) for _ in range(num_graphs)] for t in types}
-    senders: dict = {}
-    receivers: dict = {}
-    n_edge: dict = {}
+    senders: dict[EdgeType, torch.Tensor] = {}
+    receivers: dict[EdgeType, torch.Tensor] = {}
+    n_edge: dict[EdgeType, torch.Tensor] = {}
     for et in ets:
         s_all: list[int] = []
         r_all: list[int] = []
@@ -398,7 +400,7 @@ def _hetero_graphs_tuples(
 def hetero_graphs_tuples(
     *,
     node_types: Optional[Sequence[str]] = None,
-    edge_types: Optional[Sequence[Union[EdgeType, tuple]]] = None,
+    edge_types: Optional[Sequence[EdgeTypeLike]] = None,
     max_node_types: int = 3,
     min_edge_types: int = 1,
     max_edge_types: int = 4,
@@ -412,7 +414,7 @@ def hetero_graphs_tuples(
     self_loops: bool = True,
     multi_edges: bool = True,
     node_size: Union[IntOrStrategy, Mapping[str, IntOrStrategy], None] = 3,
-    edge_size: Union[IntOrStrategy, Mapping, None] = 2,
+    edge_size: Union[IntOrStrategy, Mapping[Any, IntOrStrategy], None] = 2,  # keyed by EdgeType or tuple
     global_size: Optional[IntOrStrategy] = 2,
     with_nodes: Presence = True,
     with_edges: Presence = True,
