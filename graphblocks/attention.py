@@ -33,7 +33,7 @@ from torch import Tensor, nn
 
 from .aggregation import aggregate
 from .blocks import Model, require_field
-from .graphs import EdgeType, EdgeTypeLike, GraphsTuple, GraphValidationError, HeteroGraphsTuple
+from .graphs import EdgeType, EdgeTypeLike, EdgeTypeMapping, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .hetero import _edge_models, _node_models
 from .mlp import Part, call_model, gather_part
 from .segment_ops import segment_softmax
@@ -478,8 +478,8 @@ class HeteroAttentionBlock(nn.Module):
 
     def __init__(
         self,
-        logit_models: Mapping[EdgeTypeLike, Model],
-        value_models: Mapping[EdgeTypeLike, Model],
+        logit_models: EdgeTypeMapping[Model],
+        value_models: EdgeTypeMapping[Model],
         node_models: Optional[Mapping[str, Model]] = None,
         *,
         num_heads: int = 1,

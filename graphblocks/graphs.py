@@ -110,6 +110,12 @@ class EdgeType(NamedTuple):
 #: An edge type as arguments take it: an :class:`EdgeType` or a plain ``(src, dst[, rel])`` tuple of str.
 EdgeTypeLike = Union[EdgeType, tuple[str, ...]]
 
+#: A mapping keyed by edge type as arguments take it (``{EdgeType | (src, dst[, rel]): value}``). Mapping
+#: keys are invariant for a type checker, so the alias lists the key types a caller's dict can have.
+EdgeTypeMapping = Union[
+    Mapping[EdgeType, _V], Mapping[tuple[str, str], _V], Mapping[tuple[str, str, str], _V], Mapping[EdgeTypeLike, _V]
+]
+
 # The structure cache of a container: the sizes under "num_nodes"/"num_edges" and the values of
 # ``cached(key, ...)`` under their keys (index tensors, counts): keys and values of several kinds.
 _Cache = dict[Any, Any]

@@ -31,7 +31,15 @@ from .blocks import (
     require_field,
     split_last_linear,
 )
-from .graphs import EdgeType, EdgeTypeLike, GraphsTuple, GraphValidationError, HeteroGraphsTuple, edge_type_key
+from .graphs import (
+    EdgeType,
+    EdgeTypeLike,
+    EdgeTypeMapping,
+    GraphsTuple,
+    GraphValidationError,
+    HeteroGraphsTuple,
+    edge_type_key,
+)
 from .layout import fast_paths_enabled, graph_repeat_count, hetero_block_layout
 from .mlp import BlockIndex, Part, RepeatIndex, call_model, has_forward_hooks
 
@@ -65,7 +73,7 @@ def _as_module(model: Model) -> nn.Module:
     return model if isinstance(model, nn.Module) else _Callable(model)
 
 
-def _edge_models(models: Mapping[EdgeTypeLike, Model]) -> tuple[nn.ModuleDict, dict[EdgeType, str]]:
+def _edge_models(models: EdgeTypeMapping[Model]) -> tuple[nn.ModuleDict, dict[EdgeType, str]]:
     keys: dict[EdgeType, str] = {}
     dict_: dict[str, nn.Module] = {}
     for key, model in models.items():
@@ -156,7 +164,7 @@ class HeteroEdgeBlock(nn.Module):
 
     def __init__(
         self,
-        models: Mapping[EdgeTypeLike, Model],
+        models: EdgeTypeMapping[Model],
         use_edges: bool = True,
         use_receiver_nodes: bool = True,
         use_sender_nodes: bool = True,
@@ -381,7 +389,7 @@ class HeteroGraphNetwork(nn.Module):
 
     def __init__(
         self,
-        edge_models: Mapping[EdgeTypeLike, Model],
+        edge_models: EdgeTypeMapping[Model],
         node_models: Mapping[str, Model],
         global_model: Optional[Model] = None,
         reducer: ReducerLike = "sum",
@@ -511,7 +519,7 @@ class HeteroGraphIndependent(nn.Module):
 
     def __init__(
         self,
-        edge_models: Optional[Mapping[EdgeTypeLike, Model]] = None,
+        edge_models: Optional[EdgeTypeMapping[Model]] = None,
         node_models: Optional[Mapping[str, Model]] = None,
         global_model: Optional[Model] = None,
     ) -> None:
