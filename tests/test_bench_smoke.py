@@ -173,3 +173,15 @@ def test_iteration_profile_splits_the_iteration_into_parts_that_add_up():
     assert sum(r[p] for p in bench.ROLLOUT_PARTS + ["rollout rest"]) == pytest.approx(r["rollout"])
     assert sum(r[p] for p in bench.UPDATE_PARTS + ["update rest"]) == pytest.approx(r["update"])
     assert "| GNN, linear messages |" in bench.table({"GNN, linear messages": r})
+
+
+def test_bench_swarm_prints_every_pursuit_rule_on_the_cpu_clock(capsys):
+    bench = load_bench("bench_swarm")
+    argv = ["--batch", "4", "--agents", "3", "--cullings", "none", "--no-large", "--no-boxes", "--no-vmas"]
+    bench.main([*argv, "--reps", "1", "--steps", "1", "--clock", "cpu"])
+    out = capsys.readouterr().out
+    assert "cpu seconds per step" in out
+    for label in ("exact cell", "grid 32", "ridge"):
+        assert f"swarm pursuit {label}" in out
+    assert "compiled" not in out  # only with --compile-evader (its first step compiles for about a minute)
+    assert bench.clock is time.thread_time
