@@ -127,7 +127,8 @@ run_6_4b() {
   python -m ppo summarize "$S"
   python experiments/culling_baselines.py
   table "$S" --group-by setting --metric eval_random_final_mean_pairwise_distance --solved-below 0.1 \
-    --columns eval_random_solved_rate eval_final_mean_pairwise_distance --seeds-csv docs/results_6_4b_culling_seeds.csv
+    --columns eval_random_solved_rate eval_random_solved_low eval_random_solved_high eval_final_mean_pairwise_distance \
+    --seeds-csv docs/results_6_4b_culling_seeds.csv
   python -m ppo plot "$S" --y eval_random_solved_rate --group-by setting --out $FIG/results_6_4b_solved.png
   python -m ppo plot "$S" --y eval_random_final_mean_pairwise_distance --group-by setting --out $FIG/results_6_4b_distance.png
 }

@@ -28,7 +28,7 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.3b-dispersion-aggregation": (20, ["policy.reducer"], "dispersion"),
     "6.6-pursuit-hops-observation-radius": (12, ["policy.num_hops"], "pursuit"),
     # 6.4 at a budget where no culling solves (the preset's annealed learning rate), random starts
-    "6.4b-rendezvous-culling-random-starts": (35, ["setting"], "rendezvous"),
+    "6.4b-rendezvous-culling-random-starts": (45, ["setting"], "rendezvous"),
 }
 
 
