@@ -21,7 +21,8 @@ are empty in the older rows).
 ``--counts`` writes nothing: it reads ``--csv`` and prints, per ``optimizations`` and ``algo``, how many runs
 caught in training (and their first-catch iterations) and how many final policies caught from the circle
 start, with Fisher's exact test of each count against PPO's in the same ``optimizations`` (two-sided, and
-one-sided for "more than PPO").
+one-sided for "more than PPO"), and the IQM [95 % bootstrap interval] over all the group's runs of the
+random-start capture rate and of the last iteration's training catch rate and return (``table.iqm_ci``).
 """
 
 from __future__ import annotations
@@ -92,8 +93,9 @@ def counts(rows: list[dict]) -> list[str]:
         circle = sum(float(r["eval_capture_rate"]) > 0 for r in group)
         return len(firsts), circle, firsts
 
-    lines = ["| optimizations | algo | runs | caught in training (first catch) | p vs PPO | circle start | p vs PPO |"]
-    lines.append("|---|---|---|---|---|---|---|")
+    head = "| optimizations | algo | runs | caught in training (first catch) | p vs PPO | circle start | p vs PPO |"
+    lines = [head + " capture rate, random starts | training catch rate, last it. | training return, last it. |"]
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
     for (opt, algo), group in groups.items():
         n, (caught, circle, firsts) = len(group), tally(group)
         cells = [f"{caught}/{n} ({', '.join(map(str, firsts)) or '-'})", "", f"{circle}/{n}", ""]
@@ -105,6 +107,8 @@ def counts(rows: list[dict]) -> list[str]:
                 two = fisher_exact(table_2x2)[1]
                 one = fisher_exact(table_2x2, alternative="greater")[1]
                 cells[i] = f"{two:.3g} (one-sided {one:.3g})"
+        for column in ("eval_random_capture_rate", "final_episode_caught", "final_episode_return"):
+            cells.append(table.iqm_ci([float(r[column]) for r in group if r.get(column) not in (None, "")]))
         lines.append(f"| {opt} | {algo} | {n} | " + " | ".join(cells) + " |")
     return lines
 

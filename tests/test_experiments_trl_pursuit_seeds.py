@@ -109,13 +109,19 @@ def test_counts_with_fisher_against_ppo() -> None:
             "seed": seed,
             "first_training_catch": first,
             "eval_capture_rate": circle,
+            "eval_random_capture_rate": 0.0,
+            "final_episode_caught": circle,
+            "final_episode_return": -1.0,
         }
 
     rows = [row("ppo", s, "", 0.0) for s in range(3)] + [row("trl-w2", s, str(10 + s), 1.0) for s in range(3)]
     lines = _module().counts(rows)
-    assert lines[2] == "| on | ppo | 3 | 0/3 (-) |  | 0/3 |  |"
+    assert lines[2] == "| on | ppo | 3 | 0/3 (-) |  | 0/3 |  | 0 [0, 0] | 0 [0, 0] | -1 [-1, -1] |"
     # 3/3 against 0/3: two-sided p = 2 / C(6, 3) = 0.1, one-sided 0.05
-    assert lines[3] == "| on | trl-w2 | 3 | 3/3 (10, 11, 12) | 0.1 (one-sided 0.05) | 3/3 | 0.1 (one-sided 0.05) |"
+    assert lines[3].startswith(
+        "| on | trl-w2 | 3 | 3/3 (10, 11, 12) | 0.1 (one-sided 0.05) | 3/3 | 0.1 (one-sided 0.05) |"
+    )
+    assert lines[3].endswith("| 0 [0, 0] | 1 [1, 1] | -1 [-1, -1] |")
 
 
 def test_logged_at_an_iteration(tmp_path: Path) -> None:
