@@ -22,6 +22,9 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     # issue 13: PPO vs TRL-W2 on pursuit, with and without the code-level optimizations
     "7.2-pursuit-trl-vs-ppo": (10, ["algo"], "pursuit"),
     "7.2-pursuit-trl-vs-ppo-bare": (10, ["algo"], "pursuit"),
+    "7.2-pursuit-trl-projections": (10, ["algo"], "pursuit"),  # KL and Frobenius, seeds 1-5
+    "7.2-pursuit-trl-vs-ppo-seeds6-10": (10, ["algo"], "pursuit"),
+    "7.2-pursuit-trl-kl-as-w2": (3, ["algo"], "pursuit"),  # the KL = W2 (mean bound 0.06) check
     # issue 12's chapter-6 gaps: 5 seeds, equal budgets (no early stop, constant learning rate)
     "6.1b-rendezvous-hops-aggregation": (35, ["setting"], "rendezvous"),
     "6.1c-rendezvous-hops-60it": (15, ["setting"], "rendezvous"),
@@ -95,9 +98,16 @@ def test_spec_resolves(path, tmp_path):
             assert (env.config.evader_policy, env.config.num_evaders) == ("voronoi", 1)
         assert {(p.config.train.start, p.config.env.num_agents) for p in plans} == {("circle", 10)}
     if spec.name.startswith("7.2-pursuit-trl"):
-        # PPO against TRL-W2 at equal agent-steps, >= 5 seeds; "bare": the code-level optimizations off
+        # PPO against TRL-W2 at equal agent-steps, >= 5 seeds; "bare": the code-level optimizations off;
+        # "projections": TRL-KL and TRL-Frobenius on the same settings; "kl-as-w2": the W2 twin of TRL-KL
         algos = {(p.config.algo.name, p.config.algo.projection if p.config.algo.name == "trl" else "") for p in plans}
-        assert algos == {("ppo", ""), ("trl", "w2")} and len(spec.seeds) >= 5
+        expected = {
+            "7.2-pursuit-trl-projections": {("trl", "kl"), ("trl", "frob")},
+            "7.2-pursuit-trl-kl-as-w2": {("trl", "w2")},
+        }.get(spec.name, {("ppo", ""), ("trl", "w2")})
+        assert algos == expected and len(spec.seeds) >= (3 if spec.name.endswith("kl-as-w2") else 5)
+        bounds = {(p.config.algo.mean_bound, p.config.algo.trust_region_coef) for p in plans}
+        assert bounds == ({(0.06, 0.5)} if spec.name.endswith("kl-as-w2") else {(0.03, 1.0)})
         bare = spec.name.endswith("-bare")
         assert {
             (
