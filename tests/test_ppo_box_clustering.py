@@ -129,6 +129,21 @@ def test_same_seed_same_numbers_other_seed_others(tmp_path) -> None:
     assert any(not torch.equal(t, c["model"][k]) for k, t in a["model"].items())
 
 
+def _stopped_after_checkpoint_2(config, out, monkeypatch) -> None:
+    """Train ``config`` in ``out`` until the checkpoint of iteration 2 is written, then stop (as a kill would)."""
+    save = Trainer.save
+
+    def save_then_die(self: Trainer) -> None:
+        save(self)
+        if self.iteration == 2:
+            raise _Killed
+
+    monkeypatch.setattr(Trainer, "save", save_then_die)
+    with pytest.raises(_Killed):
+        Trainer(config, str(out), log=lambda s: None).run()
+    monkeypatch.setattr(Trainer, "save", save)
+
+
 class _Killed(Exception):
     pass
 
@@ -139,17 +154,7 @@ def test_resume_across_episodes_is_bit_identical(tmp_path, monkeypatch) -> None:
     overrides = TINY_BOXES + ["train.reset_each_iteration=false", "ppo.num_steps=4", "train.eval_every=0"]
     config = make_config("box_clustering", overrides=overrides)
     a = _train(config, tmp_path / "straight")
-    save = Trainer.save
-
-    def save_then_die(self: Trainer) -> None:
-        save(self)
-        if self.iteration == 2:
-            raise _Killed
-
-    monkeypatch.setattr(Trainer, "save", save_then_die)
-    with pytest.raises(_Killed):
-        Trainer(config, str(tmp_path / "killed"), log=lambda s: None).run()
-    monkeypatch.setattr(Trainer, "save", save)
+    _stopped_after_checkpoint_2(config, tmp_path / "killed", monkeypatch)
     state = load_checkpoint(str(tmp_path / "killed" / "checkpoint.pt"))
     assert state["env_state"]["kind"] == "get_state" and bool((state["env_state"]["state"]["elapsed"] > 0).any())
     b = _train(config, tmp_path / "killed")
@@ -175,17 +180,7 @@ def test_agent_rewards_train_resume_bit_identical_and_change_the_update(tmp_path
     a = _train(config, tmp_path / "straight")
     assert a["reward_scaler"]["returns"].shape == (3 * 3,)
     assert any(not torch.equal(t, shared["model"][k]) for k, t in a["model"].items())
-    save = Trainer.save
-
-    def save_then_die(self: Trainer) -> None:
-        save(self)
-        if self.iteration == 2:
-            raise _Killed
-
-    monkeypatch.setattr(Trainer, "save", save_then_die)
-    with pytest.raises(_Killed):
-        Trainer(config, str(tmp_path / "killed"), log=lambda s: None).run()
-    monkeypatch.setattr(Trainer, "save", save)
+    _stopped_after_checkpoint_2(config, tmp_path / "killed", monkeypatch)
     b = _train(config, tmp_path / "killed")
     for name, tensor in a["model"].items():
         assert torch.equal(tensor, b["model"][name]), name
