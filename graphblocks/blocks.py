@@ -35,7 +35,7 @@ from .aggregation import (
     reducer_needs_counts,
     segment_counts,
 )
-from .graphs import AnyGraph, GraphsTuple, GraphValidationError
+from .graphs import AnyGraph, GraphsTuple, GraphValidationError, HeteroGraphsTuple
 from .layout import graph_block_layout, graph_repeat_count
 from .mlp import MLP, BlockIndex, Part, RepeatIndex, call_model, gather_part, has_forward_hooks
 
@@ -74,6 +74,26 @@ def _add_if_same_shape(new: Optional[Tensor], old: Optional[Tensor]) -> Optional
     if new is not None and old is not None and new is not old and new.shape == old.shape:
         return new + old
     return new
+
+
+def residual_add(out: AnyGraph, inp: AnyGraph) -> AnyGraph:
+    """``out`` with ``inp`` added to every feature tensor whose shape matches (per type if hetero).
+
+    Fields the hop passed through unchanged (the same tensor object) are left as they are.
+    """
+    if isinstance(out, HeteroGraphsTuple):
+        assert isinstance(inp, HeteroGraphsTuple)
+        return out.replace(
+            nodes={t: _add_if_same_shape(v, inp.nodes.get(t)) for t, v in out.nodes.items()},
+            edges={et: _add_if_same_shape(v, inp.edges.get(et)) for et, v in out.edges.items()},
+            globals=_add_if_same_shape(out.globals, inp.globals),
+        )
+    assert isinstance(inp, GraphsTuple)
+    return out.replace(
+        nodes=_add_if_same_shape(out.nodes, inp.nodes),
+        edges=_add_if_same_shape(out.edges, inp.edges),
+        globals=_add_if_same_shape(out.globals, inp.globals),
+    )
 
 
 # ----------------------------------------------------------------------------- layouts

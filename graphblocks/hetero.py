@@ -29,6 +29,7 @@ from .blocks import (
     reduce_segments,
     reduce_through_last_linear,
     require_field,
+    residual_add,
     split_last_linear,
 )
 from .graphs import (
@@ -116,10 +117,13 @@ def _edges_to_nodes(
 ) -> Tensor:
     """Aggregate ``edges[et]`` onto its ``dst`` (side='receivers') or ``src`` (side='senders') nodes."""
     edges = require_field(graph.edges.get(et), block, flag, f"edges[{et}]")
-    node_type = et.dst if side == "receivers" else et.src
-    index = getattr(graph, side)[et]
-    rows = graph.num_nodes[node_type]
+    index, rows = _side(graph, et, side)
     return reduce_segments(graph, (side, et), edges, index, rows, reducer, _counts_of(graph, et, side, edges))
+
+
+def _side(graph: HeteroGraphsTuple, et: EdgeType, side: str) -> tuple[Tensor, int]:
+    """The index ``[E_et]`` of edge type ``et`` on ``side`` (``"receivers"`` | ``"senders"``), and its node count."""
+    return getattr(graph, side)[et], graph.num_nodes[et.dst if side == "receivers" else et.src]
 
 
 def _through_last_linear(
@@ -128,9 +132,7 @@ def _through_last_linear(
     """``[N_t, out]``: the ``reducer`` of ``last(hidden)`` over edge type ``et`` onto its ``side`` nodes,
     computed as ``last`` of the reduced ``hidden [E_et, H]`` (the bias counted as
     :func:`~graphblocks.blocks.reduce_through_last_linear` counts it)."""
-    node_type = et.dst if side == "receivers" else et.src
-    index = getattr(graph, side)[et]
-    rows = graph.num_nodes[node_type]
+    index, rows = _side(graph, et, side)
     counts = _counts_of(graph, et, side, hidden)
     reduced = reduce_segments(graph, (side, et), hidden, index, rows, reducer, counts)
     times = graph_repeat_count(graph, (side, et), index, rows)
@@ -143,16 +145,15 @@ def _foldable(graph: HeteroGraphsTuple, et: EdgeType, sides: list[str], old: Opt
     if old is None or old.dim() != 2 or old.shape[1] != last.out_features or old.dtype != last.weight.dtype:
         return False
     for side in sides:
-        rows = graph.num_nodes[et.dst if side == "receivers" else et.src]
-        if graph_repeat_count(graph, (side, et), getattr(graph, side)[et], rows) is None:
+        index, rows = _side(graph, et, side)
+        if graph_repeat_count(graph, (side, et), index, rows) is None:
             return False
     return True
 
 
 def _counts_of(graph: HeteroGraphsTuple, et: EdgeType, side: str, like: Tensor) -> Callable[[], Tensor]:
     """Rows per ``side`` node of edge type ``et``, in ``like``'s dtype, cached on the structure."""
-    index = getattr(graph, side)[et]
-    rows = graph.num_nodes[et.dst if side == "receivers" else et.src]
+    index, rows = _side(graph, et, side)
     return lambda: graph.cached((side, et, like.dtype, like.device), lambda: segment_counts(index, rows, like.dtype))
 
 
@@ -447,12 +448,9 @@ class HeteroGraphNetwork(nn.Module):
             or (node_block.use_received_edges or node_block.use_sent_edges)
             and node_block.reducer not in ("sum", "mean")
         ):
-            out: HeteroGraphsTuple = self(graph)
-            return out.replace(
-                nodes={t: _add_if_same_shape(v, graph.nodes.get(t)) for t, v in out.nodes.items()},
-                edges={et: _add_if_same_shape(v, graph.edges.get(et)) for et, v in out.edges.items()},
-                globals=_add_if_same_shape(out.globals, graph.globals),
-            )
+            out = residual_add(self(graph), graph)
+            assert isinstance(out, HeteroGraphsTuple)
+            return out
         edges, aggregates = self._edge_updates(graph, residual=True)
         nodes = node_block.updated_nodes(graph, aggregates)
         return graph.replace(

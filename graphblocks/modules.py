@@ -24,6 +24,7 @@ from .blocks import (
     NodeBlock,
     _add_if_same_shape,
     aggregate_through_last_linear,
+    residual_add,
     split_last_linear,
 )
 from .graphs import AnyGraph, GraphsTuple, HeteroGraphsTuple
@@ -199,26 +200,6 @@ class GraphIndependent(nn.Module):
             if model is not None and value is not None:
                 fields[name] = model(value)
         return graph.replace(**fields)
-
-
-def residual_add(out: AnyGraph, inp: AnyGraph) -> AnyGraph:
-    """``out`` with ``inp`` added to every feature tensor whose shape matches (per type if hetero).
-
-    Fields the hop passed through unchanged (the same tensor object) are left as they are.
-    """
-    if isinstance(out, HeteroGraphsTuple):
-        assert isinstance(inp, HeteroGraphsTuple)
-        return out.replace(
-            nodes={t: _add_if_same_shape(v, inp.nodes.get(t)) for t, v in out.nodes.items()},
-            edges={et: _add_if_same_shape(v, inp.edges.get(et)) for et, v in out.edges.items()},
-            globals=_add_if_same_shape(out.globals, inp.globals),
-        )
-    assert isinstance(inp, GraphsTuple)
-    return out.replace(
-        nodes=_add_if_same_shape(out.nodes, inp.nodes),
-        edges=_add_if_same_shape(out.edges, inp.edges),
-        globals=_add_if_same_shape(out.globals, inp.globals),
-    )
 
 
 class Stack(nn.Module):
