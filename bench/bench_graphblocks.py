@@ -38,8 +38,11 @@ Rows of the message-passing workloads:
   blocks build the concatenated ``[E, 3F]`` input, as MetaLayer does.
 - ``graphblocks eager, nodes only`` (PPO shape): ``Stack.forward_nodes``, the last hop computing only
   its nodes (its edge MLP's last layer after the aggregation, on the node rows), as the policy does.
-- ``graphblocks compiled``: ``torch.compile`` (inductor) of the stack, with fast paths off / on;
-  compile time is excluded from the timing and printed below the table.
+- ``graphblocks compiled (default: generic path)``: ``torch.compile`` (inductor) of the stack as a
+  user compiles it: compiled code takes the generic path (see :mod:`graphblocks.layout`);
+  ``..., fast paths on``: with ``gb.fast_paths(True, compiled=True)``, for the before/after;
+  ``..., nodes only``: ``Stack.forward_nodes`` compiled (PPO shape). Compile time is excluded from
+  the timing and printed below the table.
 - ``PyG MetaLayer`` / ``PyG GINEConv``: torch_geometric with MLPs of identical shapes.
 - ``bare-MLP floor``: the same MLPs on random inputs of the same sizes: no gather, no scatter,
   no input gradients.
@@ -275,9 +278,13 @@ def interleaved_medians(
     return {name: statistics.median(ts) for name, ts in times.items()}
 
 
-def graph_loss(stack: Callable, graph: gb.GraphsTuple, fast: bool, edges_in_loss: bool = True) -> Variant:
+def graph_loss(
+    stack: Callable, graph: gb.GraphsTuple, fast: bool, edges_in_loss: bool = True, compiled_fast: bool = False
+) -> Variant:
+    """The loss on the stack's output with the fast paths on or off (``compiled_fast``: in compiled code too)."""
+
     def forward() -> torch.Tensor:
-        with gb.fast_paths(fast):
+        with gb.fast_paths(fast, compiled=compiled_fast):
             out = stack(graph)
         return out.nodes.sum() + out.edges.sum() if edges_in_loss else out.nodes.sum()
 
@@ -476,8 +483,8 @@ def message_passing_variants(
         torch._dynamo.reset()
         compiled = torch.compile(ours, dynamic=False)
         for fast in (False, True):
-            name = f"graphblocks compiled, fast paths {'on' if fast else 'off'}"
-            variants[name] = graph_loss(compiled, graph, fast, with_edges)
+            name = f"graphblocks compiled, {'fast paths on' if fast else '(default: generic path)'}"
+            variants[name] = graph_loss(compiled, graph, True, with_edges, compiled_fast=fast)
             notes.append(f"{name}: first forward+backward (compilation) {first_call_seconds(variants[name]):.1f} s")
         if ppo:
             name = "graphblocks compiled, nodes only"

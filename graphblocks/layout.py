@@ -22,10 +22,18 @@ backward pass a batched matmul instead of a scatter-add over all ``E`` rows.
 
 The blocks detect the layout once per graph structure (:func:`repeat_count`, one host sync),
 cache it with ``graph.cached`` (every hop of a ``Stack`` reuses it) and take the generic path for any
-other index. Under ``torch.compile`` nothing is detected (no host sync in the compiled region): a
-layout cached by an eager call on the same graph is used, else the generic path. Results equal the
-generic path up to float rounding. ``with fast_paths(False):`` (or :func:`set_fast_paths`) turns
-the fast paths off, for example to time the generic path.
+other index. Results equal the generic path up to float rounding. ``with fast_paths(False):`` (or
+:func:`set_fast_paths`) turns the fast paths off, for example to time the generic path.
+
+Under ``torch.compile`` / ``torch.export`` the blocks take the generic path by default: the fast paths
+are hand fusions for eager PyTorch (a one-hot matmul for the gathers, in-place buffers, a custom
+autograd function), and inductor fuses the generic path's gathers, scatters and pointwise ops
+better than it can fuse them (bench/bench_graphblocks.py, docs/graphblocks.md: compiled generic
+0.85-1.0x the bare-MLP floor, compiled fast paths 1.14-1.31x). ``fast_paths(True, compiled=True)``
+lets compiled code take them too; nothing is detected while tracing (no host sync in the compiled
+region): a layout cached by an eager call on the same graph is used, else the generic path.
+:class:`~graphblocks.GraphConv`'s complete-graph path changes the algorithm (``O(N)`` instead of
+``O(E)``), not only the fusion, and measured faster compiled too: it follows ``enabled`` alone.
 """
 
 from __future__ import annotations
@@ -51,30 +59,52 @@ __all__ = [
 ]
 
 _enabled: bool = True
+_compiled: bool = False
 
 
 def fast_paths_enabled() -> bool:
-    """Whether the blocks take the regular-layout fast paths (default ``True``)."""
-    return _enabled
+    """Whether the blocks take the regular- and block-layout fast paths here and now.
+
+    In eager code: ``enabled`` of :func:`set_fast_paths` (default ``True``). While ``torch.compile`` or
+    ``torch.export`` traces: ``enabled and compiled`` (``compiled`` default ``False``: the generic path
+    compiles faster, see the module docstring).
+    """
+    if not _enabled:
+        return False
+    return _compiled if _compiling() else True
 
 
-def set_fast_paths(enabled: bool) -> None:
-    """Turn the regular-layout fast paths on or off for the process."""
-    global _enabled
+def _compiling() -> bool:
+    check = getattr(torch.compiler, "is_compiling", None)
+    return bool(check() if check is not None else torch._dynamo.is_compiling())
+
+
+def set_fast_paths(enabled: bool, *, compiled: Optional[bool] = None) -> None:
+    """Turn the fast paths on or off for the process.
+
+    ``enabled``: in eager code (and the master switch: ``False`` turns them off everywhere).
+    ``compiled``: also in code that ``torch.compile`` / ``torch.export`` traces (default ``False``);
+    ``None`` leaves that setting as it is.
+    """
+    global _enabled, _compiled
     if not isinstance(enabled, bool):
         raise TypeError(f"enabled: expected a bool, got {enabled!r}")
+    if compiled is not None and not isinstance(compiled, bool):
+        raise TypeError(f"compiled: expected a bool or None, got {compiled!r}")
     _enabled = enabled
+    if compiled is not None:
+        _compiled = compiled
 
 
 @contextlib.contextmanager
-def fast_paths(enabled: bool) -> Iterator[None]:
-    """Turn the fast paths on or off inside a ``with`` block, then restore the previous setting."""
-    previous = _enabled
-    set_fast_paths(enabled)
+def fast_paths(enabled: bool, *, compiled: Optional[bool] = None) -> Iterator[None]:
+    """:func:`set_fast_paths` inside a ``with`` block, then restore the previous settings."""
+    previous = (_enabled, _compiled)
+    set_fast_paths(enabled, compiled=compiled)
     try:
         yield
     finally:
-        set_fast_paths(previous)
+        set_fast_paths(previous[0], compiled=previous[1])
 
 
 def repeat_count(index: Tensor, num_segments: int) -> Optional[int]:
@@ -94,9 +124,10 @@ def graph_repeat_count(graph: AnyGraph, name: Any, index: Tensor, num_segments: 
     """:func:`repeat_count` of one index of ``graph``, cached on its structure under ``("repeat_count", name)``.
 
     ``name`` identifies the index (``"receivers"``, ``("receivers", edge_type)``...). ``None`` when the
-    fast paths are off, and under ``torch.compile`` unless an eager call already cached the layout.
+    fast paths are off (:func:`fast_paths_enabled`: by default also while ``torch.compile`` traces), and
+    while tracing unless an eager call already cached the layout.
     """
-    if not _enabled:
+    if not fast_paths_enabled():
         return None
     key = ("repeat_count", name)
     if is_tracing(index):
@@ -161,13 +192,14 @@ def block_layout(
     return BlockLayout(nodes, local_receivers[0].clone(), local_senders[0].clone(), sources if bipartite else None)
 
 
-def graph_block_layout(graph: GraphsTuple) -> Optional[BlockLayout]:
+def graph_block_layout(graph: GraphsTuple, changes_algorithm: bool = False) -> Optional[BlockLayout]:
     """:func:`block_layout` of ``graph``, cached on its structure under ``("block_layout",)``.
 
-    ``None`` when the fast paths are off, and under ``torch.compile`` unless an eager call already
-    cached the layout.
+    ``None`` when the fast paths are off (:func:`fast_paths_enabled`; for a caller whose fast path
+    ``changes_algorithm``, as GraphConv's ``O(N)`` complete graphs: ``enabled`` alone, also while
+    compiling), and while tracing unless an eager call already cached the layout.
     """
-    if not _enabled:
+    if not (_enabled if changes_algorithm else fast_paths_enabled()):
         return None
     key = ("block_layout",)
     if is_tracing(graph.senders):
@@ -182,10 +214,10 @@ def hetero_block_layout(graph: HeteroGraphsTuple, edge_type: EdgeType) -> Option
     """:func:`block_layout` of one edge type of ``graph`` (its receivers of type ``edge_type.dst``, its
     senders of type ``edge_type.src``), cached on the structure under ``("block_layout", edge_type)``.
 
-    ``None`` when the fast paths are off, and under ``torch.compile`` unless an eager call already
-    cached the layout.
+    ``None`` when the fast paths are off (:func:`fast_paths_enabled`), and while tracing unless an eager
+    call already cached the layout.
     """
-    if not _enabled:
+    if not fast_paths_enabled():
         return None
     key = ("block_layout", edge_type)
     senders, receivers = graph.senders[edge_type], graph.receivers[edge_type]

@@ -72,10 +72,12 @@ def test_compiled_stack_equals_eager_without_graph_breaks(make_graph, make_stack
     assert_graphs_close(compiled(graph), expected, atol=0, rtol=0)
 
 
+@pytest.mark.parametrize("compiled_fast_paths", [False, True])
 @pytest.mark.parametrize("by_receiver", [True, False])
-def test_compiled_forward_nodes_equals_eager_without_graph_breaks(by_receiver):
-    # Fully connected graphs (a block layout; sorted by receiver also a regular one): Stack.forward_nodes
-    # applies the last edge layer after the aggregation, with the layouts an eager call cached.
+def test_compiled_forward_nodes_equals_eager_without_graph_breaks(by_receiver, compiled_fast_paths):
+    # Fully connected graphs (a block layout; sorted by receiver also a regular one): with the compiled
+    # fast paths on, Stack.forward_nodes applies the last edge layer after the aggregation, with the
+    # layouts an eager call cached; by default compiled code takes the generic path (eager's generic path).
     torch.manual_seed(0)
     empty = torch.zeros(0, dtype=torch.int64)
     nodes = gb.GraphsTuple(
@@ -92,11 +94,15 @@ def test_compiled_forward_nodes_equals_eager_without_graph_breaks(by_receiver):
         graph = graph.replace(senders=graph.receivers, receivers=graph.senders)  # sorted by receiver now
     graph = graph.replace(edges=torch.randn(graph.num_edges, 2))
     stack = homogeneous_stack(graph)
-    expected = stack.forward_nodes(graph)
+    fast = stack.forward_nodes(graph)
+    with gb.fast_paths(False):
+        generic = stack.forward_nodes(graph)
     torch._dynamo.reset()
-    compiled = torch.compile(stack.forward_nodes, backend="eager", fullgraph=True)
-    torch.testing.assert_close(compiled(graph), expected, atol=0, rtol=0)
-    torch.testing.assert_close(expected, stack(graph).nodes)
+    with gb.fast_paths(True, compiled=compiled_fast_paths):
+        compiled = torch.compile(stack.forward_nodes, backend="eager", fullgraph=True)
+        got = compiled(graph)
+    torch.testing.assert_close(got, fast if compiled_fast_paths else generic, atol=0, rtol=0)
+    torch.testing.assert_close(fast, stack(graph).nodes)
 
 
 def test_compiled_stack_on_unpadded_graphs_equals_eager():

@@ -139,3 +139,27 @@ def test_graph_conv_names_a_missing_field():
     graph = corner_case_batch().replace(edges=None)
     with pytest.raises(gb.GraphValidationError, match="edges"):
         conv(use_globals=False)(graph)
+
+
+def test_compiled_code_keeps_the_complete_graph_path():
+    # Unlike the blocks' fusions, the O(N) path changes the algorithm: it stays on while compiling.
+    graph = complete_batch()
+    module = conv("mean").double()
+    expected = module(graph)  # eager: detects and caches the complete-graph size
+
+    def traced_ops() -> set[str]:
+        ops: set[str] = set()
+
+        def backend(gm, example_inputs):
+            ops.update(str(n.target) for n in gm.graph.nodes if n.op in ("call_function", "call_method"))
+            return gm.forward
+
+        torch._dynamo.reset()
+        got = torch.compile(module, backend=backend, fullgraph=True)(graph)
+        torch.testing.assert_close(got.nodes, expected.nodes)  # other aggregations compile generic: rounding
+        return ops
+
+    # the complete path's (S_g - v_i): a subtraction the generic path (a gather and a scatter) has not
+    assert "<built-in function sub>" in traced_ops()
+    with gb.fast_paths(False):
+        assert "<built-in function sub>" not in traced_ops()

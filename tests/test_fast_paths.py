@@ -464,23 +464,52 @@ def _traced_ops(fn, *args) -> set[str]:
     return ops
 
 
-def test_compile_uses_a_cached_layout_and_never_detects():
+def test_compiled_code_takes_the_generic_path_by_default():
+    # The fast paths are eager hand fusions; inductor fuses the generic path better (layout module docstring).
     block = gb.NodeBlock(lambda x: x, use_nodes=False, use_globals=False, reducer="sum")
 
     def run(graph):
         return block(graph).nodes
 
-    fresh = regular_graph(2, 3, 2)
-    fresh_ops = _traced_ops(run, fresh)
-    assert layouts(fresh) == {}  # no detection (a host sync) ran while tracing
-    assert any("index_add" in op for op in fresh_ops)  # the generic path
-
-    seen = regular_graph(2, 3, 2)
-    expected = run(seen)  # eager: detects and caches the layout
-    seen_ops = _traced_ops(run, seen)
-    assert not any("index_add" in op or "scatter" in op for op in seen_ops)  # the fast path
+    graph = regular_graph(2, 3, 2)
+    expected = run(graph)  # eager: detects and caches the layout
+    assert layouts(graph) != {}
+    assert any("index_add" in op for op in _traced_ops(run, graph))  # the generic path, layout or not
     torch._dynamo.reset()
-    torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(seen), expected, atol=0, rtol=0)
+    torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(graph), expected, atol=0, rtol=0)
+    assert gb.fast_paths_enabled()  # eager code still takes them
+
+
+def test_compile_with_fast_paths_uses_a_cached_layout_and_never_detects():
+    block = gb.NodeBlock(lambda x: x, use_nodes=False, use_globals=False, reducer="sum")
+
+    def run(graph):
+        return block(graph).nodes
+
+    with gb.fast_paths(True, compiled=True):
+        fresh = regular_graph(2, 3, 2)
+        fresh_ops = _traced_ops(run, fresh)
+        assert layouts(fresh) == {}  # no detection (a host sync) ran while tracing
+        assert any("index_add" in op for op in fresh_ops)  # the generic path
+
+        seen = regular_graph(2, 3, 2)
+        expected = run(seen)  # eager: detects and caches the layout
+        seen_ops = _traced_ops(run, seen)
+        assert not any("index_add" in op or "scatter" in op for op in seen_ops)  # the fast path
+        torch._dynamo.reset()
+        compiled = torch.compile(run, backend="eager", fullgraph=True)
+        torch.testing.assert_close(compiled(seen), expected, atol=0, rtol=0)
+
+
+def test_fast_paths_settings_restore_and_reject_non_bools():
+    assert (gb.fast_paths_enabled(), gb.layout._compiled) == (True, False)
+    with gb.fast_paths(False, compiled=True):
+        assert not gb.fast_paths_enabled() and gb.layout._compiled
+        with gb.fast_paths(True):  # compiled=None keeps the outer setting
+            assert gb.layout._compiled
+    assert (gb.fast_paths_enabled(), gb.layout._compiled) == (True, False)
+    with pytest.raises(TypeError, match="compiled: expected a bool or None"):
+        gb.set_fast_paths(True, compiled="yes")
 
 
 # ----------------------------------------------------------------------------- block layout (identical graphs)
@@ -698,10 +727,11 @@ def test_compile_uses_a_cached_block_layout():
         return net(graph).nodes
 
     expected = run(graph)  # eager: detects and caches the layouts
-    ops = _traced_ops(run, graph)
-    assert not any("index_add" in op or "index_select" in op or "scatter" in op for op in ops)
-    torch._dynamo.reset()
-    torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(graph), expected)
+    with gb.fast_paths(True, compiled=True):
+        ops = _traced_ops(run, graph)
+        assert not any("index_add" in op or "index_select" in op or "scatter" in op for op in ops)
+        torch._dynamo.reset()
+        torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(graph), expected)
 
 
 # ----------------------------------------------------------------------------- nodes only (forward_nodes)

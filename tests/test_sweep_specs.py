@@ -34,6 +34,8 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.6-pursuit-hops-observation-radius": (12, ["policy.num_hops"], "pursuit"),
     # 6.4 at a budget where no culling solves (the preset's annealed learning rate), random starts
     "6.4b-rendezvous-culling-random-starts": (45, ["setting"], "rendezvous"),
+    # 6.2's downward ablation (train on 20 agents, evaluate on 5, 10, 20) at 5 seeds, random starts
+    "6.2b-rendezvous-downward-5-seeds": (20, ["policy.num_hops"], "rendezvous"),
 }
 
 
@@ -72,14 +74,18 @@ def test_spec_resolves(path, tmp_path):
                 "6.1c-rendezvous-hops-60it": {("mean", 1), ("mean", 2), ("mean", 4)},
                 "6.3b-dispersion-aggregation": {("mean", 2), ("sum", 2), ("max", 2), ("attention", 2)},
                 "6.4b-rendezvous-culling-random-starts": {("mean", 1), ("mean", 2), ("mean", 3)},
+                "6.2b-rendezvous-downward-5-seeds": {("mean", 1), ("mean", 2), ("mean", 3), ("mean", 4)},
             }[spec.name]
         )
     if spec.name.startswith("6.6"):  # the evader only within 20, agents within 25: hops carry the target
         options = {(p.config.env.options["evader_edge_radius"], p.config.env.options["radius"]) for p in plans}
         assert options == {(20.0, 25.0)} and {p.config.policy.num_hops for p in plans} == {1, 2, 3, 4}
-    if spec.name.startswith("6.2"):
+    if spec.name.startswith("6.2-"):
         assert spec.evaluate["agents"] == [5, 10, 20]
         assert {p.config.env.num_agents for p in plans} == {5, 20}
+    if spec.name.startswith("6.2b"):  # trained on 20, every evaluation also on 5 and 10 (random starts too)
+        assert {p.config.env.num_agents for p in plans} == {20}
+        assert {tuple(p.config.eval.agent_counts) for p in plans} == {(5, 10, 20)}
     if spec.name.startswith("6.3-"):
         assert {p.config.env.options["dispersion_fn"] for p in plans} == {"x", "x^2", "sqrt", "min", "max"}
     if spec.name.startswith("6.4b"):  # no culling, kNN 25 %, distance 25 % and 12.5 % (8 agents)
