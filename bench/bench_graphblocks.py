@@ -38,11 +38,11 @@ Rows of the message-passing workloads:
   blocks build the concatenated ``[E, 3F]`` input, as MetaLayer does.
 - ``graphblocks eager, nodes only`` (PPO shape): ``Stack.forward_nodes``, the last hop computing only
   its nodes (its edge MLP's last layer after the aggregation, on the node rows), as the policy does.
-- ``graphblocks compiled (default: generic path)``: ``torch.compile`` (inductor) of the stack as a
-  user compiles it: compiled code takes the generic path (see :mod:`graphblocks.layout`);
-  ``..., fast paths on``: with ``gb.fast_paths(True, compiled=True)``, for the before/after;
-  ``..., nodes only``: ``Stack.forward_nodes`` compiled (PPO shape). Compile time is excluded from
-  the timing and printed below the table.
+- ``graphblocks compiled, generic path`` / ``..., fast paths``: ``torch.compile`` (inductor) of the
+  stack with ``gb.fast_paths(True, compiled=False / True)``; by default (``compiled="auto"``, see
+  :mod:`graphblocks.layout`) compiled code takes the generic path on 1 thread and the fast paths on
+  more. ``..., nodes only``: ``Stack.forward_nodes`` compiled with the default (PPO shape). Compile
+  time is excluded from the timing and printed below the table.
 - ``PyG MetaLayer`` / ``PyG GINEConv``: torch_geometric with MLPs of identical shapes.
 - ``bare-MLP floor``: the same MLPs on random inputs of the same sizes: no gather, no scatter,
   no input gradients.
@@ -483,7 +483,7 @@ def message_passing_variants(
         torch._dynamo.reset()
         compiled = torch.compile(ours, dynamic=False)
         for fast in (False, True):
-            name = f"graphblocks compiled, {'fast paths on' if fast else '(default: generic path)'}"
+            name = f"graphblocks compiled, {'fast paths' if fast else 'generic path'}"
             variants[name] = graph_loss(compiled, graph, True, with_edges, compiled_fast=fast)
             notes.append(f"{name}: first forward+backward (compilation) {first_call_seconds(variants[name]):.1f} s")
         if ppo:

@@ -25,13 +25,17 @@ cache it with ``graph.cached`` (every hop of a ``Stack`` reuses it) and take the
 other index. Results equal the generic path up to float rounding. ``with fast_paths(False):`` (or
 :func:`set_fast_paths`) turns the fast paths off, for example to time the generic path.
 
-Under ``torch.compile`` / ``torch.export`` the blocks take the generic path by default: the fast paths
-are hand fusions for eager PyTorch (a one-hot matmul for the gathers, in-place buffers, a custom
-autograd function), and inductor fuses the generic path's gathers, scatters and pointwise ops
-better than it can fuse them (bench/bench_graphblocks.py, docs/graphblocks.md: compiled generic
-0.85-1.0x the bare-MLP floor, compiled fast paths 1.14-1.31x). ``fast_paths(True, compiled=True)``
-lets compiled code take them too; nothing is detected while tracing (no host sync in the compiled
-region): a layout cached by an eager call on the same graph is used, else the generic path.
+Under ``torch.compile`` / ``torch.export`` with one intra-op thread the blocks take the generic path by
+default: the fast paths are hand fusions for eager PyTorch (a one-hot matmul for the gathers, in-place
+buffers, a custom autograd function), and inductor fuses the generic path's gathers, scatters and
+pointwise ops better than it can fuse them. With more threads inductor's CPU scatters become atomic
+adds, and the fast paths (fewer scatters) compile faster (bench/bench_graphblocks.py,
+docs/graphblocks.md: 1 thread, compiled generic 0.91-0.95x the bare-MLP floor, compiled fast paths
+1.03-1.16x; 2 threads 1.12-1.82x against 0.95-1.25x). This ``"auto"`` choice reads
+``torch.get_num_threads()`` when the code is traced (a later change of the thread count does not
+recompile); ``fast_paths(True, compiled=True)`` or ``compiled=False`` fixes it. Nothing is detected
+while tracing (no host sync in the compiled region): a layout cached by an eager call on the same
+graph is used, else the generic path.
 :class:`~graphblocks.GraphConv`'s complete-graph path changes the algorithm (``O(N)`` instead of
 ``O(E)``), not only the fusion, and measured faster compiled too: it follows ``enabled`` alone.
 """
@@ -39,7 +43,7 @@ region): a layout cached by an eager call on the same graph is used, else the ge
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Iterator, NamedTuple, Optional
+from typing import Any, Iterator, NamedTuple, Optional, Union
 
 import torch
 from torch import Tensor
@@ -59,19 +63,21 @@ __all__ = [
 ]
 
 _enabled: bool = True
-_compiled: bool = False
+_compiled: Union[bool, str] = "auto"
 
 
 def fast_paths_enabled() -> bool:
     """Whether the blocks take the regular- and block-layout fast paths here and now.
 
     In eager code: ``enabled`` of :func:`set_fast_paths` (default ``True``). While ``torch.compile`` or
-    ``torch.export`` traces: ``enabled and compiled`` (``compiled`` default ``False``: the generic path
-    compiles faster, see the module docstring).
+    ``torch.export`` traces: ``enabled`` and ``compiled``, where ``"auto"`` (the default) is true with more
+    than one intra-op thread (the generic path compiles faster on one, see the module docstring).
     """
     if not _enabled:
         return False
-    return _compiled if _compiling() else True
+    if not _compiling():
+        return True
+    return _intra_op_threads() > 1 if _compiled == "auto" else bool(_compiled)
 
 
 def _compiling() -> bool:
@@ -79,25 +85,31 @@ def _compiling() -> bool:
     return bool(check() if check is not None else torch._dynamo.is_compiling())
 
 
-def set_fast_paths(enabled: bool, *, compiled: Optional[bool] = None) -> None:
+@torch.compiler.assume_constant_result  # type: ignore[untyped-decorator]  # torch leaves it unannotated
+def _intra_op_threads() -> int:
+    # Read while tracing, as a constant (dynamo cannot trace torch.get_num_threads itself).
+    return torch.get_num_threads()
+
+
+def set_fast_paths(enabled: bool, *, compiled: Union[bool, str, None] = None) -> None:
     """Turn the fast paths on or off for the process.
 
     ``enabled``: in eager code (and the master switch: ``False`` turns them off everywhere).
-    ``compiled``: also in code that ``torch.compile`` / ``torch.export`` traces (default ``False``);
-    ``None`` leaves that setting as it is.
+    ``compiled``: in code that ``torch.compile`` / ``torch.export`` traces, ``True``, ``False`` or
+    ``"auto"`` (the default: on with more than one intra-op thread); ``None`` leaves it as it is.
     """
     global _enabled, _compiled
     if not isinstance(enabled, bool):
         raise TypeError(f"enabled: expected a bool, got {enabled!r}")
-    if compiled is not None and not isinstance(compiled, bool):
-        raise TypeError(f"compiled: expected a bool or None, got {compiled!r}")
+    if compiled is not None and not isinstance(compiled, bool) and compiled != "auto":
+        raise TypeError(f"compiled: expected True, False, 'auto' or None, got {compiled!r}")
     _enabled = enabled
     if compiled is not None:
         _compiled = compiled
 
 
 @contextlib.contextmanager
-def fast_paths(enabled: bool, *, compiled: Optional[bool] = None) -> Iterator[None]:
+def fast_paths(enabled: bool, *, compiled: Union[bool, str, None] = None) -> Iterator[None]:
     """:func:`set_fast_paths` inside a ``with`` block, then restore the previous settings."""
     previous = (_enabled, _compiled)
     set_fast_paths(enabled, compiled=compiled)

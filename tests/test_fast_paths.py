@@ -464,8 +464,10 @@ def _traced_ops(fn, *args) -> set[str]:
     return ops
 
 
-def test_compiled_code_takes_the_generic_path_by_default():
-    # The fast paths are eager hand fusions; inductor fuses the generic path better (layout module docstring).
+@pytest.mark.parametrize("threads", [1, 2])
+def test_compiled_code_takes_the_generic_path_on_one_thread_by_default(threads):
+    # The fast paths are eager hand fusions that inductor fuses worse on one thread; with more threads its
+    # scatters are atomic adds and the fast paths (fewer scatters) compile faster (layout module docstring).
     block = gb.NodeBlock(lambda x: x, use_nodes=False, use_globals=False, reducer="sum")
 
     def run(graph):
@@ -474,10 +476,17 @@ def test_compiled_code_takes_the_generic_path_by_default():
     graph = regular_graph(2, 3, 2)
     expected = run(graph)  # eager: detects and caches the layout
     assert layouts(graph) != {}
-    assert any("index_add" in op for op in _traced_ops(run, graph))  # the generic path, layout or not
-    torch._dynamo.reset()
-    torch.testing.assert_close(torch.compile(run, backend="eager", fullgraph=True)(graph), expected, atol=0, rtol=0)
-    assert gb.fast_paths_enabled()  # eager code still takes them
+    saved = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        scatters = any("index_add" in op for op in _traced_ops(run, graph))
+        torch._dynamo.reset()
+        got = torch.compile(run, backend="eager", fullgraph=True)(graph)
+    finally:
+        torch.set_num_threads(saved)
+    assert scatters == (threads == 1)  # the generic path's scatter, or the fast path's reshape
+    torch.testing.assert_close(got, expected, atol=0, rtol=0)
+    assert gb.fast_paths_enabled()  # eager code always takes them
 
 
 def test_compile_with_fast_paths_uses_a_cached_layout_and_never_detects():
@@ -502,13 +511,13 @@ def test_compile_with_fast_paths_uses_a_cached_layout_and_never_detects():
 
 
 def test_fast_paths_settings_restore_and_reject_non_bools():
-    assert (gb.fast_paths_enabled(), gb.layout._compiled) == (True, False)
+    assert (gb.fast_paths_enabled(), gb.layout._compiled) == (True, "auto")
     with gb.fast_paths(False, compiled=True):
-        assert not gb.fast_paths_enabled() and gb.layout._compiled
+        assert not gb.fast_paths_enabled() and gb.layout._compiled is True
         with gb.fast_paths(True):  # compiled=None keeps the outer setting
-            assert gb.layout._compiled
-    assert (gb.fast_paths_enabled(), gb.layout._compiled) == (True, False)
-    with pytest.raises(TypeError, match="compiled: expected a bool or None"):
+            assert gb.layout._compiled is True
+    assert (gb.fast_paths_enabled(), gb.layout._compiled) == (True, "auto")
+    with pytest.raises(TypeError, match="compiled: expected True, False, 'auto' or None"):
         gb.set_fast_paths(True, compiled="yes")
 
 
