@@ -13,6 +13,11 @@ it: ``eval_mean_return``). Dashed lines: Ruede et al.'s reported medians, about 
 -6.4 after about 20 M agent-steps (mean aggregation); dotted lines: the mean returns of the scripted
 baselines in ``--baselines`` (a JSON of ``bench/eval_pursuit_baselines.py``).
 
+``--csv PATH`` also writes every run's curve (one row per logged iteration: ``run``, ``iteration``,
+``agent_steps`` and the plotted values); ``--table`` prints each run's final evaluation (the last row
+with ``eval_random_mean_return``: return, capture rate with its Wilson interval, capture time) and their
+interquartile mean with its 95 % stratified-bootstrap interval over the runs (``ppo.statistics``).
+
 ``--multi`` (runs of ``experiments/configs/pursuit-multi-ma-envs.toml``): catches per 1024-step episode
 instead: of the training iterations (sampled actions; the mean reward per step, which counts catches,
 times 1024, so every iteration gives a point although episodes end only every 16 iterations) and of the
@@ -31,6 +36,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ppo.plots import pyplot, save_figure  # noqa: E402
+from ppo.statistics import aggregate_runs  # noqa: E402
 
 RUEDE_UNTRAINED, RUEDE_TRAINED, RUEDE_AGENT_STEPS = -250.0, -6.4, 20e6
 RUEDE_MULTI_UNTRAINED, RUEDE_MULTI_TRAINED, RUEDE_MULTI_AGENT_STEPS = 0.3, 39.6, 40e6
@@ -43,13 +49,67 @@ def read_curve(run: str, key: str) -> tuple[list[float], list[float]]:
     return [float(r["agent_steps"]) for r in rows], [float(r[key]) for r in rows]
 
 
+CURVE_COLUMNS = (
+    "episode_return",
+    "mean_reward",
+    "eval_random_mean_return",
+    "eval_random_capture_rate",
+    "eval_random_mean_capture_time",
+    "eval_random_final_episode_catches",
+)
+
+
+def write_curves(runs: list[str], path: str) -> None:
+    """One CSV row per logged iteration of every run: ``run, iteration, agent_steps`` and ``CURVE_COLUMNS``."""
+    with open(path, "w", newline="") as out:
+        writer = csv.writer(out)
+        writer.writerow(["run", "iteration", "agent_steps", *CURVE_COLUMNS])
+        for run in runs:
+            with open(Path(run) / "metrics.csv", newline="") as f:
+                for r in csv.DictReader(f):
+                    writer.writerow(
+                        [Path(run).name, r["iteration"], r["agent_steps"], *(r.get(k, "") for k in CURVE_COLUMNS)]
+                    )
+
+
+def print_final_table(runs: list[str]) -> None:
+    """Markdown: each run's last random-start evaluation, then the IQM [95 % CI] over the runs."""
+    finals = []
+    for run in runs:
+        with open(Path(run) / "metrics.csv", newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r.get("eval_random_mean_return")]
+        if not rows:
+            raise SystemExit(f"{run}: metrics.csv has no random-start evaluation (eval_random_mean_return)")
+        finals.append((Path(run).name, rows[-1]))
+    print("| run | agent-steps | return | capture rate [95 % CI] | mean capture time (steps) |")
+    print("|---|---:|---:|---|---:|")
+    for name, r in finals:
+        rate, low, high = (
+            100 * float(r[k])
+            for k in ("eval_random_capture_rate", "eval_random_capture_low", "eval_random_capture_high")
+        )
+        steps = float(r["agent_steps"]) / 1e6
+        time = float(r["eval_random_mean_capture_time"])
+        ret = float(r["eval_random_mean_return"])
+        print(f"| {name} | {steps:.1f} M | {ret:.1f} | {rate:.1f} % [{low:.1f}, {high:.1f}] | {time:.0f} |")
+    for key, scale in (("eval_random_mean_return", 1.0), ("eval_random_capture_rate", 100.0)):
+        agg = {k: scale * v for k, v in aggregate_runs([float(r[key]) for _, r in finals]).items()}
+        print(f"- IQM of {key} over {len(finals)} runs: {agg['iqm']:.1f} [{agg['iqm_low']:.1f}, {agg['iqm_high']:.1f}]")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("runs", nargs="+")
     p.add_argument("--out", required=True, help="PNG to write")
     p.add_argument("--baselines", help="JSON of bench/eval_pursuit_baselines.py: draw their mean returns")
     p.add_argument("--multi", action="store_true", help="multi-evader runs: catches per episode")
+    p.add_argument("--csv", help="also write every run's curve to this CSV")
+    p.add_argument("--table", action="store_true", help="print each run's final evaluation and their IQM")
     args = p.parse_args(argv)
+    if args.csv:
+        write_curves(args.runs, args.csv)
+    if args.table:
+        print_final_table(args.runs)
     if args.multi:
         return plot_multi(args)
     plt = pyplot()

@@ -5,6 +5,7 @@
 #   bash experiments/reproduce.sh all          # 6.1 to 6.5 in order
 #   bash experiments/reproduce.sh 6.1b         # issue 12: hops and aggregation on rendezvous, 5 seeds
 #   bash experiments/reproduce.sh 6.1c         # issue 12: hops 1, 2, 4 at 60 iterations, 5 seeds
+#   bash experiments/reproduce.sh 6.2b         # issue 12: downward ablation (train 20, evaluate 5), 5 seeds
 #   bash experiments/reproduce.sh 6.3b         # issue 12: aggregation on dispersion, 5 seeds
 #   bash experiments/reproduce.sh 6.4b         # issue 12: culling x hops at 1.54 M agent-steps, random starts, 5 seeds
 #   RUNS=/data/sweeps WORKERS=4 bash experiments/reproduce.sh 6.4
@@ -110,6 +111,18 @@ run_6_1c() {
   python -m ppo plot "$S" --y eval_random_solved_rate --group-by setting --out $FIG/results_6_1c_hops_60it.png
 }
 
+run_6_2b() {
+  local S=$RUNS/6.2b-rendezvous-downward-5-seeds
+  sweep 6.2b-rendezvous-downward-5-seeds
+  python -m ppo summarize "$S"
+  table "$S" --group-by policy.num_hops --metric eval_n5_random_solved_rate --solved-above 0.5 \
+    --columns eval_n5_random_final_mean_pairwise_distance eval_n20_random_solved_rate \
+    eval_n20_random_final_mean_pairwise_distance eval_n10_random_solved_rate eval_n5_final_mean_pairwise_distance \
+    --seeds-csv docs/results_6_2b_downward_seeds.csv
+  python -m ppo plot "$S" --y eval_n5_random_solved_rate --group-by hops --out $FIG/results_6_2b_downward_solved_n5.png
+  python -m ppo plot "$S" --y eval_n20_random_solved_rate --group-by hops --out $FIG/results_6_2b_downward_solved_n20.png
+}
+
 run_6_3b() {
   local S=$RUNS/6.3b-dispersion-aggregation
   sweep 6.3b-dispersion-aggregation
@@ -135,7 +148,7 @@ run_6_4b() {
 
 case "${1:-}" in
   6.1) run_6_1 ;; 6.2) run_6_2 ;; 6.3) run_6_3 ;; 6.4) run_6_4 ;; 6.5) run_6_5 ;;
-  6.1b) run_6_1b ;; 6.1c) run_6_1c ;; 6.3b) run_6_3b ;; 6.4b) run_6_4b ;;
+  6.1b) run_6_1b ;; 6.1c) run_6_1c ;; 6.2b) run_6_2b ;; 6.3b) run_6_3b ;; 6.4b) run_6_4b ;;
   all) run_6_1; run_6_2; run_6_3; run_6_4; run_6_5 ;;
-  *) echo "usage: bash experiments/reproduce.sh 6.1|6.2|6.3|6.4|6.5|6.1b|6.1c|6.3b|6.4b|all" >&2; exit 2 ;;
+  *) echo "usage: bash experiments/reproduce.sh 6.1|6.2|6.3|6.4|6.5|6.1b|6.1c|6.2b|6.3b|6.4b|all" >&2; exit 2 ;;
 esac

@@ -344,3 +344,19 @@ def test_the_ma_envs_config_file_builds_the_faithful_task():
     assert (cfg.evader_policy, env.evader_speed, env.max_speed, env.catch_radius) == ("ridge", 2.0, 1.0, 1.0)
     assert cfg.evader_obs_radius == cfg.distance_clip == pytest.approx(W * math.sqrt(2))
     assert env.velocity_coef == 0.0 and cfg.distance_penalty == "min"
+
+
+def test_the_centroid_config_differs_from_the_ma_envs_config_only_in_the_evader():
+    from pathlib import Path
+
+    from ppo import make_config
+
+    configs = Path(__file__).resolve().parent.parent / "experiments" / "configs"
+    ridge = make_config("pursuit", str(configs / "pursuit-ma-envs.toml")).to_dict()
+    centroid = make_config("pursuit", str(configs / "pursuit-ma-envs-centroid.toml")).to_dict()
+    ridge_options, centroid_options = ridge["env"].pop("options"), centroid["env"].pop("options")
+    assert centroid == ridge  # policy, PPO, training budget and the rest of the env
+    assert centroid_options["evader_policy"] == "voronoi" and ridge_options["evader_policy"] == "ridge"
+    for key in ("evader_policy", "evader_obs_radius", "evader_max_visible"):
+        ridge_options.pop(key), centroid_options.pop(key, None)
+    assert centroid_options == ridge_options
