@@ -293,7 +293,8 @@ def test_policy_compile_keeps_the_numbers_and_the_checkpoint_format(monkeypatch)
     assert list(fast.state_dict()) == list(plain.state_dict())  # checkpoints do not depend on compile
     fast.load_state_dict(plain.state_dict())
     for x, y in zip(plain.mean_and_value(obs), fast.mean_and_value(obs)):
-        assert torch.equal(x, y)
+        # up to float rounding: compiled code on one thread takes graphblocks' generic path (gb.fast_paths)
+        torch.testing.assert_close(x, y)
 
 
 # ----------------------------------------------------------------------------- CUDA (skipped without a GPU)

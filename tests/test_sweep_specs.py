@@ -31,7 +31,8 @@ EXPECTED = {  # spec -> (runs, grid keys, task)
     "6.1b-rendezvous-hops-aggregation": (35, ["setting"], "rendezvous"),
     "6.1c-rendezvous-hops-60it": (15, ["setting"], "rendezvous"),
     "6.3b-dispersion-aggregation": (20, ["policy.reducer"], "dispersion"),
-    "6.6-pursuit-hops-observation-radius": (12, ["policy.num_hops"], "pursuit"),
+    "6.6-pursuit-hops-observation-radius": (20, ["policy.num_hops"], "pursuit"),
+    "6.6-pursuit-hops-observation-radius-120it": (20, ["policy.num_hops"], "pursuit"),  # 4x the budget
     # 6.4 at a budget where no culling solves (the preset's annealed learning rate), random starts
     "6.4b-rendezvous-culling-random-starts": (45, ["setting"], "rendezvous"),
     # 6.2's downward ablation (train on 20 agents, evaluate on 5, 10, 20) at 5 seeds, random starts
