@@ -212,14 +212,18 @@ def _segment_ids(counts: Tensor, total: int) -> Tensor:
 # ----------------------------------------------------------------------------- shared machinery
 
 
+def is_compiling() -> bool:
+    """Whether ``torch.compile`` / ``torch.export`` (dynamo) is tracing the calling code."""
+    check = getattr(torch.compiler, "is_compiling", None)
+    return bool(check() if check is not None else torch._dynamo.is_compiling())
+
+
 def is_tracing(t: Tensor) -> bool:
     """Whether ``torch.compile`` / ``torch.export`` is tracing (``t`` a fake tensor, or dynamo running).
 
     Value checks that need a host sync are skipped then; the sizes come from the shapes.
     """
-    check = getattr(torch.compiler, "is_compiling", None)
-    compiling = check() if check is not None else torch._dynamo.is_compiling()
-    return bool(compiling) or _fake_tensor.is_fake(t)
+    return is_compiling() or _fake_tensor.is_fake(t)
 
 
 def _counts_summary(field_counts: Mapping[str, Tensor]) -> dict[str, int]:

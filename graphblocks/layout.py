@@ -48,7 +48,7 @@ from typing import Any, Iterator, NamedTuple, Optional, Union
 import torch
 from torch import Tensor
 
-from .graphs import AnyGraph, EdgeType, GraphsTuple, HeteroGraphsTuple, is_tracing
+from .graphs import AnyGraph, EdgeType, GraphsTuple, HeteroGraphsTuple, is_compiling, is_tracing
 
 __all__ = [
     "BlockLayout",
@@ -75,14 +75,9 @@ def fast_paths_enabled() -> bool:
     """
     if not _enabled:
         return False
-    if not _compiling():
+    if not is_compiling():
         return True
     return _intra_op_threads() > 1 if _compiled == "auto" else bool(_compiled)
-
-
-def _compiling() -> bool:
-    check = getattr(torch.compiler, "is_compiling", None)
-    return bool(check() if check is not None else torch._dynamo.is_compiling())
 
 
 @torch.compiler.assume_constant_result  # type: ignore[untyped-decorator]  # torch leaves it unannotated
