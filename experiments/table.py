@@ -96,7 +96,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     if args.solved_below is None and args.solved_above is None and not args.no_solved:
         args.solved_below = 0.02
 
-    with open(os.path.join(args.sweep, "summary.csv"), newline="") as f:
+    summary = os.path.join(args.sweep, "summary.csv")
+    if not os.path.isfile(summary):
+        parser.error(f"{summary}: no such file (write it with: python -m ppo summarize {args.sweep})")
+    with open(summary, newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["status"] == "done"]
     for condition in args.where:
         key, _, value = condition.partition("=")

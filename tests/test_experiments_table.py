@@ -142,3 +142,10 @@ def test_table_writes_the_per_seed_values(sweep: Path, tmp_path: Path, capsys) -
         ("2", "0", 0.2),
         ("2", "1", 0.005),
     ]
+
+
+def test_a_sweep_without_summary_stops_with_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        _table_module().main([str(tmp_path), "--group-by", "policy.num_hops"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "summary.csv: no such file" in err and "python -m ppo summarize" in err
