@@ -41,7 +41,8 @@ Rows of the message-passing workloads:
 - ``graphblocks compiled, generic path`` / ``..., fast paths``: ``torch.compile`` (inductor) of the
   stack with ``gb.fast_paths(True, compiled=False / True)``; by default (``compiled="auto"``, see
   :mod:`graphblocks.layout`) compiled code takes the generic path on 1 thread and the fast paths on
-  more. ``..., nodes only``: ``Stack.forward_nodes`` compiled with the default (PPO shape). Compile
+  more. ``..., nodes only``: ``Stack.forward_nodes`` compiled with the default (PPO shape); the hetero
+  workload's compiled rows are its ``forward_nodes`` with either setting. Compile
   time is excluded from the timing and printed below the table.
 - ``PyG MetaLayer`` / ``PyG GINEConv``: torch_geometric with MLPs of identical shapes.
 - ``bare-MLP floor``: the same MLPs on random inputs of the same sizes: no gather, no scatter,
@@ -346,8 +347,11 @@ def no_hetero_fold() -> Iterator[None]:
         hetero.hetero_block_layout = saved[2]
 
 
-def hetero_variants(graph: gb.HeteroGraphsTuple, latent: int) -> tuple[dict[str, Variant], list[torch.Tensor]]:
-    """The hetero workload's rows (see the module docstring) and the parameters to clear between them."""
+def hetero_variants(
+    graph: gb.HeteroGraphsTuple, latent: int, compile_rows: bool = False, notes: Optional[list[str]] = None
+) -> tuple[dict[str, Variant], list[torch.Tensor]]:
+    """The hetero workload's rows (see the module docstring) and the parameters to clear between them;
+    ``compile_rows``: also ``Stack.forward_nodes`` compiled with the generic path and with the fast paths."""
     torch.manual_seed(0)
 
     def hop() -> gb.HeteroGraphNetwork:
@@ -379,6 +383,20 @@ def hetero_variants(graph: gb.HeteroGraphsTuple, latent: int) -> tuple[dict[str,
         "graphblocks eager, fast paths (default)": fast,
         "graphblocks eager, fast paths without hetero block layout, fold and nodes only": without_fold,
     }
+    if compile_rows:
+        fast()  # an eager call caches the layouts the compiled fast paths read
+        torch._dynamo.reset()
+        compiled = torch.compile(stack.forward_nodes, dynamic=False)
+        for on in (False, True):
+
+            def run_compiled(on: bool = on) -> torch.Tensor:
+                with gb.fast_paths(True, compiled=on):
+                    return compiled(inputs)["agent"].sum()
+
+            name = f"graphblocks compiled, {'fast paths' if on else 'generic path'}"
+            variants[name] = run_compiled
+            if notes is not None:
+                notes.append(f"{name}: first forward+backward (compilation) {first_call_seconds(run_compiled):.1f} s")
     for name, forward in variants.items():
         check_same(name, forward, generic)
     gen = torch.Generator().manual_seed(1)
@@ -403,14 +421,17 @@ def hetero_variants(graph: gb.HeteroGraphsTuple, latent: int) -> tuple[dict[str,
 def run_hetero(args) -> None:
     graphs, agents, latent = (3, 4, 4) if args.quick else (1024, 10, 32)
     columns, medians = [], []
+    notes: list[str] = []
     for threads in args.threads:
         torch.set_num_threads(threads)
         graph = pursuit_hetero(graphs, agents, latent, torch.Generator().manual_seed(0))
-        variants, params = hetero_variants(graph, latent)
+        variants, params = hetero_variants(graph, latent, args.compile, notes)
         columns.append(f"{graphs} worlds x ({agents} agents + 1 evader), latent {latent}, {threads} thr")
         medians.append(interleaved_medians(variants, params, args.reps, args.warmup, CLOCKS[args.clock]))
     print(f"forward+backward, hetero workload, median of {args.reps} interleaved repetitions, {args.clock} clock")
     print_table(columns, medians, "graphblocks eager, generic")
+    for note in notes:
+        print(f"- {note}")
 
 
 def first_call_seconds(forward: Variant) -> float:
